@@ -1,0 +1,1 @@
+"""tetherlab application layer: web server, command-line interface and reports."""

@@ -1,0 +1,53 @@
+"""tetherlab's engine: the tethered, mass-varying quad-rotor of the paper, pure numpy.
+
+Import this package for the simulation; it never imports a web framework.
+"""
+
+from . import scenarios
+from .controller import PIDA, adaptive_gain, closed_loop_polynomial
+from .estimator import PlackettRLS, rls_update
+from .linear_plant import double_integrator_zoh
+from .params import (
+    CHANNELS,
+    EstimatorParams,
+    PIDAGains,
+    QuadParams,
+    References,
+    SimConfig,
+    TetherParams,
+    WindParams,
+    apply_changes,
+    flat_params,
+)
+from .quadrotor import MIX, hover_speed_radps, linear_gains, quad_dynamics
+from .simulation import Flight, Simulation
+from .telemetry import field_names, schema, schema_dicts
+
+__all__ = [
+    "CHANNELS",
+    "MIX",
+    "PIDA",
+    "EstimatorParams",
+    "Flight",
+    "PIDAGains",
+    "PlackettRLS",
+    "QuadParams",
+    "References",
+    "SimConfig",
+    "Simulation",
+    "TetherParams",
+    "WindParams",
+    "adaptive_gain",
+    "apply_changes",
+    "closed_loop_polynomial",
+    "double_integrator_zoh",
+    "field_names",
+    "flat_params",
+    "hover_speed_radps",
+    "linear_gains",
+    "quad_dynamics",
+    "rls_update",
+    "scenarios",
+    "schema",
+    "schema_dicts",
+]

@@ -1,0 +1,105 @@
+"""PID-A control (eq. 23, Table 2) of every channel, and the adaptive gain M.
+
+The controller is designed once for G(s) = 1/s^2 (eq. 21); the plant's gain is absorbed by the
+multiplier M in u = Gc M, with M = (T^2/2) / b1_hat from the identified model (the paper's
+0.0002 / b1 at T = 0.02 s). The ideal value is M* = 1/K at the current mass.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from .params import PIDAGains
+
+
+def closed_loop_polynomial(gains: PIDAGains) -> np.ndarray:
+    """Characteristic polynomial of C(s) = Kp + Ki/s + Kd s + Ka s^2 around 1/s^2.
+
+    1 + C(s)/s^2 = 0 gives (1 + Ka) s^3 + Kd s^2 + Kp s + Ki = 0; coefficients, highest power first.
+    """
+    return np.array([1.0 + gains.Ka, gains.Kd, gains.Kp, gains.Ki])
+
+
+def derivative_filter(omega_radps: float, zeta: float, T_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH of the state-variable filter that yields the error's first two derivatives.
+
+    ef'' = w^2 (e - ef) - 2 zeta w ef'; states (ef, ef'). Returns (Phi, Gamma) with
+    state(k+1) = Phi state(k) + Gamma e(k).
+    """
+    A = np.array([[0.0, 1.0], [-(omega_radps**2), -2.0 * zeta * omega_radps]])
+    B = np.array([0.0, omega_radps**2])
+    Phi = scipy.linalg.expm(A * T_s)
+    Gamma = np.linalg.solve(A, (Phi - np.eye(2)) @ B)
+    return Phi, Gamma
+
+
+class PIDA:
+    """PID-A (eq. 23) for ``n`` channels at once, with filtered derivatives and anti-windup.
+
+    Gc = Kp e + Ki int(e) + Kd e' + Ka e''. The derivatives come from a second-order
+    state-variable filter (see :func:`derivative_filter`); e'' uses the current error through the
+    filter's direct path, so it lags less than a differenced e'. The integral stops growing on a
+    channel whose actuator saturated in the direction the error pushes (conditional integration),
+    and is clamped to ``gains.integral_limit``.
+    """
+
+    def __init__(self, gains: PIDAGains, T_s: float, n: int = 4) -> None:
+        self.T_s = T_s
+        self.n = n
+        self.configure(gains)
+        self.reset()
+
+    def configure(self, gains: PIDAGains) -> None:
+        """Take new gains; the filter and integrator states are kept (bumpless)."""
+        self.gains = gains
+        self.Phi, self.Gamma = derivative_filter(
+            gains.deriv_filter_radps, gains.deriv_filter_zeta, self.T_s
+        )
+        w = gains.deriv_filter_radps
+        self._w2 = w * w
+        self._2zw = 2.0 * gains.deriv_filter_zeta * w
+
+    def reset(self) -> None:
+        self.integral = np.zeros(self.n)
+        self.ef = np.zeros(self.n)
+        self.edot = np.zeros(self.n)
+        self.eddot = np.zeros(self.n)
+        self._started = False
+
+    def update(self, error: np.ndarray, hold_integral: np.ndarray) -> np.ndarray:
+        """Controller output Gc for the errors of this step, shape (n,).
+
+        Parameters
+        ----------
+        error : numpy.ndarray, shape (n,)
+            e = reference - measurement.
+        hold_integral : numpy.ndarray of bool, shape (n,)
+            Channels whose integral must not move this step (anti-windup).
+        """
+        g = self.gains
+        if not self._started:
+            # Start the filter on the first error so a set-point does not look like a step.
+            self.ef = error.copy()
+            self._started = True
+        self.eddot = self._w2 * (error - self.ef) - self._2zw * self.edot
+        self.integral = np.where(hold_integral, self.integral, self.integral + self.T_s * error)
+        np.clip(self.integral, -g.integral_limit, g.integral_limit, out=self.integral)
+        out = g.Kp * error + g.Ki * self.integral + g.Kd * self.edot + g.Ka * self.eddot  # eq. 23
+        ef_next = self.Phi[0, 0] * self.ef + self.Phi[0, 1] * self.edot + self.Gamma[0] * error
+        self.edot = self.Phi[1, 0] * self.ef + self.Phi[1, 1] * self.edot + self.Gamma[1] * error
+        self.ef = ef_next
+        return out
+
+
+def adaptive_gain(
+    b_hat: np.ndarray, M_previous: np.ndarray, M_nominal: np.ndarray, band: float, T_s: float
+) -> np.ndarray:
+    """M = (T^2/2) / b_hat, kept inside [M_nominal / band, M_nominal * band].
+
+    A non-positive or non-finite b_hat would flip or blow up the loop: the previous M is kept.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        M = (0.5 * T_s * T_s) / b_hat
+    M = np.where(np.isfinite(M) & (b_hat > 0.0), M, M_previous)
+    return np.clip(M, M_nominal / band, M_nominal * band)

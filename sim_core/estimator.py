@@ -1,0 +1,137 @@
+"""Plackett's recursive least squares (eqs. 14-19), one 4-parameter ARX model per channel.
+
+The ARX model of eq. 14, y(k) = -a1 y(k-1) - a2 y(k-2) + b1 u(k-1) + b2 u(k-2), is written
+y(k) = X^T theta (eq. 15) with theta = (-a1, -a2, b1, b2) and X = (y(k-1), y(k-2), u(k-1), u(k-2)).
+
+Closed-loop data from a marginally stable plant is hard on RLS, so the covariance update uses the
+Joseph form (symmetric and positive semi-definite by construction, algebraically eq. 18), is
+re-symmetrised, bounded in trace when forgetting < 1, and an update that would produce a
+non-finite value is rejected whole.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rls_update(
+    theta: np.ndarray,
+    P: np.ndarray,
+    x: np.ndarray,
+    y: float,
+    forgetting: float = 1.0,
+    trace_max: float = np.inf,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]:
+    """One Plackett update, the pure-function form.
+
+    Parameters
+    ----------
+    theta : numpy.ndarray, shape (n,)
+        Previous estimate theta_{k-1}.
+    P : numpy.ndarray, shape (n, n)
+        Previous covariance P_{k-1}.
+    x : numpy.ndarray, shape (n,)
+        Regressor X_k.
+    y : float
+        Measured output Y(k).
+    forgetting : float
+        Exponential forgetting factor lambda in (0, 1]; 1 is the paper's algorithm.
+    trace_max : float
+        Upper bound on trace(P); the covariance is scaled down to it if it grows past it.
+
+    Returns
+    -------
+    theta, P, gain, residual, accepted
+        The new estimate and covariance (the old ones if the update was rejected), the gain
+        vector, the a-priori residual Y(k) - X^T theta_{k-1}, and whether the update was applied.
+    """
+    residual = float(y - x @ theta)  # Y(k) - X_k^T theta_{k-1}
+    Px = P @ x
+    denom = forgetting + float(x @ Px)  # lambda + X_k^T P_{k-1} X_k
+    gain = Px / denom  # P_{k-1} X_k / (lambda + X_k^T P_{k-1} X_k), eq. 19
+    theta_new = theta + gain * residual  # eq. 19
+    I_KX = np.eye(theta.size) - np.outer(gain, x)
+    P_new = (I_KX @ P @ I_KX.T + forgetting * np.outer(gain, gain)) / forgetting  # eq. 18, Joseph
+    P_new = 0.5 * (P_new + P_new.T)
+    trace = float(np.trace(P_new))
+    if trace > trace_max:
+        P_new *= trace_max / trace
+    if not (np.all(np.isfinite(theta_new)) and np.all(np.isfinite(P_new))):
+        return theta, P, gain, residual, False
+    return theta_new, P_new, gain, residual, True
+
+
+class PlackettRLS:
+    """Plackett's recursive least squares estimator (eqs. 18-19).
+
+    Parameters
+    ----------
+    n_params : int
+        Number of parameters (4 for the ARX model of eq. 14).
+    p0 : float
+        Initial covariance P_0 = p0 I ("large positive numbers on the leading diagonal").
+    theta0 : array_like, optional
+        Initial estimate; zeros if omitted.
+    forgetting : float
+        Forgetting factor lambda; 1.0 is the paper's algorithm.
+    trace_max : float, optional
+        Bound on trace(P); defaults to ``n_params * p0`` so forgetting cannot wind P up.
+
+    Attributes
+    ----------
+    theta : numpy.ndarray, shape (n_params,)
+    P : numpy.ndarray, shape (n_params, n_params)
+    gain : numpy.ndarray, shape (n_params,)
+        Gain of the last update.
+    residual : float
+        A-priori residual of the last update.
+    n_updates, n_rejected, n_frozen : int
+    """
+
+    def __init__(
+        self,
+        n_params: int,
+        *,
+        p0: float = 1e6,
+        theta0: np.ndarray | None = None,
+        forgetting: float = 1.0,
+        trace_max: float | None = None,
+    ) -> None:
+        if n_params < 1:
+            raise ValueError("n_params: must be at least 1")
+        if not 0.0 < forgetting <= 1.0:
+            raise ValueError("forgetting: must be in (0, 1]")
+        if not p0 > 0.0:
+            raise ValueError("p0: must be positive")
+        self.n_params = n_params
+        self.forgetting = float(forgetting)
+        self.trace_max = float(n_params * p0 if trace_max is None else trace_max)
+        self.theta = (
+            np.zeros(n_params) if theta0 is None else np.asarray(theta0, dtype=float).copy()
+        )
+        if self.theta.shape != (n_params,):
+            raise ValueError(f"theta0: must have shape ({n_params},)")
+        self.P = p0 * np.eye(n_params)
+        self.gain = np.zeros(n_params)
+        self.residual = 0.0
+        self.n_updates = 0
+        self.n_rejected = 0
+        self.n_frozen = 0
+
+    def update(self, x: np.ndarray, y: float, *, frozen: bool = False) -> np.ndarray:
+        """Take one sample; return a copy of the new theta.
+
+        With ``frozen`` (actuators saturated, ground contact) the sample is not used: the data no
+        longer follow the linear model, and feeding them would corrupt the estimate.
+        """
+        x = np.asarray(x, dtype=float)
+        if frozen:
+            self.residual = float(y - x @ self.theta)
+            self.n_frozen += 1
+            return self.theta.copy()
+        self.theta, self.P, self.gain, self.residual, ok = rls_update(
+            self.theta, self.P, x, float(y), self.forgetting, self.trace_max
+        )
+        self.n_updates += ok
+        self.n_rejected += not ok
+        return self.theta.copy()

@@ -1,0 +1,174 @@
+"""Nonlinear 6-DOF quad-rotor (Newton-Euler, eqs. 1, 2, 8, 9) and its mixer.
+
+Frames: world NED, body FRD, as in the paper. Rotor 1 is at the front (+x body), 2 right (+y),
+3 rear, 4 left; rotors 1 and 3 spin the other way to 2 and 4, which gives the signs of eq. 8.
+
+The translational equations are integrated in the world frame: that is eq. 1 rotated out of the
+body frame, and it keeps the external forces (tether, wind drag) in the frame where they are known.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from .params import QuadParams
+
+# Rotor-speed deviation of each rotor (rows 1..4) per unit channel input (columns roll, pitch,
+# yaw, altitude). The paper's linear plants (eqs. 3-6) leave the split of a channel input between
+# the rotors open; this one, half on each of the two rotors of an axis for roll and pitch and a
+# quarter on every rotor for yaw and altitude, makes eqs. 3-6 exact to first order:
+# K_roll = 2 b L Omega/Ixx, K_pitch = 2 b L Omega/Iyy, K_yaw = 2 d Omega/Izz, K_alt = 2 b Omega/m.
+MIX = np.array(
+    [
+        [0.0, 0.5, 0.25, 0.25],
+        [-0.5, 0.0, -0.25, 0.25],
+        [0.0, -0.5, 0.25, 0.25],
+        [0.5, 0.0, -0.25, 0.25],
+    ]
+)
+MIX_INV = np.linalg.inv(MIX)
+
+
+def hover_speed_radps(mass_kg: float, quad: QuadParams) -> float:
+    """Hover trim 4 b Omega^2 = m g, solved for Omega (rad/s)."""
+    return math.sqrt(mass_kg * quad.g_mps2 / (4.0 * quad.thrust_coeff_N_s2))
+
+
+def body_wrench(omega_radps: Sequence[float], quad: QuadParams) -> tuple[float, float, float, float]:
+    """Eq. 8: total thrust U1 (N) and body moments U2, U3, U4 (N m) from rotor speeds (rad/s)."""
+    w1, w2, w3, w4 = (w * w for w in omega_radps)
+    b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
+    return b * (w1 + w2 + w3 + w4), L * b * (w4 - w2), L * b * (w1 - w3), d * (w1 + w3 - w2 - w4)
+
+
+def linear_gains(mass_kg: float, quad: QuadParams) -> np.ndarray:
+    """Double-integrator gains K of the four channels at hover, derived from :data:`MIX`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        K for roll, pitch, yaw (rad/s^2 per rad/s of input) and altitude h = -z
+        (m/s^2 per rad/s), so that channel c obeys y'' = K[c] u[c] near hover.
+    """
+    omega = hover_speed_radps(mass_kg, quad)
+    b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
+    # d(Omega_i^2)/du = 2 Omega MIX; each row of S maps squared speeds to (U2, U3, U4, U1).
+    S = np.array(
+        [
+            [0.0, -L * b, 0.0, L * b],
+            [L * b, 0.0, -L * b, 0.0],
+            [d, -d, d, -d],
+            [b, b, b, b],
+        ]
+    )
+    dU_du = S @ (2.0 * omega * MIX)
+    inertia = np.array([quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, mass_kg])
+    return np.diag(dU_du) / inertia
+
+
+class PlantConstants(NamedTuple):
+    """Plain floats for the dynamics' inner loop (a NamedTuple of floats unpacks fastest)."""
+
+    m0_kg: float
+    g_mps2: float
+    b: float
+    d: float
+    L_m: float
+    Ixx: float
+    Iyy: float
+    Izz: float
+    Ir: float
+    rho_kg_per_m: float
+    anchor_n_m: float
+    anchor_e_m: float
+    half_rho_air_cda: float
+    wind_n_mps: float
+    wind_e_mps: float
+    wind_d_mps: float
+
+
+def quad_dynamics(
+    t: float, x: Sequence[float], omega_radps: Sequence[float], p: PlantConstants
+) -> list[float]:
+    """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``.
+
+    Parameters
+    ----------
+    t : float
+        Time (s); the dynamics are time-invariant, it is there for the integrator's contract.
+    x : sequence of 12 floats
+        North, east, down position (m); NED velocity (m/s); roll, pitch, yaw (rad);
+        body rates p, q, r (rad/s).
+    omega_radps : sequence of 4 floats
+        Rotor speeds (rad/s), held over the step.
+    p : PlantConstants
+
+    Returns
+    -------
+    list of 12 floats
+        The derivative of ``x``.
+
+    Notes
+    -----
+    The tether is straight, from the anchor on the ground to the quad; the quad carries its whole
+    weight rho g l, which pulls along the tether toward the anchor, and the paid-out tether moves
+    with the quad, so the translational mass is m = m0 + rho l (eq. 24 with l = h over the anchor).
+    """
+    n, e, dn, vn, ve, vd, phi, theta, psi, pr, qr, rr = x
+    w1, w2, w3, w4 = omega_radps
+    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    U1 = p.b * (s1 + s2 + s3 + s4)  # eq. 8
+    U2 = p.L_m * p.b * (s4 - s2)
+    U3 = p.L_m * p.b * (s1 - s3)
+    U4 = p.d * (s1 + s3 - s2 - s4)
+    rotor_sum = w2 + w4 - w1 - w3
+
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+
+    dx, dy, dz = n - p.anchor_n_m, e - p.anchor_e_m, dn
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    mass = p.m0_kg + p.rho_kg_per_m * length
+    tether_weight = p.rho_kg_per_m * p.g_mps2 * length
+    if length > 1e-9:
+        ftn, fte, ftd = (-tether_weight * dx / length, -tether_weight * dy / length,
+                         -tether_weight * dz / length)
+    else:
+        ftn = fte = ftd = 0.0
+
+    rvn, rve, rvd = p.wind_n_mps - vn, p.wind_e_mps - ve, p.wind_d_mps - vd
+    drag = p.half_rho_air_cda * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
+
+    # Thrust -U1 along body z, rotated to the world: third column of R_world_body.
+    an = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) / mass
+    ae = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) / mass
+    ad = (-U1 * (cf * ct) + ftd + drag * rvd) / mass + p.m0_kg * p.g_mps2 / mass
+
+    tt = st / ct
+    phi_dot = pr + tt * (sf * qr + cf * rr)  # eq. 2
+    theta_dot = cf * qr - sf * rr
+    psi_dot = (sf * qr + cf * rr) / ct
+
+    p_dot = ((p.Iyy - p.Izz) * qr * rr - p.Ir * qr * rotor_sum + U2) / p.Ixx  # eq. 9 + gyroscopic
+    q_dot = ((p.Izz - p.Ixx) * pr * rr + p.Ir * pr * rotor_sum + U3) / p.Iyy
+    r_dot = ((p.Ixx - p.Iyy) * pr * qr + U4) / p.Izz
+    return [vn, ve, vd, an, ae, ad, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot]
+
+
+def plant_constants(
+    quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float],
+    wind_ned_mps: Sequence[float],
+) -> PlantConstants:
+    """Bundle the parameters of :func:`quad_dynamics` for one control step."""
+    return PlantConstants(
+        quad.mass0_kg, quad.g_mps2, quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2,
+        quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
+        rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
+        0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
+        float(wind_ned_mps[0]), float(wind_ned_mps[1]), float(wind_ned_mps[2]),
+    )

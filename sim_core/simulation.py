@@ -1,0 +1,368 @@
+"""The simulation: one adaptive flight, optionally a fixed-gain twin in lockstep, one environment.
+
+The environment (references, wind, sensor noise) is computed once per step and handed to every
+flight, so the adaptive flight and its fixed-gain twin meet identical disturbances. Parameter
+changes arrive through :meth:`Simulation.set_params` and are applied between steps.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+
+from typing import Any
+
+import numpy as np
+
+from .controller import PIDA, adaptive_gain
+from .estimator import rls_update
+from .integrators import integrate
+from .linear_plant import horizontal_accel_ned, model_b1, step_channels
+from .params import SimConfig, apply_changes, flat_params, validate
+from .quadrotor import MIX, MIX_INV, hover_speed_radps, linear_gains, plant_constants, quad_dynamics
+from .references import reference_values
+from .telemetry import (
+    FAULT_ATTITUDE,
+    FAULT_GROUND,
+    FAULT_NAN,
+    FAULT_SATURATION,
+    FLIGHT_NAMES,
+    TWIN_PREFIX,
+    field_names,
+    schema_dicts,
+)
+from .tether import carried_mass_kg, tether_force_N, tether_length_m
+from .wind import Wind
+
+log = logging.getLogger(__name__)
+
+NOISE_BLOCK = 256
+
+
+class Flight:
+    """One controlled vehicle: plant state, per-channel estimators, PID-A and adaptive gains."""
+
+    def __init__(self, config: SimConfig, *, adaptive: bool) -> None:
+        self.adaptive_override = adaptive
+        self.config = config
+        self.T = config.sample_time_s
+        self.ctrl = PIDA(config.gains, self.T)
+        self.reset()
+
+    # -- configuration -----------------------------------------------------------------------
+    def configure(self, config: SimConfig) -> None:
+        """Take a new config between steps; the flight's state carries over."""
+        if config.plant != self.config.plant:
+            self._switch_plant(config.plant)
+        self.config = config
+        self.ctrl.configure(config.gains)
+
+    @property
+    def adaptive(self) -> bool:
+        return self.adaptive_override and self.config.estimator.adaptive
+
+    def M_nominal(self) -> np.ndarray:
+        """1/K at the tetherless mass m0: the model value the fixed-gain flight uses."""
+        return 1.0 / linear_gains(self.config.quad.mass0_kg, self.config.quad)
+
+    def reset(self) -> None:
+        cfg = self.config
+        # Linear plant: outputs (roll, pitch, yaw, alt) and rates; horizontal NED position/velocity.
+        self.y = np.zeros(4)
+        self.ydot = np.zeros(4)
+        self.horiz = np.zeros(4)  # north, east, v_north, v_east
+        # Nonlinear plant: 12-state NED vector (see quad_dynamics).
+        self.x = [0.0] * 12
+        b1_0 = model_b1(linear_gains(cfg.quad.mass0_kg, cfg.quad), self.T)
+        self.theta = np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0])
+        self.P = np.stack([cfg.estimator.p0 * np.eye(4) for _ in range(4)])
+        self.M = self.M_nominal()
+        self.y_hist = np.zeros((2, 4))  # y(k-1), y(k-2)
+        self.u_hist = np.zeros((2, 4))  # u(k-1), u(k-2)
+        self.clip_hist = np.zeros((2, 4), dtype=bool)
+        self.ground_prev = False
+        self.k = 0
+        self.ctrl.reset()
+        self.u_last = np.zeros(4)
+        self.omega = np.full(4, hover_speed_radps(cfg.quad.mass0_kg, cfg.quad))
+
+    def _switch_plant(self, plant: str) -> None:
+        """Carry the state across a plant change, so a switch mid-flight is continuous."""
+        if plant == "nonlinear":
+            phi, theta, psi = self.y[:3]
+            phid, thetad, psid = self.ydot[:3]
+            # Invert eq. 2 for the body rates.
+            ct, st = math.cos(theta), math.sin(theta)
+            cf, sf = math.cos(phi), math.sin(phi)
+            p = phid - st * psid
+            q = cf * thetad + sf * ct * psid
+            r = -sf * thetad + cf * ct * psid
+            n, e, vn, ve = self.horiz
+            self.x = [n, e, -self.y[3], vn, ve, -self.ydot[3], phi, theta, psi, p, q, r]
+        else:
+            n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.x
+            cf, sf = math.cos(phi), math.sin(phi)
+            ct, tt = math.cos(theta), math.tan(theta)
+            self.y = np.array([phi, theta, psi, -d])
+            self.ydot = np.array(
+                [p + tt * (sf * q + cf * r), cf * q - sf * r, (sf * q + cf * r) / ct, -vd]
+            )
+            self.horiz = np.array([n, e, vn, ve])
+
+    # -- one control step ---------------------------------------------------------------------
+    def outputs(self) -> np.ndarray:
+        """True roll, pitch, yaw (rad) and altitude (m)."""
+        if self.config.plant == "linear":
+            return self.y.copy()
+        x = self.x
+        return np.array([x[6], x[7], x[8], -x[2]])
+
+    def geometry(self) -> tuple[float, float, float, float, float, float]:
+        """Position and velocity in the z-up world frame (x north, y west, z up)."""
+        if self.config.plant == "linear":
+            n, e, vn, ve = self.horiz
+            return n, -e, self.y[3], vn, -ve, self.ydot[3]
+        x = self.x
+        return x[0], -x[1], -x[2], x[3], -x[4], -x[5]
+
+    def step(
+        self, refs: np.ndarray, noise: np.ndarray, wind_zup: np.ndarray, out: list[float]
+    ) -> None:
+        """Measure, identify, control and advance the plant by one sample; append the frame."""
+        cfg = self.config
+        quad, T = cfg.quad, self.T
+        rho = cfg.tether.density_kg_per_m
+        y_true = self.outputs()
+        px, py, pz, vx, vy, vz = self.geometry()
+        length = tether_length_m(px - cfg.tether.anchor_x_m, py - cfg.tether.anchor_y_m, pz)
+        if cfg.plant == "linear":
+            mass = carried_mass_kg(quad.mass0_kg, rho, pz)  # eq. 24 with h the altitude
+        else:
+            mass = carried_mass_kg(quad.mass0_kg, rho, length)
+        K = linear_gains(mass, quad)
+        b1_model = model_b1(K, T)
+        M_ideal = 1.0 / K
+
+        y_meas = y_true + noise
+        finite = bool(np.all(np.isfinite(y_true)))
+
+        # Identification, eqs. 14-19: regress y(k) on y(k-1), y(k-2), u(k-1), u(k-2).
+        frozen = self.clip_hist.any(axis=0) | (not finite)
+        frozen[3] |= self.ground_prev
+        if self.k >= 2:
+            est = cfg.estimator
+            X = np.concatenate([self.y_hist, self.u_hist]).T  # (channel, regressor)
+            trace_max = est.covariance_trace_max if est.forgetting < 1.0 else np.inf
+            for c in range(4):
+                if frozen[c]:
+                    continue
+                self.theta[c], self.P[c], _, _, _ = rls_update(
+                    self.theta[c], self.P[c], X[c], y_meas[c], est.forgetting, trace_max
+                )
+
+        # Adaptive gain M from the identified numerator (the paper's 0.0002 / b1).
+        M_nom = self.M_nominal()
+        if self.adaptive:
+            est = cfg.estimator
+            b_hat = self.theta[:, 2] if est.gain_source == "b1" else self.theta[:, 2:].mean(axis=1)
+            self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T)
+        else:
+            self.M = M_nom
+
+        # PID-A, eq. 23, u = Gc M.
+        error = refs - y_meas
+        if not finite:
+            error = np.zeros(4)
+        hold = self.clip_hist[0] & (np.sign(error) == np.sign(self.u_last))
+        Gc = self.ctrl.update(error, hold)
+        u_cmd = Gc * self.M
+
+        # Mixer and motor limits. The linear plant sits at the hover trim of its true mass; the
+        # nonlinear controller trims at the mass the winch reports (m0 + rho h_measured), tilted.
+        if cfg.plant == "linear":
+            omega_trim = hover_speed_radps(mass, quad)
+        else:
+            tilt = max(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5)
+            m_est = carried_mass_kg(quad.mass0_kg, rho, y_meas[3])
+            omega_trim = hover_speed_radps(m_est, quad) / math.sqrt(tilt)
+        if not np.all(np.isfinite(u_cmd)):
+            u_cmd = np.zeros(4)
+        omega_cmd = omega_trim + MIX @ u_cmd
+        omega = np.clip(omega_cmd, quad.omega_min_radps, quad.omega_max_radps)
+        saturated = bool(np.any(omega != omega_cmd))
+        u = MIX_INV @ (omega - omega_trim) if saturated else u_cmd
+        clipped = np.abs(u - u_cmd) > 1e-9 * (1.0 + np.abs(u_cmd))
+
+        # Plant.
+        wind_ned = (wind_zup[0], -wind_zup[1], -wind_zup[2])
+        ground = False
+        if cfg.plant == "linear":
+            rel = np.array([wind_zup[0] - vx, wind_zup[1] - vy, wind_zup[2] - vz])
+            drag = 0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2 * float(np.linalg.norm(rel))
+            accel = K * u
+            accel[3] += drag * rel[2] / mass
+            self.y, self.ydot = step_channels(self.y, self.ydot, accel, T)
+            an, ae = horizontal_accel_ned(y_true[0], y_true[1], y_true[2], quad.g_mps2)
+            an += drag * rel[0] / mass
+            ae -= drag * rel[1] / mass
+            pos, vel = step_channels(self.horiz[:2], self.horiz[2:], np.array([an, ae]), T)
+            self.horiz = np.concatenate([pos, vel])
+            if self.y[3] < 0.0:
+                self.y[3] = 0.0
+                self.ydot[3] = max(self.ydot[3], 0.0)
+                ground = True
+        else:
+            p = plant_constants(
+                quad, rho, (cfg.tether.anchor_x_m, -cfg.tether.anchor_y_m), wind_ned
+            )
+            n_sub = cfg.physics_substeps
+            self.x = integrate(quad_dynamics, 0.0, self.x, omega.tolist(), p, T / n_sub, n_sub)
+            if self.x[2] > 0.0:
+                self.x[2] = 0.0
+                self.x[5] = min(self.x[5], 0.0)
+                ground = True
+
+        fault = 0
+        if not finite:
+            fault |= FAULT_NAN
+        if saturated:
+            fault |= FAULT_SATURATION
+        if ground:
+            fault |= FAULT_GROUND
+        if abs(y_true[0]) > math.pi / 2 or abs(y_true[1]) > math.pi / 2:
+            fault |= FAULT_ATTITUDE
+
+        self.y_hist = np.stack([y_meas, self.y_hist[0]])
+        self.u_hist = np.stack([u, self.u_hist[0]])
+        self.clip_hist = np.stack([clipped, self.clip_hist[0]])
+        self.ground_prev = ground
+        self.u_last = u
+        self.omega = omega
+        self.k += 1
+
+        out += (mass, length, rho, tether_force_N(rho, length, quad.g_mps2))
+        th = self.theta
+        for c in range(4):
+            out += (
+                y_true[c], refs[c], y_meas[c], u[c], -th[c, 0], -th[c, 1], th[c, 2], th[c, 3],
+                b1_model[c], self.M[c], M_ideal[c],
+            )
+        out += omega.tolist()
+        out += (px, py, pz, vx, vy, vz, wind_zup[0], wind_zup[1], wind_zup[2], float(fault))
+
+
+class Simulation:
+    """The tethered quad-rotor lab: ``step()`` returns one telemetry frame.
+
+    Parameters
+    ----------
+    config : SimConfig, optional
+        Defaults to the paper scenario's parameters.
+    seed : int
+        Seed of the one :class:`numpy.random.SeedSequence` behind every random source.
+    """
+
+    def __init__(self, config: SimConfig | None = None, *, seed: int = 0) -> None:
+        self._config = config if config is not None else SimConfig()
+        validate(self._config)
+        self.seed = int(seed)
+        self.reset(self.seed)
+
+    # -- public API ---------------------------------------------------------------------------
+    @property
+    def config(self) -> SimConfig:
+        return self._config
+
+    @property
+    def field_names(self) -> tuple[str, ...]:
+        return field_names(self._config.twin)
+
+    def schema(self) -> list[dict[str, str]]:
+        return schema_dicts(self._config.twin)
+
+    def params(self) -> dict[str, Any]:
+        return flat_params(self._config)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Back to t = 0 at rest on the ground; a new ``seed`` replaces the old one."""
+        if seed is not None:
+            self.seed = int(seed)
+        noise_ss, wind_ss = np.random.SeedSequence(self.seed).spawn(2)
+        self._rng_noise = np.random.default_rng(noise_ss)
+        self.wind = Wind(self._config.wind, self._config.sample_time_s,
+                         np.random.default_rng(wind_ss))
+        self._noise_block = np.empty((0, 4))
+        self._noise_pos = 0
+        self.k = 0
+        self.t_s = 0.0
+        self.flight = Flight(self._config, adaptive=True)
+        self.twin = Flight(self._config, adaptive=False) if self._config.twin else None
+
+    def set_params(self, **changes: Any) -> SimConfig:
+        """Apply flat parameter changes between steps and return the new config.
+
+        Raises
+        ------
+        ValueError
+            Naming the field and the reason; nothing is changed then.
+        """
+        new = apply_changes(self._config, changes)
+        if new.sample_time_s != self._config.sample_time_s:
+            raise ValueError("sample_time_s: cannot change during a run")
+        old = self._config
+        self._config = new
+        if new.wind != old.wind:
+            self.wind.set_params(new.wind)
+        self.flight.configure(new)
+        if new.twin and self.twin is None:
+            # The twin starts from the adaptive flight's present state, with adaptation off.
+            self.twin = copy.deepcopy(self.flight)
+            self.twin.adaptive_override = False
+        elif not new.twin:
+            self.twin = None
+        if self.twin is not None:
+            self.twin.configure(new)
+        return new
+
+    def step(self) -> dict[str, float]:
+        """Advance one sample time and return the frame of the state at its start."""
+        return dict(zip(self.field_names, self.step_row(), strict=True))
+
+    def step_row(self) -> list[float]:
+        """Like :meth:`step`, as a list in :attr:`field_names` order (no dictionary)."""
+        cfg = self._config
+        t = self.t_s
+        refs = reference_values(t, cfg.refs)
+        wind = self.wind.step(t, max(float(refs[3]), 0.0))
+        noise = self._next_noise() * np.array(
+            [math.radians(cfg.noise_deg)] * 3 + [cfg.noise_alt_m]
+        )
+        row: list[float] = [t]
+        self.flight.step(refs, noise, wind, row)
+        if self.twin is not None:
+            self.twin.step(refs, noise, wind, row)
+        self.k += 1
+        self.t_s = self.k * cfg.sample_time_s
+        return row
+
+    def run(self, n_steps: int) -> np.ndarray:
+        """``n_steps`` steps as an array of shape (n_steps, len(field_names))."""
+        return np.array([self.step_row() for _ in range(n_steps)], dtype=float)
+
+    # -- internals ----------------------------------------------------------------------------
+    def _next_noise(self) -> np.ndarray:
+        """Uniform white noise in [-1, 1) per channel; drawn in blocks, same stream as one by one."""
+        if self._noise_pos >= len(self._noise_block):
+            self._noise_block = self._rng_noise.uniform(-1.0, 1.0, size=(NOISE_BLOCK, 4))
+            self._noise_pos = 0
+        v = self._noise_block[self._noise_pos]
+        self._noise_pos += 1
+        return v
+
+
+def twin_names() -> tuple[str, ...]:
+    return tuple(TWIN_PREFIX + n for n in FLIGHT_NAMES)
+
+
+__all__ = ["Flight", "Simulation"]

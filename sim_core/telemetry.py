@@ -1,0 +1,104 @@
+"""The one telemetry schema: every signal's name, unit and meaning.
+
+The same names are CSV columns, websocket fields and chart trace names. Fields of the fixed-gain twin
+flight carry the ``fixed_`` prefix; the time column is shared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .params import CHANNELS
+
+CHANNEL_UNITS: dict[str, str] = {"roll": "rad", "pitch": "rad", "yaw": "rad", "alt": "m"}
+INPUT_UNIT = "rad/s"
+
+FAULT_NAN = 1
+FAULT_SATURATION = 2
+FAULT_GROUND = 4
+FAULT_ATTITUDE = 8
+FAULT_BITS: dict[str, int] = {
+    "nan": FAULT_NAN,
+    "saturation": FAULT_SATURATION,
+    "ground": FAULT_GROUND,
+    "attitude": FAULT_ATTITUDE,
+}
+
+
+@dataclass(frozen=True)
+class Field:
+    """One telemetry signal."""
+
+    name: str
+    unit: str
+    meaning: str
+
+
+def _flight_fields() -> list[Field]:
+    out = [
+        Field("mass_kg", "kg", "total mass carried, m = m0 + rho h (eq. 24)"),
+        Field("tether_length_m", "m", "straight-line tether length from the anchor"),
+        Field("tether_density_kg_per_m", "kg/m", "tether linear density rho"),
+        Field("tether_force_N", "N", "tether weight pulling the quad toward the anchor"),
+    ]
+    for ch in CHANNELS:
+        unit = CHANNEL_UNITS[ch]
+        out += [
+            Field(ch, unit, f"true {ch}"),
+            Field(f"{ch}_ref", unit, f"{ch} reference (eqs. 25-28)"),
+            Field(f"{ch}_meas", unit, f"measured {ch}, with sensor noise"),
+            Field(f"u_{ch}", INPUT_UNIT, f"{ch} channel input: rotor-speed deviation, u = Gc M"),
+            Field(f"a1_{ch}", "1", f"identified a1 of the {ch} ARX model (eq. 14)"),
+            Field(f"a2_{ch}", "1", f"identified a2 of the {ch} ARX model (eq. 14)"),
+            Field(f"b1_{ch}", f"{unit}/({INPUT_UNIT})", f"identified b1 of the {ch} ARX model"),
+            Field(f"b2_{ch}", f"{unit}/({INPUT_UNIT})", f"identified b2 of the {ch} ARX model"),
+            Field(f"b1_model_{ch}", f"{unit}/({INPUT_UNIT})",
+                  f"linearised-model b1 = K T^2/2 of {ch} at the current mass (eqs. 3-6, 22)"),
+            Field(f"M_{ch}", f"({INPUT_UNIT})/{unit}/s^2", f"adaptive gain M of {ch} in use"),
+            Field(f"M_ideal_{ch}", f"({INPUT_UNIT})/{unit}/s^2",
+                  f"ideal gain M* = 1/K of {ch} at the true current mass"),
+        ]
+    out += [Field(f"omega_{i}_radps", "rad/s", f"rotor {i} speed") for i in range(1, 5)]
+    out += [
+        Field("x_m", "m", "position x, world frame (x north, y west, z up)"),
+        Field("y_m", "m", "position y, world frame"),
+        Field("z_m", "m", "position z (height), world frame"),
+        Field("vx_mps", "m/s", "velocity x, world frame"),
+        Field("vy_mps", "m/s", "velocity y, world frame"),
+        Field("vz_mps", "m/s", "velocity z, world frame"),
+        Field("wind_x_mps", "m/s", "wind velocity x (mean + turbulence + gust), world frame"),
+        Field("wind_y_mps", "m/s", "wind velocity y, world frame"),
+        Field("wind_z_mps", "m/s", "wind velocity z, world frame"),
+        Field("fault", "bits", "fault flags: 1 NaN state, 2 motor saturation, 4 ground, 8 attitude"),
+    ]
+    return out
+
+
+FLIGHT_FIELDS: tuple[Field, ...] = tuple(_flight_fields())
+TIME_FIELD = Field("t_s", "s", "simulated time")
+TWIN_PREFIX = "fixed_"
+
+
+def schema(twin: bool = True) -> tuple[Field, ...]:
+    """All fields of a frame, in column order; the twin's come last with the ``fixed_`` prefix."""
+    out = (TIME_FIELD, *FLIGHT_FIELDS)
+    if twin:
+        out += tuple(
+            Field(TWIN_PREFIX + f.name, f.unit, f"fixed-gain twin: {f.meaning}")
+            for f in FLIGHT_FIELDS
+        )
+    return out
+
+
+def field_names(twin: bool = True) -> tuple[str, ...]:
+    """Column names in frame order."""
+    return tuple(f.name for f in schema(twin))
+
+
+def schema_dicts(twin: bool = True) -> list[dict[str, str]]:
+    """The schema as plain dictionaries, for JSON."""
+    return [{"name": f.name, "unit": f.unit, "meaning": f.meaning} for f in schema(twin)]
+
+
+FLIGHT_NAMES: tuple[str, ...] = tuple(f.name for f in FLIGHT_FIELDS)
+FLIGHT_INDEX: dict[str, int] = {name: i for i, name in enumerate(FLIGHT_NAMES)}

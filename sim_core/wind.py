@@ -1,0 +1,446 @@
+"""Wind on the quad: mean wind, Dryden turbulence and a discrete 1-cosine gust.
+
+World frame: x north, y west, z up. :attr:`WindParams.dir_rad` is the heading the wind blows
+*toward*, measured from +x toward +y, so the mean wind is ``speed * (cos dir, sin dir, 0)``.
+
+Turbulence follows the MIL-F-8785C / MIL-HDBK-1797 low-altitude Dryden model. Its three components
+are filtered white noise in wind axes: ``u`` along the mean-wind heading, ``v`` 90 degrees to its
+left (a +90 degree rotation about z) and ``w`` up. The shaping filters are discretised *exactly*
+(state transition by the matrix exponential, process noise by Van Loan's method), so the stationary
+standard deviation of every component equals the requested sigma at any sample time. Scaling the
+white noise by a dt-dependent guess instead, as some simulators do, gets it wrong by orders of
+magnitude.
+
+Random stream: every :meth:`Wind.step` draws exactly :data:`DRAWS_PER_STEP` standard normals, in the
+order (u, v1, v2, w1, w2), whatever the turbulence level. Switching the level therefore never shifts
+the stream, and a run is reproducible from its seed alone.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from scipy.linalg import expm, solve_discrete_lyapunov
+
+from .params import TURBULENCE_LEVELS, WindParams
+
+FT_M = 0.3048
+"""One foot in metres; MIL-F-8785C states its low-altitude model in feet."""
+
+KT_MPS = 1852.0 / 3600.0
+"""One knot in m/s."""
+
+W20_KT: dict[str, float] = {"none": 0.0, "light": 15.0, "moderate": 30.0, "severe": 45.0}
+"""Wind speed at 20 ft (6 m) per turbulence level, knots (MIL-F-8785C figure 10 / MIL-HDBK-1797)."""
+
+H_MIN_FT = 10.0
+H_MAX_FT = 1000.0
+"""The low-altitude model is defined from 10 ft to 1000 ft; altitudes outside are clamped."""
+
+DRAWS_PER_STEP = 5
+"""Standard normals drawn per step: 1 for the first-order u filter, 2 each for v and w."""
+
+ALT_TOLERANCE_M = 0.5
+"""Turbulence coefficients are recomputed only once the altitude moves this far from the altitude
+they were computed at (the scale lengths change by well under 1 % per 0.5 m above the 3 m clamp)."""
+
+ALT_BUCKET_M = 0.5
+"""Coefficients are computed at the altitude rounded to this grid, so a climb and the descent back
+hit the same cache entries."""
+
+V_FLOOR_MPS = 0.1
+"""Lowest airspeed used for the frozen-turbulence time scale L/V, even if ``min_airspeed_mps`` is
+set to zero: V = 0 would make L/V infinite."""
+
+_CACHE_MAX = 4096
+"""Bound on the coefficient cache (entries are a few hundred bytes); it is cleared when full."""
+
+_SQRT3 = math.sqrt(3.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# Pure helpers
+# --------------------------------------------------------------------------------------------------
+
+
+def dryden_scales(altitude_m: float, level: str) -> tuple[float, float, float, float, float, float]:
+    """Turbulence intensities and scale lengths of the MIL-F-8785C low-altitude Dryden model.
+
+    Parameters
+    ----------
+    altitude_m : float
+        Height above ground, m. Clamped to the model's range of 10 ft to 1000 ft (3.048 m to
+        304.8 m).
+    level : str
+        One of :data:`~sim_core.params.TURBULENCE_LEVELS`: ``"none"``, ``"light"`` (W20 = 15 kt),
+        ``"moderate"`` (30 kt) or ``"severe"`` (45 kt).
+
+    Returns
+    -------
+    sigma_u, sigma_v, sigma_w : float
+        Standard deviations of the longitudinal, lateral and vertical components, m/s. All zero for
+        ``"none"``.
+    L_u, L_v, L_w : float
+        Scale lengths, m. They depend on altitude only, so they are valid for ``"none"`` too.
+
+    Raises
+    ------
+    ValueError
+        If ``level`` is not a known turbulence level.
+
+    Notes
+    -----
+    With h in feet, ``L_w = h``, ``L_u = L_v = h / (0.177 + 0.000823 h)^1.2``,
+    ``sigma_w = 0.1 W20`` and ``sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4``.
+    """
+    if level not in W20_KT:
+        raise ValueError(
+            f"turbulence: must be one of {', '.join(TURBULENCE_LEVELS)}, got {level!r}"
+        )
+    h_ft = min(max(altitude_m / FT_M, H_MIN_FT), H_MAX_FT)
+    k = 0.177 + 0.000823 * h_ft
+    L_w = h_ft * FT_M
+    L_u = h_ft / k**1.2 * FT_M
+    sigma_w = 0.1 * W20_KT[level] * KT_MPS
+    sigma_u = sigma_w / k**0.4
+    return sigma_u, sigma_u, sigma_w, L_u, L_u, L_w
+
+
+class DrydenFilter(NamedTuple):
+    """Exact discretisation of one Dryden shaping filter.
+
+    The recursion is ``x[k+1] = phi @ x[k] + chol @ n[k]`` with ``n[k]`` standard normal (one entry
+    per state), and the turbulence is ``y[k] = (c @ x[k])[0]``.
+
+    Attributes
+    ----------
+    phi : numpy.ndarray
+        (n, n) state transition ``expm(A dt)``, dimensionless.
+    qd : numpy.ndarray
+        (n, n) discrete process-noise covariance (Van Loan), dimensionless.
+    chol : numpy.ndarray
+        (n, n) lower Cholesky factor of ``qd``.
+    c : numpy.ndarray
+        (1, n) output matrix, m/s per unit state, renormalised so the stationary output variance is
+        exactly ``sigma**2``.
+    stationary_cov : numpy.ndarray
+        (n, n) stationary state covariance from the discrete Lyapunov equation.
+    gain_correction : float
+        Factor by which ``c`` exceeds the MIL transfer-function gain (sigma-independent). It is
+        ``sqrt(pi)`` to rounding: the MIL spectra are one-sided in omega
+        (``sigma^2 = integral_0^inf Phi(omega) d omega``) whereas the recursion is driven by
+        unit-intensity white noise, for which the MIL gain yields ``sigma^2 / pi``.
+    """
+
+    phi: np.ndarray
+    qd: np.ndarray
+    chol: np.ndarray
+    c: np.ndarray
+    stationary_cov: np.ndarray
+    gain_correction: float
+
+
+def dryden_discrete(sigma: float, L: float, V: float, dt: float, order: int) -> DrydenFilter:
+    """Exactly discretise a Dryden shaping filter driven by continuous white noise.
+
+    Parameters
+    ----------
+    sigma : float
+        Requested standard deviation of the output, m/s (>= 0).
+    L : float
+        Scale length, m (> 0).
+    V : float
+        Airspeed that converts the frozen spatial field into time, m/s (> 0).
+    dt : float
+        Sample time, s (> 0).
+    order : int
+        1 for the longitudinal filter ``H_u = sigma sqrt(2L/(pi V)) / (1 + (L/V) s)``; 2 for the
+        lateral and vertical filter
+        ``H = sigma sqrt(L/(pi V)) (1 + sqrt(3) (L/V) s) / (1 + (L/V) s)^2``.
+
+    Returns
+    -------
+    DrydenFilter
+        ``phi``, ``qd``, ``chol``, ``c``, the stationary state covariance and the gain correction.
+
+    Raises
+    ------
+    ValueError
+        If an argument is out of range.
+
+    Notes
+    -----
+    With ``tau = L / V`` the realisation used is ``A = At / tau``, ``B = bt / sqrt(tau)`` with
+    ``At = [[-1]]``, ``bt = [1]`` (order 1) or ``At = [[0, 1], [-1, -2]]``, ``bt = [0, 1]`` and the
+    numerator ``[1, sqrt(3)]`` (order 2). The states are dimensionless and their stationary
+    covariance (1/2, respectively identity / 4) does not depend on tau, sigma or dt, which is what
+    lets :class:`Wind` change coefficients without disturbing the stationarity of its states.
+    ``phi = expm(A dt)``; ``qd`` is obtained from ``expm([[-A, B B^T], [0, A^T]] dt)`` (Van Loan),
+    which is the exact covariance of the integrated white noise over one step, so the discrete
+    stationary variance equals the continuous one at any dt. It is nevertheless verified through
+    :func:`scipy.linalg.solve_discrete_lyapunov` and ``c`` is rescaled by
+    ``sigma / sqrt(c Sigma c^T)``; that rescaling is ``sqrt(pi)`` (see
+    :attr:`DrydenFilter.gain_correction`) times ``1 + O(1e-12)`` from rounding.
+    """
+    if order not in (1, 2):
+        raise ValueError(f"order: must be 1 or 2, got {order!r}")
+    if not (math.isfinite(sigma) and sigma >= 0.0):
+        raise ValueError(f"sigma: must be finite and >= 0, got {sigma!r}")
+    for name, value in (("L", L), ("V", V), ("dt", dt)):
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
+    tau = L / V
+    if order == 1:
+        A = np.array([[-1.0]]) / tau
+        B = np.array([[1.0]]) / math.sqrt(tau)
+        # C reproduces the MIL transfer function for sigma = 1; sigma is applied at the end so that
+        # sigma = 0 ("none") still yields valid, stationary state dynamics.
+        c_mil = math.sqrt(2.0 * L / (math.pi * V)) / math.sqrt(tau) * np.array([[1.0]])
+    else:
+        A = np.array([[0.0, 1.0], [-1.0, -2.0]]) / tau
+        B = np.array([[0.0], [1.0]]) / math.sqrt(tau)
+        c_mil = math.sqrt(L / (math.pi * V)) / math.sqrt(tau) * np.array([[1.0, _SQRT3]])
+    n = A.shape[0]
+    phi = expm(A * dt)
+    # Van Loan: the upper-right block of expm(M dt) is expm(-A dt) Qd, so Qd = Phi @ F12.
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = B @ B.T
+    M[n:, n:] = A.T
+    F = expm(M * dt)
+    qd = phi @ F[:n, n:]
+    qd = 0.5 * (qd + qd.T)
+    chol = np.linalg.cholesky(qd)
+    cov = solve_discrete_lyapunov(phi, qd)
+    cov = 0.5 * (cov + cov.T)
+    raw_var = float((c_mil @ cov @ c_mil.T)[0, 0])
+    correction = 1.0 / math.sqrt(raw_var)
+    c = (sigma * correction) * c_mil
+    return DrydenFilter(phi, qd, chol, c, cov, correction)
+
+
+def gust_1cos(t_s: float, amplitude_mps: float, start_s: float, length_s: float) -> float:
+    """Discrete 1-cosine gust magnitude.
+
+    Parameters
+    ----------
+    t_s : float
+        Time, s.
+    amplitude_mps : float
+        Peak gust speed A, m/s, reached at the midpoint ``start_s + length_s / 2``.
+    start_s : float
+        Gust onset, s.
+    length_s : float
+        Gust duration, s. A non-positive duration means no gust.
+
+    Returns
+    -------
+    float
+        ``A/2 (1 - cos(2 pi (t - start) / length))`` for ``start <= t <= start + length``, else 0;
+        m/s.
+    """
+    if length_s <= 0.0 or t_s < start_s or t_s > start_s + length_s:
+        return 0.0
+    return 0.5 * amplitude_mps * (1.0 - math.cos(2.0 * math.pi * (t_s - start_s) / length_s))
+
+
+def airspeed_for_turbulence(params: WindParams) -> float:
+    """Airspeed that sets the frozen-turbulence time scale L/V, m/s.
+
+    ``max(speed_mps, min_airspeed_mps, V_FLOOR_MPS)``: a hovering quad in calm air still sees
+    turbulence evolve at ``min_airspeed_mps``.
+    """
+    return max(params.speed_mps, params.min_airspeed_mps, V_FLOOR_MPS)
+
+
+# --------------------------------------------------------------------------------------------------
+# Stateful wind model
+# --------------------------------------------------------------------------------------------------
+
+# Per-filter coefficients as plain floats, because Python float arithmetic on a handful of numbers
+# is several times faster than small numpy operations in the per-step hot path.
+_Coeffs = tuple[float, ...]
+
+
+def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs:
+    """Flatten the three filters into the floats that :meth:`Wind.step` uses.
+
+    Layout: u (phi, l, c), then v and w each as (p00, p01, p10, p11, l00, l10, l11, c0, c1), where
+    p is ``phi``, l the lower Cholesky factor and c the output row; 21 floats in all.
+    """
+    s_u, s_v, s_w, L_u, L_v, L_w = dryden_scales(altitude_m, level)
+    fu = dryden_discrete(s_u, L_u, V, dt, 1)
+    out: list[float] = [float(fu.phi[0, 0]), float(fu.chol[0, 0]), float(fu.c[0, 0])]
+    for s, L in ((s_v, L_v), (s_w, L_w)):
+        f = dryden_discrete(s, L, V, dt, 2)
+        p, ch, c = f.phi, f.chol, f.c
+        out += [float(p[0, 0]), float(p[0, 1]), float(p[1, 0]), float(p[1, 1]),
+                float(ch[0, 0]), float(ch[1, 0]), float(ch[1, 1]), float(c[0, 0]), float(c[0, 1])]
+    return tuple(out)
+
+
+class Wind:
+    """Mean wind + Dryden turbulence + 1-cosine gust, sampled every ``dt_s``.
+
+    Parameters
+    ----------
+    params : WindParams
+        Wind settings; replace them between steps with :meth:`set_params` (or by assigning
+        :attr:`params`).
+    dt_s : float
+        Time between two calls of :meth:`step`, s.
+    rng : numpy.random.Generator
+        Source of the turbulence white noise; exactly :data:`DRAWS_PER_STEP` standard normals are
+        drawn per step.
+
+    Attributes
+    ----------
+    last_turbulence_mps : numpy.ndarray
+        (3,) turbulence part of the last :meth:`step`, world frame, m/s.
+    last_gust_mps : numpy.ndarray
+        (3,) gust part of the last :meth:`step`, world frame, m/s.
+
+    Notes
+    -----
+    The filter states are dimensionless with a stationary covariance independent of altitude, speed
+    and level (see :func:`dryden_discrete`); sigma only enters the output gain. Keeping the states
+    when the coefficients change is therefore the same as scaling sigma-valued states by
+    ``sigma_new / sigma_old``, and it also works from ``"none"`` (sigma = 0): the states keep
+    evolving, so turbulence switched on mid-flight is stationary at once.
+    """
+
+    def __init__(self, params: WindParams, dt_s: float, rng: np.random.Generator) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
+        self._dt = float(dt_s)
+        self._cache: dict[tuple[str, int, float, float], _Coeffs] = {}
+        self._coeffs: _Coeffs = ()
+        # Altitude the coefficients were computed at; NaN forces a computation at the next step.
+        self._alt_ref = math.nan
+        self.last_turbulence_mps = np.zeros(3)
+        self.last_gust_mps = np.zeros(3)
+        self.set_params(params)
+        self.reset(rng)
+
+    @property
+    def params(self) -> WindParams:
+        """Current wind settings; assigning is the same as :meth:`set_params`."""
+        return self._params
+
+    @params.setter
+    def params(self, params: WindParams) -> None:
+        self.set_params(params)
+
+    @property
+    def dt_s(self) -> float:
+        """Time step the turbulence advances per :meth:`step`, s."""
+        return self._dt
+
+    def set_params(self, params: WindParams) -> None:
+        """Swap in new wind settings.
+
+        The filter states are kept; the coefficients are recomputed at the next :meth:`step`.
+
+        Raises
+        ------
+        ValueError
+            If ``params.turbulence`` is not a known level.
+        """
+        if params.turbulence not in W20_KT:
+            raise ValueError(
+                f"turbulence: must be one of {', '.join(TURBULENCE_LEVELS)}, "
+                f"got {params.turbulence!r}"
+            )
+        self._params = params
+        self._cos = math.cos(params.dir_rad)
+        self._sin = math.sin(params.dir_rad)
+        self._mean = (params.speed_mps * self._cos, params.speed_mps * self._sin)
+        self._V = airspeed_for_turbulence(params)
+        self._alt_ref = math.nan
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Zero the filter states and take a new random generator.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Generator for the turbulence noise from now on.
+        """
+        self._rng = rng
+        self._xu = 0.0
+        self._xv1 = self._xv2 = 0.0
+        self._xw1 = self._xw2 = 0.0
+        self.last_turbulence_mps = np.zeros(3)
+        self.last_gust_mps = np.zeros(3)
+
+    def _update_coefficients(self, altitude_m: float) -> None:
+        """Fetch or compute the filter coefficients for the current settings and altitude."""
+        # Clamp first: below 10 ft or above 1000 ft the model is flat, so no recompute is needed.
+        alt = min(max(altitude_m, H_MIN_FT * FT_M), H_MAX_FT * FT_M)
+        bucket = round(alt / ALT_BUCKET_M)
+        alt_bucket = bucket * ALT_BUCKET_M
+        p = self._params
+        key = (p.turbulence, bucket, self._V, self._dt)
+        coeffs = self._cache.get(key)
+        if coeffs is None:
+            if len(self._cache) >= _CACHE_MAX:
+                self._cache.clear()
+            coeffs = _coefficients(p.turbulence, alt_bucket, self._V, self._dt)
+            self._cache[key] = coeffs
+        self._coeffs = coeffs
+        # Measured from the altitude the coefficients belong to, so they are never more than
+        # ALT_TOLERANCE_M off the (clamped) altitude in use.
+        self._alt_ref = alt_bucket
+
+    def step(self, t_s: float, altitude_m: float) -> np.ndarray:
+        """Wind velocity at time ``t_s`` and altitude ``altitude_m``, then advance by ``dt_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Simulation time, s; it only positions the gust (turbulence advances by ``dt_s`` per
+            call regardless).
+        altitude_m : float
+            Height above ground, m; sets the Dryden intensities and scale lengths.
+
+        Returns
+        -------
+        numpy.ndarray
+            (3,) wind velocity in the world frame, m/s: mean + turbulence + gust.
+        """
+        alt_ref = self._alt_ref
+        # A NaN reference fails this comparison, forcing the first computation after set_params.
+        if not (abs(altitude_m - alt_ref) <= ALT_TOLERANCE_M):
+            clamped = min(max(altitude_m, H_MIN_FT * FT_M), H_MAX_FT * FT_M)
+            if not (abs(clamped - alt_ref) <= ALT_TOLERANCE_M):
+                self._update_coefficients(altitude_m)
+        (pu, lu, cu,
+         v00, v01, v10, v11, lv00, lv10, lv11, cv0, cv1,
+         w00, w01, w10, w11, lw00, lw10, lw11, cw0, cw1) = self._coeffs
+
+        # Output of the current state, then advance: the wind at t_s depends on noise before t_s.
+        xu, xv1, xv2, xw1, xw2 = self._xu, self._xv1, self._xv2, self._xw1, self._xw2
+        tu = cu * xu
+        tv = cv0 * xv1 + cv1 * xv2
+        tw = cw0 * xw1 + cw1 * xw2
+        n0, n1, n2, n3, n4 = self._rng.standard_normal(DRAWS_PER_STEP).tolist()
+        self._xu = pu * xu + lu * n0
+        self._xv1 = v00 * xv1 + v01 * xv2 + lv00 * n1
+        self._xv2 = v10 * xv1 + v11 * xv2 + (lv10 * n1 + lv11 * n2)
+        self._xw1 = w00 * xw1 + w01 * xw2 + lw00 * n3
+        self._xw2 = w10 * xw1 + w11 * xw2 + (lw10 * n3 + lw11 * n4)
+
+        c, s = self._cos, self._sin
+        # Wind axes to world: u along (c, s), v along (-s, c), w along z.
+        turb_x = tu * c - tv * s
+        turb_y = tu * s + tv * c
+        p = self._params
+        g = gust_1cos(t_s, p.gust_amplitude_mps, p.gust_start_s, p.gust_length_s)
+        gust_x = g * c
+        gust_y = g * s
+        self.last_turbulence_mps = np.array((turb_x, turb_y, tw))
+        self.last_gust_mps = np.array((gust_x, gust_y, 0.0))
+        mx, my = self._mean
+        return np.array((mx + turb_x + gust_x, my + turb_y + gust_y, tw))

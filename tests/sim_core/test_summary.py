@@ -1,0 +1,139 @@
+"""Behaviour of sim_core.summary on synthetic telemetry with closed-form answers."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from sim_core.params import CHANNELS, SimConfig
+from sim_core.summary import fault_counts, rms, summarize
+from sim_core.telemetry import FAULT_BITS, field_names
+
+DT = 0.02
+N = 1000  # 20 s at 50 Hz; t_s = 0.02 ... 20.0 (time advances before a frame is recorded)
+
+
+def _columns(twin: bool = False, n: int = N) -> dict[str, np.ndarray]:
+    """Every schema column, filled with a quiet, perfectly tracking flight."""
+    cols = {name: np.zeros(n) for name in field_names(twin)}
+    cols["t_s"] = DT * np.arange(1, n + 1)
+    prefixes = ("", "fixed_") if twin else ("",)
+    for p in prefixes:
+        cols[p + "mass_kg"] = np.linspace(2.0, 4.0, n)
+        for ch in CHANNELS:
+            cols[f"{p}M_{ch}"] = np.ones(n)
+            cols[f"{p}M_ideal_{ch}"] = np.ones(n)
+            cols[f"{p}a1_{ch}"] = np.full(n, -2.0)
+            cols[f"{p}a2_{ch}"] = np.full(n, 1.0)
+    return cols
+
+
+def test_rms_of_a_sinusoid_after_the_transient() -> None:
+    cols = _columns()
+    t = cols["t_s"]
+    amp = 0.3
+    cols["roll_ref"] = np.sin(2 * t)
+    # Error: 15 whole periods of a 1 s sinusoid after t = 5 s, and a huge error before it.
+    cols["roll"] = cols["roll_ref"] + np.where(t > 5.0, amp * np.sin(2 * math.pi * t), 100.0)
+    cols["alt"] = cols["alt_ref"] + np.where(t > 5.0, -0.25, 7.0)
+    s = summarize(cols, SimConfig())
+    assert s["roll"]["rms_error"] == pytest.approx(amp / math.sqrt(2), rel=1e-12)
+    assert s["alt"]["rms_error"] == pytest.approx(0.25, rel=1e-12)
+    assert s["pitch"]["rms_error"] == 0.0
+
+
+def test_transient_window_can_be_changed() -> None:
+    cols = _columns()
+    t = cols["t_s"]
+    cols["yaw"] = np.where(t > 10.0, 0.0, 2.0)
+    # An error of 2 during 5-10 s, a third of the 5-20 s window.
+    assert summarize(cols, SimConfig())["yaw"]["rms_error"] == pytest.approx(2.0 / math.sqrt(3))
+    assert summarize(cols, SimConfig(), transient_s=10.0)["yaw"]["rms_error"] == 0.0
+
+
+def test_final_values_and_linearised_model() -> None:
+    cols = _columns()
+    cols["a1_pitch"][-1] = -1.98
+    cols["a2_pitch"][-1] = 0.97
+    cols["b1_pitch"][-1] = 1.5e-3
+    cols["b2_pitch"][-1] = 1.7e-3
+    cols["b1_model_pitch"] = np.linspace(1e-3, 2e-3, N)
+    cols["M_pitch"][-1] = 0.25
+    cols["M_ideal_pitch"][-1] = 0.2
+    s = summarize(cols, SimConfig())["pitch"]
+    assert s["final_identified"] == {"a1": -1.98, "a2": 0.97, "b1": 1.5e-3, "b2": 1.7e-3}
+    assert s["final_model"] == {"a1": -2.0, "a2": 1.0, "b1": 2e-3, "b2": 2e-3}
+    assert s["final_M"] == 0.25
+    assert s["final_M_ideal"] == 0.2
+
+
+def test_median_relative_gain_error() -> None:
+    cols = _columns(n=5)
+    cols["M_ideal_alt"] = np.array([2.0, 4.0, 1.0, 0.5, 10.0])
+    rel = np.array([0.1, -0.3, 0.2, 0.05, -0.4])
+    cols["M_alt"] = cols["M_ideal_alt"] * (1 + rel)
+    assert summarize(cols, SimConfig())["alt"]["median_M_rel_error"] == pytest.approx(0.2)
+
+
+def test_median_gain_error_ignores_undefined_ratios() -> None:
+    cols = _columns(n=4)
+    cols["M_ideal_roll"] = np.array([0.0, np.nan, 1.0, 1.0])
+    cols["M_roll"] = np.array([1.0, 1.0, 1.5, 1.1])
+    assert summarize(cols, SimConfig())["roll"]["median_M_rel_error"] == pytest.approx(0.3)
+
+
+def test_top_level_mass_and_duration() -> None:
+    cols = _columns()
+    s = summarize(cols, SimConfig())
+    assert s["final_mass_kg"] == pytest.approx(4.0)
+    assert s["duration_s"] == pytest.approx(N * DT)
+
+
+def test_fault_counts_count_each_bit() -> None:
+    cols = _columns(n=16)
+    cols["fault"] = np.arange(16, dtype=float)  # every 4-bit pattern once: each bit set 8 times
+    assert summarize(cols, SimConfig())["fault_counts"] == {name: 8 for name in FAULT_BITS}
+
+    fault = np.zeros(10)
+    fault[[1, 2]] = FAULT_BITS["saturation"]
+    fault[3] = FAULT_BITS["saturation"] | FAULT_BITS["ground"]
+    fault[7] = FAULT_BITS["nan"] | FAULT_BITS["attitude"]
+    fault[8] = np.nan  # a corrupt flag column counts as no fault
+    assert fault_counts(fault) == {"nan": 1, "saturation": 3, "ground": 1, "attitude": 1}
+
+
+def test_diverged_run_gives_none_and_stays_json_safe() -> None:
+    cols = _columns()
+    cols["roll"][600:] = np.nan
+    cols["a1_roll"][-1] = np.inf
+    cols["M_roll"][-1] = np.nan
+    s = summarize(cols, SimConfig())
+    assert s["roll"]["rms_error"] is None
+    assert s["roll"]["final_identified"]["a1"] is None
+    assert s["roll"]["final_M"] is None
+    json.dumps(s, allow_nan=False)  # raises on NaN or inf
+
+
+def test_twin_block_only_with_fixed_columns() -> None:
+    assert "fixed" not in summarize(_columns(twin=False), SimConfig())
+
+    cols = _columns(twin=True)
+    cols["fixed_roll"] = cols["fixed_roll_ref"] + 0.5
+    cols["fixed_mass_kg"][-1] = 3.5
+    cols["fixed_fault"][:3] = FAULT_BITS["saturation"]
+    s = summarize(cols, SimConfig())
+    assert s["fixed"]["roll"]["rms_error"] == pytest.approx(0.5)
+    assert s["roll"]["rms_error"] == 0.0
+    assert s["fixed"]["final_mass_kg"] == 3.5
+    assert s["fixed"]["fault_counts"]["saturation"] == 3
+    assert s["fault_counts"]["saturation"] == 0
+    assert set(s["fixed"]) >= set(CHANNELS)
+    json.dumps(s, allow_nan=False)
+
+
+def test_rms_helper() -> None:
+    assert rms(np.array([3.0, -3.0, 3.0])) == pytest.approx(3.0)
+    assert rms(np.array([])) is None
