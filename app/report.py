@@ -184,13 +184,14 @@ def _gain_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
         fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
         for row, ch in enumerate(pair, start=1):
             name = CHANNEL_TITLES[ch]
-            fig.add_trace(_line(t, c[f"M_{ch}"], f"M {name}", COLOURS[0]), row=row, col=1)
-            fig.add_trace(_line(t, c[f"M_ideal_{ch}"], f"M* {name} (ideal, 1/K)", COLOURS[1],
+            colours = COLOURS[3 * (row - 1):3 * row]  # distinct per panel: one shared legend
+            fig.add_trace(_line(t, c[f"M_{ch}"], f"M {name}", colours[0]), row=row, col=1)
+            fig.add_trace(_line(t, c[f"M_ideal_{ch}"], f"M* {name} (ideal, 1/K)", colours[1],
                                 dash="dash"), row=row, col=1)
             series = [c[f"M_{ch}"], c[f"M_ideal_{ch}"]]
             if twin:
                 fig.add_trace(_line(t, c[f"{TWIN_PREFIX}M_{ch}"], f"M {name}, {FIXED_LABEL}",
-                                    COLOURS[2], dash="dot"), row=row, col=1)
+                                    colours[2], dash="dot"), row=row, col=1)
                 series.append(c[f"{TWIN_PREFIX}M_{ch}"])
             fig.update_yaxes(title_text=f"M {name} ({_UNITS[f'M_{ch}']})",
                              range=_robust_range(series, t), row=row, col=1)
@@ -236,8 +237,8 @@ def _roll_pitch_figure(c: Mapping[str, np.ndarray], twin: bool) -> Figure:
                             width=1.0))
     _layout(fig, x_title="pitch (deg)", y_title="roll (deg)")
     fig.update_layout(height=FIGURE_HEIGHT_PX + 120)
-    return Figure("fig17", "Fig. 17. Relation between roll and pitch during the change of altitude.",
-                  fig)
+    caption = "Fig. 17. Relation between roll and pitch during the change of altitude."
+    return Figure("fig17", caption, fig)
 
 
 def _vehicle_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:

@@ -93,13 +93,23 @@ class PIDA:
 
 
 def adaptive_gain(
-    b_hat: np.ndarray, M_previous: np.ndarray, M_nominal: np.ndarray, band: float, T_s: float
+    b_hat: np.ndarray,
+    M_previous: np.ndarray,
+    M_nominal: np.ndarray,
+    band: float,
+    T_s: float,
+    slew_per_s: float = np.inf,
 ) -> np.ndarray:
     """M = (T^2/2) / b_hat, kept inside [M_nominal / band, M_nominal * band].
 
     A non-positive or non-finite b_hat would flip or blow up the loop: the previous M is kept.
+    M may change by at most a fraction ``slew_per_s`` of itself per second, so one bad sample
+    cannot kick the loop gain.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         M = (0.5 * T_s * T_s) / b_hat
     M = np.where(np.isfinite(M) & (b_hat > 0.0), M, M_previous)
+    if np.isfinite(slew_per_s):
+        step = slew_per_s * T_s * np.abs(M_previous)
+        M = np.clip(M, M_previous - step, M_previous + step)
     return np.clip(M, M_nominal / band, M_nominal * band)

@@ -11,6 +11,8 @@ non-finite value is rejected whole.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -135,3 +137,54 @@ class PlackettRLS:
         self.n_updates += ok
         self.n_rejected += not ok
         return self.theta.copy()
+
+
+class Prefilter:
+    """Second-order Butterworth low-pass applied alike to a channel's output and input data.
+
+    Filtering y and u with the same L(q) leaves the ARX relation A (L y) = B (L u) + L e intact,
+    while it removes the high-frequency sensor noise that the second difference in eq. 14 would
+    otherwise amplify into a large equation error correlated with the regressors (the bias of
+    least squares on noisy closed-loop data). A cutoff of 0 passes the data through unchanged,
+    the paper's raw algorithm.
+
+    Parameters
+    ----------
+    cutoff_radps : float
+        Cut-off angular frequency; 0 disables the filter.
+    T_s : float
+        Sample time.
+    shape : tuple of int
+        Shape of the signal array filtered at each call.
+    """
+
+    def __init__(self, cutoff_radps: float, T_s: float, shape: tuple[int, ...]) -> None:
+        self.enabled = cutoff_radps > 0.0
+        self.shape = shape
+        self.z1 = np.zeros(shape)
+        self.z2 = np.zeros(shape)
+        self.started = False
+        if not self.enabled:
+            return
+        # Bilinear transform with pre-warping of H(s) = wc^2 / (s^2 + sqrt(2) wc s + wc^2).
+        k = math.tan(cutoff_radps * T_s / 2.0)
+        norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+        self.b0 = k * k * norm
+        self.b1 = 2.0 * self.b0
+        self.b2 = self.b0
+        self.a1 = 2.0 * (k * k - 1.0) * norm
+        self.a2 = (1.0 - math.sqrt(2.0) * k + k * k) * norm
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        """Filter one sample of every signal (transposed direct form II)."""
+        if not self.enabled:
+            return v
+        if not self.started:
+            # Start in steady state at the first sample, so a non-zero start is not a step.
+            self.z1 = v * (1.0 - self.b0)
+            self.z2 = v * (self.b2 - self.a2)
+            self.started = True
+        out = self.b0 * v + self.z1
+        self.z1 = self.b1 * v - self.a1 * out + self.z2
+        self.z2 = self.b2 * v - self.a2 * out
+        return out

@@ -98,8 +98,11 @@ class EstimatorParams:
     p0: float = 1e6
     forgetting: float = 1.0
     covariance_trace_max: float = 1e8
-    gain_source: str = "b1"
-    M_band: float = 3.0
+    gain_source: str = "b_mean"
+    prefilter_radps: float = 10.0
+    M_band: float = 2.0
+    adapt_after_s: float = 2.0
+    M_slew_per_s: float = 0.5
     adaptive: bool = True
 
 
@@ -160,6 +163,9 @@ FLAT_PARAMS: dict[str, tuple[str, str]] = {
     "adaptive": ("estimator", "adaptive"),
     "gain_source": ("estimator", "gain_source"),
     "M_band": ("estimator", "M_band"),
+    "prefilter_radps": ("estimator", "prefilter_radps"),
+    "adapt_after_s": ("estimator", "adapt_after_s"),
+    "M_slew_per_s": ("estimator", "M_slew_per_s"),
     "p0": ("estimator", "p0"),
     "Kp": ("gains", "Kp"),
     "Kd": ("gains", "Kd"),
@@ -185,6 +191,9 @@ RANGES: dict[str, tuple[float, float]] = {
     "gust_length_s": (0.05, 120.0),
     "forgetting": (0.9, 1.0),
     "M_band": (1.0, 100.0),
+    "prefilter_radps": (0.0, 150.0),
+    "adapt_after_s": (0.0, 600.0),
+    "M_slew_per_s": (0.0, 100.0),
     "p0": (1e-3, 1e12),
     "Kp": (0.0, 1e4),
     "Kd": (0.0, 1e4),

@@ -33,6 +33,43 @@ MIX = np.array(
 MIX_INV = np.linalg.inv(MIX)
 
 
+def _headroom(base: np.ndarray, v: np.ndarray, lo: float, hi: float) -> float:
+    """Largest a in [0, 1] with lo <= base + a v <= hi, element-wise (base already inside)."""
+    a = 1.0
+    for b_i, v_i in zip(base.tolist(), v.tolist(), strict=True):
+        if v_i > 0.0:
+            a = min(a, (hi - b_i) / v_i)
+        elif v_i < 0.0:
+            a = min(a, (lo - b_i) / v_i)
+    return max(a, 0.0)
+
+
+def mix_with_priority(
+    omega_trim: float, u: np.ndarray, lo: float, hi: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotor speeds for channel inputs ``u``, desaturated in priority order.
+
+    Roll and pitch keep the vehicle upright, so they are served first, then altitude, then yaw:
+    each is scaled down just enough to fit in what the rotors have left, instead of clipping rotor
+    by rotor, which would let a saturated yaw command steal roll authority.
+
+    Returns
+    -------
+    omega : numpy.ndarray, shape (4,)
+        Rotor speeds within [lo, hi].
+    u_applied : numpy.ndarray, shape (4,)
+        The channel inputs those speeds realise (``u`` where nothing had to give).
+    """
+    scale = np.ones(4)
+    base = np.full(4, min(max(omega_trim, lo), hi))
+    for cols in ((0, 1), (3,), (2,)):
+        v = MIX[:, cols] @ u[list(cols)]
+        a = _headroom(base, v, lo, hi)
+        scale[list(cols)] = a
+        base = np.clip(base + a * v, lo, hi)
+    return base, u * scale
+
+
 def hover_speed_radps(mass_kg: float, quad: QuadParams) -> float:
     """Hover trim 4 b Omega^2 = m g, solved for Omega (rad/s)."""
     return math.sqrt(mass_kg * quad.g_mps2 / (4.0 * quad.thrust_coeff_N_s2))

@@ -10,17 +10,22 @@ from __future__ import annotations
 import copy
 import logging
 import math
-
 from typing import Any
 
 import numpy as np
 
 from .controller import PIDA, adaptive_gain
-from .estimator import rls_update
+from .estimator import Prefilter, rls_update
 from .integrators import integrate
 from .linear_plant import horizontal_accel_ned, model_b1, step_channels
 from .params import SimConfig, apply_changes, flat_params, validate
-from .quadrotor import MIX, MIX_INV, hover_speed_radps, linear_gains, plant_constants, quad_dynamics
+from .quadrotor import (
+    hover_speed_radps,
+    linear_gains,
+    mix_with_priority,
+    plant_constants,
+    quad_dynamics,
+)
 from .references import reference_values
 from .telemetry import (
     FAULT_ATTITUDE,
@@ -78,10 +83,15 @@ class Flight:
         self.theta = np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0])
         self.P = np.stack([cfg.estimator.p0 * np.eye(4) for _ in range(4)])
         self.M = self.M_nominal()
+        self.prefilter = Prefilter(cfg.estimator.prefilter_radps, self.T, (2, 4))
         self.y_hist = np.zeros((2, 4))  # y(k-1), y(k-2)
         self.u_hist = np.zeros((2, 4))  # u(k-1), u(k-2)
         self.clip_hist = np.zeros((2, 4), dtype=bool)
-        self.ground_prev = False
+        # Samples touched by saturation or ground contact break the linear model; with the
+        # prefilter their effect lingers for a few filter time constants.
+        wc = cfg.estimator.prefilter_radps
+        self.hold_steps = 2 + (math.ceil(4.0 / (wc * self.T)) if wc > 0 else 0)
+        self.freeze_left = np.zeros(4, dtype=int)
         self.k = 0
         self.ctrl.reset()
         self.u_last = np.zeros(4)
@@ -145,11 +155,16 @@ class Flight:
         M_ideal = 1.0 / K
 
         y_meas = y_true + noise
-        finite = bool(np.all(np.isfinite(y_true)))
+        finite = bool(np.all(np.isfinite(y_true))) and bool(np.all(np.isfinite(self.x)))
+        # The filter's output and input rows lag together, so y_id(k) pairs with u_id(k-1).
+        if finite:
+            y_id, u_id_prev = self.prefilter(np.stack([y_meas, self.u_last]))
+        else:
+            y_id, u_id_prev = y_meas, self.u_last
+        self.u_hist = np.stack([u_id_prev, self.u_hist[0]])
 
         # Identification, eqs. 14-19: regress y(k) on y(k-1), y(k-2), u(k-1), u(k-2).
-        frozen = self.clip_hist.any(axis=0) | (not finite)
-        frozen[3] |= self.ground_prev
+        frozen = (self.freeze_left > 0) | (not finite)
         if self.k >= 2:
             est = cfg.estimator
             X = np.concatenate([self.y_hist, self.u_hist]).T  # (channel, regressor)
@@ -158,15 +173,15 @@ class Flight:
                 if frozen[c]:
                     continue
                 self.theta[c], self.P[c], _, _, _ = rls_update(
-                    self.theta[c], self.P[c], X[c], y_meas[c], est.forgetting, trace_max
+                    self.theta[c], self.P[c], X[c], y_id[c], est.forgetting, trace_max
                 )
 
         # Adaptive gain M from the identified numerator (the paper's 0.0002 / b1).
         M_nom = self.M_nominal()
-        if self.adaptive:
-            est = cfg.estimator
+        est = cfg.estimator
+        if self.adaptive and self.k * T >= est.adapt_after_s:
             b_hat = self.theta[:, 2] if est.gain_source == "b1" else self.theta[:, 2:].mean(axis=1)
-            self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T)
+            self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T, est.M_slew_per_s)
         else:
             self.M = M_nom
 
@@ -183,16 +198,14 @@ class Flight:
         if cfg.plant == "linear":
             omega_trim = hover_speed_radps(mass, quad)
         else:
-            tilt = max(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5)
-            m_est = carried_mass_kg(quad.mass0_kg, rho, y_meas[3])
+            tilt = max(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5) if finite else 1.0
+            m_est = carried_mass_kg(quad.mass0_kg, rho, y_meas[3] if finite else 0.0)
             omega_trim = hover_speed_radps(m_est, quad) / math.sqrt(tilt)
         if not np.all(np.isfinite(u_cmd)):
             u_cmd = np.zeros(4)
-        omega_cmd = omega_trim + MIX @ u_cmd
-        omega = np.clip(omega_cmd, quad.omega_min_radps, quad.omega_max_radps)
-        saturated = bool(np.any(omega != omega_cmd))
-        u = MIX_INV @ (omega - omega_trim) if saturated else u_cmd
-        clipped = np.abs(u - u_cmd) > 1e-9 * (1.0 + np.abs(u_cmd))
+        omega, u = mix_with_priority(omega_trim, u_cmd, quad.omega_min_radps, quad.omega_max_radps)
+        clipped = u != u_cmd
+        saturated = bool(clipped.any())
 
         # Plant.
         wind_ned = (wind_zup[0], -wind_zup[1], -wind_zup[2])
@@ -217,7 +230,11 @@ class Flight:
                 quad, rho, (cfg.tether.anchor_x_m, -cfg.tether.anchor_y_m), wind_ned
             )
             n_sub = cfg.physics_substeps
-            self.x = integrate(quad_dynamics, 0.0, self.x, omega.tolist(), p, T / n_sub, n_sub)
+            try:
+                self.x = integrate(quad_dynamics, 0.0, self.x, omega.tolist(), p, T / n_sub, n_sub)
+            except (ValueError, OverflowError, ZeroDivisionError):
+                # A diverged state (inf in a trig function) is a fault to report, not a crash.
+                self.x = [math.nan] * 12
             if self.x[2] > 0.0:
                 self.x[2] = 0.0
                 self.x[5] = min(self.x[5], 0.0)
@@ -233,10 +250,12 @@ class Flight:
         if abs(y_true[0]) > math.pi / 2 or abs(y_true[1]) > math.pi / 2:
             fault |= FAULT_ATTITUDE
 
-        self.y_hist = np.stack([y_meas, self.y_hist[0]])
-        self.u_hist = np.stack([u, self.u_hist[0]])
+        self.y_hist = np.stack([y_id, self.y_hist[0]])
         self.clip_hist = np.stack([clipped, self.clip_hist[0]])
-        self.ground_prev = ground
+        self.freeze_left = np.maximum(self.freeze_left - 1, 0)
+        self.freeze_left[clipped] = self.hold_steps
+        if ground:
+            self.freeze_left[3] = self.hold_steps
         self.u_last = u
         self.omega = omega
         self.k += 1

@@ -1,0 +1,481 @@
+"""The ``tetherlab`` command: ``run`` a scenario to files, ``bench`` the engine, ``serve`` the app.
+
+Examples
+--------
+::
+
+    tetherlab run --scenario paper --out runs/paper
+    tetherlab run --scenario paper --out runs/heavy --density 0.3 --twin
+    tetherlab bench
+    tetherlab serve --port 8000
+
+``run`` writes ``telemetry.csv`` (one column per :mod:`sim_core.telemetry` signal, SI units,
+angles in radians, ``nan`` for NaN), ``summary.json`` (:func:`sim_core.summary.summarize`, plus the
+flat parameters, seed and scenario of the run) and ``report.html`` (the paper's Figs. 3-17, one
+self-contained file that opens offline).
+
+Errors in the arguments exit with status 2 and a one-line message naming the option; a missing
+web server (``serve``) or an unwritable output directory exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn, TextIO
+
+import numpy as np
+
+from sim_core import PlackettRLS, SimConfig, Simulation, scenarios
+from sim_core.params import PLANTS, TURBULENCE_LEVELS, apply_changes, flat_params
+from sim_core.summary import summarize
+
+log = logging.getLogger(__name__)
+
+PROG = "tetherlab"
+#: Longest run accepted: an hour at 50 Hz is 180 000 frames, under 200 MB in memory with the twin.
+MAX_DURATION_S: float = 3600.0
+
+#: ``run`` options that map one-to-one onto flat parameters (argparse dest -> flat name).
+VALUE_OPTIONS: dict[str, str] = {
+    "plant": "plant",
+    "density": "tether_density_kg_per_m",
+    "wind_speed": "wind_speed_mps",
+    "wind_dir_deg": "wind_dir_deg",
+    "turbulence": "turbulence",
+    "noise_deg": "noise_deg",
+    "forgetting": "forgetting",
+}
+
+#: Flat parameter name -> the command-line option that sets it, for error messages.
+OPTION_OF_PARAM: dict[str, str] = {
+    **{param: "--" + dest.replace("_", "-") for dest, param in VALUE_OPTIONS.items()},
+    "wind_dir_rad": "--wind-dir-deg",
+    "adaptive": "--fixed-gain",
+    "twin": "--twin",
+}
+
+
+# --------------------------------------------------------------------------------------------
+# argument parsing
+# --------------------------------------------------------------------------------------------
+
+
+def _positive_float(limit: float) -> Callable[[str], float]:
+    """An argparse ``type``: a finite float in (0, limit]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(value) or not 0.0 < value <= limit:
+            raise argparse.ArgumentTypeError(f"must be > 0 and <= {limit:g}, got {text}")
+        return value
+
+    return parse
+
+
+def _int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be between {lo} and {hi}, got {value}")
+        return value
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tetherlab`` argument parser with its ``run``, ``bench`` and ``serve`` commands.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser; ``args.handler`` is the function that runs the chosen command.
+    """
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Simulation, Plackett RLS identification and adaptive PID-A control of a "
+                    "tethered, mass-varying quad-rotor.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run", help="simulate a scenario and write telemetry.csv, summary.json, report.html",
+        description="Simulate a scenario and write DIR/telemetry.csv, DIR/summary.json and "
+                    "DIR/report.html. Options left unset keep the scenario's values.",
+    )
+    run.add_argument("--scenario", default="paper", choices=scenarios.NAMES,
+                     help="named preset (default: paper)")
+    run.add_argument("--out", required=True, type=Path, metavar="DIR",
+                     help="output directory (created if missing)")
+    run.add_argument("--duration", type=_positive_float(MAX_DURATION_S), metavar="S",
+                     help="simulated seconds (default: the scenario's, 80 s for paper)")
+    run.add_argument("--plant", choices=PLANTS, help="linearised (paper) or nonlinear 6-DOF plant")
+    run.add_argument("--density", type=float, metavar="KG_PER_M",
+                     help="tether linear density rho of eq. 24 (paper: 0.2)")
+    run.add_argument("--wind-speed", type=float, metavar="MPS", help="mean wind speed, m/s")
+    run.add_argument("--wind-dir-deg", type=float, metavar="DEG",
+                     help="heading the wind blows toward, degrees from +x (north) toward +y")
+    run.add_argument("--turbulence", choices=TURBULENCE_LEVELS, help="Dryden turbulence level")
+    run.add_argument("--noise-deg", type=float, metavar="DEG",
+                     help="angle measurement noise amplitude, degrees (paper: 0.5)")
+    run.add_argument("--forgetting", type=float, metavar="F",
+                     help="RLS forgetting factor in [0.9, 1] (1: none)")
+    run.add_argument("--fixed-gain", action="store_true",
+                     help="disable the adaptation: M stays at its nominal 2 kg value")
+    run.add_argument("--twin", action="store_true",
+                     help="also fly a fixed-gain twin and record it as fixed_* columns")
+    run.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0, metavar="N",
+                     help="random seed of noise and turbulence (default: 0)")
+    run.set_defaults(handler=cmd_run)
+
+    bench = sub.add_parser(
+        "bench", help="measure the engine's speed",
+        description="Measure real-time factors (simulated seconds per wall-clock second, best of "
+                    "several repeats, in-process) and the cost of one Plackett RLS update. For "
+                    "numbers comparable between machines run it single-threaded: "
+                    "OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 tetherlab bench",
+    )
+    bench.add_argument("--seconds", type=_positive_float(MAX_DURATION_S), default=65.0,
+                       metavar="S", help="simulated seconds per timed run (default: 65)")
+    bench.add_argument("--repeats", type=_int_in(1, 100), default=3, metavar="N",
+                       help="timed repeats; the best is reported (default: 3)")
+    bench.set_defaults(handler=cmd_bench)
+
+    serve = sub.add_parser("serve", help="start the web dashboard",
+                           description="Start the live web dashboard (app.server).")
+    serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1)")
+    serve.add_argument("--port", type=_int_in(0, 65535), default=8000,
+                       help="TCP port (default: 8000)")
+    serve.set_defaults(handler=cmd_serve)
+    return parser
+
+
+def _fail(message: str, status: int = 2) -> NoReturn:
+    """Print ``tetherlab: error: message`` on stderr and exit with ``status``."""
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    raise SystemExit(status)
+
+
+def _option_error(exc: ValueError, given: Sequence[str]) -> str:
+    """Turn ``apply_changes``'s ``"name: reason"`` into a message naming the command-line option."""
+    text = str(exc)
+    name, sep, reason = text.partition(": ")
+    if sep and name in OPTION_OF_PARAM:
+        return f"{OPTION_OF_PARAM[name]}: {reason}"
+    # A cross-field check (e.g. the motors cannot hover the heavier tether): say what was asked.
+    context = f" (with {' '.join(given)})" if given else ""
+    return f"invalid configuration{context}: {text}"
+
+
+# --------------------------------------------------------------------------------------------
+# run
+# --------------------------------------------------------------------------------------------
+
+
+class ProgressBar:
+    """A plain text progress bar on a terminal stream; silent when the stream is not a TTY.
+
+    Parameters
+    ----------
+    total : float
+        The value that means 100 %.
+    stream : TextIO
+        Where to draw (stderr by default).
+    width : int
+        Bar width in characters.
+    """
+
+    def __init__(self, total: float, stream: TextIO | None = None, width: int = 40) -> None:
+        self.total = total
+        self.stream = sys.stderr if stream is None else stream
+        self.width = width
+        isatty = getattr(self.stream, "isatty", None)
+        self.enabled = bool(isatty and isatty())
+
+    def update(self, done: float, label: str = "") -> None:
+        """Redraw the bar at ``done`` out of ``total``."""
+        if not self.enabled:
+            return
+        frac = min(max(done / self.total, 0.0), 1.0) if self.total > 0 else 1.0
+        filled = round(frac * self.width)
+        bar = "#" * filled + "." * (self.width - filled)
+        self.stream.write(f"\r[{bar}] {frac * 100:3.0f}% {label}")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar's line."""
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def simulate(config: SimConfig, n_steps: int, *, seed: int = 0,
+             progress: ProgressBar | None = None) -> tuple[tuple[str, ...], np.ndarray]:
+    """Run ``n_steps`` steps of a fresh simulation in chunks, updating ``progress``.
+
+    Parameters
+    ----------
+    config : SimConfig
+        The configuration to fly.
+    n_steps : int
+        Number of frames to record.
+    seed : int, optional
+        Random seed.
+    progress : ProgressBar, optional
+        Updated after every chunk with the number of frames done (its total: ``n_steps``).
+
+    Returns
+    -------
+    names : tuple of str
+        Column names, in order.
+    data : numpy.ndarray
+        Frames, shape ``(n_steps, len(names))``.
+    """
+    sim = Simulation(config, seed=seed)
+    chunk = max(50, n_steps // 100)
+    parts: list[np.ndarray] = []
+    done = 0
+    while done < n_steps:
+        k = min(chunk, n_steps - done)
+        parts.append(sim.run(k))
+        done += k
+        if progress is not None:
+            progress.update(done, f"{sim.t_s:.1f} s simulated")
+    if progress is not None:
+        progress.close()
+    names = tuple(sim.field_names)
+    data = np.concatenate(parts) if parts else np.empty((0, len(names)))
+    return names, data
+
+
+def write_csv(path: Path, names: Sequence[str], data: np.ndarray) -> None:
+    """Write telemetry as CSV: a header of field names, values at ``repr`` precision, ``nan``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Destination file.
+    names : Sequence[str]
+        Column names (the header).
+    data : numpy.ndarray
+        Frames, shape ``(n_rows, len(names))``.
+    """
+    with path.open("w", encoding="utf-8", newline="\n") as fh:
+        fh.write(",".join(names) + "\n")
+        for row in data.tolist():
+            fh.write(",".join(map(repr, row)) + "\n")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """The ``run`` command: simulate, then write telemetry.csv, summary.json and report.html."""
+    changes: dict[str, Any] = {}
+    given: list[str] = []
+    for dest, param in VALUE_OPTIONS.items():
+        value = getattr(args, dest)
+        if value is not None:
+            changes[param] = value
+            given.append(f"--{dest.replace('_', '-')} {value}")
+    if args.fixed_gain:
+        changes["adaptive"] = False
+        given.append("--fixed-gain")
+    if args.twin:
+        changes["twin"] = True
+        given.append("--twin")
+    try:
+        config = apply_changes(scenarios.get(args.scenario), changes)
+    except ValueError as exc:
+        _fail(_option_error(exc, given))
+
+    duration = (args.duration if args.duration is not None
+                else scenarios.DEFAULT_DURATION_S[args.scenario])
+    n_steps = max(1, round(duration / config.sample_time_s))
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        _fail(f"--out: {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _fail(f"--out: cannot create {out}: {exc.strerror or exc}", status=1)
+
+    # Imported here: plotly is only needed once there is something to plot.
+    from app.report import write_report
+
+    wall0 = time.perf_counter()
+    names, data = simulate(config, n_steps, seed=args.seed,
+                           progress=ProgressBar(n_steps))
+    wall = time.perf_counter() - wall0
+    columns = {name: data[:, i] for i, name in enumerate(names)}
+    summary = summarize(columns, config)
+    params = flat_params(config)
+    record = {**summary, "scenario": args.scenario, "seed": args.seed, "params": params}
+
+    paths = {name: out / name for name in ("telemetry.csv", "summary.json", "report.html")}
+    try:
+        write_csv(paths["telemetry.csv"], names, data)
+        paths["summary.json"].write_text(json.dumps(record, indent=2, allow_nan=False) + "\n",
+                                         encoding="utf-8")
+        description: dict[str, Any] = {
+            "scenario": args.scenario,
+            "seed": args.seed,
+            "duration_s": n_steps * config.sample_time_s,
+            "frames": n_steps,
+            "options": " ".join(given) or "(scenario defaults)",
+            **params,
+        }
+        write_report(columns, summary, paths["report.html"],
+                     title=f"tetherlab run: {args.scenario}, seed {args.seed}",
+                     config_description=description)
+    except OSError as exc:
+        _fail(f"--out: cannot write to {out}: {exc.strerror or exc}", status=1)
+
+    sim_s = n_steps * config.sample_time_s
+    print(f"simulated {sim_s:g} s of '{args.scenario}' ({n_steps} frames) in {wall:.2f} s")
+    print(f"telemetry: {paths['telemetry.csv']}")
+    print(f"summary:   {paths['summary.json']}")
+    print(f"report:    {paths['report.html']}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# bench
+# --------------------------------------------------------------------------------------------
+
+
+def time_run(config: SimConfig, seconds: float, repeats: int) -> float:
+    """Best wall-clock time of ``sim.run`` over ``seconds`` simulated, across ``repeats`` runs.
+
+    Parameters
+    ----------
+    config : SimConfig
+        Configuration to fly; a fresh :class:`~sim_core.Simulation` (seed 0) per repeat, built
+        outside the timed region.
+    seconds : float
+        Simulated duration of each run.
+    repeats : int
+        Number of timed runs.
+
+    Returns
+    -------
+    float
+        The fastest run's wall-clock time, seconds.
+    """
+    n_steps = max(1, round(seconds / config.sample_time_s))
+    best = math.inf
+    for _ in range(repeats):
+        sim = Simulation(config, seed=0)
+        t0 = time.perf_counter()
+        sim.run(n_steps)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def time_rls_update(n_calls: int = 20000, repeats: int = 3) -> float:
+    """Mean wall-clock time of one ``PlackettRLS(4).update(x, y)`` call, best of ``repeats``.
+
+    The regressors are drawn beforehand from a noisy second-order ARX model, so the estimator sees
+    data like a channel's.
+
+    Returns
+    -------
+    float
+        Seconds per call.
+    """
+    rng = np.random.default_rng(0)
+    xs = rng.normal(size=(n_calls, 4))
+    ys = xs @ np.array([2.0, -1.0, 2e-4, 2e-4]) + 1e-3 * rng.normal(size=n_calls)
+    best = math.inf
+    for _ in range(repeats):
+        est = PlackettRLS(4)
+        update = est.update
+        t0 = time.perf_counter()
+        for x, y in zip(xs, ys, strict=True):
+            update(x, float(y))
+        best = min(best, (time.perf_counter() - t0) / n_calls)
+    return best
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """The ``bench`` command: real-time factors of two scenarios and the RLS update cost."""
+    if not any(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")):
+        print("note: BLAS may be multi-threaded; for comparable numbers run with "
+              "OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1", file=sys.stderr)
+    seconds, repeats = args.seconds, args.repeats
+    cases = [
+        ("paper", scenarios.get("paper"), ""),
+        ("nonlinear-climb",
+         apply_changes(scenarios.get("nonlinear-climb"), {"turbulence": "moderate"}),
+         ", moderate turbulence"),
+    ]
+    for name, config, extra in cases:
+        wall = time_run(config, seconds, repeats)
+        print(f"{name} ({config.plant}{extra}) {seconds:g} s: {seconds / wall:,.0f}x real time "
+              f"({wall * 1e3:.1f} ms, best of {repeats})", flush=True)
+    n_calls = 20000
+    per_call = time_rls_update(n_calls)
+    print(f"PlackettRLS(4).update: {per_call * 1e6:.2f} us per call (mean of {n_calls})")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# serve
+# --------------------------------------------------------------------------------------------
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """The ``serve`` command: start ``app.server`` (imported only now: it needs the web stack)."""
+    try:
+        from app.server import serve
+    except ModuleNotFoundError as exc:
+        if exc.name == "app.server":
+            _fail("the web server is not available in this installation (no app.server module)",
+                  status=1)
+        _fail(f"cannot start the web server: missing module {exc.name!r} ({exc})", status=1)
+    except ImportError as exc:
+        _fail(f"cannot start the web server: {exc}", status=1)
+    serve(args.host, args.port)
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``tetherlab`` console script.
+
+    Parameters
+    ----------
+    argv : Sequence[str], optional
+        Arguments without the program name; ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        Exit status 0 on success. Failures raise :class:`SystemExit`: status 2 for bad arguments
+        (named in a one-line message on stderr), 1 for other errors.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    handler: Callable[[argparse.Namespace], int] = args.handler
+    return handler(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
