@@ -22,16 +22,16 @@ def closed_loop_polynomial(gains: PIDAGains) -> np.ndarray:
 
 
 def derivative_filter(omega_radps: float, zeta: float, T_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH of the state-variable filter that yields the error's first two derivatives.
+    """Tustin discretisation of the state-variable filter that yields the error's derivatives.
 
-    ef'' = w^2 (e - ef) - 2 zeta w ef'; states (ef, ef'). Returns (Phi, Gamma) with
-    state(k+1) = Phi state(k) + Gamma e(k).
+    ef'' = w^2 (e - ef) - 2 zeta w ef', states s = (ef, ef'). Returns (F, G) with
+    s(k) = F s(k-1) + G (e(k-1) + e(k)): the state at k already uses e(k), so the derivatives
+    read from it are not a sample late.
     """
     A = np.array([[0.0, 1.0], [-(omega_radps**2), -2.0 * zeta * omega_radps]])
     B = np.array([0.0, omega_radps**2])
-    Phi = scipy.linalg.expm(A * T_s)
-    Gamma = np.linalg.solve(A, (Phi - np.eye(2)) @ B)
-    return Phi, Gamma
+    left = np.linalg.inv(np.eye(2) - 0.5 * T_s * A)
+    return left @ (np.eye(2) + 0.5 * T_s * A), left @ B * (0.5 * T_s)
 
 
 class PIDA:
@@ -65,6 +65,7 @@ class PIDA:
         self.ef = np.zeros(self.n)
         self.edot = np.zeros(self.n)
         self.eddot = np.zeros(self.n)
+        self.e_prev = np.zeros(self.n)
         self._started = False
 
     def update(self, error: np.ndarray, hold_integral: np.ndarray) -> np.ndarray:
@@ -79,17 +80,20 @@ class PIDA:
         """
         g = self.gains
         if not self._started:
-            # Start the filter on the first error so a set-point does not look like a step.
+            # Start the filter at rest on the first error, so a set-point is not seen as a step.
             self.ef = error.copy()
+            self.e_prev = error.copy()
             self._started = True
+        F, G = self.Phi, self.Gamma
+        drive = self.e_prev + error
+        ef = F[0, 0] * self.ef + F[0, 1] * self.edot + G[0] * drive
+        self.edot = F[1, 0] * self.ef + F[1, 1] * self.edot + G[1] * drive
+        self.ef = ef
+        self.e_prev = error
         self.eddot = self._w2 * (error - self.ef) - self._2zw * self.edot
         self.integral = np.where(hold_integral, self.integral, self.integral + self.T_s * error)
         np.clip(self.integral, -g.integral_limit, g.integral_limit, out=self.integral)
-        out = g.Kp * error + g.Ki * self.integral + g.Kd * self.edot + g.Ka * self.eddot  # eq. 23
-        ef_next = self.Phi[0, 0] * self.ef + self.Phi[0, 1] * self.edot + self.Gamma[0] * error
-        self.edot = self.Phi[1, 0] * self.ef + self.Phi[1, 1] * self.edot + self.Gamma[1] * error
-        self.ef = ef_next
-        return out
+        return g.Kp * error + g.Ki * self.integral + g.Kd * self.edot + g.Ka * self.eddot  # eq. 23
 
 
 def adaptive_gain(

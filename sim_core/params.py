@@ -81,7 +81,7 @@ class PIDAGains:
     Kd: float = 15.0
     Ki: float = 60.0
     Ka: float = 0.2
-    deriv_filter_radps: float = 25.0
+    deriv_filter_radps: float = 40.0
     deriv_filter_zeta: float = 0.8
     integral_limit: float = 5.0
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from .params import References, SimConfig
+from .params import EstimatorParams, References, SimConfig
 
 # The paper's case: eqs. 25-28 on the linearised plants, the tether law of eq. 24, +-0.5 deg noise.
-PAPER = SimConfig()
+# Forgetting 0.995 (a memory of about 4 s) rather than the paper's 1.0: with 1.0 the estimates
+# average over the whole flight and M cannot follow the growing mass (``--forgetting 1`` shows it).
+PAPER = replace(SimConfig(), estimator=EstimatorParams(forgetting=0.995))
 
 # The full nonlinear model climbing to 10 m in 65 s under the paper's tether law. The paper's
 # 1 rad roll and pitch references are far outside the small-angle regime of the nonlinear model,
@@ -17,6 +19,9 @@ NONLINEAR_CLIMB = replace(
     SimConfig(),
     plant="nonlinear",
     refs=References(roll_amp_rad=0.1, pitch_amp_rad=0.1, yaw_setpoint_rad=math.pi / 6),
+    # The rotors' gyroscopic coupling makes the SISO ARX fits of roll and pitch unreliable on this
+    # plant, so M is held to a narrower band around the model value.
+    estimator=EstimatorParams(forgetting=0.995, M_band=1.5),
 )
 
 # A hover-and-climb in a steady breeze with moderate turbulence and a gust, for demonstrations.

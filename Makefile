@@ -1,0 +1,39 @@
+# One command to serve, one to test; each sets up what it needs on a fresh machine.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: serve test lint run bench load-bench redraw-bench image clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+serve: $(STAMP)
+	$(VENV)/bin/tetherlab serve --host $${HOST:-127.0.0.1} --port $${PORT:-8000}
+
+test: $(STAMP)
+	bash scripts/ensure_chromium.sh
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+run: $(STAMP)
+	$(VENV)/bin/tetherlab run --scenario paper --out runs/paper
+
+bench: $(STAMP)
+	$(VENV)/bin/tetherlab bench
+
+load-bench: $(STAMP)
+	$(PY) scripts/load_bench.py
+
+redraw-bench: $(STAMP)
+	bash scripts/ensure_chromium.sh
+	$(PY) scripts/redraw_bench.py
+
+clean:
+	rm -rf $(VENV) runs test-artifacts .pytest_cache .ruff_cache
