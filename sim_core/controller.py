@@ -8,7 +8,6 @@ multiplier M in u = Gc M, with M = (T^2/2) / b1_hat from the identified model (t
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from .params import PIDAGains
 

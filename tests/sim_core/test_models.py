@@ -115,7 +115,7 @@ def test_falling_with_drag_approaches_terminal_velocity():
 def test_eq8_wrench_and_mixer_signs():
     w = 700.0
     U1, U2, U3, U4 = body_wrench([w, w, w, w], Q)
-    assert U1 == pytest.approx(4 * Q.thrust_coeff_N_s2 * w * w)
+    assert pytest.approx(4 * Q.thrust_coeff_N_s2 * w * w) == U1
     assert (U2, U3, U4) == (0.0, 0.0, 0.0)
     # Positive roll input raises rotor 4 (left) and lowers rotor 2: positive rolling moment.
     omega = w + MIX @ np.array([10.0, 0.0, 0.0, 0.0])

@@ -1,0 +1,88 @@
+// The websocket to the lab server: same host, path /ws, JSON messages both ways.
+//
+// Reconnects by itself with exponential backoff (100 ms doubling up to 2 s) and starts over from
+// the server's `hello` after every (re)connect.
+
+const BACKOFF_FIRST_MS = 100;
+const BACKOFF_MAX_MS = 2000;
+
+export function socketUrl(loc = window.location) {
+  const scheme = loc.protocol === "https:" ? "wss:" : "ws:";
+  return `${scheme}//${loc.host}/ws`;
+}
+
+export class LabSocket {
+  // onMessage(msg) for every parsed message; onStatus({connected, retryInMs}) on every change.
+  constructor({ url = socketUrl(), onMessage, onStatus }) {
+    this.url = url;
+    this.onMessage = onMessage;
+    this.onStatus = onStatus;
+    this.ws = null;
+    this.connected = false;
+    this.backoffMs = BACKOFF_FIRST_MS;
+    this._timer = null;
+    this._closedByUs = false;
+  }
+
+  open() {
+    this._closedByUs = false;
+    this._connect();
+  }
+
+  close() {
+    this._closedByUs = true;
+    clearTimeout(this._timer);
+    if (this.ws) this.ws.close();
+  }
+
+  // Send one message; returns false (and drops it) while disconnected: the controls are brought
+  // back in line with the server's parameters by the next `hello` anyway.
+  send(msg) {
+    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) return false;
+    this.ws.send(JSON.stringify(msg));
+    return true;
+  }
+
+  _connect() {
+    clearTimeout(this._timer);
+    let ws;
+    try {
+      ws = new WebSocket(this.url);
+    } catch {
+      this._retry();
+      return;
+    }
+    this.ws = ws;
+    ws.onopen = () => {
+      this.connected = true;
+      this.onStatus?.({ connected: true, retryInMs: 0 });
+    };
+    ws.onmessage = (ev) => {
+      let msg;
+      try {
+        msg = JSON.parse(ev.data);
+      } catch {
+        return; // not JSON: ignore rather than break the page
+      }
+      if (msg && msg.type === "hello") this.backoffMs = BACKOFF_FIRST_MS;
+      this.onMessage?.(msg);
+    };
+    ws.onerror = () => {
+      // onclose follows; the browser has already logged the failure.
+    };
+    ws.onclose = () => {
+      if (this.ws !== ws) return;
+      this.ws = null;
+      this.connected = false;
+      if (!this._closedByUs) this._retry();
+      else this.onStatus?.({ connected: false, retryInMs: null });
+    };
+  }
+
+  _retry() {
+    const wait = this.backoffMs;
+    this.backoffMs = Math.min(this.backoffMs * 2, BACKOFF_MAX_MS);
+    this.onStatus?.({ connected: false, retryInMs: wait });
+    this._timer = setTimeout(() => this._connect(), wait);
+  }
+}
