@@ -109,9 +109,9 @@ def adaptive_gain(
     M may change by at most a fraction ``slew_per_s`` of itself per second, so one bad sample
     cannot kick the loop gain.
     """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        M = (0.5 * T_s * T_s) / b_hat
-    M = np.where(np.isfinite(M) & (b_hat > 0.0), M, M_previous)
+    usable = b_hat > 0.0  # also False for NaN
+    M = np.where(usable, (0.5 * T_s * T_s) / np.where(usable, b_hat, 1.0), M_previous)
+    M = np.where(np.isfinite(M), M, M_previous)
     if np.isfinite(slew_per_s):
         step = slew_per_s * T_s * np.abs(M_previous)
         M = np.clip(M, M_previous - step, M_previous + step)

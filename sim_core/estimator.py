@@ -4,9 +4,8 @@ The ARX model of eq. 14, y(k) = -a1 y(k-1) - a2 y(k-2) + b1 u(k-1) + b2 u(k-2), 
 y(k) = X^T theta (eq. 15) with theta = (-a1, -a2, b1, b2) and X = (y(k-1), y(k-2), u(k-1), u(k-2)).
 
 Closed-loop data from a marginally stable plant is hard on RLS, so the covariance update uses the
-Joseph form (symmetric and positive semi-definite by construction, algebraically eq. 18), is
-re-symmetrised, bounded in trace when forgetting < 1, and an update that would produce a
-non-finite value is rejected whole.
+expanded Joseph form (symmetric by construction, algebraically eq. 18), is bounded in trace when
+forgetting < 1, and an update that would produce a non-finite value is rejected whole.
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ def rls_update(
     forgetting: float = 1.0,
     trace_max: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]:
-    """One Plackett update, the pure-function form.
+    """One Plackett update, the pure-function form and the reference for :func:`rls_update_batch`.
 
     Parameters
     ----------
@@ -46,21 +45,68 @@ def rls_update(
     theta, P, gain, residual, accepted
         The new estimate and covariance (the old ones if the update was rejected), the gain
         vector, the a-priori residual Y(k) - X^T theta_{k-1}, and whether the update was applied.
+
+    Notes
+    -----
+    Products are written as element-wise multiplications summed over the last axis, the same
+    operations in the same order as the batched fast path, so the two agree to the last bit.
     """
-    residual = float(y - x @ theta)  # Y(k) - X_k^T theta_{k-1}
-    Px = P @ x
-    denom = forgetting + float(x @ Px)  # lambda + X_k^T P_{k-1} X_k
-    gain = Px / denom  # P_{k-1} X_k / (lambda + X_k^T P_{k-1} X_k), eq. 19
+    residual = float(y - (x * theta).sum())  # Y(k) - X_k^T theta_{k-1}
+    Px = (P * x).sum(axis=1)  # P_{k-1} X_k
+    denom = forgetting + float((x * Px).sum())  # lambda + X_k^T P_{k-1} X_k
+    gain = Px / denom  # eq. 19's gain
     theta_new = theta + gain * residual  # eq. 19
-    I_KX = np.eye(theta.size) - np.outer(gain, x)
-    P_new = (I_KX @ P @ I_KX.T + forgetting * np.outer(gain, gain)) / forgetting  # eq. 18, Joseph
-    P_new = 0.5 * (P_new + P_new.T)
+    # Eq. 18 in Joseph form, (I - K X^T) P (I - K X^T)^T + lambda K K^T, expanded: symmetric by
+    # construction, and it does not lose positive definiteness to rounding as P - K X^T P can.
+    KPx = gain[:, None] * Px[None, :]
+    P_new = (P - KPx - KPx.T + denom * (gain[:, None] * gain[None, :])) / forgetting
     trace = float(np.trace(P_new))
     if trace > trace_max:
-        P_new *= trace_max / trace
-    if not (np.all(np.isfinite(theta_new)) and np.all(np.isfinite(P_new))):
+        P_new = P_new * (trace_max / trace)
+    if not (np.isfinite(theta_new.sum()) and np.isfinite(P_new.sum())):
         return theta, P, gain, residual, False
     return theta_new, P_new, gain, residual, True
+
+
+def rls_update_batch(
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    forgetting: float = 1.0,
+    trace_max: float = np.inf,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rls_update` for several independent channels at once (the simulation's fast path).
+
+    Parameters
+    ----------
+    theta : numpy.ndarray, shape (c, n)
+    P : numpy.ndarray, shape (c, n, n)
+    X : numpy.ndarray, shape (c, n)
+    y : numpy.ndarray, shape (c,)
+    active : numpy.ndarray of bool, shape (c,)
+        Channels to update; the others keep their estimate (frozen).
+
+    Returns
+    -------
+    theta, P
+        New arrays; a channel whose update is rejected or inactive is returned unchanged.
+    """
+    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
+    Px = (P * X[:, None, :]).sum(axis=2)  # P_{k-1} X_k
+    denom = forgetting + (X * Px).sum(axis=1)  # lambda + X_k^T P_{k-1} X_k
+    gain = Px / denom[:, None]  # eq. 19's gain
+    theta_new = theta + gain * residual[:, None]  # eq. 19
+    KPx = gain[:, :, None] * Px[:, None, :]
+    KK = gain[:, :, None] * gain[:, None, :]
+    P_new = (P - KPx - KPx.transpose(0, 2, 1) + denom[:, None, None] * KK) / forgetting  # eq. 18
+    trace = np.trace(P_new, axis1=1, axis2=2)
+    over = trace > trace_max
+    if over.any():
+        P_new[over] = P_new[over] * (trace_max / trace[over])[:, None, None]
+    ok = active & np.isfinite(theta_new.sum(axis=1)) & np.isfinite(P_new.sum(axis=(1, 2)))
+    return np.where(ok[:, None], theta_new, theta), np.where(ok[:, None, None], P_new, P)
 
 
 class PlackettRLS:

@@ -138,7 +138,7 @@ class SimConfig:
     refs: References = field(default_factory=References)
     plant: str = "linear"
     sample_time_s: float = 0.02
-    physics_substeps: int = 4
+    physics_substeps: int = 2
     noise_deg: float = 0.5
     noise_alt_m: float = 0.01
     twin: bool = False

@@ -9,6 +9,7 @@ body frame, and it keeps the external forces (tether, wind drag) in the frame wh
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -33,15 +34,9 @@ MIX = np.array(
 MIX_INV = np.linalg.inv(MIX)
 
 
-def _headroom(base: np.ndarray, v: np.ndarray, lo: float, hi: float) -> float:
-    """Largest a in [0, 1] with lo <= base + a v <= hi, element-wise (base already inside)."""
-    a = 1.0
-    for b_i, v_i in zip(base.tolist(), v.tolist(), strict=True):
-        if v_i > 0.0:
-            a = min(a, (hi - b_i) / v_i)
-        elif v_i < 0.0:
-            a = min(a, (lo - b_i) / v_i)
-    return max(a, 0.0)
+# MIX as nested tuples of floats: the priority mixer runs every step, on plain floats.
+_MIX_ROWS = tuple(tuple(float(v) for v in row) for row in MIX)
+_PRIORITY_GROUPS = ((0, 1), (3,), (2,))
 
 
 def mix_with_priority(
@@ -58,16 +53,26 @@ def mix_with_priority(
     omega : numpy.ndarray, shape (4,)
         Rotor speeds within [lo, hi].
     u_applied : numpy.ndarray, shape (4,)
-        The channel inputs those speeds realise (``u`` where nothing had to give).
+        The channel inputs those speeds realise (``u`` itself where nothing had to give).
     """
-    scale = np.ones(4)
-    base = np.full(4, min(max(omega_trim, lo), hi))
-    for cols in ((0, 1), (3,), (2,)):
-        v = MIX[:, cols] @ u[list(cols)]
-        a = _headroom(base, v, lo, hi)
-        scale[list(cols)] = a
-        base = np.clip(base + a * v, lo, hi)
-    return base, u * scale
+    uc = u.tolist()
+    base = [min(max(omega_trim, lo), hi)] * 4
+    scale = [1.0, 1.0, 1.0, 1.0]
+    for cols in _PRIORITY_GROUPS:
+        v = [sum(row[c] * uc[c] for c in cols) for row in _MIX_ROWS]
+        a = 1.0
+        for b_i, v_i in zip(base, v, strict=True):
+            if v_i > 0.0:
+                a = min(a, (hi - b_i) / v_i)
+            elif v_i < 0.0:
+                a = min(a, (lo - b_i) / v_i)
+        a = max(a, 0.0)
+        for c in cols:
+            scale[c] = a
+        base = [min(max(b_i + a * v_i, lo), hi) for b_i, v_i in zip(base, v, strict=True)]
+    if scale == [1.0, 1.0, 1.0, 1.0]:
+        return np.array(base), u
+    return np.array(base), u * np.array(scale)
 
 
 def hover_speed_radps(mass_kg: float, quad: QuadParams) -> float:
@@ -82,6 +87,25 @@ def body_wrench(omega_radps: Sequence[float], quad: QuadParams) -> tuple[float, 
     return b * (w1 + w2 + w3 + w4), L * b * (w4 - w2), L * b * (w1 - w3), d * (w1 + w3 - w2 - w4)
 
 
+@functools.lru_cache(maxsize=64)
+def _gain_coefficients(quad: QuadParams) -> tuple[float, float, float, float]:
+    """K / Omega_nom per channel from :data:`MIX` and eq. 8 (the altitude one also times m)."""
+    b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
+    # Each row maps squared rotor speeds to (U2, U3, U4, U1); d(Omega_i^2)/du = 2 Omega MIX.
+    S = np.array(
+        [
+            [0.0, -L * b, 0.0, L * b],
+            [L * b, 0.0, -L * b, 0.0],
+            [d, -d, d, -d],
+            [b, b, b, b],
+        ]
+    )
+    dU_du = np.diag(S @ (2.0 * MIX))
+    inertia = np.array([quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, 1.0])
+    c = dU_du / inertia
+    return float(c[0]), float(c[1]), float(c[2]), float(c[3])
+
+
 def linear_gains(mass_kg: float, quad: QuadParams) -> np.ndarray:
     """Double-integrator gains K of the four channels at hover, derived from :data:`MIX`.
 
@@ -92,19 +116,8 @@ def linear_gains(mass_kg: float, quad: QuadParams) -> np.ndarray:
         (m/s^2 per rad/s), so that channel c obeys y'' = K[c] u[c] near hover.
     """
     omega = hover_speed_radps(mass_kg, quad)
-    b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
-    # d(Omega_i^2)/du = 2 Omega MIX; each row of S maps squared speeds to (U2, U3, U4, U1).
-    S = np.array(
-        [
-            [0.0, -L * b, 0.0, L * b],
-            [L * b, 0.0, -L * b, 0.0],
-            [d, -d, d, -d],
-            [b, b, b, b],
-        ]
-    )
-    dU_du = S @ (2.0 * omega * MIX)
-    inertia = np.array([quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, mass_kg])
-    return np.diag(dU_du) / inertia
+    c0, c1, c2, c3 = _gain_coefficients(quad)
+    return np.array([c0 * omega, c1 * omega, c2 * omega, c3 * omega / mass_kg])
 
 
 class PlantConstants(NamedTuple):

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .controller import PIDA, adaptive_gain
-from .estimator import Prefilter, rls_update
+from .estimator import Prefilter, rls_update_batch
 from .integrators import integrate
 from .linear_plant import horizontal_accel_ned, model_b1, step_channels
 from .params import SimConfig, apply_changes, flat_params, validate
@@ -69,7 +69,11 @@ class Flight:
 
     def M_nominal(self) -> np.ndarray:
         """1/K at the tetherless mass m0: the model value the fixed-gain flight uses."""
-        return 1.0 / linear_gains(self.config.quad.mass0_kg, self.config.quad)
+        quad = self.config.quad
+        if getattr(self, "_M_nominal_for", None) is not quad:
+            self._M_nominal = 1.0 / linear_gains(quad.mass0_kg, quad)
+            self._M_nominal_for = quad
+        return self._M_nominal
 
     def reset(self) -> None:
         cfg = self.config
@@ -83,15 +87,16 @@ class Flight:
         self.theta = np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0])
         self.P = np.stack([cfg.estimator.p0 * np.eye(4) for _ in range(4)])
         self.M = self.M_nominal()
+        # Regressors of eq. 15 per channel (rows): y(k-1), y(k-2), u(k-1), u(k-2), prefiltered.
+        self.X = np.zeros((4, 4))
         self.prefilter = Prefilter(cfg.estimator.prefilter_radps, self.T, (2, 4))
-        self.y_hist = np.zeros((2, 4))  # y(k-1), y(k-2)
-        self.u_hist = np.zeros((2, 4))  # u(k-1), u(k-2)
-        self.clip_hist = np.zeros((2, 4), dtype=bool)
+        self._id_buf = np.zeros((2, 4))
         # Samples touched by saturation or ground contact break the linear model; with the
         # prefilter their effect lingers for a few filter time constants.
         wc = cfg.estimator.prefilter_radps
         self.hold_steps = 2 + (math.ceil(4.0 / (wc * self.T)) if wc > 0 else 0)
         self.freeze_left = np.zeros(4, dtype=int)
+        self.clipped_prev = np.zeros(4, dtype=bool)
         self.k = 0
         self.ctrl.reset()
         self.u_last = np.zeros(4)
@@ -131,8 +136,8 @@ class Flight:
     def geometry(self) -> tuple[float, float, float, float, float, float]:
         """Position and velocity in the z-up world frame (x north, y west, z up)."""
         if self.config.plant == "linear":
-            n, e, vn, ve = self.horiz
-            return n, -e, self.y[3], vn, -ve, self.ydot[3]
+            n, e, vn, ve = self.horiz.tolist()
+            return n, -e, float(self.y[3]), vn, -ve, float(self.ydot[3])
         x = self.x
         return x[0], -x[1], -x[2], x[3], -x[4], -x[5]
 
@@ -141,93 +146,92 @@ class Flight:
     ) -> None:
         """Measure, identify, control and advance the plant by one sample; append the frame."""
         cfg = self.config
-        quad, T = cfg.quad, self.T
+        quad, T, est = cfg.quad, self.T, cfg.estimator
         rho = cfg.tether.density_kg_per_m
+        linear = cfg.plant == "linear"
         y_true = self.outputs()
         px, py, pz, vx, vy, vz = self.geometry()
         length = tether_length_m(px - cfg.tether.anchor_x_m, py - cfg.tether.anchor_y_m, pz)
-        if cfg.plant == "linear":
-            mass = carried_mass_kg(quad.mass0_kg, rho, pz)  # eq. 24 with h the altitude
-        else:
-            mass = carried_mass_kg(quad.mass0_kg, rho, length)
+        # Eq. 24: the linear plant uses the altitude as the paper does; the nonlinear plant carries
+        # the paid-out tether, the straight line to the anchor (the same over the anchor).
+        mass = carried_mass_kg(quad.mass0_kg, rho, pz if linear else length)
         K = linear_gains(mass, quad)
-        b1_model = model_b1(K, T)
-        M_ideal = 1.0 / K
-
+        half_T2 = 0.5 * T * T
         y_meas = y_true + noise
-        finite = bool(np.all(np.isfinite(y_true))) and bool(np.all(np.isfinite(self.x)))
-        # The filter's output and input rows lag together, so y_id(k) pairs with u_id(k-1).
+        finite = math.isfinite(float(y_true.sum())) and (linear or math.isfinite(sum(self.x)))
+
+        # Identification, eqs. 14-19, on prefiltered data: regress y(k) on y(k-1), y(k-2),
+        # u(k-1), u(k-2). The filter's rows lag together, so y_id(k) pairs with u_id(k-1).
+        X = self.X
         if finite:
-            y_id, u_id_prev = self.prefilter(np.stack([y_meas, self.u_last]))
+            buf = self._id_buf
+            buf[0] = y_meas
+            buf[1] = self.u_last
+            y_id, u_id_prev = self.prefilter(buf)
         else:
             y_id, u_id_prev = y_meas, self.u_last
-        self.u_hist = np.stack([u_id_prev, self.u_hist[0]])
-
-        # Identification, eqs. 14-19: regress y(k) on y(k-1), y(k-2), u(k-1), u(k-2).
-        frozen = (self.freeze_left > 0) | (not finite)
-        if self.k >= 2:
-            est = cfg.estimator
-            X = np.concatenate([self.y_hist, self.u_hist]).T  # (channel, regressor)
+        X[:, 3] = X[:, 2]
+        X[:, 2] = u_id_prev
+        active = (self.freeze_left == 0) & finite
+        if self.k >= 2 and active.any():
             trace_max = est.covariance_trace_max if est.forgetting < 1.0 else np.inf
-            for c in range(4):
-                if frozen[c]:
-                    continue
-                self.theta[c], self.P[c], _, _, _ = rls_update(
-                    self.theta[c], self.P[c], X[c], y_id[c], est.forgetting, trace_max
-                )
+            self.theta, self.P = rls_update_batch(
+                self.theta, self.P, X, y_id, active, est.forgetting, trace_max
+            )
+        X[:, 1] = X[:, 0]
+        X[:, 0] = y_id
 
         # Adaptive gain M from the identified numerator (the paper's 0.0002 / b1).
         M_nom = self.M_nominal()
-        est = cfg.estimator
         if self.adaptive and self.k * T >= est.adapt_after_s:
-            b_hat = self.theta[:, 2] if est.gain_source == "b1" else self.theta[:, 2:].mean(axis=1)
+            th = self.theta
+            b_hat = th[:, 2] if est.gain_source == "b1" else 0.5 * (th[:, 2] + th[:, 3])
             self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T, est.M_slew_per_s)
         else:
             self.M = M_nom
 
         # PID-A, eq. 23, u = Gc M.
-        error = refs - y_meas
-        if not finite:
-            error = np.zeros(4)
-        hold = self.clip_hist[0] & (np.sign(error) == np.sign(self.u_last))
-        Gc = self.ctrl.update(error, hold)
-        u_cmd = Gc * self.M
+        error = refs - y_meas if finite else np.zeros(4)
+        hold = self.clipped_prev & (np.sign(error) == np.sign(self.u_last))
+        u_cmd = self.ctrl.update(error, hold) * self.M
+        if not math.isfinite(float(u_cmd.sum())):
+            u_cmd = np.zeros(4)
 
         # Mixer and motor limits. The linear plant sits at the hover trim of its true mass; the
         # nonlinear controller trims at the mass the winch reports (m0 + rho h_measured), tilted.
-        if cfg.plant == "linear":
+        if linear:
             omega_trim = hover_speed_radps(mass, quad)
         else:
             tilt = max(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5) if finite else 1.0
-            m_est = carried_mass_kg(quad.mass0_kg, rho, y_meas[3] if finite else 0.0)
+            m_est = carried_mass_kg(quad.mass0_kg, rho, float(y_meas[3]) if finite else 0.0)
             omega_trim = hover_speed_radps(m_est, quad) / math.sqrt(tilt)
-        if not np.all(np.isfinite(u_cmd)):
-            u_cmd = np.zeros(4)
         omega, u = mix_with_priority(omega_trim, u_cmd, quad.omega_min_radps, quad.omega_max_radps)
         clipped = u != u_cmd
         saturated = bool(clipped.any())
 
         # Plant.
-        wind_ned = (wind_zup[0], -wind_zup[1], -wind_zup[2])
         ground = False
-        if cfg.plant == "linear":
-            rel = np.array([wind_zup[0] - vx, wind_zup[1] - vy, wind_zup[2] - vz])
-            drag = 0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2 * float(np.linalg.norm(rel))
+        wx, wy, wz = float(wind_zup[0]), float(wind_zup[1]), float(wind_zup[2])
+        if linear:
+            rx, ry, rz = wx - vx, wy - vy, wz - vz
+            drag = (0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2
+                    * math.sqrt(rx * rx + ry * ry + rz * rz) / mass)
             accel = K * u
-            accel[3] += drag * rel[2] / mass
+            accel[3] += drag * rz
             self.y, self.ydot = step_channels(self.y, self.ydot, accel, T)
             an, ae = horizontal_accel_ned(y_true[0], y_true[1], y_true[2], quad.g_mps2)
-            an += drag * rel[0] / mass
-            ae -= drag * rel[1] / mass
-            pos, vel = step_channels(self.horiz[:2], self.horiz[2:], np.array([an, ae]), T)
-            self.horiz = np.concatenate([pos, vel])
+            an += drag * rx
+            ae -= drag * ry
+            n, e, vn, ve = self.horiz.tolist()
+            self.horiz = np.array([n + T * vn + half_T2 * an, e + T * ve + half_T2 * ae,
+                                   vn + T * an, ve + T * ae])
             if self.y[3] < 0.0:
                 self.y[3] = 0.0
                 self.ydot[3] = max(self.ydot[3], 0.0)
                 ground = True
         else:
             p = plant_constants(
-                quad, rho, (cfg.tether.anchor_x_m, -cfg.tether.anchor_y_m), wind_ned
+                quad, rho, (cfg.tether.anchor_x_m, -cfg.tether.anchor_y_m), (wx, -wy, -wz)
             )
             n_sub = cfg.physics_substeps
             try:
@@ -250,25 +254,27 @@ class Flight:
         if abs(y_true[0]) > math.pi / 2 or abs(y_true[1]) > math.pi / 2:
             fault |= FAULT_ATTITUDE
 
-        self.y_hist = np.stack([y_id, self.y_hist[0]])
-        self.clip_hist = np.stack([clipped, self.clip_hist[0]])
         self.freeze_left = np.maximum(self.freeze_left - 1, 0)
-        self.freeze_left[clipped] = self.hold_steps
+        if saturated:
+            self.freeze_left[clipped] = self.hold_steps
         if ground:
             self.freeze_left[3] = self.hold_steps
+        self.clipped_prev = clipped
         self.u_last = u
         self.omega = omega
         self.k += 1
 
         out += (mass, length, rho, tether_force_N(rho, length, quad.g_mps2))
-        th = self.theta
+        yt, rf, ym, uu = y_true.tolist(), refs.tolist(), y_meas.tolist(), u.tolist()
+        th = self.theta.tolist()
+        b1m = (K * half_T2).tolist()
+        Ms = self.M.tolist()
+        Mi = (1.0 / K).tolist()
         for c in range(4):
-            out += (
-                y_true[c], refs[c], y_meas[c], u[c], -th[c, 0], -th[c, 1], th[c, 2], th[c, 3],
-                b1_model[c], self.M[c], M_ideal[c],
-            )
+            tc = th[c]
+            out += (yt[c], rf[c], ym[c], uu[c], -tc[0], -tc[1], tc[2], tc[3], b1m[c], Ms[c], Mi[c])
         out += omega.tolist()
-        out += (px, py, pz, vx, vy, vz, wind_zup[0], wind_zup[1], wind_zup[2], float(fault))
+        out += (px, py, pz, vx, vy, vz, wx, wy, wz, float(fault))
 
 
 class Simulation:

@@ -281,6 +281,10 @@ def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs
     return tuple(out)
 
 
+# (level, altitude bucket, airspeed, dt) -> filter coefficients; pure values, safe to share.
+_COEFF_CACHE: dict[tuple[str, int, float, float], _Coeffs] = {}
+
+
 class Wind:
     """Mean wind + Dryden turbulence + 1-cosine gust, sampled every ``dt_s``.
 
@@ -315,7 +319,8 @@ class Wind:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
         self._dt = float(dt_s)
-        self._cache: dict[tuple[str, int, float, float], _Coeffs] = {}
+        # Shared by every Wind: coefficients depend only on the key, and resets reuse them.
+        self._cache = _COEFF_CACHE
         self._coeffs: _Coeffs = ()
         # Altitude the coefficients were computed at; NaN forces a computation at the next step.
         self._alt_ref = math.nan
