@@ -6,9 +6,12 @@
 const BACKOFF_FIRST_MS = 100;
 const BACKOFF_MAX_MS = 2000;
 
+// ws(s)://<this host>/ws; a ?token=... on the page's address (servers started with
+// TETHERLAB_TOKEN) is passed on.
 export function socketUrl(loc = window.location) {
   const scheme = loc.protocol === "https:" ? "wss:" : "ws:";
-  return `${scheme}//${loc.host}/ws`;
+  const token = new URLSearchParams(loc.search).get("token");
+  return `${scheme}//${loc.host}/ws${token ? `?token=${encodeURIComponent(token)}` : ""}`;
 }
 
 export class LabSocket {

@@ -45,7 +45,9 @@ export class Store {
       this._fieldCols = fields.map((f) => this._col(f));
       // Fields absent from this layout keep NaN from now on.
       const present = new Set(fields);
-      this._absent = [...this.cols.keys()].filter((f) => !present.has(f)).map((f) => this.cols.get(f));
+      this._absent = [...this.cols.keys()]
+        .filter((f) => !present.has(f))
+        .map((f) => this.cols.get(f));
     }
     const cols = this._fieldCols;
     const absent = this._absent;
@@ -72,10 +74,6 @@ export class Store {
     this.totalRows += rows.length;
     this.version++;
     return reset;
-  }
-
-  has(name) {
-    return this.cols.has(name);
   }
 
   // The field's samples, oldest first, optionally multiplied by `scale` (e.g. rad -> deg). The

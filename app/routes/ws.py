@@ -1,0 +1,169 @@
+"""The websocket ``/ws``: live frames out, the same commands as REST in.
+
+Server to client::
+
+    {"type": "hello", "schema": [...], "params": {...}, "state": {...}, "presets": [...]}
+    {"type": "frames", "epoch": 0, "fields": [...], "rows": [[...], ...], "sent_wall_s": 1.7e9}
+    {"type": "params", "params": {...}}
+    {"type": "state", "state": {...}}
+    {"type": "schema", "schema": [...]}
+    {"type": "error", "error": "<field>: <reason>", "id": ...}
+
+Client to server (each acts exactly like its REST twin, through the same validation)::
+
+    {"type": "set", "params": {"tether_density_kg_per_m": 0.3, "speed": 2}}
+    {"type": "control", "action": "start" | "pause" | "step" | "reset", "seed": 7}
+    {"type": "preset", "name": "paper", "seed": 7}
+
+A refused message gets an ``error`` reply (with the request's ``id`` if it had one) and the
+connection stays open; success is visible in the ``params``/``state`` broadcasts to every client.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from typing import Any
+from urllib.parse import urlsplit
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from ..runner import Client, Runner, RunnerUnavailableError
+from ..schemas import (
+    MAX_BODY_BYTES,
+    ControlRequest,
+    PresetRequest,
+    clip,
+    error_text,
+    parse_json,
+)
+from .deps import token_ok
+
+log = logging.getLogger(__name__)
+
+router = APIRouter()
+
+MESSAGE_TYPES: tuple[str, ...] = ("set", "control", "preset")
+#: Close code for a refused handshake (policy violation).
+POLICY_VIOLATION = 1008
+#: Close code when the server already serves :data:`app.runner.MAX_CLIENTS` clients.
+TRY_AGAIN_LATER = 1013
+
+
+def origin_ok(websocket: WebSocket) -> bool:
+    """A browser's ``Origin`` must be this server (no cross-site websocket hijacking).
+
+    Clients that send no ``Origin`` (scripts, tests) are accepted.
+    """
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True
+    host = websocket.headers.get("host", "")
+    try:
+        netloc = urlsplit(origin).netloc
+    except ValueError:
+        return False
+    return bool(netloc) and netloc.lower() == host.lower()
+
+
+async def handle_message(runner: Runner, data: str | bytes | None) -> dict[str, Any] | None:
+    """Execute one client message.
+
+    Parameters
+    ----------
+    runner : Runner
+        The live loop.
+    data : str or bytes
+        The message as received.
+
+    Returns
+    -------
+    dict or None
+        An ``error`` message for the sender, or None on success.
+    """
+    if data is None:
+        return {"type": "error", "error": "message: empty"}
+    size = len(data) if isinstance(data, bytes) else len(data.encode("utf-8", "surrogatepass"))
+    if size > MAX_BODY_BYTES:
+        return {"type": "error",
+                "error": f"message: too large ({size} bytes; the limit is {MAX_BODY_BYTES})"}
+    try:
+        msg = parse_json(data)
+    except ValueError as exc:
+        return {"type": "error", "error": str(exc).replace("body:", "message:", 1)}
+    if not isinstance(msg, dict):
+        return {"type": "error", "error": 'message: must be a JSON object with a "type"'}
+    reply: dict[str, Any] = {"type": "error"}
+    req_id = msg.get("id")
+    if isinstance(req_id, str | int) and not isinstance(req_id, bool):
+        reply["id"] = clip(req_id, 64) if isinstance(req_id, str) else req_id
+    kind = msg.get("type")
+    fields = {k: v for k, v in msg.items() if k not in ("type", "id")}
+    try:
+        if kind == "set":
+            params = msg.get("params")
+            if not isinstance(params, dict):
+                raise ValueError("params: must be a JSON object mapping parameter names to values")
+            await runner.update_params(params)
+        elif kind == "control":
+            control = ControlRequest.model_validate(fields)
+            await runner.control(control.action, control.seed)
+        elif kind == "preset":
+            preset = PresetRequest.model_validate(fields)
+            await runner.preset(preset.name, preset.seed)
+        else:
+            raise ValueError(f"type: must be one of {', '.join(MESSAGE_TYPES)}")
+    except ValidationError as exc:
+        reply["error"] = error_text(exc.errors())
+    except ValueError as exc:
+        reply["error"] = clip(str(exc))
+    except RunnerUnavailableError as exc:
+        reply["error"] = str(exc)
+    else:
+        return None
+    return reply
+
+
+async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client) -> None:
+    while True:
+        message = await websocket.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        data = message.get("text")
+        if data is None:
+            data = message.get("bytes")
+        reply = await handle_message(runner, data)
+        if reply is not None:
+            runner.send_to(client, reply)
+
+
+@router.websocket("/ws")
+async def websocket_endpoint(websocket: WebSocket) -> None:
+    """Stream frames to one client and take its commands (see the module docstring)."""
+    runner: Runner | None = getattr(websocket.app.state, "runner", None)
+    if runner is None or not runner.alive or not origin_ok(websocket) or not token_ok(websocket):
+        await websocket.close(code=POLICY_VIOLATION)
+        return
+    await websocket.accept()
+    if runner.full:
+        await websocket.close(code=TRY_AGAIN_LATER, reason="too many clients")
+        return
+    client = runner.connect(websocket.send_text)
+    pump = asyncio.create_task(client.pump(), name="ws-pump")
+    pump.add_done_callback(_pump_done)
+    try:
+        await _receive_loop(websocket, runner, client)
+    except WebSocketDisconnect:
+        pass
+    except Exception:  # never let one client's connection take anything else down
+        log.exception("websocket client error; closing its connection")
+    finally:
+        runner.disconnect(client)
+        pump.cancel()
+
+
+def _pump_done(task: asyncio.Task[None]) -> None:
+    """Log why a client's pump ended (a vanished peer; the receive side then sees a disconnect)."""
+    if not task.cancelled() and task.exception() is not None:
+        log.debug("websocket send ended: %r", task.exception())

@@ -1,0 +1,583 @@
+"""The viser 3D view of the tethered quad-rotor: a scene built once, then only its properties moved.
+
+:class:`View3D` owns one :class:`viser.ViserServer` bound to an internal loopback port. The public
+FastAPI app reaches it through :mod:`app.viser_proxy` (page under ``/viser/``, websocket relayed).
+
+Threads
+-------
+* ``update``, ``apply_params``, ``apply_state`` and ``refresh_access`` are meant to be called from
+  the server's asyncio loop (one thread); they only set viser handle properties, which viser queues
+  thread-safely to its own event-loop thread.
+* GUI callbacks run on viser's thread pool. They never touch the simulation: they only call
+  ``submit_params`` / ``submit_control`` (the lead's thread-safe entry points).
+
+Control panel and access
+------------------------
+The control panel is built per client (``client.gui``) when viser registers the client, i.e. after
+its first camera message, so each client gets its own ``disabled`` state. Viser tells a callback
+which client moved a control (``GuiEvent.client`` / ``client_id``); programmatic assignments (our own
+``apply_params``) arrive with ``client=None`` and are never submitted, which is what breaks the
+feedback loop. A change is submitted only if
+
+1. ``can_control()`` (global, e.g. "the lab is read-only") is true, and
+2. ``client_can_control(ViewerClient)`` is true; without that hook the proxy's verdict is used: the
+   proxy puts ``x-tetherlab-control: 1|0`` on the upstream handshake, and a connection without the
+   header (a direct connection to the internal loopback port) is allowed.
+
+A refused change is not submitted and the client's control snaps back to the last applied value.
+Refused clients see their controls disabled. The proxy also drops control messages of read-only
+connections before they reach viser (defence in depth, see :mod:`app.viser_proxy`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import viser
+
+from app.viser_proxy import CONTROL_HEADER
+from sim_core.params import PLANTS, TURBULENCE_LEVELS, QuadParams, SimConfig, flat_params
+from sim_core.rotations import quat_wxyz_zup
+
+logger = logging.getLogger(__name__)
+
+VISUAL_SCALE = 3.0
+"""The airframe is drawn this many times its real size (0.25 m arms are invisible at 20 m)."""
+ARM_LENGTH_M = QuadParams().arm_length_m * VISUAL_SCALE
+TRAIL_POINTS = 500
+TRAIL_DT_S = 0.1
+"""One trail point every 0.1 s of simulated time: 500 points show the last 50 s of path."""
+WIND_ARROW_M_PER_MPS = 0.25
+WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
+"""The wind arrow starts this far from the quad (world frame) so it does not hide the airframe."""
+
+# Rotor i in the body frame. The simulation's body frame is FRD with rotor 1 front (+x), 2 right,
+# 3 rear, 4 left; quat_wxyz_zup gives the attitude of the FLU body (y and z flipped), so "right" is
+# -y here and "left" +y.
+ROTOR_DIRS_FLU: dict[int, tuple[float, float]] = {1: (1.0, 0.0), 2: (0.0, -1.0), 3: (-1.0, 0.0),
+                                                  4: (0.0, 1.0)}
+
+NODE_NAMES: tuple[str, ...] = (
+    "/ground", "/anchor", "/quad", "/quad/body", *(f"/quad/arm_{i}" for i in range(1, 5)),
+    *(f"/quad/rotor_{i}" for i in range(1, 5)), "/quad/axes", "/tether", "/wind", "/trail",
+    "/ghost", "/twin", "/twin_tether",
+)
+
+ControlKind = Literal["slider", "number", "dropdown", "checkbox"]
+
+
+@dataclass(frozen=True)
+class Control:
+    """One dashboard parameter as a GUI input; ``name`` is the flat parameter it submits."""
+
+    name: str
+    kind: ControlKind
+    label: str
+    hint: str
+    lo: float = 0.0
+    hi: float = 1.0
+    step: float = 0.01
+    options: tuple[str, ...] = ()
+
+
+CONTROLS: tuple[Control, ...] = (
+    Control("tether_density_kg_per_m", "slider", "Tether ρ (kg/m)",
+            "tether linear density rho in kg/m (mass m = m0 + rho h)", 0.0, 2.0, 0.01),
+    Control("wind_speed_mps", "slider", "Wind speed (m/s)", "mean wind speed in m/s",
+            0.0, 15.0, 0.1),
+    Control("wind_dir_deg", "slider", "Wind dir (deg)",
+            "heading the wind blows toward, in degrees from +x (north) toward +y (west)",
+            -180.0, 180.0, 1.0),
+    Control("turbulence", "dropdown", "Turbulence", "Dryden turbulence level",
+            options=TURBULENCE_LEVELS),
+    Control("roll_amp_rad", "slider", "Roll amp (rad)",
+            "amplitude of the roll reference, in RADIANS (0.1 rad = 5.7 deg)", 0.0, 1.5, 0.01),
+    Control("pitch_amp_rad", "slider", "Pitch amp (rad)",
+            "amplitude of the pitch reference, in RADIANS (0.1 rad = 5.7 deg)", 0.0, 1.5, 0.01),
+    Control("yaw_setpoint_rad", "slider", "Yaw setpoint (rad)",
+            "yaw reference, in RADIANS (pi/6 = 0.52 rad = 30 deg)", -3.14, 3.14, 0.01),
+    Control("alt_target_m", "slider", "Alt target (m)", "altitude the climb ends at, in m",
+            0.0, 50.0, 0.1),
+    Control("alt_climb_time_s", "number", "Climb time (s)",
+            "duration of the climb to the altitude target, in s", 0.1, 3600.0, 0.1),
+    Control("adaptive", "checkbox", "Adaptive gain (PID-A)",
+            "on: the RLS-identified gain M adapts; off: fixed model gain"),
+    Control("plant", "dropdown", "Plant", "linearised (eqs. 3-6) or full nonlinear 6-DOF model",
+            options=PLANTS),
+)
+CONTROL_BY_NAME: dict[str, Control] = {c.name: c for c in CONTROLS}
+CONTROL_LABELS: dict[str, str] = {c.name: c.label for c in CONTROLS}
+BUTTON_LABELS: dict[str, str] = {"start": "Start", "pause": "Pause", "reset": "Reset"}
+"""Button label per ``submit_control({"action": ...})`` action."""
+
+
+@dataclass(frozen=True)
+class ViewerClient:
+    """What is known about the viser client that moved a control.
+
+    ``headers`` are the handshake headers of its connection to the internal viser server, which
+    the proxy sets (``x-tetherlab-control``, ``x-forwarded-for``); empty when unknown.
+    """
+
+    client_id: int
+    headers: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def proxy_can_control(self) -> bool | None:
+        """The proxy's verdict from the ``x-tetherlab-control`` header; None without a proxy."""
+        value = self.headers.get(CONTROL_HEADER)
+        return None if value is None else value.strip() == "1"
+
+
+def rotor_color(omega_radps: float, omega_max_radps: float) -> tuple[int, int, int]:
+    """Blue-grey when stopped, orange-red at the motor limit; grey when unknown (NaN)."""
+    if not (math.isfinite(omega_radps) and omega_max_radps > 0):
+        return (128, 128, 128)
+    f = min(max(omega_radps / omega_max_radps, 0.0), 1.0)
+    f = round(f * 32.0) / 32.0  # quantised: no update message for sub-percent changes
+    (r0, g0, b0), (r1, g1, b1) = (60, 110, 170), (255, 70, 20)
+    return (round(r0 + (r1 - r0) * f), round(g0 + (g1 - g0) * f), round(b0 + (b1 - b0) * f))
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _wrap_deg(value: float) -> float:
+    """Wrap an angle in degrees into [-180, 180)."""
+    return (value + 180.0) % 360.0 - 180.0
+
+
+class _Airframe:
+    """Handles of one drawn quad (body, four arms, four rotors) under a root frame."""
+
+    def __init__(self, scene: viser.SceneApi, root: str, *, body_color: tuple[int, int, int],
+                 opacity: float | None, rotors: bool = True) -> None:
+        L = ARM_LENGTH_M
+        self.root = scene.add_frame(root, show_axes=False, position=(0.0, 0.0, -100.0))
+        scene.add_box(f"{root}/body", color=body_color, opacity=opacity,
+                      dimensions=(0.3, 0.3, 0.1), cast_shadow=opacity is None)
+        for i, (dx, dy) in ROTOR_DIRS_FLU.items():
+            dims = (L, 0.05, 0.03) if dx else (0.05, L, 0.03)
+            scene.add_box(f"{root}/arm_{i}", color=body_color, opacity=opacity, dimensions=dims,
+                          position=(dx * L / 2, dy * L / 2, 0.0), cast_shadow=opacity is None)
+        self.rotors: list[Any] = []
+        if rotors:
+            for i, (dx, dy) in ROTOR_DIRS_FLU.items():
+                self.rotors.append(scene.add_cylinder(
+                    f"{root}/rotor_{i}", radius=0.27, height=0.02, color=rotor_color(0.0, 1.0),
+                    opacity=opacity, position=(dx * L, dy * L, 0.06),
+                    cast_shadow=opacity is None))
+
+    def set_pose(self, x: float, y: float, z: float, roll: float, pitch: float,
+                 yaw: float) -> bool:
+        """Move the airframe; hides it (and returns False) when the pose is not finite."""
+        if not _finite(x, y, z, roll, pitch, yaw):
+            self.root.visible = False
+            return False
+        self.root.position = (x, y, z)
+        self.root.wxyz = quat_wxyz_zup(roll, pitch, yaw)
+        self.root.visible = True
+        return True
+
+    def set_rotor_speeds(self, omegas: list[float], omega_max: float) -> None:
+        for handle, omega in zip(self.rotors, omegas, strict=False):
+            handle.color = rotor_color(omega, omega_max)
+
+
+@dataclass
+class _Panel:
+    """One client's control panel."""
+
+    client: viser.ClientHandle
+    inputs: dict[str, Any] = field(default_factory=dict)
+    buttons: dict[str, Any] = field(default_factory=dict)
+    status: Any = None
+    allowed: bool = True
+
+
+class View3D:
+    """The viser 3D view: scene, per-client control panel, and the hooks the server calls.
+
+    Parameters
+    ----------
+    submit_params : callable
+        Called with ``{flat_name: value}`` when a permitted client moves a control (from a viser
+        thread). ``wind_dir_deg`` is submitted in degrees (a :data:`sim_core.params.DEGREE_ALIASES`
+        name). To refuse a change later (validation), call :meth:`apply_params` with the current
+        values: that snaps every panel back.
+    submit_control : callable
+        Called with ``{"action": "start" | "pause" | "reset"}`` (from a viser thread).
+    host, port : str, int
+        Where the internal viser server binds. ``port=0`` lets the OS choose; a busy port makes
+        viser silently try the next one, so read :attr:`port` (or ``start()``'s result).
+    can_control : callable, optional
+        Global gate, ``() -> bool``; false means nobody may change anything (read-only lab): every
+        control is disabled and every change refused. Re-evaluated on each change and on
+        :meth:`refresh_access` / :meth:`apply_state`.
+    client_can_control : callable, optional
+        Per-client gate, ``(ViewerClient) -> bool``. Defaults to the proxy's verdict (see the
+        module docstring).
+    anchor : tuple
+        Tether anchor in the world frame (x north, y west, z up), metres.
+    label : str
+        Title of the viser control panel.
+    """
+
+    def __init__(
+        self,
+        *,
+        submit_params: Callable[[dict], None],
+        submit_control: Callable[[dict], None],
+        host: str = "127.0.0.1",
+        port: int = 0,
+        can_control: Callable[[], bool] | None = None,
+        client_can_control: Callable[[ViewerClient], bool] | None = None,
+        anchor: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        label: str = "tetherlab",
+    ) -> None:
+        self._submit_params = submit_params
+        self._submit_control = submit_control
+        self._host = host
+        self.port: int = port
+        self._can_control = can_control
+        self._client_can_control = client_can_control
+        self._anchor = np.asarray(anchor, dtype=float)
+        self._label = label
+        self._server: viser.ViserServer | None = None
+        self._lock = threading.RLock()
+        self._panels: dict[int, _Panel] = {}
+        defaults = flat_params(SimConfig())
+        self._params: dict[str, Any] = {c.name: defaults[c.name] for c in CONTROLS}
+        self._omega_max = float(defaults["omega_max_radps"])
+        self._state: dict[str, Any] = {}
+        self._last_t = -math.inf
+        self._trail = np.zeros((TRAIL_POINTS, 3), dtype=np.float32)
+        self._trail_started = False
+        self._last_trail_t = -math.inf
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    @property
+    def server(self) -> viser.ViserServer | None:
+        """The running viser server (None before :meth:`start` and after :meth:`stop`)."""
+        return self._server
+
+    def start(self) -> int:
+        """Start the viser server, build the scene once, and return the port it actually bound."""
+        if self._server is not None:
+            return self.port
+        server = viser.ViserServer(host=self._host, port=self.port, label=self._label,
+                                   verbose=False)
+        # The share button opens a tunnel through share.viser.studio: hide it, and refuse the
+        # request even if a client sends it anyway (the proxy drops it too).
+        server.gui.configure_theme(show_share_button=False, show_logo=False,
+                                   control_width="medium")
+        server.request_share_url = _refuse_share_url  # type: ignore[method-assign]
+        self._server = server
+        self.port = server.get_port()
+        self._build_scene(server)
+        server.on_client_connect(self._on_client_connect)
+        server.on_client_disconnect(self._on_client_disconnect)
+        return self.port
+
+    def stop(self) -> None:
+        """Stop the viser server (blocks up to a few seconds while its threads wind down)."""
+        server, self._server = self._server, None
+        with self._lock:
+            self._panels.clear()
+        if server is not None:
+            server.stop()
+
+    # -- scene ----------------------------------------------------------------------------------
+    def _build_scene(self, server: viser.ViserServer) -> None:
+        scene = server.scene
+        scene.set_up_direction("+z")
+        server.initial_camera.position = (18.0, -18.0, 12.0)
+        server.initial_camera.look_at = (0.0, 0.0, 4.0)
+        scene.add_grid("/ground", width=60.0, height=60.0, plane="xy", cell_size=1.0,
+                       section_size=5.0)
+        ax, ay, az = (float(v) for v in self._anchor)
+        scene.add_icosphere("/anchor", radius=0.2, color=(40, 40, 40), position=(ax, ay, az))
+        self._quad = _Airframe(scene, "/quad", body_color=(50, 50, 60), opacity=None)
+        scene.add_frame("/quad/axes", show_axes=True, axes_length=1.0, axes_radius=0.025)
+        self._tether = scene.add_line_segments(
+            "/tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
+            colors=(230, 190, 40), thickness=0.03)
+        self._wind = scene.add_arrows(
+            "/wind", points=np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]), colors=(60, 160, 255),
+            shaft_radius=0.04, head_radius=0.12, head_length=0.25, visible=False)
+        self._trail_h = scene.add_line_segments(
+            "/trail", points=np.zeros((TRAIL_POINTS - 1, 2, 3), dtype=np.float32),
+            colors=(120, 120, 220), thickness=0.03)
+        self._ghost = _Airframe(scene, "/ghost", body_color=(40, 200, 90), opacity=0.25,
+                                rotors=False)
+        self._twin = _Airframe(scene, "/twin", body_color=(240, 140, 40), opacity=0.35)
+        self._twin_tether = scene.add_line_segments(
+            "/twin_tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
+            colors=(240, 140, 40), thickness=0.02, visible=False)
+        self._twin.root.visible = False
+        self._ghost.root.visible = False
+
+    def update(self, frame: Mapping[str, float]) -> None:
+        """Move the scene to one telemetry frame (all of its changes grouped in ``atomic()``)."""
+        server = self._server
+        if server is None:
+            return
+
+        def g(name: str) -> float:
+            try:
+                return float(frame.get(name, math.nan))
+            except (TypeError, ValueError):
+                return math.nan
+
+        t = g("t_s")
+        x, y, z = g("x_m"), g("y_m"), g("z_m")
+        with server.atomic():
+            if math.isfinite(t) and t < self._last_t:  # the run was reset: drop the old path
+                self._trail_started = False
+                self._last_trail_t = -math.inf
+            if math.isfinite(t):
+                self._last_t = t
+            ok = self._quad.set_pose(x, y, z, g("roll"), g("pitch"), g("yaw"))
+            self._quad.set_rotor_speeds([g(f"omega_{i}_radps") for i in range(1, 5)],
+                                        self._omega_max)
+            if ok:
+                self._tether.points = np.array([[self._anchor, (x, y, z)]], dtype=np.float32)
+                self._tether.visible = True
+                self._update_trail(np.array((x, y, z), dtype=np.float32), t)
+            else:
+                self._tether.visible = False
+            self._update_wind(x, y, z, g("wind_x_mps"), g("wind_y_mps"), g("wind_z_mps"))
+            self._ghost.set_pose(x, y, g("alt_ref"), g("roll_ref"), g("pitch_ref"), g("yaw_ref"))
+            fx, fy, fz = g("fixed_x_m"), g("fixed_y_m"), g("fixed_z_m")
+            twin_ok = self._twin.set_pose(fx, fy, fz, g("fixed_roll"), g("fixed_pitch"),
+                                          g("fixed_yaw"))
+            if twin_ok:
+                self._twin.set_rotor_speeds([g(f"fixed_omega_{i}_radps") for i in range(1, 5)],
+                                            self._omega_max)
+                self._twin_tether.points = np.array([[self._anchor, (fx, fy, fz)]],
+                                                    dtype=np.float32)
+            self._twin_tether.visible = twin_ok
+
+    def _update_trail(self, p: np.ndarray, t: float) -> None:
+        if not self._trail_started:
+            self._trail[:] = p
+            self._trail_started = True
+            self._last_trail_t = t
+        elif not math.isfinite(t) or t - self._last_trail_t >= TRAIL_DT_S - 1e-9:
+            self._trail[:-1] = self._trail[1:]
+            self._trail[-1] = p
+            self._last_trail_t = t
+        else:
+            return
+        self._trail_h.points = np.stack((self._trail[:-1], self._trail[1:]), axis=1)
+
+    def _update_wind(self, x: float, y: float, z: float, wx: float, wy: float, wz: float) -> None:
+        speed = math.sqrt(wx * wx + wy * wy + wz * wz) if _finite(wx, wy, wz) else math.nan
+        if not (_finite(x, y, z) and math.isfinite(speed) and speed > 1e-3):
+            self._wind.visible = False
+            return
+        k = WIND_ARROW_M_PER_MPS
+        self._wind.position = (x + WIND_ARROW_OFFSET_M[0], y + WIND_ARROW_OFFSET_M[1],
+                               z + WIND_ARROW_OFFSET_M[2])
+        self._wind.points = np.array([[[0.0, 0.0, 0.0], [wx * k, wy * k, wz * k]]],
+                                     dtype=np.float32)
+        self._wind.visible = True
+
+    # -- params and state -----------------------------------------------------------------------
+    def apply_params(self, params: Mapping[str, Any]) -> None:
+        """Show these parameter values on every panel; nothing is submitted back.
+
+        Unknown names are ignored; ``wind_dir_rad`` is accepted in place of ``wind_dir_deg``;
+        ``omega_max_radps`` rescales the rotor colours.
+        """
+        params = dict(params)
+        if "wind_dir_deg" not in params and "wind_dir_rad" in params:
+            params["wind_dir_deg"] = math.degrees(float(params["wind_dir_rad"]))
+        if "omega_max_radps" in params:
+            self._omega_max = float(params["omega_max_radps"])
+        with self._lock:
+            changed = {n: params[n] for n in CONTROL_BY_NAME if n in params}
+            self._params.update(changed)
+            for panel in self._panels.values():
+                for name, value in changed.items():
+                    self._show_value(panel, name, value)
+
+    def apply_state(self, state: Mapping[str, Any]) -> None:
+        """Show the run state (``status`` or ``running``/``paused`` flags) and re-check access."""
+        with self._lock:
+            self._state = dict(state)
+            text = self._status_markdown()
+            for panel in self._panels.values():
+                if panel.status is not None:
+                    panel.status.content = text
+        self.refresh_access()
+
+    def refresh_access(self) -> None:
+        """Re-evaluate who may control (e.g. after the lab became read-only) and (dis)able panels."""
+        with self._lock:
+            for panel in self._panels.values():
+                allowed = self._client_allowed(panel.client.client_id)
+                if allowed != panel.allowed:
+                    panel.allowed = allowed
+                    for handle in (*panel.inputs.values(), *panel.buttons.values()):
+                        handle.disabled = not allowed
+
+    def _status_markdown(self) -> str:
+        s = self._state
+        status = s.get("status") or s.get("state")
+        if not isinstance(status, str):
+            if s.get("paused"):
+                status = "paused"
+            elif s.get("running"):
+                status = "running"
+            else:
+                status = "stopped" if s else "unknown"
+        return f"**Run:** {status}"
+
+    # -- access ---------------------------------------------------------------------------------
+    def viewer_client(self, client_id: int) -> ViewerClient:
+        """What is known about a connected client (its handshake headers, lower-case names)."""
+        headers: dict[str, str] = {}
+        server = self._server
+        try:
+            # viser 1.1.1 keeps the raw websocket of each client here; not a public API, so a
+            # failure only loses the proxy's verdict.
+            conn = server._websock_server._live_connections.get(client_id)  # type: ignore[union-attr]
+            if conn is not None:
+                headers = {k.lower(): v for k, v in conn.request.headers.raw_items()}
+        except AttributeError:
+            pass
+        return ViewerClient(client_id=client_id, headers=headers)
+
+    def _client_allowed(self, client_id: int) -> bool:
+        try:
+            if self._can_control is not None and not self._can_control():
+                return False
+            info = self.viewer_client(client_id)
+            if self._client_can_control is not None:
+                return bool(self._client_can_control(info))
+            return info.proxy_can_control is not False
+        except Exception:  # an access check that fails refuses
+            logger.exception("view3d: access check failed")
+            return False
+
+    # -- per-client panels ----------------------------------------------------------------------
+    # Both are coroutines so that viser runs them on its event loop, in order: a disconnect can
+    # never overtake the connect that builds the panel (sync callbacks go to a thread pool).
+    async def _on_client_connect(self, client: viser.ClientHandle) -> None:
+        self._build_panel(client)
+
+    async def _on_client_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._panels.pop(client.client_id, None)
+
+    def _build_panel(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            if self._server is None or client.client_id in self._panels:
+                return
+            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id))
+            gui = client.gui
+            panel.status = gui.add_markdown(self._status_markdown())
+            with gui.add_folder("Run"):
+                for action, label in BUTTON_LABELS.items():
+                    button = gui.add_button(label, disabled=not panel.allowed)
+                    button.on_click(lambda event, a=action: self._on_button(a, event))
+                    panel.buttons[action] = button
+            folders = {"Tether & wind": CONTROLS[:4], "References": CONTROLS[4:9],
+                       "Controller & plant": CONTROLS[9:]}
+            for title, controls in folders.items():
+                with gui.add_folder(title):
+                    for c in controls:
+                        handle = self._add_input(gui, c, self._params[c.name], not panel.allowed)
+                        handle.on_update(lambda event, n=c.name: self._on_input(n, event))
+                        panel.inputs[c.name] = handle
+            self._panels[client.client_id] = panel
+
+    @staticmethod
+    def _add_input(gui: viser.GuiApi, c: Control, value: Any, disabled: bool) -> Any:
+        if c.kind == "slider":
+            v = float(value)
+            if c.name == "wind_dir_deg":
+                v = _wrap_deg(v)
+            lo, hi = min(c.lo, v), max(c.hi, v)
+            return gui.add_slider(c.label, min=lo, max=hi, step=c.step, initial_value=v,
+                                  hint=c.hint, disabled=disabled)
+        if c.kind == "number":
+            return gui.add_number(c.label, float(value), min=c.lo, max=c.hi, step=c.step,
+                                  hint=c.hint, disabled=disabled)
+        if c.kind == "dropdown":
+            return gui.add_dropdown(c.label, c.options, initial_value=str(value), hint=c.hint,
+                                    disabled=disabled)
+        return gui.add_checkbox(c.label, bool(value), hint=c.hint, disabled=disabled)
+
+    @staticmethod
+    def _show_value(panel: _Panel, name: str, value: Any) -> None:
+        """Programmatic assignment: viser calls our callback with ``client=None`` -> not submitted."""
+        handle = panel.inputs.get(name)
+        if handle is None:
+            return
+        c = CONTROL_BY_NAME[name]
+        try:
+            if c.kind in ("slider", "number"):
+                v = float(value)
+                if not math.isfinite(v):
+                    return
+                if c.name == "wind_dir_deg":
+                    v = _wrap_deg(v)
+                if c.kind == "slider":  # widen the slider rather than show a clipped value
+                    if v > handle.max:
+                        handle.max = v
+                    if v < handle.min:
+                        handle.min = v
+                handle.value = v
+            elif c.kind == "dropdown":
+                if str(value) in c.options:
+                    handle.value = str(value)
+            else:
+                handle.value = bool(value)
+        except (TypeError, ValueError):
+            logger.warning("view3d: cannot show %s=%r", name, value)
+
+    def _on_input(self, name: str, event: viser.GuiEvent) -> None:
+        if event.client is None:  # our own apply_params: never echo it back
+            return
+        client_id = event.client.client_id
+        c = CONTROL_BY_NAME[name]
+        raw = event.target.value
+        value: Any = float(raw) if c.kind in ("slider", "number") else (
+            bool(raw) if c.kind == "checkbox" else str(raw))
+        if not self._client_allowed(client_id):
+            with self._lock:  # snap this client's control back to the applied value
+                panel = self._panels.get(client_id)
+                if panel is not None:
+                    self._show_value(panel, name, self._params[name])
+            logger.info("view3d: refused %s=%r from client %s", name, value, client_id)
+            return
+        try:
+            self._submit_params({name: value})
+        except Exception:
+            logger.exception("view3d: submit_params failed")
+
+    def _on_button(self, action: str, event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return
+        if not self._client_allowed(event.client.client_id):
+            logger.info("view3d: refused %s from client %s", action, event.client.client_id)
+            return
+        try:
+            self._submit_control({"action": action})
+        except Exception:
+            logger.exception("view3d: submit_control failed")
+
+
+def _refuse_share_url(*_args: Any, **_kwargs: Any) -> None:
+    """Stand-in for ``ViserServer.request_share_url``: never open a tunnel to share.viser.studio."""
+    logger.warning("view3d: refused a viser share-URL request")
+    return None

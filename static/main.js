@@ -1,0 +1,298 @@
+// Wires the page together: socket -> store -> charts, controls -> socket, the status line, the
+// error banner, and one coalesced redraw per animation frame (at most ~30 per second).
+
+import { ChartSet } from "./charts.js";
+import { Controls } from "./controls.js";
+import { LabSocket } from "./socket.js";
+import { Store } from "./store.js";
+
+const MAX_REDRAWS_PER_S = 30;
+// rAF ticks come every ~16.7 ms at 60 Hz; a little slack keeps "every other tick" from slipping.
+const MIN_REDRAW_INTERVAL_MS = 1000 / MAX_REDRAWS_PER_S - 4;
+// Plotting work per redraw: charts due beyond it wait for the next frame (stalest go first).
+// `?budget=<ms>` on the page's address overrides it (for scripts/redraw_bench.py).
+const REDRAW_BUDGET_MS = Number(new URLSearchParams(window.location.search).get("budget")) || 16;
+const STATUS_EVERY_MS = 200;
+const ERROR_SHOW_MS = 8000;
+const TIMING_KEEP = 4000;
+const FAULT_NAMES = [
+  [1, "NaN state"],
+  [2, "motor saturation"],
+  [4, "ground"],
+  [8, "attitude"],
+];
+
+const $ = (sel) => document.querySelector(sel);
+
+function faultText(bits) {
+  if (typeof bits !== "number" || !Number.isFinite(bits) || bits === 0) return "none";
+  const names = FAULT_NAMES.filter(([b]) => bits & b).map(([, n]) => n);
+  return names.length ? names.join(", ") : `0x${bits.toString(16)}`;
+}
+
+function fmt(v, digits) {
+  return typeof v === "number" && Number.isFinite(v) ? v.toFixed(digits) : "–";
+}
+
+// What tests and the redraw benchmark read.
+const tl = {
+  connected: false,
+  redraws: 0,
+  messages: 0,
+  frameMessages: 0,
+  rows: 0,
+  lastParams: null,
+  epoch: undefined, // the server's flight number of the data shown
+  state: null,
+  schema: null,
+  errors: [],
+  redrawMs: [], // duration of each redraw (all its Plotly calls), most recent last
+  chartMs: [], // duration of each single chart's Plotly.react
+  lagMs: [], // wall-clock age of each frames message on arrival (sent_wall_s)
+  pointCounts: () => ({}),
+  latest: () => NaN,
+};
+window.tetherlab = tl;
+
+function pushBounded(arr, v) {
+  arr.push(v);
+  if (arr.length > TIMING_KEEP) arr.splice(0, arr.length - TIMING_KEEP);
+}
+
+function showError(text) {
+  const banner = $("#error-banner");
+  $("#error-text").textContent = text;
+  banner.hidden = false;
+  clearTimeout(showError.timer);
+  showError.timer = setTimeout(() => {
+    banner.hidden = true;
+  }, ERROR_SHOW_MS);
+}
+
+function main() {
+  const Plotly = window.Plotly;
+  if (!Plotly) {
+    showError("The plotting library (/vendor/plotly.min.js) did not load: no charts.");
+  }
+  const store = new Store(1000);
+  tl.latest = (name) => store.latest(name);
+  let statusDirty = true; // repaint the status line soon (a state or connection change)
+  let lastStatus = 0;
+
+  const groups = {};
+  for (const el of document.querySelectorAll("[data-chart-group]")) {
+    groups[el.dataset.chartGroup] = el;
+  }
+  const charts = Plotly ? new ChartSet(Plotly, groups) : null;
+  if (charts) {
+    charts.init();
+    tl.pointCounts = () => charts.pointCounts();
+    tl.drawCounts = () => charts.drawCounts();
+    charts.onChartDrawn = (_id, ms) => pushBounded(tl.chartMs, ms);
+  }
+
+  let socket = null;
+  const send = (msg) => (socket ? socket.send(msg) : false);
+  const controls = new Controls($("#controls"), {
+    send,
+    onUserChange: (chartIds) => charts?.boost(chartIds),
+  });
+  Object.defineProperty(tl, "sent", { get: () => controls.sentCount, enumerable: true });
+  const fieldset = $("#controls-fieldset");
+
+  // --- buttons, seed, preset --------------------------------------------------------------------
+  for (const btn of document.querySelectorAll("[data-action]")) {
+    btn.addEventListener("click", () => {
+      const msg = { type: "control", action: btn.dataset.action };
+      if (btn.dataset.action === "reset") {
+        const raw = $("#seed").value.trim();
+        if (raw !== "") {
+          const seed = Number(raw);
+          if (!Number.isInteger(seed) || seed < 0) {
+            showError("seed: must be a non-negative integer");
+            return;
+          }
+          msg.seed = seed;
+        }
+      }
+      send(msg);
+    });
+  }
+  const preset = $("#preset");
+  preset.addEventListener("change", () => send({ type: "preset", name: preset.value }));
+
+  // --- incoming messages ------------------------------------------------------------------------
+  let state = {};
+  let shownEngineError = null;
+  let epoch; // the server's flight number: frames of a new epoch replace the old ones
+  const applyPresets = (presets) => {
+    if (!Array.isArray(presets) || !presets.length) return;
+    const current = preset.value;
+    preset.replaceChildren(
+      ...presets.map((p) => {
+        const o = document.createElement("option");
+        o.value = p.name;
+        o.textContent = p.name;
+        if (p.description) o.title = p.description;
+        return o;
+      }),
+    );
+    if ([...preset.options].some((o) => o.value === current)) preset.value = current;
+  };
+  const applyState = (s) => {
+    if (!s) return;
+    state = { ...state, ...s };
+    tl.state = state;
+    if (typeof s.speed === "number") controls.apply({ speed: s.speed });
+    if (typeof s.preset === "string" && document.activeElement !== preset) {
+      if ([...preset.options].some((o) => o.value === s.preset)) preset.value = s.preset;
+    }
+    if (typeof s.running === "boolean") {
+      $("#btn-start").disabled = s.running;
+      $("#btn-pause").disabled = !s.running;
+    }
+    if (s.error && s.error !== shownEngineError) showError(`simulation stopped: ${s.error}`);
+    shownEngineError = s.error || null;
+    statusDirty = true;
+  };
+  const applyParams = (p) => {
+    if (!p) return;
+    tl.lastParams = { ...(tl.lastParams || {}), ...p };
+    controls.apply(p);
+    if (charts) charts.setParams(tl.lastParams);
+  };
+  const applySchema = (schema) => {
+    if (!Array.isArray(schema)) return;
+    tl.schema = schema;
+    if (charts) charts.setSchema(schema.map((f) => f.name));
+  };
+
+  const onMessage = (msg) => {
+    tl.messages++;
+    switch (msg.type) {
+      case "hello":
+        applyPresets(msg.presets);
+        applySchema(msg.schema);
+        applyParams(msg.params);
+        // A new flight (reset, preset or a restarted server) starts the charts afresh.
+        if (msg.state && (msg.state.epoch !== epoch ||
+            (typeof msg.state.t_s === "number" && msg.state.t_s < store.lastT))) {
+          store.clear();
+        }
+        if (msg.state) epoch = tl.epoch = msg.state.epoch;
+        applyState(msg.state);
+        fieldset.disabled = false;
+        break;
+      case "frames":
+        if (!Array.isArray(msg.fields) || !Array.isArray(msg.rows)) break;
+        if (msg.epoch !== undefined && msg.epoch !== epoch) {
+          if (epoch !== undefined) store.clear();
+          epoch = tl.epoch = msg.epoch;
+        }
+        store.push(msg.fields, msg.rows);
+        tl.frameMessages++;
+        tl.rows += msg.rows.length;
+        if (typeof msg.sent_wall_s === "number") {
+          pushBounded(tl.lagMs, Date.now() - msg.sent_wall_s * 1000);
+        }
+        break;
+      case "params":
+        applyParams(msg.params);
+        break;
+      case "state":
+        applyState(msg.state);
+        break;
+      case "schema":
+        applySchema(msg.schema);
+        break;
+      case "error": {
+        const text = String(msg.error ?? "unknown error");
+        pushBounded(tl.errors, text);
+        showError(text);
+        const m = /^([A-Za-z_][A-Za-z0-9_]*)\s*:/.exec(text);
+        controls.rejected(m ? m[1] : null);
+        break;
+      }
+      default:
+        break;
+    }
+  };
+
+  const conn = $("#conn");
+  const onStatus = ({ connected, retryInMs }) => {
+    tl.connected = connected;
+    conn.classList.toggle("on", connected);
+    conn.textContent = connected
+      ? "connected"
+      : retryInMs != null
+        ? `reconnecting in ${(retryInMs / 1000).toFixed(1)} s`
+        : "disconnected";
+    if (!connected) fieldset.disabled = true;
+    statusDirty = true;
+  };
+
+  socket = new LabSocket({ onMessage, onStatus });
+  socket.open();
+
+  const header = $("header.top");
+  const setHeaderHeight = () =>
+    document.documentElement.style.setProperty("--header-h", `${header.offsetHeight}px`);
+  if ("ResizeObserver" in window) new ResizeObserver(setHeaderHeight).observe(header);
+  setHeaderHeight();
+
+  $("#error-close").addEventListener("click", () => {
+    $("#error-banner").hidden = true;
+  });
+
+  // --- status line ------------------------------------------------------------------------------
+  const st = {
+    run: $("#status-run"),
+    time: $("#status-time"),
+    rtf: $("#status-rtf"),
+    fault: $("#status-fault"),
+    clients: $("#status-clients"),
+    preset: $("#status-preset"),
+  };
+  const updateStatus = () => {
+    const t = Number.isFinite(store.lastT)
+      ? Math.max(store.lastT, state.t_s ?? -Infinity)
+      : state.t_s;
+    st.run.textContent = state.running === undefined ? "–" : state.running ? "running" : "paused";
+    st.run.classList.toggle("paused", state.running === false);
+    st.time.textContent = `${fmt(t, 2)} s`;
+    st.rtf.textContent = `${fmt(state.rtf, 2)}× (speed ${fmt(state.speed, 2)}×)`;
+    const bits = typeof state.fault === "number" ? state.fault : store.latest("fault");
+    const twinBits =
+      typeof state.fixed_fault === "number" ? state.fixed_fault : store.latest("fixed_fault");
+    let ft = faultText(bits);
+    if (Number.isFinite(twinBits) && twinBits !== 0) ft += `; twin: ${faultText(twinBits)}`;
+    st.fault.textContent = ft;
+    st.fault.classList.toggle("bad", ft !== "none");
+    st.clients.textContent = state.clients === undefined ? "–" : String(state.clients);
+    const seed = state.seed !== undefined ? `, seed ${state.seed}` : "";
+    st.preset.textContent = `${state.preset ?? "–"}${seed}`;
+  };
+
+  // --- the animation loop: one coalesced redraw per frame, at most ~30/s ------------------------
+  let lastDraw = -Infinity;
+  const loop = (now) => {
+    requestAnimationFrame(loop);
+    if (charts && now - lastDraw >= MIN_REDRAW_INTERVAL_MS) {
+      const t0 = performance.now();
+      const n = charts.draw(store, { now, budgetMs: REDRAW_BUDGET_MS });
+      if (n > 0) {
+        pushBounded(tl.redrawMs, performance.now() - t0);
+        tl.redraws++;
+        lastDraw = now;
+      }
+    }
+    if (now - lastStatus >= (statusDirty ? 50 : STATUS_EVERY_MS)) {
+      updateStatus();
+      lastStatus = now;
+      statusDirty = false;
+    }
+  };
+  requestAnimationFrame(loop);
+}
+
+main();

@@ -1,0 +1,364 @@
+"""The viser 3D view and its proxy, end to end: real viser, real uvicorn, a protocol-level client."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import uvicorn
+import viser
+from fastapi import FastAPI
+from viser_client import SUBPROTOCOL, ViserTestClient
+
+import sim_core
+from app.view3d import BUTTON_LABELS, CONTROL_LABELS, NODE_NAMES, View3D, rotor_color
+from app.viser_proxy import client_message_allowed, make_viser_router, same_origin
+
+INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
+
+
+class Recorder:
+    """Fake submit_params / submit_control: records calls from viser's threads."""
+
+    def __init__(self) -> None:
+        self.params: list[dict] = []
+        self.controls: list[dict] = []
+        self._cond = threading.Condition()
+
+    def submit_params(self, changes: dict) -> None:
+        with self._cond:
+            self.params.append(dict(changes))
+            self._cond.notify_all()
+
+    def submit_control(self, command: dict) -> None:
+        with self._cond:
+            self.controls.append(dict(command))
+            self._cond.notify_all()
+
+    def wait(self, predicate: Callable[[Recorder], bool], timeout: float = 5.0) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate(self), timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[dict[str, float]]:
+    config = dataclasses.replace(sim_core.scenarios.get("paper"), twin=True)
+    sim = sim_core.Simulation(config, seed=0)
+    return [sim.step() for _ in range(300)]
+
+
+@pytest.fixture
+def recorder() -> Recorder:
+    return Recorder()
+
+
+@contextlib.contextmanager
+def running_view(recorder: Recorder, **kwargs) -> Iterator[View3D]:
+    view = View3D(submit_params=recorder.submit_params, submit_control=recorder.submit_control,
+                  **kwargs)
+    view.start()
+    try:
+        yield view
+    finally:
+        view.stop()
+
+
+@pytest.fixture
+def view(recorder: Recorder) -> Iterator[View3D]:
+    with running_view(recorder) as v:
+        yield v
+
+
+@contextlib.contextmanager
+def serving(app: FastAPI) -> Iterator[int]:
+    """A real uvicorn on a free loopback port, in a thread; yields the port."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10.0
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert server.started, "uvicorn did not start"
+    try:
+        yield port
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10.0)
+        sock.close()
+
+
+def proxy_app(view: View3D, **kwargs) -> FastAPI:
+    app = FastAPI()
+    app.include_router(make_viser_router(lambda: view.port, **kwargs))
+    return app
+
+
+@pytest.fixture
+def public_port(view: View3D) -> Iterator[int]:
+    with serving(proxy_app(view)) as port:
+        yield port
+
+
+@contextlib.contextmanager
+def connected(port: int, path: str = "/viser/", **kwargs) -> Iterator[ViserTestClient]:
+    client = ViserTestClient(f"ws://127.0.0.1:{port}{path}", **kwargs)
+    try:
+        client.send_camera()  # a browser's first message; viser registers the client on it
+        yield client
+    finally:
+        client.close()
+
+
+def wait_gui(client: ViserTestClient, label: str):
+    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label), None))
+    assert gui is not None, f"no GUI element labelled {label!r}"
+    return gui
+
+
+# -- HTTP ---------------------------------------------------------------------------------------
+def test_index_html_through_proxy(public_port: int) -> None:
+    base = f"http://127.0.0.1:{public_port}"
+    r = httpx.get(f"{base}/viser/")
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("text/html")
+    assert r.content == INDEX_HTML.read_bytes()
+    # Without gzip in Accept-Encoding, viser sends it plain; with it, the gzip passes through.
+    plain = httpx.get(f"{base}/viser/", headers={"accept-encoding": "identity"})
+    assert plain.content == INDEX_HTML.read_bytes()
+    assert plain.headers.get("content-encoding", "identity") == "identity"
+    redirect = httpx.get(f"{base}/viser", follow_redirects=False)
+    assert redirect.status_code == 307 and redirect.headers["location"] == "/viser/"
+    assert httpx.get(f"{base}/viser/no-such-file.js").status_code == 404
+    assert httpx.get(f"{base}/viser/%2e%2e/%2e%2e/etc/passwd").status_code == 404
+
+
+# -- scene --------------------------------------------------------------------------------------
+def test_scene_nodes_and_motion(view: View3D, public_port: int,
+                                frames: list[dict[str, float]]) -> None:
+    with connected(public_port) as client:
+        assert client.subprotocol == SUBPROTOCOL == f"viser-v{viser.__version__}"
+        for f in frames[:50]:
+            view.update(f)
+        assert client.wait_for(lambda c: set(NODE_NAMES) <= set(c.nodes)), (
+            sorted(set(NODE_NAMES) - set(client.nodes)))
+        for i in range(1, 5):
+            assert f"/quad/rotor_{i}" in client.nodes
+        assert client.nodes["/quad/axes"].type == "FrameMessage"
+        assert client.nodes["/tether"].type == "LineSegmentsMessage"
+        assert client.nodes["/wind"].type == "ArrowMessage"
+        assert client.nodes["/trail"].type == "LineSegmentsMessage"
+        assert client.nodes["/ground"].type == "GridMessage"
+        assert client.nodes["/ghost/body"].props["opacity"] < 1.0
+        assert client.nodes["/twin/body"].props["opacity"] < 1.0
+
+        def at(frame: dict[str, float]) -> Callable[[ViserTestClient], bool]:
+            target = (frame["x_m"], frame["y_m"], frame["z_m"])
+            return lambda c: c.nodes["/quad"].position is not None and np.allclose(
+                c.nodes["/quad"].position, target, atol=1e-6)
+
+        assert client.wait_for(at(frames[49]))
+        first = client.nodes["/quad"].position
+        for f in frames[50:250]:
+            view.update(f)
+        assert client.wait_for(at(frames[249]))
+        last = client.nodes["/quad"].position
+        assert np.linalg.norm(np.subtract(last, first)) > 0.5
+        assert len(client.nodes["/quad"].positions) >= 2
+
+        with client._cond:
+            quad = client.nodes["/quad"]
+            assert quad.visible is True
+            expected_q = sim_core.rotations.quat_wxyz_zup(
+                frames[249]["roll"], frames[249]["pitch"], frames[249]["yaw"])
+            assert np.allclose(quad.wxyz, expected_q, atol=1e-6)
+            tether = np.asarray(client.nodes["/tether"].props["points"]).reshape(-1, 2, 3)
+            assert np.allclose(tether[0, 1], last, atol=1e-4)
+            assert np.allclose(tether[0, 0], (0.0, 0.0, 0.0))
+            trail = np.asarray(client.nodes["/trail"].props["points"]).reshape(-1, 2, 3)
+            assert trail.shape == (499, 2, 3)
+            # One trail point per 0.1 s (5 frames): the newest is one of the last five positions.
+            recent = [(f["x_m"], f["y_m"], f["z_m"]) for f in frames[245:250]]
+            assert any(np.allclose(trail[-1, 1], p, atol=1e-3) for p in recent)
+            assert np.allclose(trail[-1, 0], trail[-2, 1])
+            ghost = client.nodes["/ghost"]
+            assert np.allclose(ghost.position, (frames[249]["x_m"], frames[249]["y_m"],
+                                                frames[249]["alt_ref"]), atol=1e-6)
+            twin = client.nodes["/twin"]
+            assert twin.visible is True
+            assert np.allclose(twin.position, (frames[249]["fixed_x_m"], frames[249]["fixed_y_m"],
+                                               frames[249]["fixed_z_m"]), atol=1e-6)
+            rotor = client.nodes["/quad/rotor_1"].props["color"]
+            assert tuple(rotor) == rotor_color(frames[249]["omega_1_radps"], 1300.0)
+            assert client.nodes["/wind"].visible is False  # the paper scenario is calm
+
+
+def test_wind_arrow_and_nan_frames(view: View3D, public_port: int,
+                                   frames: list[dict[str, float]]) -> None:
+    with connected(public_port) as client:
+        windy = dict(frames[10], wind_x_mps=4.0, wind_y_mps=-2.0, wind_z_mps=0.5)
+        view.update(windy)
+        assert client.wait_for(lambda c: "/wind" in c.nodes and c.nodes["/wind"].visible)
+        pts = np.asarray(client.nodes["/wind"].props["points"]).reshape(-1, 2, 3)
+        assert np.allclose(pts[0, 1] - pts[0, 0], np.array([4.0, -2.0, 0.5]) * 0.25, atol=1e-5)
+        view.update({name: math.nan for name in frames[0]})  # a NaN state must not break anything
+        assert client.wait_for(lambda c: c.nodes["/quad"].visible is False
+                               and c.nodes["/twin"].visible is False)
+        view.update(frames[11])
+        assert client.wait_for(lambda c: c.nodes["/quad"].visible is True)
+
+
+def test_share_button_hidden(view: View3D, public_port: int) -> None:
+    with connected(public_port) as client:
+        theme = client.wait_for(lambda c: c.theme)
+        assert theme["show_share_button"] is False
+    assert view.server is not None and view.server.request_share_url() is None
+
+
+# -- GUI ----------------------------------------------------------------------------------------
+def test_gui_changes_call_submit(view: View3D, public_port: int, recorder: Recorder) -> None:
+    with connected(public_port) as client:
+        slider = wait_gui(client, CONTROL_LABELS["tether_density_kg_per_m"])
+        assert slider.type == "GuiSliderMessage"
+        assert (slider.props["min"], slider.props["max"]) == (0.0, 2.0)
+        assert slider.props["disabled"] is False
+        client.set_gui_value(slider.uuid, 0.7)
+        assert recorder.wait(lambda r: {"tether_density_kg_per_m": 0.7} in r.params), recorder.params
+
+        cases = {"turbulence": "moderate", "adaptive": False, "wind_dir_deg": 45.0,
+                 "plant": "nonlinear", "alt_climb_time_s": 30.0}
+        for name, value in cases.items():
+            gui = wait_gui(client, CONTROL_LABELS[name])
+            client.set_gui_value(gui.uuid, value)
+            assert recorder.wait(lambda r, n=name, v=value: {n: v} in r.params), (name,
+                                                                                   recorder.params)
+        pause = wait_gui(client, BUTTON_LABELS["pause"])
+        client.set_gui_value(pause.uuid, True)
+        assert recorder.wait(lambda r: {"action": "pause"} in r.controls), recorder.controls
+        assert all(len(p) == 1 for p in recorder.params)
+
+
+def test_apply_params_moves_controls_without_submitting(view: View3D, public_port: int,
+                                                        recorder: Recorder) -> None:
+    view.apply_params({"alt_target_m": 12.5})  # before the client connects: its panel starts so
+    with connected(public_port) as client:
+        alt = wait_gui(client, CONTROL_LABELS["alt_target_m"])
+        assert alt.value == 12.5
+        slider = wait_gui(client, CONTROL_LABELS["tether_density_kg_per_m"])
+        turbulence = wait_gui(client, CONTROL_LABELS["turbulence"])
+        wind_dir = wait_gui(client, CONTROL_LABELS["wind_dir_deg"])
+        view.apply_params({"tether_density_kg_per_m": 1.3, "turbulence": "severe",
+                           "wind_dir_rad": math.pi / 2, "wind_speed_mps": 25.0,
+                           "Kp": 80.0})
+        assert client.wait_for(lambda c: c.gui[slider.uuid].value == 1.3
+                               and c.gui[turbulence.uuid].value == "severe"
+                               and abs(c.gui[wind_dir.uuid].value - 90.0) < 1e-9)
+        assert (slider.uuid, {"value": 1.3}) in client.gui_updates
+        speed = wait_gui(client, CONTROL_LABELS["wind_speed_mps"])
+        assert client.wait_for(lambda c: c.gui[speed.uuid].value == 25.0
+                               and c.gui[speed.uuid].props["max"] >= 25.0)
+        time.sleep(0.5)
+        assert recorder.params == []
+        assert recorder.controls == []
+
+
+def test_viewer_without_token_is_read_only(recorder: Recorder) -> None:
+    def has_token(ws) -> bool:
+        return ws.cookies.get("tetherlab_token") == "s3cret"
+
+    with running_view(recorder) as view, serving(proxy_app(
+            view, can_control=has_token, authorize=same_origin)) as port:
+        with connected(port, "/viser") as viewer:
+            slider = wait_gui(viewer, CONTROL_LABELS["tether_density_kg_per_m"])
+            assert slider.props["disabled"] is True
+            assert wait_gui(viewer, BUTTON_LABELS["start"]).props["disabled"] is True
+            viewer.set_gui_value(slider.uuid, 0.9)
+            viewer.set_gui_value(wait_gui(viewer, BUTTON_LABELS["start"]).uuid, True)
+            time.sleep(0.5)
+            assert recorder.params == [] and recorder.controls == []
+        with connected(port, "/viser",
+                       additional_headers={"Cookie": "tetherlab_token=s3cret"}) as controller:
+            slider = wait_gui(controller, CONTROL_LABELS["tether_density_kg_per_m"])
+            assert slider.props["disabled"] is False
+            controller.set_gui_value(slider.uuid, 0.9)
+            assert recorder.wait(lambda r: r.params == [{"tether_density_kg_per_m": 0.9}])
+        # A browser page from another origin is refused at the handshake.
+        with pytest.raises(Exception, match="403"):
+            ViserTestClient(f"ws://127.0.0.1:{port}/viser",
+                            additional_headers={"Origin": "http://evil.example"})
+
+
+def test_read_only_lab_refuses_and_reverts(recorder: Recorder) -> None:
+    lab = {"open": True}
+    with running_view(recorder, can_control=lambda: lab["open"]) as view, \
+            serving(proxy_app(view)) as port, connected(port) as client:
+        slider = wait_gui(client, CONTROL_LABELS["roll_amp_rad"])
+        assert slider.props["disabled"] is False
+        lab["open"] = False
+        view.apply_state({"running": True})
+        assert client.wait_for(lambda c: c.gui[slider.uuid].props["disabled"] is True)
+        original = client.gui[slider.uuid].value
+        client.set_gui_value(slider.uuid, 0.3)  # a client that ignores "disabled"
+        assert client.wait_for(lambda c: (slider.uuid, {"value": original}) in c.gui_updates)
+        time.sleep(0.3)
+        assert recorder.params == []
+        status = client.wait_for(lambda c: next(
+            (g for g in c.gui.values() if "running" in str(g.props.get("_markdown", ""))), None))
+        assert status is not None
+        lab["open"] = True
+        view.refresh_access()
+        assert client.wait_for(lambda c: c.gui[slider.uuid].props["disabled"] is False)
+        client.set_gui_value(slider.uuid, 0.3)
+        assert recorder.wait(lambda r: r.params == [{"roll_amp_rad": 0.3}])
+
+
+# -- protocol and ports -------------------------------------------------------------------------
+def test_version_mismatch_close_is_relayed(public_port: int) -> None:
+    client = ViserTestClient(f"ws://127.0.0.1:{public_port}/viser",
+                             subprotocols=["viser-v0.0.0"])
+    try:
+        assert client.subprotocol == "viser-v0.0.0"
+        assert client.wait_for(lambda c: c.closed is not None)
+        assert client.closed.rcvd is not None and client.closed.rcvd.code == 1002
+    finally:
+        client.close()
+
+
+def test_client_message_filter() -> None:
+    import msgspec
+
+    def enc(m: dict) -> bytes:
+        return msgspec.msgpack.encode(m)
+
+    update = enc({"type": "GuiUpdateMessage", "uuid": "u", "updates": {"value": 1.0}})
+    camera = enc({"type": "ViewerCameraMessage"})
+    assert client_message_allowed(update, can_control=True)
+    assert not client_message_allowed(update, can_control=False)
+    assert client_message_allowed(camera, can_control=False)
+    assert not client_message_allowed(enc({"type": "ShareUrlRequest"}), can_control=True)
+    assert not client_message_allowed(enc({"type": "GuiUpdateMessage", "uuid": "u",
+                                           "updates": {"update_cb": []}}), can_control=True)
+    assert not client_message_allowed(b"\xc1 not msgpack", can_control=True)
+
+
+def test_busy_port_moves_to_next(recorder: Recorder) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        taken = busy.getsockname()[1]
+        with running_view(recorder, port=taken) as view:
+            assert view.port != taken and view.port > 0
+            r = httpx.get(f"http://127.0.0.1:{view.port}/")
+            assert r.status_code == 200 and r.content == INDEX_HTML.read_bytes()

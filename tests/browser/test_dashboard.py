@@ -1,0 +1,351 @@
+"""The dashboard in headless Chromium against the real server.
+
+One page is opened for the module. Every request that leaves the loopback interface is aborted and
+counted (the page must need none: plotly.js comes from ``/vendor``), console errors and page errors
+are collected, and a screenshot goes to ``test-artifacts/dashboard.png``. The flight is put back to
+the paper preset afterwards.
+
+Uses the shared ``live_server`` fixture of ``tests/conftest.py`` when there is one, otherwise starts
+``uvicorn app.main:create_app --factory`` itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import pytest
+
+sync_api = pytest.importorskip("playwright.sync_api")
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
+CHART_IDS = [
+    "chart-roll", "chart-pitch", "chart-yaw", "chart-alt", "chart-rollpitch", "chart-mass",
+    "chart-M-rollpitch", "chart-M-yawalt", "chart-id-roll", "chart-id-pitch", "chart-id-yaw",
+    "chart-id-alt", "chart-rotors", "chart-wind",
+]
+
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
+
+
+# --- helpers ------------------------------------------------------------------------------------
+def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(base + path, data=data, method=method,
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
+    """Poll ``predicate`` until it returns something truthy; fail naming ``what``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(interval_s)
+
+
+def restore_paper(base: str) -> None:
+    rest(base, "PATCH", "/api/params", {"speed": 1})
+    rest(base, "POST", "/api/preset", {"name": "paper", "seed": 0})
+    rest(base, "POST", "/api/control", {"action": "start"})
+
+
+@contextlib.contextmanager
+def local_server() -> Iterator[str]:
+    """Fallback when tests/conftest.py has no ``live_server``: uvicorn on a free port."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    base = f"http://127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        def up() -> bool:
+            if proc.poll() is not None:
+                pytest.fail(f"server exited with status {proc.returncode}")
+            try:
+                with urllib.request.urlopen(base + "/api/params", timeout=1):
+                    return True
+            except OSError:
+                return False
+
+        wait_for(up, 30, "the server to start", 0.2)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+# --- fixtures -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def base_url(request: pytest.FixtureRequest) -> Iterator[str]:
+    try:
+        shared = request.getfixturevalue("live_server")
+    except pytest.FixtureLookupError:
+        shared = None
+    if shared is not None:
+        yield shared.rstrip("/")
+        return
+    with local_server() as url:
+        yield url
+
+
+class Dashboard:
+    """The open page and what was seen on it."""
+
+    def __init__(self, page, base: str) -> None:
+        self.page = page
+        self.base = base
+        self.blocked: list[str] = []
+        self.console_errors: list[str] = []
+
+    def js(self, expr: str, arg: Any = None) -> Any:
+        return self.page.evaluate(expr, arg)
+
+    def point_counts(self) -> dict[str, int]:
+        return self.js("window.tetherlab.pointCounts()")
+
+
+@pytest.fixture(scope="module")
+def dash(base_url: str) -> Iterator[Dashboard]:
+    restore_paper(base_url)
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        context = browser.new_context(viewport={"width": 1440, "height": 900})
+        page = context.new_page()
+        d = Dashboard(page, base_url)
+
+        def guard(route) -> None:
+            host = urlsplit(route.request.url).hostname or ""
+            if route.request.url.startswith(("http://", "https://", "ws://", "wss://")) and \
+                    host not in LOOPBACK:
+                d.blocked.append(route.request.url)
+                route.abort()
+            else:
+                route.continue_()
+
+        context.route("**/*", guard)
+        page.on("console", lambda m: d.console_errors.append(f"console: {m.text}")
+                if m.type == "error" else None)
+        page.on("pageerror", lambda e: d.console_errors.append(f"pageerror: {e}"))
+        page.goto(base_url + "/")
+        page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
+        try:
+            yield d
+        finally:
+            with contextlib.suppress(Exception):
+                ARTIFACTS.mkdir(exist_ok=True)
+                page.screenshot(path=str(ARTIFACTS / "dashboard-final.png"), full_page=True)
+            browser.close()
+            restore_paper(base_url)
+
+
+# --- tests --------------------------------------------------------------------------------------
+def test_page_works_offline(dash: Dashboard) -> None:
+    assert dash.js("typeof window.Plotly") == "object", "plotly.js did not load from /vendor"
+    assert dash.js("window.tetherlab.connected") is True
+    params = wait_for(lambda: dash.js("window.tetherlab.lastParams"), 5, "the hello params")
+    assert "tether_density_kg_per_m" in params
+    assert dash.js("document.getElementById('controls-fieldset').disabled") is False
+    for chart_id in CHART_IDS:
+        assert dash.page.locator(f"#{chart_id} .main-svg").count() > 0, f"#{chart_id} not drawn"
+    assert dash.blocked == [], f"the page asked for non-loopback URLs: {dash.blocked}"
+    # No external URL anywhere in what the page is made of.
+    html = dash.js("document.documentElement.outerHTML")
+    for needle in ("https://", "http://"):
+        external = [u for u in html.split(needle)[1:] if not u.startswith(
+            ("127.0.0.1", "localhost", "www.w3.org"))]
+        assert not external, f"external {needle} reference in the page: {external[:3]}"
+
+
+def test_every_control_has_a_label(dash: Dashboard) -> None:
+    unlabeled = dash.js("""() => [...document.querySelectorAll('#controls input, #controls select')]
+        .filter((el) => !el.id || !document.querySelector(`label[for="${el.id}"]`))
+        .map((el) => el.id || el.outerHTML)""")
+    assert unlabeled == []
+    for el_id in ("tether_density_kg_per_m", "wind_speed_mps", "wind_dir_deg", "turbulence",
+                  "roll_amp_deg", "pitch_amp_deg", "roll_freq_radps", "pitch_phase_deg",
+                  "yaw_setpoint_deg", "alt_target_m", "alt_climb_time_s", "noise_deg",
+                  "forgetting", "adaptive", "plant", "speed", "preset", "seed", "btn-start",
+                  "btn-pause", "btn-step", "btn-reset", "download-csv", "status", "error-banner"):
+        assert dash.page.locator(f"#{el_id}").count() == 1, f"#{el_id} missing"
+    assert dash.page.get_attribute("#download-csv", "href") == "/api/telemetry.csv"
+
+
+def test_charts_receive_data(dash: Dashboard) -> None:
+    first = wait_for(lambda: (c := dash.point_counts()) and all(c[i] > 0 for i in CHART_IDS)
+                     and c, 10, "every chart to get points")
+    time.sleep(1.5)
+    later = dash.point_counts()
+    assert set(CHART_IDS) <= set(later)
+    visible = ["chart-roll", "chart-pitch", "chart-yaw", "chart-alt", "chart-mass"]
+    for chart_id in visible:
+        assert later[chart_id] > first[chart_id], f"{chart_id} did not grow: {first} -> {later}"
+    # Bounded: at most 1000 points per trace.
+    traces = dash.js("""() => Object.fromEntries([...document.querySelectorAll('.chart')]
+        .map((d) => [d.id, Math.max(...d.data.map((t) => t.y.length))]))""")
+    assert max(traces.values()) <= 1000
+    assert dash.js("window.tetherlab.redraws") > 5
+    status = dash.page.inner_text("#status")
+    assert "connected" in status and "running" in status
+
+
+# (t, mass, altitude) at the instants both the mass chart's adaptive trace and the altitude chart's
+# adaptive trace have plotted (the two charts may have been redrawn at different moments).
+MASS_AND_ALT = """() => {
+  const m = document.getElementById('chart-mass').data.find((t) => t.name === 'mass (adaptive)');
+  const a = document.getElementById('chart-alt').data.find((t) => t.name === 'adaptive');
+  const alt = new Map();
+  for (let i = 0; i < a.x.length; i++) alt.set(a.x[i], a.y[i]);
+  const out = [];
+  for (let i = 0; i < m.x.length; i++) {
+    if (alt.has(m.x[i])) out.push([m.x[i], m.y[i], alt.get(m.x[i])]);
+  }
+  return out;
+}"""
+
+
+def test_density_slider_changes_param_and_plot(dash: Dashboard) -> None:
+    base = dash.base
+    params = rest(base, "GET", "/api/params")
+    m0, old = params["mass0_kg"], params["tether_density_kg_per_m"]
+    new = 0.4 if abs(old - 0.4) > 0.05 else 0.3
+    # The paper preset's mass law (linear plant): m = m0 + rho * altitude. Wait for some altitude
+    # so the two densities give clearly different masses.
+    wait_for(lambda: dash.js("window.tetherlab.latest('alt')") > 0.5, 20, "altitude > 0.5 m")
+    sent_before = dash.js("window.tetherlab.sent")
+    # Move the slider as a user's drag ends (input, then change) and time until the plotted mass
+    # follows the new density.
+    latency_ms = dash.js("""([id, value, m0, rho]) => new Promise((resolve) => {
+        const points = POINTS;
+        const el = document.getElementById(id);
+        const t0 = performance.now();
+        el.value = String(value);
+        el.dispatchEvent(new Event('input', {bubbles: true}));
+        el.dispatchEvent(new Event('change', {bubbles: true}));
+        const check = () => {
+          const p = points();
+          const last = p[p.length - 1];
+          if (last && Math.abs(last[1] - (m0 + rho * Math.max(last[2], 0))) < 0.01) {
+            resolve(performance.now() - t0);
+          } else if (performance.now() - t0 > 5000) {
+            resolve(-1);
+          } else {
+            requestAnimationFrame(check);
+          }
+        };
+        requestAnimationFrame(check);
+    })""".replace("POINTS", MASS_AND_ALT), ["tether_density_kg_per_m", new, m0, new])
+    assert dash.js("window.tetherlab.sent") > sent_before, "no set message went out"
+    wait_for(lambda: math.isclose(rest(base, "GET", "/api/params")["tether_density_kg_per_m"],
+                                  new), 3, "GET /api/params to show the new density")
+    assert dash.page.input_value("#tether_density_kg_per_m") == str(new)
+    # The plotted response: later points follow the new density, not the old one.
+    time.sleep(0.3)
+    pts = wait_for(lambda: [p for p in dash.js(MASS_AND_ALT) if p[2] > 0.3], 5,
+                   "mass points at altitude")
+    t, mass, alt = pts[-1]
+    expect_new, expect_old = m0 + new * alt, m0 + old * alt
+    assert abs(mass - expect_new) < 0.02, (t, mass, alt, expect_new)
+    assert abs(mass - expect_old) > 0.05, (t, mass, alt, expect_old)
+    print(f"\nslider -> plotted mass: {latency_ms:.0f} ms")
+    assert latency_ms > 0, "the mass chart never showed the new density"
+    assert latency_ms < 2000, f"slider change took {latency_ms:.0f} ms to show in the chart"
+
+
+def test_params_broadcast_moves_controls_without_echo(dash: Dashboard) -> None:
+    sent_before = dash.js("window.tetherlab.sent")
+    rest(dash.base, "PATCH", "/api/params", {"wind_speed_mps": 3.5, "roll_amp_rad": 0.5})
+    wait_for(lambda: dash.page.input_value("#wind_speed_mps") == "3.5", 3,
+             "the wind slider to follow the broadcast")
+    wait_for(lambda: abs(float(dash.page.input_value("#roll_amp_deg")) - math.degrees(0.5)) < 0.1,
+             3, "the roll amplitude slider (degrees) to follow the broadcast")
+    assert dash.page.inner_text("output[for=wind_speed_mps]") == "3.5"
+    time.sleep(0.3)
+    assert dash.js("window.tetherlab.sent") == sent_before, "a broadcast was echoed back"
+    assert dash.js("window.tetherlab.lastParams.wind_speed_mps") == 3.5
+
+
+def test_second_page_sees_the_same_controls(dash: Dashboard) -> None:
+    other = dash.page.context.new_page()
+    try:
+        other.goto(dash.base + "/")
+        other.wait_for_function("window.tetherlab && window.tetherlab.lastParams", timeout=15000)
+        dash.js("""() => { const el = document.getElementById('noise_deg');
+            el.value = '1.25'; el.dispatchEvent(new Event('input', {bubbles: true}));
+            el.dispatchEvent(new Event('change', {bubbles: true})); }""")
+        wait_for(lambda: other.input_value("#noise_deg") == "1.25", 3,
+                 "the other page's noise slider to follow")
+        assert other.evaluate("window.tetherlab.sent") == 0, "the other page echoed the change"
+        clients = wait_for(lambda: dash.js("window.tetherlab.state.clients") >= 2, 3,
+                           "the client count to include both pages")
+        assert clients
+    finally:
+        other.close()
+    rest(dash.base, "PATCH", "/api/params", {"noise_deg": 0.5})
+
+
+def test_refused_change_shows_error_and_reverts(dash: Dashboard) -> None:
+    before = rest(dash.base, "GET", "/api/params")["tether_density_kg_per_m"]
+    dash.js("""() => { const el = document.getElementById('tether_density_kg_per_m');
+        el.value = '2'; el.dispatchEvent(new Event('input', {bubbles: true}));
+        el.dispatchEvent(new Event('change', {bubbles: true})); }""")
+    banner = dash.page.locator("#error-banner")
+    banner.wait_for(state="visible", timeout=3000)
+    text = dash.page.inner_text("#error-text")
+    assert ":" in text and "hover" in text, text
+    assert rest(dash.base, "GET", "/api/params")["tether_density_kg_per_m"] == before
+    wait_for(lambda: math.isclose(float(dash.page.input_value("#tether_density_kg_per_m")), before),
+             3, "the slider to go back to the server's value")
+    dash.page.click("#error-close")
+    assert not banner.is_visible()
+
+
+def test_screenshot_and_no_console_errors(dash: Dashboard) -> None:
+    epoch = dash.js("window.tetherlab.epoch")
+    restore_paper(dash.base)
+    wait_for(lambda: dash.js("window.tetherlab.epoch") != epoch
+             and dash.js("window.tetherlab.latest('t_s')") > 4, 15, "4 s of the new flight")
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / "dashboard.png"
+    dash.page.screenshot(path=str(path), full_page=True)
+    assert path.stat().st_size > 10_000
+    assert dash.blocked == [], f"non-loopback requests: {dash.blocked}"
+    assert dash.console_errors == [], dash.console_errors
