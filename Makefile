@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: serve test lint run bench load-bench redraw-bench image clean
+.PHONY: serve test lint run bench load-bench redraw-bench image container-check clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -17,7 +17,7 @@ serve: $(STAMP)
 test: $(STAMP)
 	bash scripts/ensure_chromium.sh
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	TETHERLAB_CONTAINER_TEST=1 $(PY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -34,6 +34,9 @@ load-bench: $(STAMP)
 redraw-bench: $(STAMP)
 	bash scripts/ensure_chromium.sh
 	$(PY) scripts/redraw_bench.py
+
+container-check: $(STAMP)
+	bash scripts/container_check.sh
 
 clean:
 	rm -rf $(VENV) runs test-artifacts .pytest_cache .ruff_cache

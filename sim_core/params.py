@@ -140,7 +140,7 @@ class SimConfig:
     sample_time_s: float = 0.02
     physics_substeps: int = 2
     noise_deg: float = 0.5
-    noise_alt_m: float = 0.01
+    noise_alt_m: float = 0.002
     twin: bool = False
 
 
