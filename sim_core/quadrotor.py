@@ -56,6 +56,14 @@ def mix_with_priority(
         The channel inputs those speeds realise (``u`` itself where nothing had to give).
     """
     uc = u.tolist()
+    r, p, y, a = uc
+    # The common case first: every rotor inside its limits, nothing to arbitrate.
+    w1 = omega_trim + 0.5 * p + 0.25 * y + 0.25 * a
+    w2 = omega_trim - 0.5 * r - 0.25 * y + 0.25 * a
+    w3 = omega_trim - 0.5 * p + 0.25 * y + 0.25 * a
+    w4 = omega_trim + 0.5 * r - 0.25 * y + 0.25 * a
+    if lo <= min(w1, w2, w3, w4) and max(w1, w2, w3, w4) <= hi:
+        return np.array([w1, w2, w3, w4]), u
     base = [min(max(omega_trim, lo), hi)] * 4
     scale = [1.0, 1.0, 1.0, 1.0]
     for cols in _PRIORITY_GROUPS:

@@ -131,8 +131,10 @@ def test_priority_mixer_keeps_roll_when_yaw_saturates():
     # What the rotors do is exactly the reported channel inputs.
     assert np.allclose(omega, 715.0 + MIX @ applied)
     # Inside the limits nothing changes.
-    omega, applied = mix_with_priority(715.0, np.array([1.0, 2.0, 3.0, 4.0]), 0.0, 1300.0)
-    assert np.array_equal(applied, [1.0, 2.0, 3.0, 4.0])
+    u = np.array([1.0, 2.0, 3.0, 4.0])
+    omega, applied = mix_with_priority(715.0, u, 0.0, 1300.0)
+    assert np.array_equal(applied, u)
+    assert np.allclose(omega, 715.0 + MIX @ u, rtol=0, atol=1e-12)
 
 
 def test_rotation_matrix_and_quaternion_agree_and_stay_orthonormal():
