@@ -157,9 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
                        help="timed repeats; the best is reported (default: 3)")
     bench.set_defaults(handler=cmd_bench)
 
-    serve = sub.add_parser("serve", help="start the web dashboard",
-                           description="Start the live web dashboard (app.server).")
-    serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1)")
+    serve = sub.add_parser(
+        "serve", help="start the web dashboard",
+        description="Start the live web dashboard (app.server), with the 3D view under /viser/. "
+                    "On a host other than loopback, control needs a token: TETHERLAB_TOKEN, or "
+                    "one generated and printed at start (send it as 'Authorization: Bearer', "
+                    "'X-Tetherlab-Token', or open the page once with ?token=...); clients "
+                    "without it are read-only viewers. TETHERLAB_TOKEN set on loopback is "
+                    "required too. Other settings: TETHERLAB_ALLOWED_ORIGINS (comma-separated "
+                    "extra browser origins), TETHERLAB_VISER=0 (no 3D view).")
+    serve.add_argument("--host", default="127.0.0.1",
+                       help="interface to bind (default: 127.0.0.1; anything else needs a token)")
     serve.add_argument("--port", type=_int_in(0, 65535), default=8000,
                        help="TCP port (default: 8000)")
     serve.set_defaults(handler=cmd_serve)

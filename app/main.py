@@ -1,26 +1,33 @@
-"""The FastAPI application: REST API under ``/api``, websocket ``/ws``, dashboard at ``/``.
+"""The FastAPI application: REST API under ``/api``, websocket ``/ws``, dashboard at ``/``, the
+viser 3D view under ``/viser/`` (page and websocket relayed from viser's internal loopback port).
 
 Run it with ``tetherlab serve`` (see :mod:`app.server`) or
 ``uvicorn app.main:create_app --factory``. The interactive API documentation is at ``/docs``.
+Access control (lab token, viewers, origins) is described in :mod:`app.routes.deps`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
+from http.cookies import SimpleCookie
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.staticfiles import StaticFiles
+from starlette.datastructures import QueryParams
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .routes import control, health, pages, params, telemetry, ws
+from .routes.deps import TOKEN_COOKIE, TOKEN_QUERY, origin_ok, token_matches, token_ok
 from .runner import Runner
 from .schemas import MAX_BODY_BYTES, OrjsonResponse, dumps, format_errors
-from .settings import Settings
+from .settings import Settings, with_token
+from .view_bridge import ViewBridge, start_view, stop_view
+from .viser_proxy import make_viser_router
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +112,59 @@ class BodySizeLimitMiddleware:
         await send({"type": "http.response.body", "body": body})
 
 
+def token_cookie_header(token: str) -> bytes:
+    """``Set-Cookie`` value: ``tetherlab_token=<token>; HttpOnly; Path=/; SameSite=Strict``."""
+    cookie: SimpleCookie = SimpleCookie()
+    cookie[TOKEN_COOKIE] = token
+    morsel = cookie[TOKEN_COOKIE]
+    morsel["path"] = "/"
+    morsel["httponly"] = True
+    morsel["samesite"] = "Strict"
+    return morsel.OutputString().encode("latin-1")
+
+
+class TokenCookieMiddleware:
+    """An HTTP answer to a request with a valid ``?token=`` sets the ``tetherlab_token`` cookie.
+
+    So a page opened once as ``/?token=...`` (or ``/viser/?token=...``) controls from then on:
+    its later requests and websockets carry the cookie (HttpOnly, SameSite=Strict), the way
+    notebook servers log a browser in.
+
+    Parameters
+    ----------
+    app : ASGI application
+        The wrapped application.
+    token : str or None
+        The lab token; None disables the middleware.
+    """
+
+    def __init__(self, app: ASGIApp, token: str | None) -> None:
+        self.app = app
+        self.token = token or None
+        self.cookie = token_cookie_header(token) if token else b""
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or self.token is None or not self._valid_query(scope):
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_cookie(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = [*message.get("headers", ()), (b"set-cookie", self.cookie)]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, send_with_cookie)
+
+    def _valid_query(self, scope: Scope) -> bool:
+        query = scope.get("query_string", b"")
+        if b"token=" not in query:
+            return False
+        given = QueryParams(query.decode("latin-1")).get(TOKEN_QUERY)
+        assert self.token is not None
+        return token_matches(given, self.token)
+
+
 async def _validation_error(request: Request, exc: Exception) -> OrjsonResponse:
     """422 naming the field and the reason; the input (and pydantic's ``ctx``) is never echoed."""
     errors = exc.errors() if isinstance(exc, RequestValidationError) else []
@@ -129,6 +189,11 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
                ) -> FastAPI:
     """Build the application; its lifespan starts and stops the simulation loop.
 
+    With ``settings.viser`` (the default) the lifespan also starts the viser 3D view on an internal
+    loopback port, fed by the runner, and ``/viser/`` serves it. When ``settings.host`` is not a
+    loopback address and no token is configured, a token is generated and logged (``tetherlab
+    serve`` generates and prints it before calling this).
+
     Parameters
     ----------
     settings : Settings, optional
@@ -142,6 +207,10 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
         The application, ready for uvicorn.
     """
     settings = settings if settings is not None else Settings()
+    settings, generated = with_token(settings)
+    if generated:
+        log.warning("binding %s without TETHERLAB_TOKEN: control needs the generated token %s",
+                    settings.host, settings.token)
     options = dict(runner_options or {})
 
     @asynccontextmanager
@@ -149,9 +218,15 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
         runner = Runner(**options)
         app.state.runner = runner
         await runner.start()
+        bridge: ViewBridge | None = None
+        if settings.viser:
+            bridge = await start_view(runner, internal_port=settings.viser_port)
+        app.state.view = bridge
         try:
             yield
         finally:
+            app.state.view = None
+            await stop_view(runner, bridge)
             await runner.stop()
 
     app = FastAPI(
@@ -165,6 +240,8 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
     )
     app.state.settings = settings
     app.state.csv_downloads = 0
+    app.state.view = None
+    app.add_middleware(TokenCookieMiddleware, token=settings.token)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
@@ -172,6 +249,21 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
     for module in (health, params, control, telemetry):
         app.include_router(module.router, prefix="/api")
     app.include_router(ws.router)
+    if settings.viser:
+        app.include_router(make_viser_router(
+            lambda: _view_port(app), authorize=origin_ok, can_control=token_ok,
+            upstream_headers=lambda: _view_headers(app)))
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR, check_dir=False), name="static")
     return app
+
+
+def _view_port(app: FastAPI) -> int:
+    """The internal viser port (0 while the view is not running: the proxy then answers 503)."""
+    bridge: ViewBridge | None = getattr(app.state, "view", None)
+    return bridge.port if bridge is not None else 0
+
+
+def _view_headers(app: FastAPI) -> Mapping[str, str]:
+    bridge: ViewBridge | None = getattr(app.state, "view", None)
+    return bridge.upstream_headers if bridge is not None else {}

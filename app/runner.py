@@ -14,7 +14,10 @@ asyncio task that steps it in real time:
 * frames go out batched, at most 25 messages a second (x1: two frames every 40 ms), each message
   encoded once and the same text queued to every client. A client's queue holds at most
   :data:`CLIENT_QUEUE_MAX` messages and drops its oldest frames when full, so a stalled client costs
-  a bounded amount of memory and never delays the loop or other clients.
+  a bounded amount of memory and never delays the loop or other clients;
+* an attached view (:meth:`Runner.attach_view`, the viser 3D view) gets the newest frame once per
+  tick (``view.update(frame)``, at most 50 Hz whatever the speed) and every ``params``/``state``
+  broadcast (``apply_params``/``apply_state``); its errors are logged and never stop the loop.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from array import array
 from collections import deque
 from collections.abc import Awaitable, Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from sim_core import SimConfig, Simulation, scenarios
 from sim_core.params import apply_changes, flat_params
@@ -59,7 +62,27 @@ RTF_WINDOW_S: float = 2.0
 #: How long an API call waits for the loop to execute its command.
 COMMAND_TIMEOUT_S: float = 5.0
 
+#: A failing view is logged on its first error and then every this many errors.
+VIEW_ERROR_LOG_EVERY: int = 1000
+
 Sender = Callable[[str], Awaitable[None]]
+
+
+class FrameView(Protocol):
+    """What the loop feeds (the viser 3D view, :class:`app.view3d.View3D`).
+
+    Each method is called on the loop's thread and must return quickly (well under a millisecond
+    for ``update``).
+    """
+
+    def update(self, frame: Mapping[str, float]) -> None:
+        """Show one telemetry frame (field name -> value)."""
+
+    def apply_params(self, params: Mapping[str, Any]) -> None:
+        """Show the current parameters (after every change, from any source)."""
+
+    def apply_state(self, state: Mapping[str, Any]) -> None:
+        """Show the run state."""
 
 
 class RunnerUnavailableError(RuntimeError):
@@ -212,6 +235,8 @@ class Runner:
         self._projected_config = self._sim.config
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
+        self._view: FrameView | None = None
+        self._view_errors = 0
         # schedule
         self._t0 = 0.0
         self._k = 0
@@ -413,19 +438,48 @@ class Runner:
         except TimeoutError:
             raise RunnerUnavailableError("server: the simulation loop did not respond") from None
 
+    # -- the attached view ----------------------------------------------------------------------
+    def attach_view(self, view: FrameView | None) -> None:
+        """Feed ``view`` from now on (None detaches); it is shown the current params and state."""
+        self._view = view
+        self._view_errors = 0
+        if view is None:
+            return
+        self._view_call(view.apply_params, self.params())
+        self._view_call(view.apply_state, self.state())
+        self._feed_view()
+
+    def _view_call(self, method: Callable[[Any], None], arg: Any) -> None:
+        try:
+            method(arg)
+        except Exception:
+            self._view_errors += 1
+            if self._view_errors % VIEW_ERROR_LOG_EVERY == 1:
+                log.exception("3D view: %s failed (%d errors so far); the loop goes on",
+                              getattr(method, "__name__", "call"), self._view_errors)
+
+    def _feed_view(self) -> None:
+        """Show the newest frame in the attached view (once per tick, after stepping)."""
+        view, row = self._view, self._latest
+        if view is None or row is None:
+            return
+        self._view_call(view.update, dict(zip(self._fields, row, strict=False)))
+
     # -- websocket clients ----------------------------------------------------------------------
     @property
     def full(self) -> bool:
         """True when :data:`MAX_CLIENTS` websocket clients are connected."""
         return len(self._clients) >= MAX_CLIENTS
 
-    def connect(self, send: Sender) -> Client:
+    def connect(self, send: Sender, *, hello_extra: Mapping[str, Any] | None = None) -> Client:
         """Register a websocket client; its queue starts with the ``hello`` message.
 
         Parameters
         ----------
         send : callable
             ``await send(text)`` for one message.
+        hello_extra : mapping, optional
+            Keys added to this client's ``hello`` (e.g. its ``access``).
 
         Returns
         -------
@@ -434,7 +488,10 @@ class Runner:
         """
         client = Client(send, self._client_queue)
         self._clients.add(client)  # first, so that the hello's client count includes it
-        client.offer("hello", encode(self.hello()))
+        hello = self.hello()
+        if hello_extra:
+            hello.update(hello_extra)
+        client.offer("hello", encode(hello))
         self._state_dirty = True
         self._wake.set()
         return client
@@ -497,6 +554,7 @@ class Runner:
             late -= missed * self._period
         self._lateness.append(late)
         gen = self._schedule_gen
+        steps_before = self._steps_total
         n = self._steps_in_tick(self._k)
         for i in range(n):
             self._drain()
@@ -509,6 +567,8 @@ class Runner:
         self._ticks_since_msg += 1
         if self._ticks_since_msg >= self._ticks_per_msg:
             self._flush_frames()
+        if self._steps_total != steps_before:
+            self._feed_view()
         self._housekeeping(time.monotonic())
 
     def _steps_in_tick(self, k: int) -> int:
@@ -556,11 +616,17 @@ class Runner:
         if self._params_dirty and now - self._last_params_s >= MIN_BROADCAST_INTERVAL_S:
             self._params_dirty = False
             self._last_params_s = now
-            self._broadcast("params", encode({"type": "params", "params": self.params()}))
+            params = self.params()
+            self._broadcast("params", encode({"type": "params", "params": params}))
+            if self._view is not None:
+                self._view_call(self._view.apply_params, params)
         if self._state_dirty and now - self._last_state_s >= MIN_BROADCAST_INTERVAL_S:
             self._state_dirty = False
             self._last_state_s = now
-            self._broadcast("state", encode({"type": "state", "state": self.state()}))
+            state = self.state()
+            self._broadcast("state", encode({"type": "state", "state": state}))
+            if self._view is not None:
+                self._view_call(self._view.apply_state, state)
 
     def _rtf(self) -> float:
         if not self._running or len(self._rtf_samples) < 2:
@@ -643,6 +709,7 @@ class Runner:
                 log.exception("single step failed")
                 self._fail(exc)
             self._flush_frames()
+            self._feed_view()
         elif action == "reset":
             self._sim.reset(seed)
             self._restarted()

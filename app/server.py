@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -21,7 +22,7 @@ from typing import IO
 import uvicorn
 
 from .main import create_app
-from .settings import Settings
+from .settings import Settings, with_token
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +30,25 @@ log = logging.getLogger(__name__)
 #: ``error`` reply (the connection stays open), larger ones close the connection (code 1009).
 WS_MAX_SIZE: int = 1024 * 1024
 REPO_ROOT: Path = Path(__file__).resolve().parent.parent
+
+
+_TOKEN_IN_QUERY = re.compile(r"([?&]token=)[^&\s\"]*")
+
+
+def redact_token(text: str) -> str:
+    """``...?token=<secret>&x`` -> ``...?token=***&x`` (for logs)."""
+    return _TOKEN_IN_QUERY.sub(r"\1***", text)
+
+
+class RedactTokenFilter(logging.Filter):
+    """Keeps ``?token=`` values out of uvicorn's logs (their arguments include the path)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple) and any(
+                isinstance(a, str) and "token=" in a for a in record.args):
+            record.args = tuple(redact_token(a) if isinstance(a, str) else a
+                                for a in record.args)
+        return True
 
 
 def display_url(host: str, port: int) -> str:
@@ -51,8 +71,24 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def access_lines(settings: Settings, url: str, generated: bool) -> list[str]:
+    """What ``serve`` prints about control: who may control and, if generated, the token."""
+    if not settings.token:
+        return ["control: open to every client (loopback, TETHERLAB_TOKEN not set)"]
+    if generated:
+        return [f"control token: {settings.token}",
+                f"open {url}?token={settings.token} once to control from a browser "
+                "(without it: read-only viewer)"]
+    return ["control token: from TETHERLAB_TOKEN (send it as Authorization: Bearer, "
+            "X-Tetherlab-Token, or open the page once with ?token=...; without it: read-only "
+            "viewer)"]
+
+
 def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     """Run the dashboard server in the foreground until interrupted.
+
+    On a host that is not a loopback address, control needs a token: ``TETHERLAB_TOKEN``, or a
+    generated one printed here. ``TETHERLAB_TOKEN`` set explicitly is required on loopback too.
 
     Parameters
     ----------
@@ -61,10 +97,10 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     port : int
         TCP port; 0 picks a free one (the printed address shows which).
     """
-    settings = Settings(host=host, port=port)
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        log.warning("binding %s: the dashboard is reachable from other machines%s", host,
-                    "" if settings.token else " and TETHERLAB_TOKEN is not set")
+    settings, generated = with_token(Settings(host=host, port=port))
+    if settings.exposed:
+        log.warning("binding %s: the dashboard is reachable from other machines; control "
+                    "needs the lab token", host)
     try:
         sock = _bind(host, port)
     except OSError as exc:
@@ -83,7 +119,14 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
         lifespan="on",
     )
     server = uvicorn.Server(config)
-    print(f"tetherlab dashboard: {display_url(host, actual_port)}", flush=True)
+    for name in ("uvicorn.access", "uvicorn.error"):  # websocket handshakes log to .error
+        logging.getLogger(name).addFilter(RedactTokenFilter())
+    url = display_url(host, actual_port)
+    print(f"tetherlab dashboard: {url}", flush=True)
+    if settings.viser:
+        print(f"3D view: {url}viser/", flush=True)
+    for line in access_lines(settings, url, generated):
+        print(line, flush=True)
     server.run(sockets=[sock])
 
 

@@ -27,7 +27,7 @@ import asyncio
 import contextlib
 import inspect
 import logging
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from urllib.parse import urlsplit
 
 import fastapi
@@ -113,6 +113,7 @@ def make_viser_router(
     can_control: Check | None = None,
     prefix: str = "/viser",
     upstream_host: str = "127.0.0.1",
+    upstream_headers: Callable[[], Mapping[str, str]] | None = None,
     http_timeout_s: float = 10.0,
     open_timeout_s: float = 5.0,
 ) -> fastapi.APIRouter:
@@ -135,6 +136,10 @@ def make_viser_router(
         are dropped here) and tells viser so through the ``x-tetherlab-control: 0`` handshake
         header, which :class:`app.view3d.View3D` reads to disable that client's panel. Default:
         every connection may control.
+    upstream_headers : callable, optional
+        Returns extra headers for the upstream handshake (read per connection), e.g. a secret
+        that lets the viser side tell proxied connections from direct ones. Clients' own headers
+        are never forwarded.
     """
     router = fastapi.APIRouter()
     prefix = "/" + prefix.strip("/")
@@ -167,11 +172,12 @@ def make_viser_router(
         allowed = await _check(can_control, websocket, True)
         offered = [Subprotocol(p) for p in websocket.scope.get("subprotocols", [])]
         peer = websocket.client.host if websocket.client else ""
+        extra = dict(upstream_headers()) if upstream_headers is not None else {}
         try:
             upstream = await connect(
                 f"ws://{upstream_host}:{get_port()}/",
                 subprotocols=offered or None,
-                additional_headers={CONTROL_HEADER: "1" if allowed else "0",
+                additional_headers={**extra, CONTROL_HEADER: "1" if allowed else "0",
                                     "x-forwarded-for": peer},
                 max_size=None,
                 compression=None,

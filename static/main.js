@@ -1,10 +1,16 @@
 // Wires the page together: socket -> store -> charts, controls -> socket, the status line, the
-// error banner, and one coalesced redraw per animation frame (at most ~30 per second).
+// error banner, the embedded 3D view, and one coalesced redraw per animation frame (at most ~30
+// per second).
+//
+// Access: the server's `hello` carries `access: {control, token_required}`. With control false
+// the page is a viewer: every control is disabled, nothing is sent, and the status line says
+// "viewer (read-only)". Without `access` (an older server) control is assumed.
 
 import { ChartSet } from "./charts.js";
 import { Controls } from "./controls.js";
 import { LabSocket } from "./socket.js";
 import { Store } from "./store.js";
+import { View3D } from "./view3d.js";
 
 const MAX_REDRAWS_PER_S = 30;
 // rAF ticks come every ~16.7 ms at 60 Hz; a little slack keeps "every other tick" from slipping.
@@ -46,6 +52,9 @@ const tl = {
   state: null,
   schema: null,
   errors: [],
+  access: null, // {control, token_required} as last heard; null: not heard yet
+  canControl: true,
+  view3d: "loading", // "loading" | "ok" | "unavailable" | "off"
   redrawMs: [], // duration of each redraw (all its Plotly calls), most recent last
   chartMs: [], // duration of each single chart's Plotly.react
   lagMs: [], // wall-clock age of each frames message on arrival (sent_wall_s)
@@ -92,7 +101,8 @@ function main() {
   }
 
   let socket = null;
-  const send = (msg) => (socket ? socket.send(msg) : false);
+  let canControl = true; // false: a viewer, which sends nothing
+  const send = (msg) => (socket && canControl ? socket.send(msg) : false);
   const controls = new Controls($("#controls"), {
     send,
     onUserChange: (chartIds) => charts?.boost(chartIds),
@@ -147,12 +157,34 @@ function main() {
     if (typeof s.preset === "string" && document.activeElement !== preset) {
       if ([...preset.options].some((o) => o.value === s.preset)) preset.value = s.preset;
     }
-    if (typeof s.running === "boolean") {
-      $("#btn-start").disabled = s.running;
-      $("#btn-pause").disabled = !s.running;
-    }
+    if (typeof s.running === "boolean") updateRunButtons();
     if (s.error && s.error !== shownEngineError) showError(`simulation stopped: ${s.error}`);
     shownEngineError = s.error || null;
+    statusDirty = true;
+  };
+  const runButtons = [...document.querySelectorAll("[data-action]")];
+  const updateRunButtons = () => {
+    for (const btn of runButtons) btn.disabled = !canControl;
+    if (canControl && typeof state.running === "boolean") {
+      $("#btn-start").disabled = state.running;
+      $("#btn-pause").disabled = !state.running;
+    }
+  };
+  const accessEl = $("#access");
+  const applyAccess = (access) => {
+    const known = access && typeof access === "object";
+    tl.access = known ? { ...access } : null;
+    canControl = tl.canControl = !(known && access.control === false);
+    accessEl.textContent = canControl ? "controller" : "viewer (read-only)";
+    accessEl.classList.toggle("controller", canControl);
+    accessEl.classList.toggle("viewer", !canControl);
+    accessEl.title = canControl
+      ? "This page may change the flight."
+      : known && access.token_required
+        ? "Read-only: open the page with ?token=<the server's token> to change the flight."
+        : "Read-only: this page may watch the flight but not change it.";
+    fieldset.disabled = !canControl || !tl.connected;
+    updateRunButtons();
     statusDirty = true;
   };
   const applyParams = (p) => {
@@ -181,7 +213,8 @@ function main() {
         }
         if (msg.state) epoch = tl.epoch = msg.state.epoch;
         applyState(msg.state);
-        fieldset.disabled = false;
+        applyAccess(msg.access); // enables the controls, unless this page is a viewer
+        view3d?.recheck();
         break;
       case "frames":
         if (!Array.isArray(msg.fields) || !Array.isArray(msg.rows)) break;
@@ -209,12 +242,18 @@ function main() {
         const text = String(msg.error ?? "unknown error");
         pushBounded(tl.errors, text);
         showError(text);
+        // The server refused this page's token: it is a viewer, whatever it was told before.
+        if (/^token\s*:/.test(text)) applyAccess({ ...(tl.access || {}), control: false });
         const m = /^([A-Za-z_][A-Za-z0-9_]*)\s*:/.exec(text);
         controls.rejected(m ? m[1] : null);
         break;
       }
       default:
         break;
+    }
+    // An access change may come in a message of its own or along with another one.
+    if (msg.type !== "hello" && msg.access && typeof msg.access === "object") {
+      applyAccess(msg.access);
     }
   };
 
@@ -230,6 +269,21 @@ function main() {
     if (!connected) fieldset.disabled = true;
     statusDirty = true;
   };
+
+  // --- the 3D view (viser, in an iframe) --------------------------------------------------------
+  const view3dOn = new URLSearchParams(window.location.search).get("view3d") !== "0";
+  const view3d = $("#view3d")
+    ? new View3D({
+        frame: $("#view3d"),
+        fallback: $("#view3d-fallback"),
+        reason: $("#view3d-reason"),
+        enabled: view3dOn,
+        onChange: (s) => {
+          tl.view3d = s;
+        },
+      })
+    : null;
+  if (view3d) tl.view3d = view3d.state;
 
   socket = new LabSocket({ onMessage, onStatus });
   socket.open();

@@ -1,10 +1,11 @@
-"""``POST /api/control``, ``POST /api/preset``, ``GET /api/state`` and ``GET /api/presets``."""
+"""``POST /api/control``, ``POST /api/preset``, ``GET /api/state``, ``GET /api/presets`` and
+``GET /api/access``."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 
 from ..runner import RunnerUnavailableError
 from ..schemas import (
@@ -17,11 +18,12 @@ from ..schemas import (
     presets_info,
     value_error_detail,
 )
-from .deps import RunnerDep, require_token
+from .deps import RunnerDep, access, require_token
 
 router = APIRouter(tags=["control"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
+    403: {"model": ErrorResponse, "description": "no lab token (a viewer) or a foreign origin"},
     422: {"model": ErrorResponse, "description": "bad action, name or seed; nothing changed"},
 }
 
@@ -59,3 +61,12 @@ async def preset(body: PresetRequest, runner: RunnerDep) -> OrjsonResponse:
 async def presets() -> OrjsonResponse:
     """The named scenarios ``POST /api/preset`` accepts."""
     return OrjsonResponse({"presets": presets_info()})
+
+
+@router.get("/access", tags=["access"])
+async def get_access(request: Request) -> OrjsonResponse:
+    """``{"control": may this client change anything, "token_required": is a lab token set}``.
+
+    The same object is the ``access`` field of the websocket's ``hello``.
+    """
+    return OrjsonResponse(access(request))

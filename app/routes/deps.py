@@ -1,15 +1,45 @@
-"""Shared dependencies of the routers: the runner and the optional access token."""
+"""Shared dependencies of the routers: the runner, the lab token and the origin check.
+
+Access rules (see :class:`app.settings.Settings`):
+
+* no token configured (loopback, no ``TETHERLAB_TOKEN``): every client may control;
+* a token configured: a request controls only if it carries the token as
+  ``Authorization: Bearer <t>``, ``X-Tetherlab-Token: <t>``, ``?token=<t>`` or the
+  ``tetherlab_token`` cookie (set by any HTTP answer to a request with a valid ``?token=``).
+  Without it the client is a read-only viewer: it reads everything, streams ``/ws`` and the 3D
+  view, and every change is refused (``403`` over REST, an ``error`` message on ``/ws``);
+* a browser ``Origin`` (websocket handshakes and changing requests) must be this server's own
+  (its ``host:port`` equal to the ``Host`` header) or one of ``TETHERLAB_ALLOWED_ORIGINS``; a
+  request without ``Origin`` (scripts, tests) is accepted.
+"""
 
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from typing import Annotated, Any
+from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Request
 from starlette.requests import HTTPConnection
 
 from ..runner import Runner
-from ..settings import Settings
+from ..settings import Settings, normalize_origin
+
+#: Cookie that carries the token after one request with a valid ``?token=``.
+TOKEN_COOKIE = "tetherlab_token"
+#: Header that carries the token (besides ``Authorization: Bearer``).
+TOKEN_HEADER = "x-tetherlab-token"
+#: Query parameter that carries the token.
+TOKEN_QUERY = "token"
+#: The refusal text of every control attempt without the token (REST, websocket, viser).
+CONTROL_REFUSED = "token: control needs the lab token"
+ORIGIN_REFUSED = "origin: not allowed"
+
+#: Body of the 403 answer to a changing request without the token.
+FORBIDDEN_DETAIL: list[dict[str, Any]] = [
+    {"loc": ["header", "authorization"], "msg": CONTROL_REFUSED, "type": "forbidden"}]
+ORIGIN_FORBIDDEN_DETAIL: list[dict[str, Any]] = [
+    {"loc": ["header", "origin"], "msg": ORIGIN_REFUSED, "type": "forbidden"}]
 
 
 def get_runner(request: Request) -> Runner:
@@ -20,30 +50,92 @@ def get_runner(request: Request) -> Runner:
     return runner
 
 
+def _settings(conn: HTTPConnection) -> Settings | None:
+    return getattr(conn.app.state, "settings", None)
+
+
+def lab_token(conn: HTTPConnection) -> str | None:
+    """The token this server requires for control, or None if everyone may control."""
+    settings = _settings(conn)
+    return (settings.token or None) if settings is not None else None
+
+
+def token_matches(given: str | None, expected: str) -> bool:
+    """Constant-time comparison of a presented token with the lab token."""
+    if not given:
+        return False
+    return secrets.compare_digest(given.encode("utf-8", "surrogatepass"),
+                                  expected.encode("utf-8", "surrogatepass"))
+
+
+def presented_tokens(conn: HTTPConnection) -> list[str]:
+    """Every token the request carries: Bearer header, ``X-Tetherlab-Token``, query, cookie."""
+    found: list[str] = []
+    auth = conn.headers.get("authorization", "")
+    scheme, _, value = auth.partition(" ")
+    if scheme.lower() == "bearer" and value.strip():
+        found.append(value.strip())
+    header = conn.headers.get(TOKEN_HEADER, "").strip()
+    if header:
+        found.append(header)
+    query = conn.query_params.get(TOKEN_QUERY, "")
+    if query:
+        found.append(query)
+    cookie = conn.cookies.get(TOKEN_COOKIE, "")
+    if cookie:
+        found.append(cookie)
+    return found
+
+
 def token_ok(conn: HTTPConnection) -> bool:
-    """True if no token is configured, or the request carries it (Bearer header or ``?token=``).
+    """True if this client may control: no token is configured, or the request carries it.
 
     Parameters
     ----------
     conn : starlette.requests.HTTPConnection
         An HTTP request or a websocket.
     """
-    settings: Settings | None = getattr(conn.app.state, "settings", None)
-    expected = settings.token if settings is not None else None
+    expected = lab_token(conn)
     if not expected:
         return True
-    given = conn.query_params.get("token", "")
-    auth = conn.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        given = auth[7:].strip()
-    return secrets.compare_digest(given.encode(), expected.encode())
+    # Every candidate is compared (no early exit on the first match's position).
+    results = [token_matches(given, expected) for given in presented_tokens(conn)]
+    return any(results)
+
+
+def origin_ok(conn: HTTPConnection) -> bool:
+    """A browser's ``Origin`` must be this server or an allowed origin; none is accepted.
+
+    Same origin means the ``host:port`` of ``Origin`` equals the ``Host`` header. Others are
+    accepted only if listed in ``TETHERLAB_ALLOWED_ORIGINS``. ``Origin: null`` is refused.
+    """
+    origin = conn.headers.get("origin")
+    if origin is None:
+        return True
+    normalized = normalize_origin(origin)
+    try:
+        netloc = urlsplit(normalized).netloc
+    except ValueError:
+        return False
+    host = conn.headers.get("host", "").strip().lower()
+    if netloc and host and netloc == host:
+        return True
+    settings = _settings(conn)
+    allowed = settings.allowed_origins if settings is not None else []
+    return normalized in allowed
+
+
+def access(conn: HTTPConnection) -> dict[str, bool]:
+    """``{"control": may this client control, "token_required": is a token configured}``."""
+    return {"control": token_ok(conn), "token_required": bool(lab_token(conn))}
 
 
 def require_token(request: Request) -> None:
-    """Dependency of every changing endpoint: 401 without the configured token."""
+    """Dependency of every changing endpoint: 403 from a foreign origin or without the token."""
+    if not origin_ok(request):
+        raise HTTPException(status_code=403, detail=ORIGIN_FORBIDDEN_DETAIL)
     if not token_ok(request):
-        raise HTTPException(status_code=401, detail="token: missing or wrong",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(status_code=403, detail=FORBIDDEN_DETAIL)
 
 
 #: ``runner: RunnerDep`` in a route's signature injects the runner.

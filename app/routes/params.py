@@ -25,6 +25,7 @@ from .deps import RunnerDep, require_token
 router = APIRouter(tags=["params"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
+    403: {"model": ErrorResponse, "description": "no lab token (a viewer) or a foreign origin"},
     413: {"model": ErrorResponse, "description": "body larger than 64 KiB"},
     415: {"model": ErrorResponse, "description": "body is not application/json"},
     422: {"model": ErrorResponse, "description": "a field is unknown, of the wrong type, not "

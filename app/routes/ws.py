@@ -2,7 +2,8 @@
 
 Server to client::
 
-    {"type": "hello", "schema": [...], "params": {...}, "state": {...}, "presets": [...]}
+    {"type": "hello", "schema": [...], "params": {...}, "state": {...}, "presets": [...],
+     "access": {"control": true, "token_required": false}}
     {"type": "frames", "epoch": 0, "fields": [...], "rows": [[...], ...], "sent_wall_s": 1.7e9}
     {"type": "params", "params": {...}}
     {"type": "state", "state": {...}}
@@ -17,6 +18,13 @@ Client to server (each acts exactly like its REST twin, through the same validat
 
 A refused message gets an ``error`` reply (with the request's ``id`` if it had one) and the
 connection stays open; success is visible in the ``params``/``state`` broadcasts to every client.
+
+Access: a browser ``Origin`` other than this server's (or ``TETHERLAB_ALLOWED_ORIGINS``) is refused
+at the handshake (HTTP 403). A client without the lab token, when one is configured, is a viewer:
+it receives everything, and its ``set``/``control``/``preset`` get
+``{"type": "error", "error": "token: control needs the lab token"}`` (``hello.access.control`` is
+false). The token comes from the ``tetherlab_token`` cookie, ``?token=``, ``Authorization: Bearer``
+or ``X-Tetherlab-Token`` of the handshake.
 """
 
 from __future__ import annotations
@@ -24,7 +32,6 @@ from __future__ import annotations
 import asyncio
 import logging
 from typing import Any
-from urllib.parse import urlsplit
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
@@ -38,7 +45,7 @@ from ..schemas import (
     error_text,
     parse_json,
 )
-from .deps import token_ok
+from .deps import CONTROL_REFUSED, access, origin_ok
 
 log = logging.getLogger(__name__)
 
@@ -51,23 +58,11 @@ POLICY_VIOLATION = 1008
 TRY_AGAIN_LATER = 1013
 
 
-def origin_ok(websocket: WebSocket) -> bool:
-    """A browser's ``Origin`` must be this server (no cross-site websocket hijacking).
-
-    Clients that send no ``Origin`` (scripts, tests) are accepted.
-    """
-    origin = websocket.headers.get("origin")
-    if origin is None:
-        return True
-    host = websocket.headers.get("host", "")
-    try:
-        netloc = urlsplit(origin).netloc
-    except ValueError:
-        return False
-    return bool(netloc) and netloc.lower() == host.lower()
+__all__ = ["handle_message", "origin_ok", "router"]
 
 
-async def handle_message(runner: Runner, data: str | bytes | None) -> dict[str, Any] | None:
+async def handle_message(runner: Runner, data: str | bytes | None, *,
+                         can_control: bool = True) -> dict[str, Any] | None:
     """Execute one client message.
 
     Parameters
@@ -76,6 +71,9 @@ async def handle_message(runner: Runner, data: str | bytes | None) -> dict[str, 
         The live loop.
     data : str or bytes
         The message as received.
+    can_control : bool
+        False for a viewer: well-formed ``set``/``control``/``preset`` messages are refused with
+        :data:`~app.routes.deps.CONTROL_REFUSED` and nothing changes.
 
     Returns
     -------
@@ -100,6 +98,9 @@ async def handle_message(runner: Runner, data: str | bytes | None) -> dict[str, 
         reply["id"] = clip(req_id, 64) if isinstance(req_id, str) else req_id
     kind = msg.get("type")
     fields = {k: v for k, v in msg.items() if k not in ("type", "id")}
+    if kind in MESSAGE_TYPES and not can_control:
+        reply["error"] = CONTROL_REFUSED
+        return reply
     try:
         if kind == "set":
             params = msg.get("params")
@@ -125,7 +126,8 @@ async def handle_message(runner: Runner, data: str | bytes | None) -> dict[str, 
     return reply
 
 
-async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client) -> None:
+async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client,
+                        can_control: bool) -> None:
     while True:
         message = await websocket.receive()
         if message["type"] == "websocket.disconnect":
@@ -133,7 +135,7 @@ async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client) ->
         data = message.get("text")
         if data is None:
             data = message.get("bytes")
-        reply = await handle_message(runner, data)
+        reply = await handle_message(runner, data, can_control=can_control)
         if reply is not None:
             runner.send_to(client, reply)
 
@@ -142,18 +144,19 @@ async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client) ->
 async def websocket_endpoint(websocket: WebSocket) -> None:
     """Stream frames to one client and take its commands (see the module docstring)."""
     runner: Runner | None = getattr(websocket.app.state, "runner", None)
-    if runner is None or not runner.alive or not origin_ok(websocket) or not token_ok(websocket):
-        await websocket.close(code=POLICY_VIOLATION)
+    if runner is None or not runner.alive or not origin_ok(websocket):
+        await websocket.close(code=POLICY_VIOLATION)  # before accept: HTTP 403
         return
+    rights = access(websocket)
     await websocket.accept()
     if runner.full:
         await websocket.close(code=TRY_AGAIN_LATER, reason="too many clients")
         return
-    client = runner.connect(websocket.send_text)
+    client = runner.connect(websocket.send_text, hello_extra={"access": rights})
     pump = asyncio.create_task(client.pump(), name="ws-pump")
     pump.add_done_callback(_pump_done)
     try:
-        await _receive_loop(websocket, runner, client)
+        await _receive_loop(websocket, runner, client, rights["control"])
     except WebSocketDisconnect:
         pass
     except Exception:  # never let one client's connection take anything else down

@@ -24,12 +24,20 @@ from sim_core.params import flat_params
 from sim_core.telemetry import field_names, schema_dicts
 
 JSON = {"content-type": "application/json"}
+FORBIDDEN = {"detail": [{"loc": ["header", "authorization"],
+                         "msg": "token: control needs the lab token", "type": "forbidden"}]}
+
+
+def _settings(**kwargs: Any) -> Settings:
+    """In-process apps: loopback, no 3D view, no token unless given (whatever the environment)."""
+    return Settings(**{"host": "127.0.0.1", "token": None, "allowed_origins": [], "viser": False,
+                       **kwargs})
 
 
 @pytest.fixture(scope="module")
 def client() -> Iterator[TestClient]:
     """One app for the module, its loop starting paused so frame counts are deterministic."""
-    with TestClient(create_app(runner_options={"running": False})) as c:
+    with TestClient(create_app(_settings(), runner_options={"running": False})) as c:
         yield c
 
 
@@ -359,13 +367,40 @@ def test_plotly_is_served_from_the_installed_package(client: TestClient) -> None
 
 
 def test_token_guards_changes_when_configured() -> None:
-    with TestClient(create_app(Settings(token="s3cret"), runner_options={"running": False})) as c:
+    app = create_app(_settings(token="s3cret"), runner_options={"running": False})
+    with TestClient(app) as c:
         assert c.get("/api/params").status_code == 200
-        assert c.patch("/api/params", json={"noise_deg": 1.0}).status_code == 401
-        assert c.post("/api/control", json={"action": "step"}).status_code == 401
+        refused = c.patch("/api/params", json={"noise_deg": 1.0})
+        assert refused.status_code == 403 and refused.json() == FORBIDDEN
+        assert c.post("/api/control", json={"action": "step"}).json() == FORBIDDEN
+        assert c.post("/api/preset", json={"name": "paper"}).status_code == 403
+        assert c.get("/api/access").json() == {"control": False, "token_required": True}
         ok = c.patch("/api/params", json={"noise_deg": 1.0},
                      headers={"Authorization": "Bearer s3cret"})
         assert ok.status_code == 200 and ok.json()["noise_deg"] == 1.0
+
+
+def test_websocket_viewer_in_process() -> None:
+    app = create_app(_settings(token="s3cret"), runner_options={"running": False})
+    with TestClient(app) as c, c.websocket_connect("/ws") as ws:
+        hello = ws.receive_json()
+        assert hello["access"] == {"control": False, "token_required": True}
+        ws.send_json({"type": "set", "params": {"noise_deg": 2.0}, "id": 7})
+        msg = ws.receive_json()
+        while msg["type"] != "error":
+            msg = ws.receive_json()
+        assert msg == {"type": "error", "error": "token: control needs the lab token", "id": 7}
+        assert c.get("/api/params").json()["noise_deg"] != 2.0
+
+
+def test_exposed_host_without_token_generates_one() -> None:
+    app = create_app(_settings(host="0.0.0.0"), runner_options={"running": False})
+    token = app.state.settings.token
+    assert token and len(token) >= 24
+    with TestClient(app) as c:
+        assert c.patch("/api/params", json={"speed": 1}).status_code == 403
+        assert c.patch("/api/params", json={"speed": 1},
+                       headers={"X-Tetherlab-Token": token}).status_code == 200
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,6 +412,7 @@ def test_websocket_hello_and_errors_in_process(client: TestClient) -> None:
     with client.websocket_connect("/ws") as ws:
         hello = ws.receive_json()
         assert hello["type"] == "hello"
+        assert hello["access"] == {"control": True, "token_required": False}
         assert hello["schema"] == schema_dicts(True)
         assert hello["params"] == _params(client)
         ws.send_text('{"type": "set", "params": {"noise_deg": NaN}}')

@@ -21,37 +21,25 @@ import sys
 import time
 import urllib.request
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit
 
 import pytest
-
-sync_api = pytest.importorskip("playwright.sync_api")
+from browser_support import (
+    ARTIFACTS,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    ROOT,
+    block_external,
+    wait_for,
+)
 
 pytestmark = pytest.mark.browser
 
-ROOT = Path(__file__).resolve().parents[2]
-ARTIFACTS = ROOT / "test-artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
-LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 CHART_IDS = [
     "chart-roll", "chart-pitch", "chart-yaw", "chart-alt", "chart-rollpitch", "chart-mass",
     "chart-M-rollpitch", "chart-M-yawalt", "chart-id-roll", "chart-id-pitch", "chart-id-yaw",
     "chart-id-alt", "chart-rotors", "chart-wind",
 ]
-
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
 
 # --- helpers ------------------------------------------------------------------------------------
@@ -61,18 +49,6 @@ def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) 
                                  headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=10) as resp:
         return json.loads(resp.read())
-
-
-def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
-    """Poll ``predicate`` until it returns something truthy; fail naming ``what``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(interval_s)
 
 
 def restore_paper(base: str) -> None:
@@ -144,37 +120,26 @@ class Dashboard:
 
 
 @pytest.fixture(scope="module")
-def dash(base_url: str) -> Iterator[Dashboard]:
+def dash(base_url: str, pw: Any) -> Iterator[Dashboard]:
     restore_paper(base_url)
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        context = browser.new_context(viewport={"width": 1440, "height": 900})
-        page = context.new_page()
-        d = Dashboard(page, base_url)
-
-        def guard(route) -> None:
-            host = urlsplit(route.request.url).hostname or ""
-            if route.request.url.startswith(("http://", "https://", "ws://", "wss://")) and \
-                    host not in LOOPBACK:
-                d.blocked.append(route.request.url)
-                route.abort()
-            else:
-                route.continue_()
-
-        context.route("**/*", guard)
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    context = browser.new_context(viewport={"width": 1440, "height": 900})
+    page = context.new_page()
+    d = Dashboard(page, base_url)
+    try:
+        block_external(context, d.blocked)
         page.on("console", lambda m: d.console_errors.append(f"console: {m.text}")
                 if m.type == "error" else None)
         page.on("pageerror", lambda e: d.console_errors.append(f"pageerror: {e}"))
         page.goto(base_url + "/")
         page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
-        try:
-            yield d
-        finally:
-            with contextlib.suppress(Exception):
-                ARTIFACTS.mkdir(exist_ok=True)
-                page.screenshot(path=str(ARTIFACTS / "dashboard-final.png"), full_page=True)
-            browser.close()
-            restore_paper(base_url)
+        yield d
+    finally:
+        with contextlib.suppress(Exception):
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "dashboard-final.png"), full_page=True)
+        browser.close()
+        restore_paper(base_url)
 
 
 # --- tests --------------------------------------------------------------------------------------
@@ -184,6 +149,8 @@ def test_page_works_offline(dash: Dashboard) -> None:
     params = wait_for(lambda: dash.js("window.tetherlab.lastParams"), 5, "the hello params")
     assert "tether_density_kg_per_m" in params
     assert dash.js("document.getElementById('controls-fieldset').disabled") is False
+    # No token on this server: the page controls.
+    assert dash.page.inner_text("#access") == "controller"
     for chart_id in CHART_IDS:
         assert dash.page.locator(f"#{chart_id} .main-svg").count() > 0, f"#{chart_id} not drawn"
     assert dash.blocked == [], f"the page asked for non-loopback URLs: {dash.blocked}"
@@ -204,9 +171,12 @@ def test_every_control_has_a_label(dash: Dashboard) -> None:
                   "roll_amp_deg", "pitch_amp_deg", "roll_freq_radps", "pitch_phase_deg",
                   "yaw_setpoint_deg", "alt_target_m", "alt_climb_time_s", "noise_deg",
                   "forgetting", "adaptive", "plant", "speed", "preset", "seed", "btn-start",
-                  "btn-pause", "btn-step", "btn-reset", "download-csv", "status", "error-banner"):
+                  "btn-pause", "btn-step", "btn-reset", "download-csv", "status", "error-banner",
+                  "access", "view3d", "view3d-fallback"):
         assert dash.page.locator(f"#{el_id}").count() == 1, f"#{el_id} missing"
     assert dash.page.get_attribute("#download-csv", "href") == "/api/telemetry.csv"
+    assert dash.page.get_attribute("#view3d", "src") == "/viser/"
+    assert dash.page.get_attribute("#view3d", "title") == "3D view"
 
 
 def test_charts_receive_data(dash: Dashboard) -> None:
@@ -349,3 +319,127 @@ def test_screenshot_and_no_console_errors(dash: Dashboard) -> None:
     assert path.stat().st_size > 10_000
     assert dash.blocked == [], f"non-loopback requests: {dash.blocked}"
     assert dash.console_errors == [], dash.console_errors
+
+
+# --- viewer (read-only) mode: a server started with TETHERLAB_TOKEN ---------------------------
+TOKEN = "secret"
+CONTROL_SELECTOR = "#controls input, #controls select, #controls button"
+ACCESS_JS = "() => window.tetherlab && window.tetherlab.connected && window.tetherlab.access"
+
+
+@pytest.fixture(scope="module")
+def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """``python -m app.cli serve`` with ``TETHERLAB_TOKEN=secret``: control needs the token."""
+    from app.server import free_port, spawn, stop, wait_healthy
+
+    log_path = tmp_path_factory.mktemp("token_server") / "token_server.log"
+    with log_path.open("wb") as log_file:
+        for _attempt in range(3):  # a port picked free can be taken before the server binds it
+            port = free_port()
+            base = f"http://127.0.0.1:{port}"
+            proc = spawn(port, log_file=log_file, env={"TETHERLAB_TOKEN": TOKEN})
+            try:
+                wait_healthy(base, proc, timeout_s=30.0)
+            except RuntimeError:
+                stop(proc)
+                continue
+            try:
+                yield base
+            finally:
+                stop(proc)
+            return
+    pytest.fail(f"the server with a token did not start:\n{log_path.read_text(errors='replace')}")
+
+
+@pytest.fixture(scope="module")
+def token_browser(token_server: str, pw: Any) -> Iterator[Any]:
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    try:
+        yield browser
+    finally:
+        browser.close()
+
+
+def open_page(browser: Any, url: str) -> tuple[Any, list[str]]:
+    """A page in a context of its own (no cookie from another page), once it heard ``hello``."""
+    context = browser.new_context(viewport={"width": 1440, "height": 900})
+    errors: list[str] = []
+    page = context.new_page()
+    page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+    page.goto(url)
+    page.wait_for_function(ACCESS_JS, timeout=15000)
+    return page, errors
+
+
+def control_states(page: Any) -> dict[str, bool]:
+    """Every control of the side panel: id -> disabled (as the browser sees it)."""
+    return page.evaluate("""(sel) => Object.fromEntries([...document.querySelectorAll(sel)]
+        .map((el) => [el.id || el.outerHTML, el.matches(':disabled')]))""", CONTROL_SELECTOR)
+
+
+def test_viewer_without_token_is_read_only(token_server: str, token_browser: Any) -> None:
+    page, errors = open_page(token_browser, token_server + "/")
+    try:
+        access = page.evaluate("window.tetherlab.access")
+        assert access == {"control": False, "token_required": True}, access
+        assert page.inner_text("#access") == "viewer (read-only)"
+        assert "viewer" in page.inner_text("#status")
+        assert page.evaluate("document.getElementById('controls-fieldset').disabled") is True
+        states = control_states(page)
+        assert len(states) >= 20, states
+        enabled = [k for k, disabled in states.items() if not disabled]
+        assert enabled == [], f"controls a viewer can use: {enabled}"
+        for btn in ("btn-start", "btn-pause", "btn-step", "btn-reset"):
+            assert page.evaluate(f"document.getElementById('{btn}').disabled") is True, btn
+        # Even a change forced on a control (events dispatched by script) sends nothing.
+        before = rest(token_server, "GET", "/api/params")["noise_deg"]
+        page.evaluate("""() => { const el = document.getElementById('noise_deg');
+            el.value = '2.5'; el.dispatchEvent(new Event('input', {bubbles: true}));
+            el.dispatchEvent(new Event('change', {bubbles: true}));
+            document.getElementById('btn-pause').click(); }""")
+        time.sleep(0.5)
+        assert page.evaluate("window.tetherlab.sent") == 0
+        assert rest(token_server, "GET", "/api/params")["noise_deg"] == before
+        assert rest(token_server, "GET", "/api/state")["running"] is True
+        # Reading stays open: the charts still get the flight.
+        wait_for(lambda: page.evaluate("window.tetherlab.frameMessages") > 3, 10, "frames")
+        assert errors == [], errors
+    finally:
+        page.context.close()
+
+
+def test_token_in_address_gives_control(token_server: str, token_browser: Any) -> None:
+    page, errors = open_page(token_browser, f"{token_server}/?token={TOKEN}")
+    try:
+        assert page.evaluate("window.tetherlab.access") == {"control": True,
+                                                            "token_required": True}
+        assert page.inner_text("#access") == "controller"
+        assert page.evaluate("document.getElementById('controls-fieldset').disabled") is False
+        disabled = [k for k, d in control_states(page).items() if d]
+        # Only one of start/pause is disabled at a time (the flight runs: start).
+        assert disabled == ["btn-start"], disabled
+        page.evaluate("""() => { const el = document.getElementById('noise_deg');
+            el.value = '1.5'; el.dispatchEvent(new Event('input', {bubbles: true}));
+            el.dispatchEvent(new Event('change', {bubbles: true})); }""")
+        wait_for(lambda: math.isclose(rest(token_server, "GET", "/api/params")["noise_deg"], 1.5),
+                 3, "the server to take the change")
+        assert page.evaluate("window.tetherlab.sent") >= 1
+        assert errors == [], errors
+    finally:
+        page.context.close()
+
+
+def test_wrong_token_is_a_viewer(token_server: str, token_browser: Any) -> None:
+    page, _errors = open_page(token_browser, f"{token_server}/?token=wrong")
+    try:
+        assert page.evaluate("window.tetherlab.access.control") is False
+        assert page.inner_text("#access") == "viewer (read-only)"
+        assert page.evaluate("document.getElementById('controls-fieldset').disabled") is True
+        # A refusal the server sends (e.g. about the wrong token) is shown in the banner.
+        token_errors = [e for e in page.evaluate("window.tetherlab.errors")
+                        if e.startswith("token")]
+        if token_errors:
+            assert page.locator("#error-banner").is_visible()
+            assert page.inner_text("#error-text") == token_errors[-1]
+    finally:
+        page.context.close()

@@ -1,0 +1,155 @@
+// The embedded 3D view: viser's own page, served by the lab server under /viser/, in an iframe.
+//
+// The iframe's src is in the markup, so it starts loading with the page. Once it has loaded, what
+// it loaded is checked (same origin): a JSON error body (e.g. the 404 of a server without the 3D
+// view) or a browser error page instead of viser's HTML means "unavailable", as does no load
+// within LOAD_TIMEOUT_MS. The frame is then hidden and "3D view unavailable" shown, and /viser/
+// is probed again with a backoff (and whenever the dashboard's websocket reconnects, see
+// recheck()); the frame is reloaded once it answers. The probe is a GET abandoned as soon as the
+// status is known (the route may not answer HEAD, and a 405 would log a console error).
+//
+// `?view3d=0` on the page's address leaves the 3D view out (e.g. to measure the charts alone).
+//
+// The viser client connects its own websocket to /viser (it drops the page's query string); the
+// server puts the access token in a cookie when the dashboard is opened with a valid ?token=, so
+// that websocket carries it without anything done here.
+
+const SRC = "/viser/";
+const RETRY_FIRST_MS = 5000;
+const RETRY_MAX_MS = 60000;
+const LOAD_TIMEOUT_MS = 20000;
+
+export class View3D {
+  // onChange(state, detail) on every change of state: "loading" | "ok" | "unavailable" | "off".
+  constructor({ frame, fallback, reason, onChange, enabled = true }) {
+    this.frame = frame;
+    this.fallback = fallback;
+    this.reason = reason;
+    this.onChange = onChange;
+    this.state = "loading";
+    this.detail = "";
+    this.retryMs = RETRY_FIRST_MS;
+    this._timer = null;
+    this._loadTimer = null;
+    this._probing = false;
+    this._loaded = false;
+    if (!frame) return;
+    if (!enabled) {
+      frame.src = "about:blank";
+      this._set("off", "left out of this page (?view3d=0)");
+      return;
+    }
+    frame.addEventListener("load", () => this._onLoad());
+    frame.addEventListener("error", () => this._unavailable("the frame failed to load"));
+    // The load event may have fired before this module ran.
+    if (this._frameDocumentReady()) this._onLoad();
+    this._armLoadTimeout();
+  }
+
+  _set(state, detail = "") {
+    if (state === this.state && detail === this.detail) return;
+    this.state = state;
+    this.detail = detail;
+    const down = state === "unavailable" || state === "off";
+    this.frame.hidden = down;
+    if (this.fallback) this.fallback.hidden = !down;
+    if (this.reason) this.reason.textContent = detail;
+    if (this.fallback) {
+      this.fallback.firstElementChild.textContent =
+        state === "off" ? "3D view off" : "3D view unavailable";
+    }
+    this.onChange?.(state, detail);
+  }
+
+  _frameDocumentReady() {
+    try {
+      const doc = this.frame.contentDocument;
+      return !!doc && doc.readyState === "complete" && doc.URL !== "about:blank";
+    } catch {
+      return false;
+    }
+  }
+
+  _armLoadTimeout() {
+    clearTimeout(this._loadTimer);
+    this._loaded = false;
+    this._loadTimer = setTimeout(() => {
+      if (!this._loaded && this.state === "loading") this._unavailable("no answer from /viser/");
+    }, LOAD_TIMEOUT_MS);
+  }
+
+  // What did the frame load? Same origin, so its document can be looked at.
+  _onLoad() {
+    if (this.state === "off") return;
+    let doc = null;
+    try {
+      doc = this.frame.contentDocument;
+    } catch {
+      doc = null; // a browser error page is another origin
+    }
+    if (!doc || doc.URL === "about:blank") {
+      if (!doc) this._unavailable("the frame could not load /viser/");
+      return;
+    }
+    this._loaded = true;
+    clearTimeout(this._loadTimer);
+    if (doc.contentType && doc.contentType !== "text/html") {
+      this._unavailable(`/viser/ answered ${doc.contentType}, not the 3D viewer`);
+      return;
+    }
+    this.retryMs = RETRY_FIRST_MS;
+    this._set("ok");
+  }
+
+  _unavailable(detail) {
+    const pending = this.state === "unavailable" && this._timer !== null;
+    this._set("unavailable", detail);
+    if (pending) return; // the probe and the frame's load both noticed: one retry
+    const wait = this.retryMs;
+    this.retryMs = Math.min(this.retryMs * 2, RETRY_MAX_MS);
+    this._timer = setTimeout(() => {
+      this._timer = null;
+      this.probe();
+    }, wait);
+  }
+
+  // Is /viser/ there (again)? If so, reload the frame.
+  async probe() {
+    if (this.state === "off" || this._probing) return;
+    this._probing = true;
+    let status = 0;
+    const abort = new AbortController();
+    try {
+      const res = await fetch(SRC, { cache: "no-store", signal: abort.signal });
+      status = res.status;
+    } catch {
+      status = 0;
+    } finally {
+      abort.abort(); // the status is enough: leave the body
+      this._probing = false;
+    }
+    if (status < 200 || status >= 300) {
+      this._unavailable(status ? `/viser/ answered HTTP ${status}` : "/viser/ did not answer");
+    } else if (this.state === "unavailable") {
+      this.reload();
+    }
+  }
+
+  // Call when the lab server may have come back (the dashboard's websocket reconnected).
+  recheck() {
+    if (this.state === "unavailable") {
+      clearTimeout(this._timer);
+      this._timer = null;
+      this.retryMs = RETRY_FIRST_MS;
+      this.probe();
+    }
+  }
+
+  reload() {
+    clearTimeout(this._timer);
+    this._timer = null;
+    this._set("loading");
+    this._armLoadTimeout();
+    this.frame.src = SRC;
+  }
+}

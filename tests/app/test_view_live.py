@@ -1,0 +1,149 @@
+"""The 3D view of the real server (``tetherlab serve`` subprocess), reached through its one public
+port: a Python client speaking viser's protocol on ``/viser``, the dashboard's ``/ws`` and REST.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+import urllib.request
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from viser_client import SUBPROTOCOL, Gui, ViserTestClient
+from websockets.sync.client import ClientConnection, connect
+
+from app.view3d import CONTROL_LABELS
+
+DENSITY = CONTROL_LABELS["tether_density_kg_per_m"]
+
+
+@pytest.fixture
+def reset_live(reset_live: Callable[[], Any]) -> Iterator[Callable[[], Any]]:
+    """The shared server back to the paper preset, x1, running, before and after the test."""
+    yield reset_live
+    reset_live()
+
+
+def get_json(base_url: str, path: str) -> dict[str, Any]:
+    with urllib.request.urlopen(base_url + path, timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+def patch(base_url: str, changes: dict[str, Any]) -> dict[str, Any]:
+    req = urllib.request.Request(base_url + "/api/params", data=json.dumps(changes).encode(),
+                                 method="PATCH", headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        assert resp.status == 200
+        return json.loads(resp.read())
+
+
+@contextlib.contextmanager
+def viser_client(base_url: str, **kwargs: Any) -> Iterator[ViserTestClient]:
+    client = ViserTestClient(base_url.replace("http://", "ws://", 1) + "/viser", **kwargs)
+    try:
+        client.send_camera()  # a browser's first message: viser registers the client on it
+        yield client
+    finally:
+        client.close()
+
+
+def wait_gui(client: ViserTestClient, label: str) -> Gui:
+    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label), None))
+    assert gui is not None, f"no GUI element labelled {label!r}"
+    return gui
+
+
+def ws_until(ws: ClientConnection, pred: Callable[[dict[str, Any]], bool],
+             timeout: float = 5.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        msg = json.loads(ws.recv(timeout=left))
+        if pred(msg):
+            return msg
+    raise AssertionError("expected message did not arrive")
+
+
+def test_viser_page_through_the_public_port(live_server: str) -> None:
+    with urllib.request.urlopen(live_server + "/viser/", timeout=10) as resp:
+        assert resp.status == 200
+        assert resp.headers["content-type"].startswith("text/html")
+        assert b"<html" in resp.read().lower()
+
+
+def test_scene_is_live(live_server: str, reset_live: Callable[[], Any]) -> None:
+    with viser_client(live_server) as client:
+        assert client.subprotocol == SUBPROTOCOL
+        wanted = {"/quad", "/quad/body", *(f"/quad/rotor_{i}" for i in range(1, 5)), "/tether",
+                  "/wind", "/trail"}
+        assert client.wait_for(lambda c: wanted <= set(c.nodes)), sorted(wanted - set(client.nodes))
+        assert client.nodes["/tether"].type == "LineSegmentsMessage"
+        assert client.nodes["/wind"].type == "ArrowMessage"
+        assert client.nodes["/trail"].type == "LineSegmentsMessage"
+        assert client.wait_for(lambda c: len(c.nodes["/quad"].positions) >= 5)
+        first = client.nodes["/quad"].positions[-1]
+        time.sleep(1.0)
+        with client._cond:
+            quad = client.nodes["/quad"]
+            last = quad.positions[-1]
+            assert len(quad.positions) >= 30  # about 50 a second
+            assert quad.visible is True
+            assert abs(last[2] - first[2]) > 0.05, (first, last)  # the paper flight climbs
+            tether = np.asarray(client.nodes["/tether"].props["points"]).reshape(-1, 2, 3)
+        assert np.allclose(tether[0, 1], last, atol=0.05)
+        # A REST change shows in the scene: wind makes the arrow appear.
+        patch(live_server, {"wind_speed_mps": 4.0})
+        assert client.wait_for(lambda c: c.nodes["/wind"].visible is True)
+
+
+def test_gui_slider_changes_the_simulation(live_server: str,
+                                           reset_live: Callable[[], Any]) -> None:
+    ws_url = live_server.replace("http://", "ws://", 1) + "/ws"
+    with viser_client(live_server) as client, connect(ws_url) as ws:
+        hello = json.loads(ws.recv(timeout=5))
+        assert hello["access"] == {"control": True, "token_required": False}
+        names = [f["name"] for f in hello["schema"]]
+        idx = names.index("tether_density_kg_per_m")
+        slider = wait_gui(client, DENSITY)
+        assert slider.props["disabled"] is False
+        client.set_gui_value(slider.uuid, 0.45)  # what the browser sends when the slider moves
+        msg = ws_until(ws, lambda m: m["type"] == "params"
+                       and m["params"]["tether_density_kg_per_m"] == 0.45)
+        assert msg["params"]["tether_density_kg_per_m"] == 0.45
+        ws_until(ws, lambda m: m["type"] == "frames" and m["rows"][-1][idx] == 0.45)
+        assert get_json(live_server, "/api/params")["tether_density_kg_per_m"] == 0.45
+
+
+def test_rest_change_moves_the_slider(live_server: str, reset_live: Callable[[], Any]) -> None:
+    with viser_client(live_server) as a, viser_client(live_server) as b:
+        slider_a, slider_b = wait_gui(a, DENSITY), wait_gui(b, DENSITY)
+        patch(live_server, {"tether_density_kg_per_m": 0.3})
+        for client, slider in ((a, slider_a), (b, slider_b)):  # every open page follows
+            assert client.wait_for(lambda c, s=slider: (s.uuid, {"value": 0.3}) in c.gui_updates)
+            assert client.gui[slider.uuid].value == 0.3
+        # The slider's own update is never echoed back as a change: nothing else moves.
+        time.sleep(0.5)
+        assert get_json(live_server, "/api/params")["tether_density_kg_per_m"] == 0.3
+
+
+def test_refused_gui_change_snaps_back(live_server: str, reset_live: Callable[[], Any]) -> None:
+    before = get_json(live_server, "/api/params")["tether_density_kg_per_m"]
+    with viser_client(live_server) as client:
+        slider = wait_gui(client, DENSITY)
+        client.set_gui_value(slider.uuid, 5.0)  # beyond the engine's range (0..2 kg/m)
+        assert client.wait_for(lambda c: c.gui[slider.uuid].value == before
+                               and (slider.uuid, {"value": before}) in c.gui_updates)
+    assert get_json(live_server, "/api/params")["tether_density_kg_per_m"] == before
+
+
+def test_gui_button_controls_the_run(live_server: str, reset_live: Callable[[], Any]) -> None:
+    with viser_client(live_server) as client:
+        button = wait_gui(client, "Pause")
+        client.set_gui_value(button.uuid, True)
+        deadline = time.monotonic() + 5
+        while get_json(live_server, "/api/state")["running"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert get_json(live_server, "/api/state")["running"] is False

@@ -1,0 +1,198 @@
+"""The 3D view embedded in the dashboard, rendered for real (WebGL through SwiftShader).
+
+Opens the dashboard from the ``live_server`` fixture in Debian's chromium with SwiftShader's
+WebGL, waits for viser's canvas inside the ``#view3d`` iframe to render, and takes two screenshots
+of the iframe about a second apart (``test-artifacts/view3d_1.png`` and ``view3d_2.png``). The paper
+flight rolls as sin(2t), so the two must differ, and only where the quad-rotor (its tether, trail
+and reference ghost) is drawn: a small region of the picture, not all of it. No request may leave
+the loopback interface.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from browser_support import (
+    ARTIFACTS,
+    CHROMIUM,
+    WEBGL_ARGS,
+    block_external,
+    decode_png,
+    wait_for,
+)
+
+pytestmark = pytest.mark.browser
+
+#: A pixel "changed" when one of its channels moved by more than this (0-255).
+PIXEL_THRESHOLD = 24
+#: At least this many changed pixels between the two screenshots.
+MIN_CHANGED_PIXELS = 40
+#: The changed pixels' bounding box covers less than this share of the picture.
+MAX_CHANGED_BBOX_SHARE = 0.6
+#: SwiftShader is slow: the viser client's first frame can take a while.
+RENDER_TIMEOUT_MS = 90_000
+
+#: viser's scene canvas (the largest canvas on its page): [left, top, right, bottom] in CSS pixels
+#: of the frame and its drawing-buffer size, or null while there is none with a non-zero size.
+CANVAS_JS = """() => {
+  let best = null;
+  for (const c of document.querySelectorAll('canvas')) {
+    const r = c.getBoundingClientRect();
+    if (!(c.width > 0 && c.height > 0 && r.width > 0 && r.height > 0)) continue;
+    if (!best || r.width * r.height > best.area) {
+      best = {area: r.width * r.height, rect: [r.left, r.top, r.right, r.bottom],
+              buffer: [c.width, c.height]};
+    }
+  }
+  return best;
+}"""
+
+
+class Scene:
+    """The open page, its 3D frame and what was seen on the way."""
+
+    def __init__(self, page: Any, frame: Any, blocked: list[str], errors: list[str]) -> None:
+        self.page = page
+        self.frame = frame
+        self.blocked = blocked
+        self.errors = errors
+
+    def canvas(self) -> dict[str, Any] | None:
+        return self.frame.evaluate(CANVAS_JS)
+
+    def wait_canvas_settled(self, steady_s: float = 3.0, timeout_s: float = 60.0) -> dict:
+        """Wait until the canvas keeps its drawing-buffer size for ``steady_s``.
+
+        The viser client lowers its resolution while it renders slowly (SwiftShader), a step
+        every ~2.5 s down to 3/4 of the device pixel ratio; a resolution change between the two
+        screenshots would change every pixel.
+        """
+        deadline = time.monotonic() + timeout_s
+        last, since = None, time.monotonic()
+        while True:
+            c = self.canvas()
+            size = c and c["buffer"]
+            if size != last:
+                last, since = size, time.monotonic()
+            elif size and time.monotonic() - since >= steady_s:
+                return c
+            if time.monotonic() > deadline:
+                pytest.fail(f"the 3D canvas never settled (last size {last})")
+            time.sleep(0.25)
+
+    def shot(self, name: str) -> np.ndarray:
+        ARTIFACTS.mkdir(exist_ok=True)
+        png = self.page.locator("#view3d").screenshot(path=str(ARTIFACTS / name),
+                                                      animations="allow", timeout=60_000)
+        return decode_png(png)
+
+
+@pytest.fixture(scope="module")
+def scene(live_server: str, reset_paper: Callable[[], Any], pw: Any) -> Iterator[Scene]:
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=WEBGL_ARGS)
+    try:
+        context = browser.new_context(viewport={"width": 1440, "height": 900})
+        blocked: list[str] = []
+        errors: list[str] = []
+        block_external(context, blocked)
+        page = context.new_page()
+        page.on("console", lambda m: errors.append(f"console: {m.text}")
+                if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+        page.goto(live_server + "/")
+        page.wait_for_function("window.tetherlab && window.tetherlab.connected",
+                               timeout=15_000)
+        # /viser/ missing (404) shows the fallback: say so instead of waiting for a canvas.
+        state = wait_for(lambda: page.evaluate(
+            "() => window.tetherlab.view3d !== 'loading' && window.tetherlab.view3d"),
+            30, "the 3D view to load or be found unavailable", 0.2)
+        if state != "ok":
+            reason = page.inner_text("#view3d-fallback")
+            pytest.fail(f"3D view {state}: {reason!r} (is /viser/ served?)")
+        frame = page.locator("#view3d").element_handle().content_frame()
+        assert frame is not None, "the #view3d iframe has no frame"
+        frame.wait_for_function(CANVAS_JS, timeout=RENDER_TIMEOUT_MS, polling=250)
+        yield Scene(page, frame, blocked, errors)
+    finally:
+        browser.close()
+
+
+@pytest.fixture(scope="module")
+def reset_paper(live_server: str) -> Callable[[], Any]:
+    """The paper preset, x1, running (the module-scoped twin of ``reset_live``)."""
+    import json
+    import urllib.request
+
+    def call(method: str, path: str, body: dict[str, Any]) -> Any:
+        req = urllib.request.Request(live_server + path, data=json.dumps(body).encode(),
+                                     method=method, headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return json.loads(resp.read())
+
+    def reset() -> Any:
+        call("PATCH", "/api/params", {"speed": 1})
+        call("POST", "/api/preset", {"name": "paper", "seed": 0})
+        return call("POST", "/api/control", {"action": "start"})
+
+    reset()
+    return reset
+
+
+def changed_mask(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    assert a.shape == b.shape, f"screenshots of different sizes: {a.shape} vs {b.shape}"
+    return np.abs(a - b).max(axis=2) > PIXEL_THRESHOLD
+
+
+def bbox_share(mask: np.ndarray) -> tuple[float, tuple[int, int, int, int]]:
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    top, bottom, left, right = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
+    area = (bottom - top + 1) * (right - left + 1)
+    return area / mask.size, (left, top, right, bottom)
+
+
+def test_view3d_renders_and_moves(scene: Scene) -> None:
+    page = scene.page
+    frame_box = page.locator("#view3d").bounding_box()
+    assert frame_box and frame_box["width"] >= 300 and frame_box["height"] >= 240, frame_box
+    for _attempt in range(3):
+        before = scene.wait_canvas_settled()
+        first = scene.shot("view3d_1.png")
+        time.sleep(1.0)
+        second = scene.shot("view3d_2.png")
+        canvas = scene.canvas()
+        if canvas and canvas["buffer"] == before["buffer"]:
+            break
+        # The client changed its resolution meanwhile: once more.
+    else:
+        pytest.fail("the 3D canvas kept changing its resolution")
+    # The scene is drawn: the canvas has been painted with more than one colour.
+    assert first.reshape(-1, 3).std(axis=0).max() > 5, "the 3D view is a flat colour"
+
+    mask = changed_mask(first, second)
+    changed = int(mask.sum())
+    print(f"\n3D view: {changed} of {mask.size} pixels changed in ~1 s")
+    assert changed >= MIN_CHANGED_PIXELS, (
+        f"the 3D view did not move between the screenshots ({changed} pixels changed)")
+    share, box = bbox_share(mask)
+    print(f"changed region {box} covers {100 * share:.1f} % of the view")
+    assert share < MAX_CHANGED_BBOX_SHARE, (
+        f"the changes cover {100 * share:.0f} % of the view {box}: not just the quad-rotor")
+    # And what moved is inside the scene's canvas, not the page or panel around it.
+    c_left, c_top, c_right, c_bottom = canvas["rect"]
+    left, top, right, bottom = box
+    scale = first.shape[1] / frame_box["width"]  # screenshot pixels per CSS pixel
+    assert c_left * scale - 2 <= left and right <= c_right * scale + 2, (box, canvas)
+    assert c_top * scale - 2 <= top and bottom <= c_bottom * scale + 2, (box, canvas)
+
+
+def test_view3d_needs_nothing_external(scene: Scene) -> None:
+    assert scene.blocked == [], f"the page asked for non-loopback URLs: {scene.blocked}"
+    state = scene.page.evaluate("window.tetherlab.view3d")
+    assert state == "ok"
+    assert scene.page.locator("#view3d-fallback").is_hidden()
+    assert scene.page.get_attribute("#view3d", "title") == "3D view"
