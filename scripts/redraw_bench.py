@@ -12,7 +12,12 @@ up, then reads ``window.tetherlab`` over a measuring window and prints:
 Two viewports by default: a tall one where every chart is on screen (every chart live), and a
 laptop-sized one where charts scrolled out of view refresh at a low rate.
 
-Usage: python scripts/redraw_bench.py [--seconds 10] [--url http://127.0.0.1:8000]
+The page is measured as it is served, with its embedded 3D view (viser, in a same-origin iframe:
+it shares the page's main thread and frame loop). Headless here, WebGL runs on the CPU
+(SwiftShader), which makes the 3D view far more expensive than on a real GPU; ``--no-view3d``
+opens the page with ``?view3d=0`` to measure the charts alone.
+
+Usage: python scripts/redraw_bench.py [--seconds 10] [--url http://127.0.0.1:8000] [--no-view3d]
 """
 
 from __future__ import annotations
@@ -136,6 +141,7 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
                              b["chartMsLen"] - a["chartMsLen"] or 1)
     lag_ms = page.evaluate("(n) => window.tetherlab.lagMs.slice(-n)",
                            b["lagLen"] - a["lagLen"] or 1)
+    view3d = page.evaluate("window.tetherlab.view3d")
     visible = page.evaluate("""() => [...document.querySelectorAll('.chart')].filter((d) => {
         const r = d.getBoundingClientRect(); return r.bottom > 0 && r.top < innerHeight; }).length""")
     page.close()
@@ -153,6 +159,7 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
         "lag_ms": lag_ms,
         "errors": errors,
         "cpu": (cpu1 - cpu0) / dt,
+        "view3d": view3d,
     }
 
 
@@ -160,7 +167,7 @@ def report(name: str, viewport: tuple[int, int], r: dict) -> None:
     pc = r["per_chart"]
     rates = sorted(pc.values())
     print(f"\n== {name} ({viewport[0]}x{viewport[1]}, {r['visible']}/{len(pc)} charts on screen, "
-          f"{r['seconds']:.1f} s) ==")
+          f"3D view {r['view3d']}, {r['seconds']:.1f} s) ==")
     print(f"telemetry messages : {r['msg_rate']:6.1f} /s  ({r['row_rate']:.0f} rows/s)")
     print(f"redraws (passes)   : {r['redraw_rate']:6.1f} /s  (cap 30/s, one per animation frame)")
     if rates:
@@ -187,7 +194,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--app", default="app.main:create_app", help="uvicorn factory to start")
     ap.add_argument("--viewport", choices=[*VIEWPORTS, "both"], default="both")
     ap.add_argument("--query", default="", help="appended to the page URL, e.g. '?budget=24'")
+    ap.add_argument("--no-view3d", action="store_true",
+                    help="leave the embedded 3D view out of the page (?view3d=0)")
     args = ap.parse_args(argv)
+    query = args.query
+    if args.no_view3d:
+        query += ("&" if "?" in query else "?") + "view3d=0"
 
     names = list(VIEWPORTS) if args.viewport == "both" else [args.viewport]
     ctx = contextlib.nullcontext(args.url.rstrip("/")) if args.url else server(args.app)
@@ -196,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for name in names:
                 vp = VIEWPORTS[name]
-                report(name, vp, measure(browser, base, vp, args.warmup, args.seconds, args.query))
+                report(name, vp, measure(browser, base, vp, args.warmup, args.seconds, query))
         finally:
             browser.close()
     return 0

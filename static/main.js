@@ -271,19 +271,54 @@ function main() {
   };
 
   // --- the 3D view (viser, in an iframe) --------------------------------------------------------
-  const view3dOn = new URLSearchParams(window.location.search).get("view3d") !== "0";
+  // Off with `?view3d=0`, or when the user hid it last time (remembered in localStorage).
+  const VIEW3D_KEY = "tetherlab.view3d";
+  const remembered = (() => {
+    try {
+      return window.localStorage.getItem(VIEW3D_KEY);
+    } catch {
+      return null;
+    }
+  })();
+  const remember = (value) => {
+    try {
+      if (value) window.localStorage.setItem(VIEW3D_KEY, value);
+      else window.localStorage.removeItem(VIEW3D_KEY);
+    } catch {
+      // storage refused (private mode): not remembered
+    }
+  };
+  const queryOff = new URLSearchParams(window.location.search).get("view3d") === "0";
+  const toggle = $("#view3d-toggle");
   const view3d = $("#view3d")
     ? new View3D({
         frame: $("#view3d"),
         fallback: $("#view3d-fallback"),
         reason: $("#view3d-reason"),
-        enabled: view3dOn,
+        panel: $("#view3d-panel"),
+        enabled: !queryOff && remembered !== "off",
+        offDetail: queryOff ? "left out of this page (?view3d=0)" : "hidden: Show brings it back",
         onChange: (s) => {
           tl.view3d = s;
+          if (toggle) {
+            toggle.textContent = s === "off" ? "Show" : "Hide";
+            toggle.setAttribute("aria-expanded", String(s !== "off"));
+          }
         },
       })
     : null;
-  if (view3d) tl.view3d = view3d.state;
+  if (view3d) {
+    tl.view3d = view3d.state;
+    toggle?.addEventListener("click", () => {
+      if (view3d.state === "off") {
+        remember(null);
+        view3d.show();
+      } else {
+        remember("off");
+        view3d.hide("hidden: Show brings it back");
+      }
+    });
+  }
 
   socket = new LabSocket({ onMessage, onStatus });
   socket.open();

@@ -8,7 +8,9 @@
 // recheck()); the frame is reloaded once it answers. The probe is a GET abandoned as soon as the
 // status is known (the route may not answer HEAD, and a 405 would log a console error).
 //
-// `?view3d=0` on the page's address leaves the 3D view out (e.g. to measure the charts alone).
+// The view can be switched off (hide(): the frame is emptied, which stops its rendering and its
+// websocket) and on again (show()); main.js wires that to a button, `?view3d=0` and a remembered
+// choice.
 //
 // The viser client connects its own websocket to /viser (it drops the page's query string); the
 // server puts the access token in a cookie when the dashboard is opened with a valid ?token=, so
@@ -20,11 +22,13 @@ const RETRY_MAX_MS = 60000;
 const LOAD_TIMEOUT_MS = 20000;
 
 export class View3D {
-  // onChange(state, detail) on every change of state: "loading" | "ok" | "unavailable" | "off".
-  constructor({ frame, fallback, reason, onChange, enabled = true }) {
+  // panel: the element whose data-state follows the state (for the stylesheet).
+  // onChange(state, detail) on every change: "loading" | "ok" | "unavailable" | "off".
+  constructor({ frame, fallback, reason, panel, onChange, enabled = true, offDetail = "" }) {
     this.frame = frame;
     this.fallback = fallback;
     this.reason = reason;
+    this.panel = panel;
     this.onChange = onChange;
     this.state = "loading";
     this.detail = "";
@@ -33,14 +37,13 @@ export class View3D {
     this._loadTimer = null;
     this._probing = false;
     this._loaded = false;
-    if (!frame) return;
-    if (!enabled) {
-      frame.src = "about:blank";
-      this._set("off", "left out of this page (?view3d=0)");
-      return;
-    }
     frame.addEventListener("load", () => this._onLoad());
     frame.addEventListener("error", () => this._unavailable("the frame failed to load"));
+    if (!enabled) {
+      this.hide(offDetail);
+      return;
+    }
+    if (this.panel) this.panel.dataset.state = this.state;
     // The load event may have fired before this module ran.
     if (this._frameDocumentReady()) this._onLoad();
     this._armLoadTimeout();
@@ -52,13 +55,21 @@ export class View3D {
     this.detail = detail;
     const down = state === "unavailable" || state === "off";
     this.frame.hidden = down;
-    if (this.fallback) this.fallback.hidden = !down;
-    if (this.reason) this.reason.textContent = detail;
+    if (this.panel) this.panel.dataset.state = state;
     if (this.fallback) {
+      this.fallback.hidden = !down;
       this.fallback.firstElementChild.textContent =
         state === "off" ? "3D view off" : "3D view unavailable";
     }
+    if (this.reason) this.reason.textContent = detail;
     this.onChange?.(state, detail);
+  }
+
+  _clearTimers() {
+    clearTimeout(this._timer);
+    clearTimeout(this._loadTimer);
+    this._timer = null;
+    this._loadTimer = null;
   }
 
   _frameDocumentReady() {
@@ -87,10 +98,11 @@ export class View3D {
     } catch {
       doc = null; // a browser error page is another origin
     }
-    if (!doc || doc.URL === "about:blank") {
-      if (!doc) this._unavailable("the frame could not load /viser/");
+    if (!doc) {
+      this._unavailable("the frame could not load /viser/");
       return;
     }
+    if (doc.URL === "about:blank") return; // not navigated yet
     this._loaded = true;
     clearTimeout(this._loadTimer);
     if (doc.contentType && doc.contentType !== "text/html") {
@@ -102,6 +114,7 @@ export class View3D {
   }
 
   _unavailable(detail) {
+    if (this.state === "off") return;
     const pending = this.state === "unavailable" && this._timer !== null;
     this._set("unavailable", detail);
     if (pending) return; // the probe and the frame's load both noticed: one retry
@@ -128,6 +141,7 @@ export class View3D {
       abort.abort(); // the status is enough: leave the body
       this._probing = false;
     }
+    if (this.state === "off") return;
     if (status < 200 || status >= 300) {
       this._unavailable(status ? `/viser/ answered HTTP ${status}` : "/viser/ did not answer");
     } else if (this.state === "unavailable") {
@@ -146,10 +160,20 @@ export class View3D {
   }
 
   reload() {
-    clearTimeout(this._timer);
-    this._timer = null;
+    this._clearTimers();
     this._set("loading");
     this._armLoadTimeout();
     this.frame.src = SRC;
+  }
+
+  // Switch the view off: the frame is emptied (its rendering and websocket stop).
+  hide(detail = "") {
+    this._clearTimers();
+    this._set("off", detail);
+    this.frame.src = "about:blank";
+  }
+
+  show() {
+    if (this.state === "off") this.reload();
   }
 }

@@ -321,6 +321,91 @@ def test_screenshot_and_no_console_errors(dash: Dashboard) -> None:
     assert dash.console_errors == [], dash.console_errors
 
 
+def test_older_server_without_access_and_token_refusal(dash: Dashboard) -> None:
+    """No ``access`` in ``hello`` (an older server): control. A ``token:`` error: banner, viewer."""
+    context = dash.page.context.browser.new_context(viewport={"width": 1280, "height": 800})
+    routes: list[Any] = []
+
+    def relay(ws: Any) -> None:
+        server = ws.connect_to_server()
+        routes.append(ws)
+
+        def downstream(message: str | bytes) -> None:
+            msg = json.loads(message)
+            if msg.get("type") == "hello":
+                msg.pop("access", None)
+                message = json.dumps(msg)
+            ws.send(message)
+
+        server.on_message(downstream)
+        ws.on_message(server.send)
+
+    try:
+        page = context.new_page()
+        page.route_web_socket("**/ws", relay)
+        page.goto(dash.base + "/?view3d=0")
+        page.wait_for_function("window.tetherlab && window.tetherlab.lastParams", timeout=15000)
+        assert page.evaluate("window.tetherlab.access") is None
+        assert page.inner_text("#access") == "controller"
+        assert page.evaluate("document.getElementById('controls-fieldset').disabled") is False
+        assert routes, "the page's websocket was not routed"
+        refusal = "token: control needs the lab token"
+        routes[-1].send(json.dumps({"type": "error", "error": refusal}))
+        page.locator("#error-banner").wait_for(state="visible", timeout=3000)
+        assert page.inner_text("#error-text") == refusal
+        wait_for(lambda: page.inner_text("#access") == "viewer (read-only)", 3,
+                 "the page to turn viewer after the refusal")
+        assert page.evaluate("document.getElementById('controls-fieldset').disabled") is True
+        assert page.locator("#view3d-fallback").inner_text().startswith("3D view off")
+    finally:
+        context.close()
+
+
+def test_view3d_missing_shows_fallback(dash: Dashboard) -> None:
+    """A server without ``/viser/`` (404): "3D view unavailable" instead of the frame."""
+    context = dash.page.context.browser.new_context(viewport={"width": 1280, "height": 800})
+    try:
+        page = context.new_page()
+        page.route("**/viser/**", lambda route: route.fulfill(
+            status=404, content_type="application/json", body='{"detail":"Not Found"}'))
+        page.goto(dash.base + "/")
+        page.wait_for_function("window.tetherlab && window.tetherlab.view3d === 'unavailable'",
+                               timeout=15000)
+        fallback = page.locator("#view3d-fallback")
+        assert fallback.is_visible()
+        assert "3D view unavailable" in fallback.inner_text()
+        assert page.locator("#view3d").is_hidden()
+        # The rest of the page is unaffected.
+        page.wait_for_function("window.tetherlab.connected", timeout=15000)
+        assert page.evaluate("document.getElementById('controls-fieldset').disabled") is False
+    finally:
+        context.close()
+
+
+def test_view3d_can_be_hidden_and_shown(dash: Dashboard) -> None:
+    context = dash.page.context.browser.new_context(viewport={"width": 1280, "height": 800})
+    try:
+        page = context.new_page()
+        page.goto(dash.base + "/")
+        page.wait_for_function("window.tetherlab && window.tetherlab.view3d === 'ok'",
+                               timeout=20000)
+        page.click("#view3d-toggle")
+        assert page.evaluate("window.tetherlab.view3d") == "off"
+        assert page.inner_text("#view3d-toggle") == "Show"
+        assert page.locator("#view3d").is_hidden()
+        assert page.get_attribute("#view3d", "src") == "about:blank"
+        assert page.locator("#view3d-fallback").inner_text().startswith("3D view off")
+        page.reload()  # the choice is remembered
+        page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
+        assert page.evaluate("window.tetherlab.view3d") == "off"
+        page.click("#view3d-toggle")
+        page.wait_for_function("window.tetherlab.view3d === 'ok'", timeout=20000)
+        assert page.inner_text("#view3d-toggle") == "Hide"
+        assert page.locator("#view3d").is_visible()
+    finally:
+        context.close()
+
+
 # --- viewer (read-only) mode: a server started with TETHERLAB_TOKEN ---------------------------
 TOKEN = "secret"
 CONTROL_SELECTOR = "#controls input, #controls select, #controls button"
