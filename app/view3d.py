@@ -277,7 +277,7 @@ class View3D:
         # The share button opens a tunnel through share.viser.studio: hide it, and refuse the
         # request even if a client sends it anyway (the proxy drops it too).
         server.gui.configure_theme(show_share_button=False, show_logo=False,
-                                   control_width="medium")
+                                   control_layout="collapsible", control_width="small")
         server.request_share_url = _refuse_share_url  # type: ignore[method-assign]
         self._server = server
         self.port = server.get_port()
@@ -298,8 +298,10 @@ class View3D:
     def _build_scene(self, server: viser.ViserServer) -> None:
         scene = server.scene
         scene.set_up_direction("+z")
-        server.initial_camera.position = (18.0, -18.0, 12.0)
-        server.initial_camera.look_at = (0.0, 0.0, 4.0)
+        # Close enough that the quad reads at dashboard size; the paper flight swings over
+        # +-10 m in x, so the view still holds most of it.
+        server.initial_camera.position = (11.0, -11.0, 8.0)
+        server.initial_camera.look_at = (0.0, 0.0, 3.0)
         scene.add_grid("/ground", width=60.0, height=60.0, plane="xy", cell_size=1.0,
                        section_size=5.0)
         ax, ay, az = (float(v) for v in self._anchor)
