@@ -277,7 +277,7 @@ class View3D:
         # The share button opens a tunnel through share.viser.studio: hide it, and refuse the
         # request even if a client sends it anyway (the proxy drops it too).
         server.gui.configure_theme(show_share_button=False, show_logo=False,
-                                   control_layout="collapsible", control_width="small")
+                                   control_width="small")
         server.request_share_url = _refuse_share_url  # type: ignore[method-assign]
         self._server = server
         self.port = server.get_port()

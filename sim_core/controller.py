@@ -7,6 +7,8 @@ multiplier M in u = Gc M, with M = (T^2/2) / b1_hat from the identified model (t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .params import PIDAGains
@@ -56,16 +58,35 @@ class PIDA:
             gains.deriv_filter_radps, gains.deriv_filter_zeta, self.T_s
         )
         w = gains.deriv_filter_radps
-        self._w2 = w * w
-        self._2zw = 2.0 * gains.deriv_filter_zeta * w
+        # Plain floats: with four channels, scalar arithmetic beats numpy's per-call overhead.
+        self._coef = (
+            float(self.Phi[0, 0]), float(self.Phi[0, 1]), float(self.Phi[1, 0]),
+            float(self.Phi[1, 1]), float(self.Gamma[0]), float(self.Gamma[1]),
+            w * w, 2.0 * gains.deriv_filter_zeta * w,
+        )
 
     def reset(self) -> None:
-        self.integral = np.zeros(self.n)
-        self.ef = np.zeros(self.n)
-        self.edot = np.zeros(self.n)
-        self.eddot = np.zeros(self.n)
-        self.e_prev = np.zeros(self.n)
+        self._integral = [0.0] * self.n
+        self._ef = [0.0] * self.n
+        self._edot = [0.0] * self.n
+        self._eddot = [0.0] * self.n
+        self._e_prev = [0.0] * self.n
         self._started = False
+
+    @property
+    def integral(self) -> np.ndarray:
+        """Integral of the error per channel."""
+        return np.array(self._integral)
+
+    @property
+    def edot(self) -> np.ndarray:
+        """Filtered first derivative of the error per channel."""
+        return np.array(self._edot)
+
+    @property
+    def eddot(self) -> np.ndarray:
+        """Filtered second derivative of the error per channel."""
+        return np.array(self._eddot)
 
     def update(self, error: np.ndarray, hold_integral: np.ndarray) -> np.ndarray:
         """Controller output Gc for the errors of this step, shape (n,).
@@ -78,21 +99,31 @@ class PIDA:
             Channels whose integral must not move this step (anti-windup).
         """
         g = self.gains
+        e = np.asarray(error, dtype=float).tolist()
+        hold = np.asarray(hold_integral, dtype=bool).tolist()
         if not self._started:
             # Start the filter at rest on the first error, so a set-point is not seen as a step.
-            self.ef = error.copy()
-            self.e_prev = error.copy()
+            self._ef = list(e)
+            self._e_prev = list(e)
             self._started = True
-        F, G = self.Phi, self.Gamma
-        drive = self.e_prev + error
-        ef = F[0, 0] * self.ef + F[0, 1] * self.edot + G[0] * drive
-        self.edot = F[1, 0] * self.ef + F[1, 1] * self.edot + G[1] * drive
-        self.ef = ef
-        self.e_prev = error
-        self.eddot = self._w2 * (error - self.ef) - self._2zw * self.edot
-        self.integral = np.where(hold_integral, self.integral, self.integral + self.T_s * error)
-        np.clip(self.integral, -g.integral_limit, g.integral_limit, out=self.integral)
-        return g.Kp * error + g.Ki * self.integral + g.Kd * self.edot + g.Ka * self.eddot  # eq. 23
+        f00, f01, f10, f11, g0, g1, w2, zw2 = self._coef
+        T, lim = self.T_s, g.integral_limit
+        Kp, Ki, Kd, Ka = g.Kp, g.Ki, g.Kd, g.Ka
+        out = []
+        for i in range(self.n):
+            ei = e[i]
+            drive = self._e_prev[i] + ei
+            ef_old, ed_old = self._ef[i], self._edot[i]
+            ef = f00 * ef_old + f01 * ed_old + g0 * drive
+            ed = f10 * ef_old + f11 * ed_old + g1 * drive
+            edd = w2 * (ei - ef) - zw2 * ed
+            integral = self._integral[i] if hold[i] else self._integral[i] + T * ei
+            integral = min(max(integral, -lim), lim)
+            self._ef[i], self._edot[i], self._eddot[i] = ef, ed, edd
+            self._integral[i] = integral
+            self._e_prev[i] = ei
+            out.append(Kp * ei + Ki * integral + Kd * ed + Ka * edd)  # eq. 23
+        return np.array(out)
 
 
 def adaptive_gain(
@@ -109,10 +140,16 @@ def adaptive_gain(
     M may change by at most a fraction ``slew_per_s`` of itself per second, so one bad sample
     cannot kick the loop gain.
     """
-    usable = b_hat > 0.0  # also False for NaN
-    M = np.where(usable, (0.5 * T_s * T_s) / np.where(usable, b_hat, 1.0), M_previous)
-    M = np.where(np.isfinite(M), M, M_previous)
-    if np.isfinite(slew_per_s):
-        step = slew_per_s * T_s * np.abs(M_previous)
-        M = np.clip(M, M_previous - step, M_previous + step)
-    return np.clip(M, M_nominal / band, M_nominal * band)
+    half_T2 = 0.5 * T_s * T_s
+    slew = slew_per_s * T_s
+    out = []
+    for b, M_prev, M_nom in zip(b_hat.tolist(), M_previous.tolist(), M_nominal.tolist(),
+                                strict=True):
+        M = half_T2 / b if b > 0.0 else M_prev  # b > 0 is also False for NaN
+        if not math.isfinite(M):
+            M = M_prev
+        if slew < math.inf:
+            step = slew * abs(M_prev)
+            M = min(max(M, M_prev - step), M_prev + step)
+        out.append(min(max(M, M_nom / band), M_nom * band))
+    return np.array(out)

@@ -178,43 +178,46 @@ def quad_dynamics(
     """
     n, e, dn, vn, ve, vd, phi, theta, psi, pr, qr, rr = x
     w1, w2, w3, w4 = omega_radps
+    # One unpack instead of sixteen attribute look-ups: this runs eight times per control step.
+    (m0, g, b, d, L, Ixx, Iyy, Izz, Ir, rho, anchor_n, anchor_e, half_rho_cda,
+     wind_n, wind_e, wind_d) = p
     s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
-    U1 = p.b * (s1 + s2 + s3 + s4)  # eq. 8
-    U2 = p.L_m * p.b * (s4 - s2)
-    U3 = p.L_m * p.b * (s1 - s3)
-    U4 = p.d * (s1 + s3 - s2 - s4)
+    U1 = b * (s1 + s2 + s3 + s4)  # eq. 8
+    U2 = L * b * (s4 - s2)
+    U3 = L * b * (s1 - s3)
+    U4 = d * (s1 + s3 - s2 - s4)
     rotor_sum = w2 + w4 - w1 - w3
 
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
 
-    dx, dy, dz = n - p.anchor_n_m, e - p.anchor_e_m, dn
+    dx, dy, dz = n - anchor_n, e - anchor_e, dn
     length = math.sqrt(dx * dx + dy * dy + dz * dz)
-    mass = p.m0_kg + p.rho_kg_per_m * length
-    tether_weight = p.rho_kg_per_m * p.g_mps2 * length
+    mass = m0 + rho * length
     if length > 1e-9:
-        ftn, fte, ftd = (-tether_weight * dx / length, -tether_weight * dy / length,
-                         -tether_weight * dz / length)
+        pull = -rho * g  # tether weight rho g l, along the unit vector (dx, dy, dz) / l
+        ftn, fte, ftd = pull * dx, pull * dy, pull * dz
     else:
         ftn = fte = ftd = 0.0
 
-    rvn, rve, rvd = p.wind_n_mps - vn, p.wind_e_mps - ve, p.wind_d_mps - vd
-    drag = p.half_rho_air_cda * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
+    rvn, rve, rvd = wind_n - vn, wind_e - ve, wind_d - vd
+    drag = half_rho_cda * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
 
     # Thrust -U1 along body z, rotated to the world: third column of R_world_body.
-    an = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) / mass
-    ae = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) / mass
-    ad = (-U1 * (cf * ct) + ftd + drag * rvd) / mass + p.m0_kg * p.g_mps2 / mass
+    inv_m = 1.0 / mass
+    an = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) * inv_m
+    ae = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) * inv_m
+    ad = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
 
-    tt = st / ct
-    phi_dot = pr + tt * (sf * qr + cf * rr)  # eq. 2
+    sq_cr = sf * qr + cf * rr
+    phi_dot = pr + st / ct * sq_cr  # eq. 2
     theta_dot = cf * qr - sf * rr
-    psi_dot = (sf * qr + cf * rr) / ct
+    psi_dot = sq_cr / ct
 
-    p_dot = ((p.Iyy - p.Izz) * qr * rr - p.Ir * qr * rotor_sum + U2) / p.Ixx  # eq. 9 + gyroscopic
-    q_dot = ((p.Izz - p.Ixx) * pr * rr + p.Ir * pr * rotor_sum + U3) / p.Iyy
-    r_dot = ((p.Ixx - p.Iyy) * pr * qr + U4) / p.Izz
+    p_dot = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx  # eq. 9 + gyroscopic
+    q_dot = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
+    r_dot = ((Ixx - Iyy) * pr * qr + U4) / Izz
     return [vn, ve, vd, an, ae, ad, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot]
 
 

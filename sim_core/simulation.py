@@ -95,8 +95,8 @@ class Flight:
         # prefilter their effect lingers for a few filter time constants.
         wc = cfg.estimator.prefilter_radps
         self.hold_steps = 2 + (math.ceil(4.0 / (wc * self.T)) if wc > 0 else 0)
-        self.freeze_left = np.zeros(4, dtype=int)
-        self.clipped_prev = np.zeros(4, dtype=bool)
+        self.freeze_left = [0, 0, 0, 0]
+        self.clipped_prev = [False] * 4
         self.k = 0
         self.ctrl.reset()
         self.u_last = np.zeros(4)
@@ -172,8 +172,10 @@ class Flight:
             y_id, u_id_prev = y_meas, self.u_last
         X[:, 3] = X[:, 2]
         X[:, 2] = u_id_prev
-        active = (self.freeze_left == 0) & finite
-        if self.k >= 2 and active.any():
+        frozen = self.freeze_left
+        active_list = [finite and f == 0 for f in frozen]
+        if self.k >= 2 and any(active_list):
+            active = np.array(active_list)
             trace_max = est.covariance_trace_max if est.forgetting < 1.0 else np.inf
             self.theta, self.P = rls_update_batch(
                 self.theta, self.P, X, y_id, active, est.forgetting, trace_max
@@ -192,7 +194,10 @@ class Flight:
 
         # PID-A, eq. 23, u = Gc M.
         error = refs - y_meas if finite else np.zeros(4)
-        hold = self.clipped_prev & (np.sign(error) == np.sign(self.u_last))
+        if any(self.clipped_prev):
+            hold = np.array(self.clipped_prev) & (np.sign(error) == np.sign(self.u_last))
+        else:
+            hold = self.clipped_prev
         u_cmd = self.ctrl.update(error, hold) * self.M
         if not math.isfinite(float(u_cmd.sum())):
             u_cmd = np.zeros(4)
@@ -206,8 +211,8 @@ class Flight:
             m_est = carried_mass_kg(quad.mass0_kg, rho, float(y_meas[3]) if finite else 0.0)
             omega_trim = hover_speed_radps(m_est, quad) / math.sqrt(tilt)
         omega, u = mix_with_priority(omega_trim, u_cmd, quad.omega_min_radps, quad.omega_max_radps)
-        clipped = u != u_cmd
-        saturated = bool(clipped.any())
+        saturated = u is not u_cmd  # the mixer hands back u_cmd itself when nothing had to give
+        clipped = (u != u_cmd).tolist() if saturated else [False] * 4
 
         # Plant.
         ground = False
@@ -254,9 +259,9 @@ class Flight:
         if abs(y_true[0]) > math.pi / 2 or abs(y_true[1]) > math.pi / 2:
             fault |= FAULT_ATTITUDE
 
-        self.freeze_left = np.maximum(self.freeze_left - 1, 0)
-        if saturated:
-            self.freeze_left[clipped] = self.hold_steps
+        self.freeze_left = [
+            self.hold_steps if c else max(f - 1, 0) for f, c in zip(frozen, clipped, strict=True)
+        ]
         if ground:
             self.freeze_left[3] = self.hold_steps
         self.clipped_prev = clipped
