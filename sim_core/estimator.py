@@ -101,11 +101,17 @@ def rls_update_batch(
     KPx = gain[:, :, None] * Px[:, None, :]
     KK = gain[:, :, None] * gain[:, None, :]
     P_new = (P - KPx - KPx.transpose(0, 2, 1) + denom[:, None, None] * KK) / forgetting  # eq. 18
-    trace = np.trace(P_new, axis1=1, axis2=2)
-    over = trace > trace_max
-    if over.any():
-        P_new[over] = P_new[over] * (trace_max / trace[over])[:, None, None]
-    ok = active & np.isfinite(theta_new.sum(axis=1)) & np.isfinite(P_new.sum(axis=(1, 2)))
+    if trace_max < np.inf:
+        trace = np.trace(P_new, axis1=1, axis2=2)
+        over = trace > trace_max
+        if over.any():
+            P_new[over] = P_new[over] * (trace_max / trace[over])[:, None, None]
+    if np.isfinite(theta_new.sum() + P_new.sum()):
+        ok = active  # the common case: one check for every channel
+    else:
+        ok = active & np.isfinite(theta_new.sum(axis=1)) & np.isfinite(P_new.sum(axis=(1, 2)))
+    if ok.all():
+        return theta_new, P_new
     return np.where(ok[:, None], theta_new, theta), np.where(ok[:, None, None], P_new, P)
 
 

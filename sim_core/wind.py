@@ -324,8 +324,7 @@ class Wind:
         self._coeffs: _Coeffs = ()
         # Altitude the coefficients were computed at; NaN forces a computation at the next step.
         self._alt_ref = math.nan
-        self.last_turbulence_mps = np.zeros(3)
-        self.last_gust_mps = np.zeros(3)
+        self._last = (0.0, 0.0, 0.0, 0.0, 0.0)
         self.set_params(params)
         self.reset(rng)
 
@@ -365,6 +364,16 @@ class Wind:
         self._V = airspeed_for_turbulence(params)
         self._alt_ref = math.nan
 
+    @property
+    def last_turbulence_mps(self) -> np.ndarray:
+        """(3,) the turbulence part of the last step, world frame, m/s."""
+        return np.array(self._last[:3])
+
+    @property
+    def last_gust_mps(self) -> np.ndarray:
+        """(3,) the gust part of the last step, world frame, m/s."""
+        return np.array((self._last[3], self._last[4], 0.0))
+
     def reset(self, rng: np.random.Generator) -> None:
         """Zero the filter states and take a new random generator.
 
@@ -377,8 +386,7 @@ class Wind:
         self._xu = 0.0
         self._xv1 = self._xv2 = 0.0
         self._xw1 = self._xw2 = 0.0
-        self.last_turbulence_mps = np.zeros(3)
-        self.last_gust_mps = np.zeros(3)
+        self._last = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def _update_coefficients(self, altitude_m: float) -> None:
         """Fetch or compute the filter coefficients for the current settings and altitude."""
@@ -445,7 +453,6 @@ class Wind:
         g = gust_1cos(t_s, p.gust_amplitude_mps, p.gust_start_s, p.gust_length_s)
         gust_x = g * c
         gust_y = g * s
-        self.last_turbulence_mps = np.array((turb_x, turb_y, tw))
-        self.last_gust_mps = np.array((gust_x, gust_y, 0.0))
+        self._last = (turb_x, turb_y, tw, gust_x, gust_y)
         mx, my = self._mean
         return np.array((mx + turb_x + gust_x, my + turb_y + gust_y, tw))
