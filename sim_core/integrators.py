@@ -16,15 +16,15 @@ def rk4_step(
     arrays of that size.
     """
     k1 = f(t, x, u, p)
-    x2 = [xi + 0.5 * h * ki for xi, ki in zip(x, k1, strict=True)]
+    x2 = [xi + 0.5 * h * ki for xi, ki in zip(x, k1, strict=False)]
     k2 = f(t + 0.5 * h, x2, u, p)
-    x3 = [xi + 0.5 * h * ki for xi, ki in zip(x, k2, strict=True)]
+    x3 = [xi + 0.5 * h * ki for xi, ki in zip(x, k2, strict=False)]
     k3 = f(t + 0.5 * h, x3, u, p)
-    x4 = [xi + h * ki for xi, ki in zip(x, k3, strict=True)]
+    x4 = [xi + h * ki for xi, ki in zip(x, k3, strict=False)]
     k4 = f(t + h, x4, u, p)
     return [
         xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d)
-        for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
+        for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=False)
     ]
 
 

@@ -9,7 +9,6 @@ body frame, and it keeps the external forces (tether, wind drag) in the frame wh
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -95,8 +94,19 @@ def body_wrench(omega_radps: Sequence[float], quad: QuadParams) -> tuple[float, 
     return b * (w1 + w2 + w3 + w4), L * b * (w4 - w2), L * b * (w1 - w3), d * (w1 + w3 - w2 - w4)
 
 
-@functools.lru_cache(maxsize=64)
 def _gain_coefficients(quad: QuadParams) -> tuple[float, float, float, float]:
+    """K / Omega_nom per channel, memoised on the identity of ``quad`` (see below)."""
+    if _gain_memo[0] is quad:
+        return _gain_memo[1]
+    value = _compute_gain_coefficients(quad)
+    _gain_memo[:] = [quad, value]
+    return value
+
+
+_gain_memo: list = [None, None]
+
+
+def _compute_gain_coefficients(quad: QuadParams) -> tuple[float, float, float, float]:
     """K / Omega_nom per channel from :data:`MIX` and eq. 8 (the altitude one also times m)."""
     b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
     # Each row maps squared rotor speeds to (U2, U3, U4, U1); d(Omega_i^2)/du = 2 Omega MIX.
@@ -221,15 +231,33 @@ def quad_dynamics(
     return [vn, ve, vd, an, ae, ad, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot]
 
 
+_static_memo: list = [None, None]  # (key, value) of the last call, compared by identity
+
+
+def _static_constants(
+    quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float]
+) -> tuple[float, ...]:
+    # A frozen dataclass hashes all its fields on every look-up; this runs every control step
+    # with the same objects, so an identity check is the cheap cache.
+    key = _static_memo[0]
+    if key is not None and key[0] is quad and key[1] == rho_kg_per_m and key[2] == anchor_ne_m:
+        return _static_memo[1]
+    value = (
+        quad.mass0_kg, quad.g_mps2, quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2,
+        quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
+        rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
+        0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
+    )
+    _static_memo[:] = [(quad, rho_kg_per_m, anchor_ne_m), value]
+    return value
+
+
 def plant_constants(
     quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float],
     wind_ned_mps: Sequence[float],
 ) -> PlantConstants:
     """Bundle the parameters of :func:`quad_dynamics` for one control step."""
-    return PlantConstants(
-        quad.mass0_kg, quad.g_mps2, quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2,
-        quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
-        rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
-        0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
-        float(wind_ned_mps[0]), float(wind_ned_mps[1]), float(wind_ned_mps[2]),
+    w_n, w_e, w_d = wind_ned_mps
+    return PlantConstants._make(
+        (*_static_constants(quad, rho_kg_per_m, anchor_ne_m), float(w_n), float(w_e), float(w_d))
     )
