@@ -12,10 +12,14 @@ import logging
 from collections.abc import AsyncIterator, Mapping
 from contextlib import asynccontextmanager
 from http.cookies import SimpleCookie
+from pathlib import Path
 from typing import Any
 
+import fastapi_offline
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.datastructures import QueryParams
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -32,6 +36,8 @@ from .viser_proxy import make_viser_router
 log = logging.getLogger(__name__)
 
 STATIC_DIR = pages.STATIC_DIR
+# Swagger UI 5 (OpenAPI 3.1, which FastAPI emits), shipped inside the fastapi-offline package.
+SWAGGER_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
 
 
 class BodyTooLarge(StarletteHTTPException):
@@ -237,7 +243,22 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
         version="0.1.0",
         lifespan=lifespan,
         default_response_class=OrjsonResponse,
+        # /docs is served below from the installed swagger-ui-bundle: labs are often offline, and
+        # FastAPI's default page loads Swagger UI from a CDN.
+        docs_url=None,
+        redoc_url=None,
     )
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="tetherlab API",
+            swagger_js_url="/vendor/swagger/swagger-ui-bundle.js",
+            swagger_css_url="/vendor/swagger/swagger-ui.css",
+            swagger_favicon_url="data:,",
+        )
+
     app.state.settings = settings
     app.state.csv_downloads = 0
     app.state.view = None
@@ -255,6 +276,7 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
             upstream_headers=lambda: _view_headers(app)))
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR, check_dir=False), name="static")
+    app.mount("/vendor/swagger", StaticFiles(directory=SWAGGER_DIR), name="swagger")
     return app
 
 

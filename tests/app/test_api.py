@@ -347,6 +347,11 @@ def test_health(client: TestClient) -> None:
 def test_openapi_and_docs(client: TestClient) -> None:
     r = client.get("/docs")
     assert r.status_code == 200 and "swagger" in r.text.lower()
+    # Offline labs: every asset of the docs page comes from this server.
+    assert "http" not in r.text.replace("http-equiv", "")
+    for asset in ("/vendor/swagger/swagger-ui-bundle.js", "/vendor/swagger/swagger-ui.css"):
+        assert asset in r.text
+        assert client.get(asset).status_code == 200
     spec = client.get("/openapi.json").json()
     paths = spec["paths"]
     for path in ("/api/health", "/api/params", "/api/control", "/api/preset", "/api/schema",
