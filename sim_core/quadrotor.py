@@ -30,7 +30,6 @@ MIX = np.array(
         [0.5, 0.0, -0.25, 0.25],
     ]
 )
-MIX_INV = np.linalg.inv(MIX)
 
 
 # MIX as nested tuples of floats: the priority mixer runs every step, on plain floats.
@@ -94,20 +93,11 @@ def body_wrench(omega_radps: Sequence[float], quad: QuadParams) -> tuple[float, 
     return b * (w1 + w2 + w3 + w4), L * b * (w4 - w2), L * b * (w1 - w3), d * (w1 + w3 - w2 - w4)
 
 
-def _gain_coefficients(quad: QuadParams) -> tuple[float, float, float, float]:
-    """K / Omega_nom per channel, memoised on the identity of ``quad`` (see below)."""
-    if _gain_memo[0] is quad:
-        return _gain_memo[1]
-    value = _compute_gain_coefficients(quad)
-    _gain_memo[:] = [quad, value]
-    return value
+def gain_coefficients(quad: QuadParams) -> tuple[float, float, float, float]:
+    """K / Omega_nom per channel from :data:`MIX` and eq. 8 (the altitude one also times m).
 
-
-_gain_memo: list = [None, None]
-
-
-def _compute_gain_coefficients(quad: QuadParams) -> tuple[float, float, float, float]:
-    """K / Omega_nom per channel from :data:`MIX` and eq. 8 (the altitude one also times m)."""
+    Depends on the vehicle only, so a flight computes it once per parameter change.
+    """
     b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
     # Each row maps squared rotor speeds to (U2, U3, U4, U1); d(Omega_i^2)/du = 2 Omega MIX.
     S = np.array(
@@ -124,8 +114,19 @@ def _compute_gain_coefficients(quad: QuadParams) -> tuple[float, float, float, f
     return float(c[0]), float(c[1]), float(c[2]), float(c[3])
 
 
-def linear_gains(mass_kg: float, quad: QuadParams) -> np.ndarray:
+def linear_gains(
+    mass_kg: float, quad: QuadParams,
+    coefficients: tuple[float, float, float, float] | None = None,
+) -> np.ndarray:
     """Double-integrator gains K of the four channels at hover, derived from :data:`MIX`.
+
+    Parameters
+    ----------
+    mass_kg : float
+        Current mass (sets the hover speed).
+    quad : QuadParams
+    coefficients : tuple of 4 floats, optional
+        :func:`gain_coefficients` of ``quad``, when the caller already has them.
 
     Returns
     -------
@@ -134,7 +135,7 @@ def linear_gains(mass_kg: float, quad: QuadParams) -> np.ndarray:
         (m/s^2 per rad/s), so that channel c obeys y'' = K[c] u[c] near hover.
     """
     omega = hover_speed_radps(mass_kg, quad)
-    c0, c1, c2, c3 = _gain_coefficients(quad)
+    c0, c1, c2, c3 = coefficients if coefficients is not None else gain_coefficients(quad)
     return np.array([c0 * omega, c1 * omega, c2 * omega, c3 * omega / mass_kg])
 
 
@@ -231,25 +232,16 @@ def quad_dynamics(
     return [vn, ve, vd, an, ae, ad, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot]
 
 
-_static_memo: list = [None, None]  # (key, value) of the last call, compared by identity
-
-
-def _static_constants(
+def static_plant_constants(
     quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float]
 ) -> tuple[float, ...]:
-    # A frozen dataclass hashes all its fields on every look-up; this runs every control step
-    # with the same objects, so an identity check is the cheap cache.
-    key = _static_memo[0]
-    if key is not None and key[0] is quad and key[1] == rho_kg_per_m and key[2] == anchor_ne_m:
-        return _static_memo[1]
-    value = (
+    """The parts of :class:`PlantConstants` that change only with the parameters (all but wind)."""
+    return (
         quad.mass0_kg, quad.g_mps2, quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2,
         quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
         rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
         0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
     )
-    _static_memo[:] = [(quad, rho_kg_per_m, anchor_ne_m), value]
-    return value
 
 
 def plant_constants(
@@ -257,7 +249,10 @@ def plant_constants(
     wind_ned_mps: Sequence[float],
 ) -> PlantConstants:
     """Bundle the parameters of :func:`quad_dynamics` for one control step."""
+    return with_wind(static_plant_constants(quad, rho_kg_per_m, anchor_ne_m), wind_ned_mps)
+
+
+def with_wind(static: tuple[float, ...], wind_ned_mps: Sequence[float]) -> PlantConstants:
+    """:class:`PlantConstants` from :func:`static_plant_constants` and this step's wind (NED)."""
     w_n, w_e, w_d = wind_ned_mps
-    return PlantConstants._make(
-        (*_static_constants(quad, rho_kg_per_m, anchor_ne_m), float(w_n), float(w_e), float(w_d))
-    )
+    return PlantConstants._make((*static, float(w_n), float(w_e), float(w_d)))

@@ -2,7 +2,7 @@
 
 The vehicle dynamics use the paper's aerospace frames: world NED (x north, y east, z down) and body
 FRD. Telemetry and the 3D view use a z-up world frame (x north, y west, z up), reached by flipping y
-and z; :func:`ned_to_zup` does that. Quaternions are always (w, x, y, z).
+and z (:func:`quat_wxyz_zup` does that for attitudes). Quaternions are always (w, x, y, z).
 """
 
 from __future__ import annotations
@@ -64,15 +64,6 @@ def R_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
-
-
-# Flipping y and z maps NED onto the z-up frame (north, west, up); it is its own inverse.
-NED_TO_ZUP = np.diag([1.0, -1.0, -1.0])
-
-
-def ned_to_zup(v: np.ndarray) -> np.ndarray:
-    """Express an NED vector (..., 3) in the z-up world frame (x north, y west, z up)."""
-    return np.asarray(v) * np.array([1.0, -1.0, -1.0])
 
 
 def quat_wxyz_zup(phi: float, theta: float, psi: float) -> np.ndarray:

@@ -20,20 +20,21 @@ from .integrators import integrate
 from .linear_plant import horizontal_accel_ned, model_b1, step_channels
 from .params import SimConfig, apply_changes, flat_params, validate
 from .quadrotor import (
+    gain_coefficients,
     hover_speed_radps,
     linear_gains,
     mix_with_priority,
-    plant_constants,
     quad_dynamics,
+    static_plant_constants,
+    with_wind,
 )
 from .references import reference_values
+from .rotations import euler_rate_matrix
 from .telemetry import (
     FAULT_ATTITUDE,
     FAULT_GROUND,
     FAULT_NAN,
     FAULT_SATURATION,
-    FLIGHT_NAMES,
-    TWIN_PREFIX,
     field_names,
     schema_dicts,
 )
@@ -53,6 +54,7 @@ class Flight:
         self.config = config
         self.T = config.sample_time_s
         self.ctrl = PIDA(config.gains, self.T)
+        self._derive(config)
         self.reset()
 
     # -- configuration -----------------------------------------------------------------------
@@ -62,18 +64,21 @@ class Flight:
             self._switch_plant(config.plant)
         self.config = config
         self.ctrl.configure(config.gains)
+        self._derive(config)
+
+    def _derive(self, config: SimConfig) -> None:
+        """Constants that follow from the parameters alone: computed here, not every step."""
+        quad, tether = config.quad, config.tether
+        self._gain_coef = gain_coefficients(quad)
+        # 1/K at the tetherless mass m0: the model value the fixed-gain flight uses.
+        self.M_nominal = 1.0 / linear_gains(quad.mass0_kg, quad, self._gain_coef)
+        self._plant_static = static_plant_constants(
+            quad, tether.density_kg_per_m, (tether.anchor_x_m, -tether.anchor_y_m)
+        )
 
     @property
     def adaptive(self) -> bool:
         return self.adaptive_override and self.config.estimator.adaptive
-
-    def M_nominal(self) -> np.ndarray:
-        """1/K at the tetherless mass m0: the model value the fixed-gain flight uses."""
-        quad = self.config.quad
-        if getattr(self, "_M_nominal_for", None) is not quad:
-            self._M_nominal = 1.0 / linear_gains(quad.mass0_kg, quad)
-            self._M_nominal_for = quad
-        return self._M_nominal
 
     def reset(self) -> None:
         cfg = self.config
@@ -86,7 +91,7 @@ class Flight:
         b1_0 = model_b1(linear_gains(cfg.quad.mass0_kg, cfg.quad), self.T)
         self.theta = np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0])
         self.P = np.stack([cfg.estimator.p0 * np.eye(4) for _ in range(4)])
-        self.M = self.M_nominal()
+        self.M = self.M_nominal
         # Regressors of eq. 15 per channel (rows): y(k-1), y(k-2), u(k-1), u(k-2), prefiltered.
         self.X = np.zeros((4, 4))
         self.prefilter = Prefilter(cfg.estimator.prefilter_radps, self.T, (2, 4))
@@ -105,24 +110,15 @@ class Flight:
     def _switch_plant(self, plant: str) -> None:
         """Carry the state across a plant change, so a switch mid-flight is continuous."""
         if plant == "nonlinear":
-            phi, theta, psi = self.y[:3]
-            phid, thetad, psid = self.ydot[:3]
+            phi, theta, psi = self.y[:3].tolist()
             # Invert eq. 2 for the body rates.
-            ct, st = math.cos(theta), math.sin(theta)
-            cf, sf = math.cos(phi), math.sin(phi)
-            p = phid - st * psid
-            q = cf * thetad + sf * ct * psid
-            r = -sf * thetad + cf * ct * psid
-            n, e, vn, ve = self.horiz
+            p, q, r = np.linalg.solve(euler_rate_matrix(phi, theta), self.ydot[:3]).tolist()
+            n, e, vn, ve = self.horiz.tolist()
             self.x = [n, e, -self.y[3], vn, ve, -self.ydot[3], phi, theta, psi, p, q, r]
         else:
             n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.x
-            cf, sf = math.cos(phi), math.sin(phi)
-            ct, tt = math.cos(theta), math.tan(theta)
             self.y = np.array([phi, theta, psi, -d])
-            self.ydot = np.array(
-                [p + tt * (sf * q + cf * r), cf * q - sf * r, (sf * q + cf * r) / ct, -vd]
-            )
+            self.ydot = np.append(euler_rate_matrix(phi, theta) @ [p, q, r], -vd)
             self.horiz = np.array([n, e, vn, ve])
 
     # -- one control step ---------------------------------------------------------------------
@@ -155,8 +151,7 @@ class Flight:
         # Eq. 24: the linear plant uses the altitude as the paper does; the nonlinear plant carries
         # the paid-out tether, the straight line to the anchor (the same over the anchor).
         mass = carried_mass_kg(quad.mass0_kg, rho, pz if linear else length)
-        K = linear_gains(mass, quad)
-        half_T2 = 0.5 * T * T
+        K = linear_gains(mass, quad, self._gain_coef)
         y_meas = y_true + noise
         finite = math.isfinite(float(y_true.sum())) and (linear or math.isfinite(sum(self.x)))
 
@@ -184,7 +179,7 @@ class Flight:
         X[:, 0] = y_id
 
         # Adaptive gain M from the identified numerator (the paper's 0.0002 / b1).
-        M_nom = self.M_nominal()
+        M_nom = self.M_nominal
         if self.adaptive and self.k * T >= est.adapt_after_s:
             th = self.theta
             b_hat = th[:, 2] if est.gain_source == "b1" else 0.5 * (th[:, 2] + th[:, 3])
@@ -228,16 +223,15 @@ class Flight:
             an += drag * rx
             ae -= drag * ry
             n, e, vn, ve = self.horiz.tolist()
-            self.horiz = np.array([n + T * vn + half_T2 * an, e + T * ve + half_T2 * ae,
-                                   vn + T * an, ve + T * ae])
+            n, vn = step_channels(n, vn, an, T)
+            e, ve = step_channels(e, ve, ae, T)
+            self.horiz = np.array([n, e, vn, ve])
             if self.y[3] < 0.0:
                 self.y[3] = 0.0
                 self.ydot[3] = max(self.ydot[3], 0.0)
                 ground = True
         else:
-            p = plant_constants(
-                quad, rho, (cfg.tether.anchor_x_m, -cfg.tether.anchor_y_m), (wx, -wy, -wz)
-            )
+            p = with_wind(self._plant_static, (wx, -wy, -wz))
             n_sub = cfg.physics_substeps
             try:
                 self.x = integrate(quad_dynamics, 0.0, self.x, omega.tolist(), p, T / n_sub, n_sub)
@@ -272,7 +266,7 @@ class Flight:
         out += (mass, length, rho, tether_force_N(rho, length, quad.g_mps2))
         yt, rf, ym, uu = y_true.tolist(), refs.tolist(), y_meas.tolist(), u.tolist()
         th = self.theta.tolist()
-        b1m = (K * half_T2).tolist()
+        b1m = model_b1(K, T).tolist()
         Ms = self.M.tolist()
         Mi = (1.0 / K).tolist()
         for c in range(4):
@@ -323,6 +317,7 @@ class Simulation:
         self.wind = Wind(self._config.wind, self._config.sample_time_s,
                          np.random.default_rng(wind_ss))
         self._noise_block = np.empty((0, 4))
+        self._set_noise_scale()
         self._noise_pos = 0
         self.k = 0
         self.t_s = 0.0
@@ -342,6 +337,7 @@ class Simulation:
             raise ValueError("sample_time_s: cannot change during a run")
         old = self._config
         self._config = new
+        self._set_noise_scale()
         if new.wind != old.wind:
             self.wind.set_params(new.wind)
         self.flight.configure(new)
@@ -365,9 +361,7 @@ class Simulation:
         t = self.t_s
         refs = reference_values(t, cfg.refs)
         wind = self.wind.step(t, max(float(refs[3]), 0.0))
-        noise = self._next_noise() * np.array(
-            [math.radians(cfg.noise_deg)] * 3 + [cfg.noise_alt_m]
-        )
+        noise = self._next_noise() * self._noise_scale
         row: list[float] = [t]
         self.flight.step(refs, noise, wind, row)
         if self.twin is not None:
@@ -381,6 +375,11 @@ class Simulation:
         return np.array([self.step_row() for _ in range(n_steps)], dtype=float)
 
     # -- internals ----------------------------------------------------------------------------
+    def _set_noise_scale(self) -> None:
+        """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
+        cfg = self._config
+        self._noise_scale = np.array([math.radians(cfg.noise_deg)] * 3 + [cfg.noise_alt_m])
+
     def _next_noise(self) -> np.ndarray:
         """Uniform white noise in [-1, 1) per channel; drawn in blocks, same stream as one by one."""
         if self._noise_pos >= len(self._noise_block):
@@ -389,10 +388,6 @@ class Simulation:
         v = self._noise_block[self._noise_pos]
         self._noise_pos += 1
         return v
-
-
-def twin_names() -> tuple[str, ...]:
-    return tuple(TWIN_PREFIX + n for n in FLIGHT_NAMES)
 
 
 __all__ = ["Flight", "Simulation"]

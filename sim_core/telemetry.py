@@ -101,4 +101,3 @@ def schema_dicts(twin: bool = True) -> list[dict[str, str]]:
 
 
 FLIGHT_NAMES: tuple[str, ...] = tuple(f.name for f in FLIGHT_FIELDS)
-FLIGHT_INDEX: dict[str, int] = {name: i for i, name in enumerate(FLIGHT_NAMES)}

@@ -15,9 +15,10 @@ from typing import Any
 
 import httpx
 import pytest
-from viser_client import SUBPROTOCOL, Gui, ViserTestClient
+from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
+from ws_helpers import ws_until
 
 from app.main import token_cookie_header
 from app.server import free_port, spawn, stop, wait_healthy
@@ -49,14 +50,6 @@ def ws_connect(lab: Any, query: str = "", **kwargs: Any) -> Iterator[ClientConne
         yield ws
 
 
-def ws_until(ws: ClientConnection, pred: Callable[[dict[str, Any]], bool],
-             timeout: float = 5.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout
-    while (left := deadline - time.monotonic()) > 0:
-        msg = json.loads(ws.recv(timeout=left))
-        if pred(msg):
-            return msg
-    raise AssertionError("expected message did not arrive")
 
 
 @contextlib.contextmanager
@@ -69,10 +62,6 @@ def viser_client(lab: Any, **kwargs: Any) -> Iterator[ViserTestClient]:
         client.close()
 
 
-def wait_gui(client: ViserTestClient, label: str) -> Gui:
-    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label), None))
-    assert gui is not None, f"no GUI element labelled {label!r}"
-    return gui
 
 
 # -- settings and helpers (no server) -------------------------------------------------------------

@@ -17,7 +17,7 @@ import pytest
 import uvicorn
 import viser
 from fastapi import FastAPI
-from viser_client import SUBPROTOCOL, ViserTestClient
+from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
 
 import sim_core
 from app.view3d import BUTTON_LABELS, CONTROL_LABELS, NODE_NAMES, View3D, rotor_color
@@ -122,10 +122,6 @@ def connected(port: int, path: str = "/viser/", **kwargs) -> Iterator[ViserTestC
         client.close()
 
 
-def wait_gui(client: ViserTestClient, label: str):
-    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label), None))
-    assert gui is not None, f"no GUI element labelled {label!r}"
-    return gui
 
 
 # -- HTTP ---------------------------------------------------------------------------------------

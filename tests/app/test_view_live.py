@@ -13,8 +13,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from viser_client import SUBPROTOCOL, Gui, ViserTestClient
-from websockets.sync.client import ClientConnection, connect
+from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
+from websockets.sync.client import connect
+from ws_helpers import ws_until
 
 from app.view3d import CONTROL_LABELS
 
@@ -51,20 +52,8 @@ def viser_client(base_url: str, **kwargs: Any) -> Iterator[ViserTestClient]:
         client.close()
 
 
-def wait_gui(client: ViserTestClient, label: str) -> Gui:
-    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label), None))
-    assert gui is not None, f"no GUI element labelled {label!r}"
-    return gui
 
 
-def ws_until(ws: ClientConnection, pred: Callable[[dict[str, Any]], bool],
-             timeout: float = 5.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout
-    while (left := deadline - time.monotonic()) > 0:
-        msg = json.loads(ws.recv(timeout=left))
-        if pred(msg):
-            return msg
-    raise AssertionError("expected message did not arrive")
 
 
 def test_viser_page_through_the_public_port(live_server: str) -> None:

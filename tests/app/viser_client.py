@@ -222,3 +222,10 @@ class ViserTestClient:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def wait_gui(client: ViserTestClient, label: str) -> Gui:
+    """The GUI element labelled ``label``, once the server has sent it."""
+    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label), None))
+    assert gui is not None, f"no GUI element labelled {label!r}"
+    return gui

@@ -5,8 +5,7 @@ counted (the page must need none: plotly.js comes from ``/vendor``), console err
 are collected, and a screenshot goes to ``test-artifacts/dashboard.png``. The flight is put back to
 the paper preset afterwards.
 
-Uses the shared ``live_server`` fixture of ``tests/conftest.py`` when there is one, otherwise starts
-``uvicorn app.main:create_app --factory`` itself.
+Uses the shared ``live_server`` and ``secured_server`` fixtures of ``tests/conftest.py``.
 """
 
 from __future__ import annotations
@@ -14,10 +13,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
-import socket
-import subprocess
-import sys
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -28,7 +23,6 @@ from browser_support import (
     ARTIFACTS,
     CHROMIUM,
     CHROMIUM_ARGS,
-    ROOT,
     block_external,
     wait_for,
 )
@@ -57,50 +51,10 @@ def restore_paper(base: str) -> None:
     rest(base, "POST", "/api/control", {"action": "start"})
 
 
-@contextlib.contextmanager
-def local_server() -> Iterator[str]:
-    """Fallback when tests/conftest.py has no ``live_server``: uvicorn on a free port."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    base = f"http://127.0.0.1:{port}"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
-    try:
-        def up() -> bool:
-            if proc.poll() is not None:
-                pytest.fail(f"server exited with status {proc.returncode}")
-            try:
-                with urllib.request.urlopen(base + "/api/params", timeout=1):
-                    return True
-            except OSError:
-                return False
-
-        wait_for(up, 30, "the server to start", 0.2)
-        yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-
-
 # --- fixtures -----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def base_url(request: pytest.FixtureRequest) -> Iterator[str]:
-    try:
-        shared = request.getfixturevalue("live_server")
-    except pytest.FixtureLookupError:
-        shared = None
-    if shared is not None:
-        yield shared.rstrip("/")
-        return
-    with local_server() as url:
-        yield url
+def base_url(live_server: str) -> str:
+    return live_server.rstrip("/")
 
 
 class Dashboard:
@@ -407,37 +361,18 @@ def test_view3d_can_be_hidden_and_shown(dash: Dashboard) -> None:
 
 
 # --- viewer (read-only) mode: a server started with TETHERLAB_TOKEN ---------------------------
-TOKEN = "secret"
 CONTROL_SELECTOR = "#controls input, #controls select, #controls button"
 ACCESS_JS = "() => window.tetherlab && window.tetherlab.connected && window.tetherlab.access"
 
 
-@pytest.fixture(scope="module")
-def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """``python -m app.cli serve`` with ``TETHERLAB_TOKEN=secret``: control needs the token."""
-    from app.server import free_port, spawn, stop, wait_healthy
-
-    log_path = tmp_path_factory.mktemp("token_server") / "token_server.log"
-    with log_path.open("wb") as log_file:
-        for _attempt in range(3):  # a port picked free can be taken before the server binds it
-            port = free_port()
-            base = f"http://127.0.0.1:{port}"
-            proc = spawn(port, log_file=log_file, env={"TETHERLAB_TOKEN": TOKEN})
-            try:
-                wait_healthy(base, proc, timeout_s=30.0)
-            except RuntimeError:
-                stop(proc)
-                continue
-            try:
-                yield base
-            finally:
-                stop(proc)
-            return
-    pytest.fail(f"the server with a token did not start:\n{log_path.read_text(errors='replace')}")
+@pytest.fixture
+def token_server(secured_server: Any, reset_secured: Any) -> str:
+    """The shared server started with ``TETHERLAB_TOKEN``: control needs the token."""
+    return secured_server.base_url
 
 
 @pytest.fixture(scope="module")
-def token_browser(token_server: str, pw: Any) -> Iterator[Any]:
+def token_browser(pw: Any) -> Iterator[Any]:
     browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
     try:
         yield browser
@@ -493,8 +428,9 @@ def test_viewer_without_token_is_read_only(token_server: str, token_browser: Any
         page.context.close()
 
 
-def test_token_in_address_gives_control(token_server: str, token_browser: Any) -> None:
-    page, errors = open_page(token_browser, f"{token_server}/?token={TOKEN}")
+def test_token_in_address_gives_control(token_server: str, secured_server: Any,
+                                        token_browser: Any) -> None:
+    page, errors = open_page(token_browser, f"{token_server}/?token={secured_server.token}")
     try:
         assert page.evaluate("window.tetherlab.access") == {"control": True,
                                                             "token_required": True}

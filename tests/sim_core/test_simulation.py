@@ -41,14 +41,17 @@ def test_same_seed_and_history_give_bit_identical_telemetry(plant):
     cfg = apply_changes(scenarios.get("paper"), {"plant": plant, "turbulence": "moderate",
                                                  "wind_speed_mps": 3.0, "twin": True})
     a, b = Simulation(cfg, seed=7), Simulation(cfg, seed=7)
-    ra = [a.step_row() for _ in range(150)]
-    rb = b.run(100).tolist()  # the array fast path against the plain loop
-    b.set_params(tether_density_kg_per_m=0.3)
+    # The same history of steps and parameter changes: plain step_row() loop against run().
+    ra = [a.step_row() for _ in range(100)]
     a.set_params(tether_density_kg_per_m=0.3)
     ra += [a.step_row() for _ in range(100)]
-    ra = np.array(ra[:100] + ra[150:])
+    ra = np.array(ra)
+    rb = b.run(100).tolist()
+    b.set_params(tether_density_kg_per_m=0.3)
     rb = np.array(rb + [b.step_row() for _ in range(50)] + b.run(50).tolist())
     assert np.array_equal(ra[:100], rb[:100])
+    assert np.array_equal(ra, rb)
+    assert not np.array_equal(ra[150:], Simulation(cfg, seed=7).run(200)[150:])
     # Different seed, different noise.
     c = Simulation(cfg, seed=8)
     assert not np.array_equal(c.run(100), ra[:100])
