@@ -139,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--fixed-gain", action="store_true",
                      help="disable the adaptation: M stays at its nominal 2 kg value")
     run.add_argument("--twin", action="store_true",
-                     help="also fly a fixed-gain twin and record it as fixed_* columns")
+                     help="also fly a fixed-gain twin and record it as twin_* columns")
     run.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0, metavar="N",
                      help="random seed of noise and turbulence (default: 0)")
     run.set_defaults(handler=cmd_run)

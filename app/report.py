@@ -279,7 +279,7 @@ def build_figures(columns: Mapping[str, np.ndarray]) -> list[Figure]:
     Parameters
     ----------
     columns : Mapping[str, numpy.ndarray]
-        Telemetry columns; the fixed-gain twin is drawn when its ``fixed_`` columns are present.
+        Telemetry columns; the fixed-gain twin is drawn when its ``twin_`` columns are present.
 
     Returns
     -------
@@ -351,9 +351,9 @@ def _summary_html(summary: Mapping[str, Any]) -> str:
         ("frames with faults", fault_text),
     ]
     if fixed:
-        fixed_faults = ", ".join(f"{html.escape(k)}: {_fmt(v)}"
+        twin_faults = ", ".join(f"{html.escape(k)}: {_fmt(v)}"
                                  for k, v in fixed.get("fault_counts", {}).items())
-        facts.append((f"frames with faults, {FIXED_LABEL}", fixed_faults or "none"))
+        facts.append((f"frames with faults, {FIXED_LABEL}", twin_faults or "none"))
     fact_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in facts)
     return f"<table class='facts'>{fact_rows}</table>{table}"
 

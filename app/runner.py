@@ -311,7 +311,7 @@ class Runner:
             "rtf": self._rtf(),
             "clients": len(self._clients),
             "fault": self._fault_bits(latest, self._fault_idx),
-            "fixed_fault": self._fault_bits(latest, self._fixed_fault_idx),
+            "twin_fault": self._fault_bits(latest, self._twin_fault_idx),
             "preset": self._preset,
             "seed": self._sim.seed,
             "epoch": self._epoch,
@@ -736,7 +736,7 @@ class Runner:
         self._fields_list = list(self._fields)
         index = {name: i for i, name in enumerate(self._fields)}
         self._fault_idx = index.get("fault")
-        self._fixed_fault_idx = index.get("fixed_fault")
+        self._twin_fault_idx = index.get("twin_fault")
 
     @staticmethod
     def _fault_bits(row: list[float] | None, idx: int | None) -> int:

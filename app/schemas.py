@@ -240,7 +240,7 @@ class State(BaseModel):
     rtf: float = Field(description="measured simulated seconds per wall second, last ~2 s")
     clients: int = Field(description="connected websocket clients")
     fault: int = Field(description="fault bits of the adaptive flight's latest frame")
-    fixed_fault: int = Field(description="fault bits of the fixed-gain twin's latest frame")
+    twin_fault: int = Field(description="fault bits of the fixed-gain twin's latest frame")
     preset: str = Field(description="preset the flight was last started from")
     seed: int
     epoch: int = Field(description="incremented on every reset or preset; frames carry it")

@@ -357,11 +357,11 @@ class View3D:
                 self._tether.visible = False
             self._update_wind(x, y, z, g("wind_x_mps"), g("wind_y_mps"), g("wind_z_mps"))
             self._ghost.set_pose(x, y, g("alt_ref"), g("roll_ref"), g("pitch_ref"), g("yaw_ref"))
-            fx, fy, fz = g("fixed_x_m"), g("fixed_y_m"), g("fixed_z_m")
-            twin_ok = self._twin.set_pose(fx, fy, fz, g("fixed_roll"), g("fixed_pitch"),
-                                          g("fixed_yaw"))
+            fx, fy, fz = g("twin_x_m"), g("twin_y_m"), g("twin_z_m")
+            twin_ok = self._twin.set_pose(fx, fy, fz, g("twin_roll"), g("twin_pitch"),
+                                          g("twin_yaw"))
             if twin_ok:
-                self._twin.set_rotor_speeds([g(f"fixed_omega_{i}_radps") for i in range(1, 5)],
+                self._twin.set_rotor_speeds([g(f"twin_omega_{i}_radps") for i in range(1, 5)],
                                             self._omega_max)
                 self._twin_tether.points = np.array([[self._anchor, (fx, fy, fz)]],
                                                     dtype=np.float32)

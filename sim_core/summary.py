@@ -67,7 +67,7 @@ def rms(values: np.ndarray) -> float | None:
 def _channel_block(
     columns: Mapping[str, np.ndarray], prefix: str, ch: str, after_transient: np.ndarray
 ) -> dict[str, Any]:
-    """Figures of merit of one channel (``prefix`` is ``""`` or the twin's ``"fixed_"``)."""
+    """Figures of merit of one channel (``prefix`` is ``""`` or the twin's ``"twin_"``)."""
 
     def col(name: str) -> np.ndarray:
         return np.asarray(columns[prefix + name], dtype=float)
@@ -142,7 +142,7 @@ def summarize(
         after the transient; ``final_model`` holds the linearised model's ZOH values at the final
         mass; ``median_M_rel_error`` is the median over the run of ``|M / M* - 1|``;
         ``fault_counts`` counts the frames with each bit of the ``fault`` column set. When the
-        fixed-gain twin's ``fixed_`` columns are present, ``"fixed"`` holds the same per-channel
+        fixed-gain twin's ``twin_`` columns are present, ``"fixed"`` holds the same per-channel
         blocks (and its own ``final_mass_kg`` and ``fault_counts``) for the twin. Every number is
         a finite float, an int, or ``None`` when undefined.
     """

@@ -1,7 +1,7 @@
 """The one telemetry schema: every signal's name, unit and meaning.
 
 The same names are CSV columns, websocket fields and chart trace names. Fields of the fixed-gain twin
-flight carry the ``fixed_`` prefix; the time column is shared.
+flight carry the ``twin_`` prefix; the time column is shared.
 """
 
 from __future__ import annotations
@@ -76,11 +76,11 @@ def _flight_fields() -> list[Field]:
 
 FLIGHT_FIELDS: tuple[Field, ...] = tuple(_flight_fields())
 TIME_FIELD = Field("t_s", "s", "simulated time")
-TWIN_PREFIX = "fixed_"
+TWIN_PREFIX = "twin_"
 
 
 def schema(twin: bool = True) -> tuple[Field, ...]:
-    """All fields of a frame, in column order; the twin's come last with the ``fixed_`` prefix."""
+    """All fields of a frame, in column order; the twin's come last with the ``twin_`` prefix."""
     out = (TIME_FIELD, *FLIGHT_FIELDS)
     if twin:
         out += tuple(

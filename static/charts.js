@@ -79,7 +79,7 @@ function gainPanel(chs, colors) {
     traces.push(
       tr(`M_${ch}`, `M ${ch}`, colors[i]),
       tr(`M_ideal_${ch}`, `M* ${ch}`, colors[i], { dash: "dash", width: 1.2 }),
-      tr(`fixed_M_${ch}`, `M ${ch}, fixed twin`, colors[i], { dash: "dot", width: 1.2 }),
+      tr(`twin_M_${ch}`, `M ${ch}, fixed twin`, colors[i], { dash: "dot", width: 1.2 }),
     );
   });
   return { yTitle: "M, M*", traces };
@@ -96,7 +96,7 @@ function responseChart(ch, fig) {
       {
         yTitle: `${ch === "alt" ? "altitude" : ch} (${respUnit(ch)})`,
         traces: [
-          tr(`fixed_${ch}`, "fixed-gain twin", C.twin, { scale: s, width: 3.5 }),
+          tr(`twin_${ch}`, "fixed-gain twin", C.twin, { scale: s, width: 3.5 }),
           tr(ch, "adaptive", C.adaptive, { scale: s }),
           tr(`${ch}_ref`, "reference", C.ref, { dash: "dash", scale: s, width: 1.2 }),
         ],
@@ -120,8 +120,8 @@ export const CHARTS = [
       {
         yTitle: "pitch (deg)",
         traces: [
-          tr("fixed_pitch", "fixed-gain twin", C.twin,
-            { scale: DEG, width: 3.5, xField: "fixed_roll" }),
+          tr("twin_pitch", "fixed-gain twin", C.twin,
+            { scale: DEG, width: 3.5, xField: "twin_roll" }),
           tr("pitch", "adaptive", C.adaptive, { scale: DEG, xField: "roll" }),
           tr("pitch_ref", "reference", C.ref,
             { dash: "dash", scale: DEG, width: 1.2, xField: "roll_ref" }),
@@ -138,7 +138,7 @@ export const CHARTS = [
       {
         yTitle: "mass (kg)",
         traces: [
-          tr("fixed_mass_kg", "mass (fixed twin)", C.twin, { width: 3.5 }),
+          tr("twin_mass_kg", "mass (fixed twin)", C.twin, { width: 3.5 }),
           tr("mass_kg", "mass (adaptive)", C.adaptive),
         ],
         y2: {

@@ -352,7 +352,7 @@ function main() {
     st.rtf.textContent = `${fmt(state.rtf, 2)}× (speed ${fmt(state.speed, 2)}×)`;
     const bits = typeof state.fault === "number" ? state.fault : store.latest("fault");
     const twinBits =
-      typeof state.fixed_fault === "number" ? state.fixed_fault : store.latest("fixed_fault");
+      typeof state.twin_fault === "number" ? state.twin_fault : store.latest("twin_fault");
     let ft = faultText(bits);
     if (Number.isFinite(twinBits) && twinBits !== 0) ft += `; twin: ${faultText(twinBits)}`;
     st.fault.textContent = ft;

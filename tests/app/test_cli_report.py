@@ -222,7 +222,7 @@ def _synthetic(n: int, twin: bool = False) -> dict[str, np.ndarray]:
     cols["t_s"] = 0.02 * np.arange(n)
     cols["fault"] = np.zeros(n)
     if twin:
-        cols["fixed_fault"] = np.zeros(n)
+        cols["twin_fault"] = np.zeros(n)
     return cols
 
 

@@ -163,7 +163,7 @@ def test_patch_shows_in_frames_and_params_broadcast(live_server: str,
     async def scenario() -> None:
         names = [f["name"] for f in schema_dicts(True)]
         idx = names.index("tether_density_kg_per_m")
-        fixed_idx = names.index("fixed_tether_density_kg_per_m")
+        twin_idx = names.index("twin_tether_density_kg_per_m")
         async with connect(_ws_url(live_server)) as a, connect(_ws_url(live_server)) as b:
             await _recv_json(a)
             await _recv_json(b)
@@ -175,7 +175,7 @@ def test_patch_shows_in_frames_and_params_broadcast(live_server: str,
             assert msg["params"] == body
             frame = await _until(a, lambda m: m["type"] == "frames"
                                  and m["rows"][-1][idx] == 0.35)
-            assert frame["rows"][-1][fixed_idx] == 0.35
+            assert frame["rows"][-1][twin_idx] == 0.35
             later = await _until(a, lambda m: m["type"] == "frames")
             assert all(row[idx] == 0.35 for row in later["rows"])
 

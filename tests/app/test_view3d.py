@@ -194,8 +194,8 @@ def test_scene_nodes_and_motion(view: View3D, public_port: int,
                                                 frames[249]["alt_ref"]), atol=1e-6)
             twin = client.nodes["/twin"]
             assert twin.visible is True
-            assert np.allclose(twin.position, (frames[249]["fixed_x_m"], frames[249]["fixed_y_m"],
-                                               frames[249]["fixed_z_m"]), atol=1e-6)
+            assert np.allclose(twin.position, (frames[249]["twin_x_m"], frames[249]["twin_y_m"],
+                                               frames[249]["twin_z_m"]), atol=1e-6)
             rotor = client.nodes["/quad/rotor_1"].props["color"]
             assert tuple(rotor) == rotor_color(frames[249]["omega_1_radps"], 1300.0)
             assert client.nodes["/wind"].visible is False  # the paper scenario is calm

@@ -65,7 +65,7 @@ def test_view_gets_newest_frame_per_tick_and_every_change() -> None:
             times = [f["t_s"] for f in frames]
             steps = [round((b - a) / 0.02) for a, b in itertools.pairwise(times)]
             assert steps and sum(s == 10 for s in steps) >= 0.8 * len(steps), steps
-            assert "x_m" in frames[-1] and "fixed_z_m" in frames[-1]
+            assert "x_m" in frames[-1] and "twin_z_m" in frames[-1]
             await runner.update_params({"tether_density_kg_per_m": 0.4})
             await asyncio.sleep(0.3)
             assert view.params[-1]["tether_density_kg_per_m"] == 0.4

@@ -33,7 +33,7 @@ def test_frames_follow_the_schema():
     frame = sim.step()
     assert tuple(frame) == field_names(True) == sim.field_names
     assert frame["t_s"] == 0.0 and sim.step()["t_s"] == pytest.approx(0.02)
-    assert {f"fixed_{n}" for n in FLIGHT_NAMES} <= set(frame)
+    assert {f"twin_{n}" for n in FLIGHT_NAMES} <= set(frame)
 
 
 @pytest.mark.parametrize("plant", ["linear", "nonlinear"])
@@ -71,13 +71,13 @@ def test_twin_meets_identical_disturbances_and_matches_when_adaptation_is_off():
                                                  "wind_speed_mps": 2.0, "adaptive": False})
     c = _columns(Simulation(cfg, seed=1), 300)
     for name in FLIGHT_NAMES:
-        assert np.array_equal(c[name], c[f"fixed_{name}"], equal_nan=True), name
+        assert np.array_equal(c[name], c[f"twin_{name}"], equal_nan=True), name
     cfg = apply_changes(cfg, {"adaptive": True})
     c = _columns(Simulation(cfg, seed=1), 300)
-    assert np.array_equal(c["wind_x_mps"], c["fixed_wind_x_mps"])
-    assert np.allclose(c["roll_meas"] - c["roll"], c["fixed_roll_meas"] - c["fixed_roll"],
+    assert np.array_equal(c["wind_x_mps"], c["twin_wind_x_mps"])
+    assert np.allclose(c["roll_meas"] - c["roll"], c["twin_roll_meas"] - c["twin_roll"],
                        rtol=0, atol=1e-12)
-    assert not np.array_equal(c["M_roll"], c["fixed_M_roll"])
+    assert not np.array_equal(c["M_roll"], c["twin_M_roll"])
 
 
 def test_invalid_parameters_raise_naming_the_field_and_change_nothing():

@@ -20,7 +20,7 @@ def _columns(twin: bool = False, n: int = N) -> dict[str, np.ndarray]:
     """Every schema column, filled with a quiet, perfectly tracking flight."""
     cols = {name: np.zeros(n) for name in field_names(twin)}
     cols["t_s"] = DT * np.arange(1, n + 1)
-    prefixes = ("", "fixed_") if twin else ("",)
+    prefixes = ("", "twin_") if twin else ("",)
     for p in prefixes:
         cols[p + "mass_kg"] = np.linspace(2.0, 4.0, n)
         for ch in CHANNELS:
@@ -121,9 +121,9 @@ def test_twin_block_only_with_fixed_columns() -> None:
     assert "fixed" not in summarize(_columns(twin=False), SimConfig())
 
     cols = _columns(twin=True)
-    cols["fixed_roll"] = cols["fixed_roll_ref"] + 0.5
-    cols["fixed_mass_kg"][-1] = 3.5
-    cols["fixed_fault"][:3] = FAULT_BITS["saturation"]
+    cols["twin_roll"] = cols["twin_roll_ref"] + 0.5
+    cols["twin_mass_kg"][-1] = 3.5
+    cols["twin_fault"][:3] = FAULT_BITS["saturation"]
     s = summarize(cols, SimConfig())
     assert s["fixed"]["roll"]["rms_error"] == pytest.approx(0.5)
     assert s["roll"]["rms_error"] == 0.0
