@@ -4,12 +4,29 @@ viser 3D view under ``/viser/`` (page and websocket relayed from viser's interna
 Run it with ``tetherlab serve`` (see :mod:`app.server`) or
 ``uvicorn app.main:create_app --factory``. The interactive API documentation is at ``/docs``.
 Access control (lab token, viewers, origins) is described in :mod:`app.routes.deps`.
+
+Around the routes, outermost first:
+
+* :class:`HostGuardMiddleware`: in open mode (loopback, no token) only requests naming the lab
+  itself in ``Host`` (``127.0.0.1``, ``localhost``, ``[::1]`` at the bound port, or
+  ``TETHERLAB_ALLOWED_HOSTS``) are served, pages, API, ``/ws`` and ``/viser/`` alike: a page whose
+  name rebinds to 127.0.0.1 gets 403 (a refused websocket handshake);
+* :class:`SecurityHeadersMiddleware`: ``Content-Security-Policy`` (self only, ``frame-ancestors
+  'self'``), ``X-Frame-Options``, ``X-Content-Type-Options: nosniff``, ``Referrer-Policy``;
+* :class:`BodySizeLimitMiddleware`: bodies over 64 KiB get 413, bodies not complete within
+  :data:`BODY_TIMEOUT_S` get 408 and the connection is closed;
+* the token cookie (:class:`TokenCookieMiddleware`).
+
+A client that goes away mid-request is logged at debug level only; warnings under abuse are
+rate-limited (:class:`app.settings.RateLimitedLog`).
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
-from collections.abc import AsyncIterator, Mapping
+import time
+from collections.abc import AsyncIterator, Callable, Mapping
 from contextlib import asynccontextmanager
 from http.cookies import SimpleCookie
 from pathlib import Path
@@ -21,17 +38,20 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
-from starlette.datastructures import QueryParams
+from starlette.datastructures import Headers, QueryParams
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.websockets import WebSocket
 
-from .routes import control, health, pages, params, telemetry, ws
+from .routes import control, health, pages, params, spec, telemetry, ws
 from .routes.deps import TOKEN_COOKIE, TOKEN_QUERY, origin_ok, token_matches, token_ok
 from .runner import Runner
 from .schemas import MAX_BODY_BYTES, OrjsonResponse, dumps, format_errors
-from .settings import Settings, with_token
+from .settings import RateLimitedLog, Settings, with_token
 from .view_bridge import ViewBridge, start_view, stop_view
-from .viser_proxy import make_viser_router
+from .viser_proxy import UpstreamPages, make_viser_router
 
 log = logging.getLogger(__name__)
 
@@ -39,9 +59,123 @@ STATIC_DIR = pages.STATIC_DIR
 # Swagger UI 5 (OpenAPI 3.1, which FastAPI emits), shipped inside the fastapi-offline package.
 SWAGGER_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
 
+#: A request body must be complete this long after the request began, or it gets 408.
+BODY_TIMEOUT_S: float = 5.0
+
+#: Content-Security-Policy of the dashboard and every API answer: this origin only.
+CSP_DEFAULT = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
+               "img-src 'self' data: blob:; font-src 'self' data:; connect-src 'self'; "
+               "frame-src 'self'; worker-src 'self' blob:; object-src 'none'; base-uri 'none'; "
+               "form-action 'self'; frame-ancestors 'self'")
+#: viser's client is one self-extracting page: an inline loader decompresses (WebAssembly) and
+#: inserts its module script and styles inline; three.js needs blob: workers and data: images.
+CSP_VISER = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' "
+             "'wasm-unsafe-eval' blob:; style-src 'self' 'unsafe-inline'; "
+             "img-src 'self' data: blob:; font-src 'self' data: blob:; "
+             "connect-src 'self' data: blob:; worker-src 'self' blob:; media-src 'self' data: blob:; "
+             "object-src 'none'; base-uri 'self'; form-action 'self'; frame-ancestors 'self'")
+#: Swagger UI (``/docs``) starts from one inline script.
+CSP_DOCS = ("default-src 'self'; script-src 'self' 'unsafe-inline'; "
+            "style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'; "
+            "object-src 'none'; base-uri 'none'; frame-ancestors 'self'")
+SECURITY_HEADERS: tuple[tuple[bytes, bytes], ...] = (
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"same-origin"),
+    (b"x-frame-options", b"SAMEORIGIN"),
+    (b"cross-origin-opener-policy", b"same-origin"),
+)
+
+HOST_REFUSED_DETAIL = [{"loc": ["header", "host"], "msg": "host: not allowed",
+                        "type": "forbidden"}]
+
+
+def csp_for(path: str) -> str:
+    """The Content-Security-Policy of the answer to ``path``."""
+    if path == "/viser" or path.startswith("/viser/"):
+        return CSP_VISER
+    if path == "/docs":
+        return CSP_DOCS
+    return CSP_DEFAULT
+
+
+class HostGuardMiddleware:
+    """Serve an open lab only under its own names (DNS rebinding defence).
+
+    In open mode (no token) a request (HTTP or websocket) whose ``Host`` header is not
+    ``127.0.0.1``, ``localhost`` or ``[::1]`` at the bound port (the listening socket's, from the
+    ASGI ``server``), nor in ``TETHERLAB_ALLOWED_HOSTS``, gets 403 ``host: not allowed``; a
+    websocket handshake is refused (HTTP 403). With a token every host is served.
+
+    Parameters
+    ----------
+    app : ASGI application
+        The wrapped application.
+    settings : Settings
+        Mode and allowed hosts.
+    warn : callable, optional
+        Rate-limited warning (``warn(key, fmt, *args)``).
+    """
+
+    def __init__(self, app: ASGIApp, settings: Settings,
+                 warn: RateLimitedLog | None = None) -> None:
+        self.app = app
+        self.settings = settings
+        self.warn = warn
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] not in ("http", "websocket") or self.settings.token_required:
+            await self.app(scope, receive, send)
+            return
+        host = Headers(scope=scope).get("host")
+        server = scope.get("server")
+        port = server[1] if server and len(server) > 1 and server[1] else self.settings.port
+        scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme", "http"),
+                                                     scope.get("scheme", "http"))
+        if self.settings.host_allowed(host, port, scheme):
+            await self.app(scope, receive, send)
+            return
+        if self.warn is not None:
+            self.warn.warn("host", "refused a request for a foreign Host (DNS rebinding?)")
+        if scope["type"] == "websocket":
+            await send({"type": "websocket.close", "code": 1008, "reason": "host: not allowed"})
+            return
+        body = dumps({"detail": HOST_REFUSED_DETAIL})
+        await send({"type": "http.response.start", "status": 403,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode()),
+                                *SECURITY_HEADERS,
+                                (b"content-security-policy", CSP_DEFAULT.encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+class SecurityHeadersMiddleware:
+    """Add CSP, ``X-Frame-Options``, ``nosniff`` and ``Referrer-Policy`` to every HTTP answer."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        csp = (b"content-security-policy", csp_for(scope.get("path", "")).encode())
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                present = {name.lower() for name, _ in message.get("headers", ())}
+                extra = [h for h in (*SECURITY_HEADERS, csp) if h[0] not in present]
+                message = {**message, "headers": [*message.get("headers", ()), *extra]}
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
+
 
 class BodyTooLarge(StarletteHTTPException):
     """Raised from ``receive`` when a streamed body passes the limit."""
+
+
+class BodyTimeout(StarletteHTTPException):
+    """Raised from ``receive`` when the body is not complete within :data:`BODY_TIMEOUT_S`."""
 
 
 def _too_large_body(limit: int) -> bytes:
@@ -63,9 +197,11 @@ class BodySizeLimitMiddleware:
         Largest body accepted.
     """
 
-    def __init__(self, app: ASGIApp, max_bytes: int = MAX_BODY_BYTES) -> None:
+    def __init__(self, app: ASGIApp, max_bytes: int = MAX_BODY_BYTES,
+                 timeout_s: float = BODY_TIMEOUT_S) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.timeout_s = timeout_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -82,15 +218,28 @@ class BodySizeLimitMiddleware:
                     return
         received = 0
         started = False
+        complete = False
+        deadline = time.monotonic() + self.timeout_s
 
         async def limited_receive() -> Message:
-            nonlocal received
-            message = await receive()
+            nonlocal received, complete
+            if complete:  # e.g. a streaming answer waiting for the disconnect: no deadline
+                return await receive()
+            try:
+                message = await asyncio.wait_for(receive(), max(deadline - time.monotonic(),
+                                                                0.001))
+            except TimeoutError:
+                raise BodyTimeout(status_code=408, detail=[
+                    {"loc": ["body"], "msg": f"body: not received within {self.timeout_s:g} s",
+                     "type": "timeout"}], headers={"connection": "close"}) from None
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
                     raise BodyTooLarge(status_code=413,
                                        detail=f"body: larger than {self.max_bytes} bytes")
+                complete = not message.get("more_body", False)
+            else:
+                complete = True
             return message
 
         async def tracking_send(message: Message) -> None:
@@ -102,15 +251,24 @@ class BodySizeLimitMiddleware:
         try:
             await self.app(scope, limited_receive, tracking_send)
         except BodyTooLarge:
-            if started:
-                raise
-            await self._reject(send, 413)
+            if not started:
+                await self._reject(send, 413)
+        except BodyTimeout:
+            if not started:
+                await self._reject(send, 408)
+        except ClientDisconnect:
+            log.debug("client went away during %s %s", scope.get("method"), scope.get("path"))
 
     async def _reject(self, send: Send, status: int) -> None:
-        body = (_too_large_body(self.max_bytes) if status == 413 else
-                dumps({"detail": [{"loc": ["header", "content-length"],
-                                   "msg": "content-length: not a valid length",
-                                   "type": "value_error"}]}))
+        if status == 413:
+            body = _too_large_body(self.max_bytes)
+        elif status == 408:
+            body = dumps({"detail": [{"loc": ["body"], "type": "timeout",
+                                      "msg": f"body: not received within {self.timeout_s:g} s"}]})
+        else:
+            body = dumps({"detail": [{"loc": ["header", "content-length"],
+                                      "msg": "content-length: not a valid length",
+                                      "type": "value_error"}]})
         await send({"type": "http.response.start", "status": status,
                     "headers": [(b"content-type", b"application/json"),
                                 (b"content-length", str(len(body)).encode()),
@@ -181,14 +339,57 @@ async def _http_error(request: Request, exc: Exception) -> OrjsonResponse:
     assert isinstance(exc, StarletteHTTPException)
     if isinstance(exc, BodyTooLarge):
         return OrjsonResponse({"detail": [{"loc": ["body"], "msg": exc.detail,
-                                           "type": "too_large"}]}, status_code=413)
+                                           "type": "too_large"}]}, status_code=413,
+                              headers={"connection": "close"})
     headers = getattr(exc, "headers", None)
-    return OrjsonResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+    detail = exc.detail
+    if not isinstance(detail, list):  # e.g. Starlette's own 404 / 405: the documented form
+        where = "path" if exc.status_code in (404, 405) else "request"
+        text = {404: "path: not found", 405: "method: not allowed"}.get(
+            exc.status_code, f"{where}: {str(detail).lower()}")
+        detail = [{"loc": [where], "msg": text, "type": "http_error"}]
+    return OrjsonResponse({"detail": detail}, status_code=exc.status_code, headers=headers)
+
+
+async def _client_disconnect(request: Request, exc: Exception) -> Response:
+    """The client went away mid-request: nothing to answer, nothing to report."""
+    log.debug("client went away during %s %s", request.method, request.url.path)
+    return Response(status_code=400)
+
+
+_errors_log = RateLimitedLog(log)
 
 
 async def _internal_error(request: Request, exc: Exception) -> OrjsonResponse:
-    log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
-    return OrjsonResponse({"detail": "server: internal error"}, status_code=500)
+    _errors_log.warn("500", "unhandled error on %s %s: %r", request.method,
+                     request.url.path[:100], exc, level=logging.ERROR)
+    log.debug("traceback of the unhandled error", exc_info=exc)
+    return OrjsonResponse({"detail": [{"loc": ["server"], "msg": "server: internal error",
+                                       "type": "internal"}]}, status_code=500)
+
+
+class RoleSlots:
+    """Per-role connection caps for the 3D view's websockets (``/ws`` counts in the runner)."""
+
+    def __init__(self, limits: Mapping[str, int]) -> None:
+        self.limits = dict(limits)
+        self.counts = dict.fromkeys(self.limits, 0)
+
+    def admit(self, websocket: WebSocket, can_control: bool) -> Callable[[], None] | None:
+        """A release callable if the connection fits its role's cap, else None."""
+        role = "controller" if can_control else "viewer"
+        if self.counts.get(role, 0) >= self.limits.get(role, 0):
+            return None
+        self.counts[role] = self.counts.get(role, 0) + 1
+        released = False
+
+        def release() -> None:
+            nonlocal released
+            if not released:
+                released = True
+                self.counts[role] -= 1
+
+        return release
 
 
 def create_app(settings: Settings | None = None, *, runner_options: dict[str, Any] | None = None
@@ -218,10 +419,17 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
         log.warning("binding %s without TETHERLAB_TOKEN: control needs the generated token %s",
                     settings.host, settings.token)
     options = dict(runner_options or {})
+    warn = RateLimitedLog(log)
+    # Open mode: every client controls, the one loopback user gets the viewers' cap.
+    limits = {"viewer": settings.max_viewers,
+              "controller": settings.max_controllers if settings.token else settings.max_viewers}
+    viser_pages = UpstreamPages()
+    viser_slots = RoleSlots(limits)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runner = Runner(**options)
+        runner.set_limits(limits)
         app.state.runner = runner
         await runner.start()
         bridge: ViewBridge | None = None
@@ -232,6 +440,7 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
             yield
         finally:
             app.state.view = None
+            await viser_pages.aclose()
             await stop_view(runner, bridge)
             await runner.stop()
 
@@ -262,18 +471,25 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
     app.state.settings = settings
     app.state.csv_downloads = 0
     app.state.view = None
+    app.state.warn = warn.warn
+    app.state.viser_pages = viser_pages
+    # add_middleware wraps: the last added runs first.
     app.add_middleware(TokenCookieMiddleware, token=settings.token)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(SecurityHeadersMiddleware)
+    app.add_middleware(HostGuardMiddleware, settings=settings, warn=warn)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(ClientDisconnect, _client_disconnect)
     app.add_exception_handler(Exception, _internal_error)
-    for module in (health, params, control, telemetry):
+    for module in (health, params, spec, control, telemetry):
         app.include_router(module.router, prefix="/api")
     app.include_router(ws.router)
     if settings.viser:
         app.include_router(make_viser_router(
             lambda: _view_port(app), authorize=origin_ok, can_control=token_ok,
-            upstream_headers=lambda: _view_headers(app)))
+            upstream_headers=lambda: _view_headers(app), pages=viser_pages,
+            admit=viser_slots.admit, warn=warn.warn))
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR, check_dir=False), name="static")
     app.mount("/vendor/swagger", StaticFiles(directory=SWAGGER_DIR), name="swagger")

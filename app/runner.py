@@ -35,9 +35,19 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from sim_core import SimConfig, Simulation, scenarios
+from sim_core import params as sim_params
 from sim_core.params import apply_changes, flat_params
 
-from .schemas import ACTIONS, SEED_MAX, check_speed, dumps, presets_info
+from .schemas import (
+    ACTIONS,
+    SEED_MAX,
+    check_speed,
+    dumps,
+    presets_info,
+    safe_text,
+    spec_info,
+    without_echo,
+)
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +57,14 @@ HISTORY_FRAMES: int = 30_000
 CLIENT_QUEUE_MAX: int = 50
 #: Bytes a client's send queue holds at most (the oldest frames go first beyond it).
 CLIENT_QUEUE_MAX_BYTES: int = 1024 * 1024
-#: Websocket clients served at once; more are refused (close code 1013, try again later).
+#: Websocket clients served at once per role by default; more are refused (close code 1013,
+#: try again later). The server sets its own caps per role (:meth:`Runner.set_limits`).
 MAX_CLIENTS: int = 200
+#: Client roles: ``viewer`` (no control) and ``controller``; each has its own cap.
+ROLES: tuple[str, ...] = ("viewer", "controller")
+#: Integers beyond this magnitude are out of range for every parameter (checked before any float
+#: conversion, which would overflow).
+_INT_LIMIT: int = 2**63
 #: Shortest interval between two ``frames`` messages (25 per second at most).
 MESSAGE_PERIOD_S: float = 0.04
 #: A ``state`` message goes out at least this often while running.
@@ -128,6 +144,13 @@ class Client:
         self.queued_bytes = 0
         self.dropped = 0
         self.sent = 0
+        self.role = "controller"
+        # Error replies: at most one waits in the queue; refusals meanwhile are counted and
+        # reported in one "N messages refused: <reason>" message after it is sent.
+        self._error_waiting = False
+        self._refused = 0
+        self._refused_last = ""
+        self.refused_total = 0
 
     def __len__(self) -> int:
         return len(self._items)
@@ -157,17 +180,44 @@ class Client:
         self._ready.set()
         return dropped
 
+    def refuse(self, message: Mapping[str, Any]) -> None:
+        """Queue an ``error`` reply; while one is still waiting, count this one instead.
+
+        A flood of bad messages thus gets every refusal accounted for: the waiting reply, then one
+        ``{"type": "error", "error": "N messages refused: <last reason>"}`` once it has been sent,
+        and so on. Nothing is dropped silently, and the queue holds at most one error.
+        """
+        self.refused_total += 1
+        if self._error_waiting:
+            self._refused += 1
+            self._refused_last = str(message.get("error", ""))
+            return
+        self._error_waiting = True
+        self.offer("error", encode(dict(message)))
+
+    def _after_error_sent(self) -> None:
+        self._error_waiting = False
+        if self._refused:
+            n, self._refused = self._refused, 0
+            self.refused_total -= 1  # the summary is not itself a refusal
+            self.refuse({"type": "error",
+                         "error": f"{n} messages refused: {self._refused_last}"[:300]})
+
     def _drop_one(self) -> None:
         """Drop the oldest ``frames`` message, or the oldest message if there is none."""
         for i, (k, queued) in enumerate(self._items):
             if k == "frames":
-                text = queued
+                kind, text = k, queued
                 del self._items[i]
                 break
         else:
-            _, text = self._items.popleft()
+            kind, text = self._items.popleft()
         self.queued_bytes -= len(text)
         self.dropped += 1
+        if kind == "error":  # only when the queue holds nothing else: counted, not lost
+            self._error_waiting = False
+            self._refused += 1
+            self._refused_last = self._refused_last or "message refused"
 
     async def pump(self) -> None:
         """Send queued messages in order, forever (cancel to stop; send errors propagate)."""
@@ -175,10 +225,12 @@ class Client:
             while not self._items:
                 self._ready.clear()
                 await self._ready.wait()
-            _, text = self._items.popleft()
+            kind, text = self._items.popleft()
             self.queued_bytes -= len(text)
             await self._send(text)
             self.sent += 1
+            if kind == "error":
+                self._after_error_sent()
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,6 +279,7 @@ class Runner:
         self._error: str | None = None
         self._client_queue = client_queue
         self._clients: set[Client] = set()
+        self._limits: dict[str, int] = dict.fromkeys(ROLES, MAX_CLIENTS)
         self._history: deque[array[float]] = deque(maxlen=history_frames)
         self._pending_rows: list[list[float]] = []
         self._newest_wall_s = 0.0
@@ -321,12 +374,23 @@ class Runner:
             "lateness_p99_ms": self.lateness_p99_ms(),
             "skipped_ticks": self._skipped,
             "dropped": self._dropped,
+            "notices": self._notices(),
         }
+
+    def _notices(self) -> list[str]:
+        notices = getattr(self._sim, "notices", None)
+        if notices is None:
+            return []
+        try:
+            return [safe_text(str(n)) for n in notices()]
+        except Exception:  # a notice is commentary: it never breaks the state
+            log.debug("notices() failed", exc_info=True)
+            return []
 
     def hello(self) -> dict[str, Any]:
         """The first message a websocket client receives."""
         return {"type": "hello", "schema": self.schema(), "params": self.params(),
-                "state": self.state(), "presets": presets_info()}
+                "state": self.state(), "presets": presets_info(), "spec": spec_info()}
 
     def history(self) -> tuple[tuple[str, ...], list[array[float]]]:
         """A snapshot of the field names and the buffered frames (oldest first).
@@ -409,16 +473,25 @@ class Runner:
                          ) -> tuple[float | None, dict[str, Any], SimConfig]:
         if not isinstance(changes, Mapping):
             raise ValueError("params: must be a JSON object mapping parameter names to values")
+        base = self._projected_config
+        known = _known_names(base)
+        for name, value in changes.items():
+            # An unknown name is never repeated (it may hold anything, lone surrogates included).
+            if not isinstance(name, str) or name not in known:
+                raise ValueError("params: unknown parameter name")
+            if isinstance(value, int) and not isinstance(value, bool) \
+                    and not -_INT_LIMIT <= value <= _INT_LIMIT:
+                raise ValueError(f"{name}: out of range")
         sim_changes = dict(changes)
         speed = check_speed(sim_changes.pop("speed")) if "speed" in sim_changes else None
-        base = self._projected_config
         try:
             new = apply_changes(base, sim_changes) if sim_changes else base
-        except ValueError:
-            raise
+        except ValueError as exc:
+            raise ValueError(without_echo(str(exc))) from None
         except Exception as exc:  # a defect in a check must not become a 500 or crash the loop
             log.exception("unexpected error validating %s", sorted(sim_changes))
-            raise ValueError(f"params: cannot be applied ({type(exc).__name__})") from None
+            field = next(iter(sim_changes)) if len(sim_changes) == 1 else "params"
+            raise ValueError(f"{field}: cannot be applied ({type(exc).__name__})") from None
         if not new.twin:
             raise ValueError("twin: the live server always flies the fixed-gain twin")
         if new.sample_time_s != base.sample_time_s:
@@ -468,10 +541,23 @@ class Runner:
     # -- websocket clients ----------------------------------------------------------------------
     @property
     def full(self) -> bool:
-        """True when :data:`MAX_CLIENTS` websocket clients are connected."""
-        return len(self._clients) >= MAX_CLIENTS
+        """True when no role has room left."""
+        return not any(self.has_room(role) for role in ROLES)
 
-    def connect(self, send: Sender, *, hello_extra: Mapping[str, Any] | None = None) -> Client:
+    def set_limits(self, limits: Mapping[str, int]) -> None:
+        """Websocket clients served at once, per role (``viewer``, ``controller``)."""
+        self._limits.update({k: int(v) for k, v in limits.items() if k in ROLES})
+
+    def role_count(self, role: str) -> int:
+        """Connected clients of ``role``."""
+        return sum(1 for c in self._clients if c.role == role)
+
+    def has_room(self, role: str) -> bool:
+        """True while fewer than the cap of ``role`` are connected."""
+        return self.role_count(role) < self._limits.get(role, MAX_CLIENTS)
+
+    def connect(self, send: Sender, *, hello_extra: Mapping[str, Any] | None = None,
+                role: str = "controller") -> Client:
         """Register a websocket client; its queue starts with the ``hello`` message.
 
         Parameters
@@ -487,6 +573,7 @@ class Runner:
             Run ``await client.pump()`` to deliver its messages; call :meth:`disconnect` at the end.
         """
         client = Client(send, self._client_queue)
+        client.role = role
         self._clients.add(client)  # first, so that the hello's client count includes it
         hello = self.hello()
         if hello_extra:
@@ -504,7 +591,10 @@ class Runner:
             self._wake.set()
 
     def send_to(self, client: Client, message: dict[str, Any]) -> None:
-        """Queue a message for one client only (e.g. an ``error`` reply)."""
+        """Queue a message for one client only (``error`` replies via :meth:`Client.refuse`)."""
+        if message.get("type") == "error":
+            client.refuse(message)
+            return
         if client.offer(str(message.get("type", "")), encode(message)):
             self._dropped += 1
 
@@ -744,6 +834,12 @@ class Runner:
             return 0
         value = row[idx]
         return int(value) if math.isfinite(value) else 0
+
+
+def _known_names(config: SimConfig) -> frozenset[str]:
+    """Every name ``PATCH /api/params`` accepts: the flat parameters, their aliases, ``speed``."""
+    aliases = getattr(sim_params, "DEGREE_ALIASES", {"wind_dir_deg": None})
+    return frozenset({*flat_params(config), *sim_params.FLAT_PARAMS, *aliases, "speed"})
 
 
 def _check_seed(seed: Any) -> None:

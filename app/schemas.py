@@ -7,15 +7,17 @@ Every refusal, whichever way it arrives (REST body, websocket message), is repor
                  "msg": "noise_deg: must be between 0 and 10, got 99",
                  "type": "value_error"}]}
 
-The client's input is never echoed back in a separate field (FastAPI's default ``input`` and
-``ctx`` keys are dropped), and messages are cut to :data:`MAX_MESSAGE_CHARS` so a long bad value
-cannot be reflected in full.
+The client's input is never echoed back: FastAPI's default ``input`` and ``ctx`` keys are dropped,
+unknown names are reported as ``"params: unknown parameter name"``, a ``", got ..."`` tail or a quoted
+value in a message is removed (:func:`without_echo`), control characters and lone surrogates are
+replaced (:func:`safe_text`), and messages are cut to :data:`MAX_MESSAGE_CHARS`.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Iterable, Mapping
 from typing import Any, Literal
 
@@ -35,6 +37,11 @@ SPEED_MIN: float = 0.25
 SPEED_MAX: float = 10.0
 #: Largest seed accepted (the CLI's bound).
 SEED_MAX: int = 2**63 - 1
+#: Integer literals longer than this many digits are read as a number too large for any field.
+MAX_INT_DIGITS: int = 400
+#: Request ids (websocket ``id``) echoed in replies: short tokens or JSON-safe integers only.
+_SAFE_ID = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
+ID_INT_MAX: int = 2**53
 
 Action = Literal["start", "pause", "step", "reset"]
 ACTIONS: tuple[str, ...] = ("start", "pause", "step", "reset")
@@ -59,7 +66,27 @@ def dumps(obj: Any) -> bytes:
     bytes
         UTF-8 JSON, never containing the non-standard ``NaN``/``Infinity`` tokens.
     """
-    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+    try:
+        return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+    except (orjson.JSONEncodeError, TypeError):
+        # A lone surrogate or an integer beyond 64 bits that slipped into a message: never a 500.
+        return orjson.dumps(_json_safe(obj), option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _json_safe(obj: Any, depth: int = 0) -> Any:
+    if depth > 64:
+        return None
+    if isinstance(obj, str):
+        return safe_text(obj, limit=None)
+    if isinstance(obj, bool) or obj is None or isinstance(obj, float):
+        return obj
+    if isinstance(obj, int):
+        return obj if -(2**63) <= obj < 2**64 else None
+    if isinstance(obj, Mapping):
+        return {safe_text(str(k), limit=None): _json_safe(v, depth + 1) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v, depth + 1) for v in obj]
+    return obj
 
 
 class OrjsonResponse(JSONResponse):
@@ -94,15 +121,27 @@ def parse_json(data: str | bytes | bytearray) -> Any:
         or integers too long to convert.
     """
     try:
-        return json.loads(data, parse_constant=float)
+        return json.loads(data, parse_constant=float, parse_int=_parse_int)
     except json.JSONDecodeError as exc:
         raise ValueError(f"body: not valid JSON ({exc.msg} at position {exc.pos})") from None
     except UnicodeDecodeError:
         raise ValueError("body: not valid JSON (text is not valid UTF-8)") from None
     except RecursionError:
         raise ValueError("body: not valid JSON (nested too deeply)") from None
-    except ValueError as exc:  # e.g. an integer literal beyond the int conversion limit
-        raise ValueError(f"body: not valid JSON ({str(exc)[:80]})") from None
+    except ValueError:
+        raise ValueError("body: not valid JSON") from None
+
+
+def _parse_int(text: str) -> int:
+    """JSON integer literal -> int; one with more than :data:`MAX_INT_DIGITS` digits -> 10**400.
+
+    So ``{"speed": 1000...0}`` of any length reaches the field's own check (``"speed: out of
+    range"``) instead of Python's integer-conversion limit.
+    """
+    digits = len(text) - (text[:1] == "-")
+    if digits > MAX_INT_DIGITS:
+        return -(10**MAX_INT_DIGITS) if text.startswith("-") else 10**MAX_INT_DIGITS
+    return int(text)
 
 
 # --------------------------------------------------------------------------------------------
@@ -113,6 +152,51 @@ def parse_json(data: str | bytes | bytearray) -> Any:
 def clip(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
     """``text`` cut to ``limit`` characters (an ellipsis marks a cut)."""
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+_UNSAFE_CHARS = re.compile(r"[\x00-\x1f\x7f-\x9f\ud800-\udfff\u2028\u2029\u202a-\u202e"
+                           r"\u2066-\u2069]")
+
+
+def safe_text(text: str, limit: int | None = MAX_MESSAGE_CHARS) -> str:
+    """``text`` with control characters, lone surrogates and bidi overrides replaced by U+FFFD.
+
+    Safe to encode as UTF-8 JSON and to print in a log or a terminal; cut to ``limit``.
+    """
+    cleaned = _UNSAFE_CHARS.sub("\ufffd", text)
+    return cleaned if limit is None else clip(cleaned, limit)
+
+
+_GOT_TAIL = re.compile(r",?\s+got\s.*$", re.DOTALL)
+_QUOTED = re.compile(r"'[^']*'|\"[^\"]*\"")
+
+
+def without_echo(message: str, *, quoted: bool = True) -> str:
+    """A ``"<field>: <reason>"`` message without any part that could repeat the client's input.
+
+    A ``", got <value>"`` tail and (with ``quoted``) quoted text are dropped; what remains is made
+    :func:`safe_text`. The field name is kept only if it looks like an identifier. Pydantic's
+    messages quote the expected values, never the input: they are passed with ``quoted=False``.
+    """
+    field, sep, reason = message.partition(": ")
+    if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.]{0,99}", field):
+        field, reason = "body", message if not sep else reason
+    reason = _GOT_TAIL.sub("", reason)
+    if quoted:
+        reason = _QUOTED.sub("(value)", reason)
+    reason = reason.strip() or "invalid value"
+    return safe_text(f"{field}: {reason}")
+
+
+def safe_id(value: Any) -> str | int | None:
+    """A websocket request ``id`` that may be echoed: a short token or a JSON-safe integer."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int) and -ID_INT_MAX <= value <= ID_INT_MAX:
+        return value
+    if isinstance(value, str) and _SAFE_ID.fullmatch(value):
+        return value
+    return None
 
 
 def field_of(message: str) -> str:
@@ -139,9 +223,10 @@ def value_error_detail(message: str, *, where: str = "body") -> list[dict[str, A
         ``[{"loc": [where, field], "msg": message, "type": "value_error"}]``; ``loc`` is just
         ``[where]`` when the message concerns the whole body.
     """
+    message = without_echo(message)
     field = field_of(message)
     loc = [where] if field == where else [where, field]
-    return [{"loc": loc, "msg": clip(message), "type": "value_error"}]
+    return [{"loc": loc, "msg": message, "type": "value_error"}]
 
 
 def format_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -162,8 +247,13 @@ def format_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """
     out: list[dict[str, Any]] = []
     for err in errors:
-        raw_loc = err.get("loc", ()) or ()
-        loc: list[str | int] = [p if isinstance(p, int) else clip(str(p), 100) for p in raw_loc]
+        raw_loc = tuple(err.get("loc", ()) or ())
+        if err.get("type") == "extra_forbidden" and raw_loc:
+            # The last part is the client's own key: never repeated.
+            raw_loc = raw_loc[:-1] or ("body",)
+            err = {**err, "msg": "unknown field (not one of the documented fields)"}
+        loc: list[str | int] = [p if isinstance(p, int) else safe_text(str(p), 100)
+                                for p in raw_loc]
         names = [str(p) for p in loc
                  if not isinstance(p, int) and p not in ("body", "query", "path", "header")]
         field = ".".join(names) or (str(loc[0]) if loc else "body")
@@ -176,7 +266,7 @@ def format_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
         ctx = err.get("ctx")
         if err.get("type") == "json_invalid" and isinstance(ctx, Mapping) and "error" in ctx:
             reason = f"not valid JSON ({clip(str(ctx['error']), 80)})"
-        out.append({"loc": loc, "msg": clip(f"{field}: {reason}"),
+        out.append({"loc": loc, "msg": without_echo(f"{field}: {reason}", quoted=False),
                     "type": str(err.get("type", "value_error"))})
     return out
 
@@ -195,11 +285,12 @@ def check_speed(value: Any) -> float:
         ``"speed: <reason>"`` unless ``value`` is a finite number in [0.25, 10].
     """
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"speed: must be a number, got {type(value).__name__}")
-    if not math.isfinite(value):
+        raise ValueError("speed: must be a number")
+    if isinstance(value, float) and not math.isfinite(value):
         raise ValueError("speed: must be finite")
+    # Compared as given: a huge integer literal must not be converted to float (OverflowError).
     if not SPEED_MIN <= value <= SPEED_MAX:
-        raise ValueError(f"speed: must be between {SPEED_MIN:g} and {SPEED_MAX:g}, got {value:g}")
+        raise ValueError(f"speed: must be between {SPEED_MIN:g} and {SPEED_MAX:g}")
     return float(value)
 
 
@@ -217,9 +308,42 @@ class ErrorItem(BaseModel):
 
 
 class ErrorResponse(BaseModel):
-    """The body of every 4xx answer produced by validation (422, 413, 415)."""
+    """The body of every 4xx and 503 answer: one or more ``"<field>: <reason>"`` items."""
 
     detail: list[ErrorItem]
+
+
+class AccessResponse(BaseModel):
+    """``GET /api/access`` and the ``access`` field of the websocket's ``hello``."""
+
+    control: bool = Field(description="this client may change parameters and control the run")
+    token_required: bool = Field(description="a lab token is configured")
+
+
+class ParamSpecItem(BaseModel):
+    """One parameter's declaration (``GET /api/spec``): what a control panel needs to show it."""
+
+    model_config = ConfigDict(extra="allow")
+
+    name: str
+
+
+#: What every route may answer besides its own codes (documented in the OpenAPI).
+_COMMON_ERRORS: dict[int, str] = {
+    400: "malformed request (e.g. a bad Content-Length)",
+    403: "Host not allowed (open mode), foreign Origin, or no lab token (a viewer)",
+    408: "headers or body not received in time",
+    413: "body larger than 64 KiB",
+    415: "body is not application/json",
+    422: "a field is unknown, of the wrong type, not finite or out of range; nothing changed",
+    429: "too many downloads at once",
+    503: "the simulation loop is not running or did not respond",
+}
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for ``codes``, each an :class:`ErrorResponse`."""
+    return {code: {"model": ErrorResponse, "description": _COMMON_ERRORS[code]} for code in codes}
 
 
 class Health(BaseModel):
@@ -250,6 +374,8 @@ class State(BaseModel):
     lateness_p99_ms: float = Field(description="99th percentile of tick lateness, last 500 ticks")
     skipped_ticks: int = Field(description="ticks skipped after overruns since start")
     dropped: int = Field(description="websocket messages dropped for slow clients since start")
+    notices: list[str] = Field(default_factory=list,
+                               description="physics notices, e.g. a climb limit of the motors")
 
 
 class SchemaField(BaseModel):
@@ -271,6 +397,7 @@ class PresetInfo(BaseModel):
 
     name: str
     description: str
+    watch: str = Field(default="", description="what to watch in this lesson preset")
 
 
 class PresetsResponse(BaseModel):
@@ -305,8 +432,18 @@ class PresetRequest(BaseModel):
 
 
 def presets_info() -> list[dict[str, str]]:
-    """Every preset's name and description."""
-    return [{"name": n, "description": scenarios.DESCRIPTIONS.get(n, "")} for n in scenarios.NAMES]
+    """Every preset's name, description and what to watch in it."""
+    watch: Mapping[str, str] = getattr(scenarios, "WATCH", {})
+    return [{"name": n, "description": scenarios.DESCRIPTIONS.get(n, ""), "watch": watch.get(n, "")}
+            for n in scenarios.NAMES]
+
+
+def spec_info() -> list[dict[str, Any]]:
+    """The parameter declarations (:func:`sim_core.params.spec_dicts`; empty if absent)."""
+    from sim_core import params as sim_params
+
+    spec_dicts = getattr(sim_params, "spec_dicts", None)
+    return list(spec_dicts()) if spec_dicts is not None else []
 
 
 def params_patch_openapi(config: SimConfig | None = None) -> dict[str, Any]:

@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import IO
 
 import uvicorn
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 from .main import create_app
-from .settings import Settings, with_token
+from .settings import RateLimitedLog, Settings, with_token
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +31,95 @@ log = logging.getLogger(__name__)
 #: ``error`` reply (the connection stays open), larger ones close the connection (code 1009).
 WS_MAX_SIZE: int = 1024 * 1024
 REPO_ROOT: Path = Path(__file__).resolve().parent.parent
+#: A request's line and headers must arrive within this many seconds of its first byte (or of
+#: the connection); slower clients are closed (a stalled ``Content-Length`` upload is the ASGI
+#: side's: :data:`app.main.BODY_TIMEOUT_S`).
+HEADER_TIMEOUT_S: float = 5.0
+#: An idle keep-alive connection is closed after this many seconds.
+KEEP_ALIVE_S: float = 5.0
+#: Largest request line plus headers accepted, bytes (h11's limit; httptools has its own).
+MAX_HEADER_BYTES: int = 32 * 1024
+
+_timeouts_log = RateLimitedLog(log)
+
+
+class GuardedHttpToolsProtocol(HttpToolsProtocol):
+    """uvicorn's httptools protocol with a deadline on request headers.
+
+    uvicorn bounds the idle time between requests (``timeout_keep_alive``) but not the time a
+    client may take to send a request's headers; one that trickles them (or sends none after
+    connecting) would hold its socket forever. Here the headers must be complete
+    :data:`HEADER_TIMEOUT_S` after the connection or the request's first byte, else the connection
+    is closed (a 408 if nothing was answered yet).
+    """
+
+    header_timeout_s: float = HEADER_TIMEOUT_S
+
+    def connection_made(self, transport):  # type: ignore[no-untyped-def]
+        super().connection_made(transport)
+        self._head_timer = None
+        self._arm_head_timer()
+
+    def _arm_head_timer(self) -> None:
+        self._cancel_head_timer()
+        self._head_timer = self.loop.call_later(self.header_timeout_s, self._head_timeout)
+
+    def _cancel_head_timer(self) -> None:
+        timer = getattr(self, "_head_timer", None)
+        if timer is not None:
+            timer.cancel()
+            self._head_timer = None
+
+    def _head_timeout(self) -> None:
+        self._head_timer = None
+        if self.transport.is_closing():
+            return
+        _timeouts_log.warn("header-timeout", "closed a connection whose request headers did "
+                           "not arrive within %g s", self.header_timeout_s)
+        if self.cycle is None or self.cycle.response_complete:
+            body = b'{"detail":[{"loc":["header"],"msg":"headers: not received in time",' \
+                   b'"type":"timeout"}]}'
+            self.transport.write(b"HTTP/1.1 408 Request Timeout\r\ncontent-type: "
+                                 b"application/json\r\ncontent-length: "
+                                 + str(len(body)).encode() + b"\r\nconnection: close\r\n\r\n"
+                                 + body)
+        self.transport.close()
+
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        if getattr(self, "_head_timer", None) is None:
+            self._arm_head_timer()
+
+    def on_headers_complete(self) -> None:
+        self._cancel_head_timer()
+        super().on_headers_complete()
+
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        self._cancel_head_timer()  # the keep-alive timer takes over until the next request
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._cancel_head_timer()
+        super().connection_lost(exc)
+
+
+def uvicorn_config(app: object, host: str, port: int, **kwargs: object) -> uvicorn.Config:
+    """The uvicorn configuration of the live server (limits and timeouts included)."""
+    return uvicorn.Config(
+        app,  # type: ignore[arg-type]
+        host=host,
+        port=port,
+        http=GuardedHttpToolsProtocol,
+        ws="websockets",
+        ws_max_size=WS_MAX_SIZE,
+        # Compressing per client would undo "encode once, send the same text to all".
+        ws_per_message_deflate=False,
+        timeout_keep_alive=int(KEEP_ALIVE_S),
+        h11_max_incomplete_event_size=MAX_HEADER_BYTES,
+        log_level="info",
+        lifespan="on",
+        **kwargs,  # type: ignore[arg-type]
+    )
 
 
 _TOKEN_IN_QUERY = re.compile(r"([?&]token=)[^&\s\"]*")
@@ -108,16 +198,8 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
               file=sys.stderr)
         raise SystemExit(1) from None
     actual_port = sock.getsockname()[1]
-    config = uvicorn.Config(
-        create_app(settings),
-        host=host,
-        port=actual_port,
-        ws_max_size=WS_MAX_SIZE,
-        # Compressing per client would undo "encode once, send the same text to all".
-        ws_per_message_deflate=False,
-        log_level="info",
-        lifespan="on",
-    )
+    settings = settings.model_copy(update={"port": actual_port})
+    config = uvicorn_config(create_app(settings), host, actual_port)
     server = uvicorn.Server(config)
     for name in ("uvicorn.access", "uvicorn.error"):  # websocket handshakes log to .error
         logging.getLogger(name).addFilter(RedactTokenFilter())

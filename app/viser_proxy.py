@@ -4,8 +4,11 @@ The viser server (see :mod:`app.view3d`) listens on an internal loopback port; v
 client (one self-contained ``index.html`` from ``viser/client/build``) and its websocket on that
 same port. This router forwards both:
 
-* ``GET /viser/{path}`` -> ``http://127.0.0.1:<port>/{path}`` (httpx; the body is relayed as is,
-  with its ``content-type`` and ``content-encoding``: viser gzips when the browser accepts it).
+* ``GET /viser/{path}`` -> ``http://127.0.0.1:<port>/{path}``, fetched once per path (and
+  encoding) through one shared httpx client and then served from memory with an ``ETag`` (a
+  matching ``If-None-Match`` gets 304). viser's client is a static build, so the 818 KB page costs
+  the internal server one request per process, not one per viewer. Paths with control characters
+  or other bytes no URL may carry are answered 404 without going upstream.
 * WebSocket ``/viser`` and ``/viser/{path}`` -> ``ws://127.0.0.1:<port>/``. The viser client
   builds its websocket URL from the page address (``http`` -> ``ws``, query dropped, trailing
   ``/`` stripped), so a page loaded from ``/viser/`` connects to ``/viser``. The client offers the
@@ -25,10 +28,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import inspect
 import logging
+import re
+from collections import OrderedDict
 from collections.abc import Awaitable, Callable, Mapping
-from urllib.parse import urlsplit
+from dataclasses import dataclass
+from urllib.parse import quote, urlsplit
 
 import fastapi
 import httpx
@@ -55,11 +62,106 @@ READ_ONLY_MESSAGES: frozenset[str] = frozenset({
     "ScenePointerMessage",
     "SceneNodeClickMessage",
 })
-_PASSED_RESPONSE_HEADERS = ("content-type", "content-encoding", "cache-control", "etag",
-                            "last-modified")
+_PASSED_RESPONSE_HEADERS = ("content-type", "content-encoding", "cache-control", "last-modified")
+#: Paths the proxy forwards: printable ASCII without backslash (anything else is a 404 here).
+_SAFE_PATH = re.compile(r"[!-\[\]-~]{0,512}")
+#: Distinct (path, encoding) answers kept in memory.
+CACHE_ENTRIES = 32
+#: Largest upstream body kept (viser's whole client is one 818 KB page).
+CACHE_MAX_BYTES = 8 * 1024 * 1024
 
 Check = Callable[[WebSocket], bool | Awaitable[bool]]
 
+
+@dataclass(frozen=True)
+class CachedAnswer:
+    """One upstream answer, as served to every later request for the same path and encoding."""
+
+    status: int
+    headers: dict[str, str]
+    body: bytes
+    etag: str
+
+
+class UpstreamPages:
+    """The viser server's HTTP answers, fetched once through one shared client, kept in memory.
+
+    Concurrent first requests for one key share a single upstream fetch. The cache is keyed by
+    internal port too, so a restarted view is fetched again.
+
+    Parameters
+    ----------
+    timeout_s : float
+        Upstream request timeout.
+    """
+
+    def __init__(self, timeout_s: float = 10.0) -> None:
+        self.timeout_s = timeout_s
+        self._client: httpx.AsyncClient | None = None
+        self._cache: OrderedDict[tuple[int, str, str], CachedAnswer] = OrderedDict()
+        self._inflight: dict[tuple[int, str, str], asyncio.Future[CachedAnswer]] = {}
+        self.upstream_requests = 0
+
+    def client(self) -> httpx.AsyncClient:
+        """The shared client (created on first use, on the running loop)."""
+        if self._client is None or self._client.is_closed:
+            self._client = httpx.AsyncClient(timeout=self.timeout_s, trust_env=False)
+        return self._client
+
+    async def aclose(self) -> None:
+        """Close the shared client (the lifespan calls this at shutdown)."""
+        client, self._client = self._client, None
+        if client is not None:
+            await client.aclose()
+        self._cache.clear()
+
+    async def get(self, url: str, port: int, path: str, encoding: str) -> CachedAnswer:
+        """The answer for ``path`` (raises ``httpx.HTTPError`` if upstream fails)."""
+        key = (port, path, encoding)
+        cached = self._cache.get(key)
+        if cached is not None:
+            self._cache.move_to_end(key)
+            return cached
+        pending = self._inflight.get(key)
+        if pending is not None:
+            return await asyncio.shield(pending)
+        fut: asyncio.Future[CachedAnswer] = asyncio.get_running_loop().create_future()
+        self._inflight[key] = fut
+        try:
+            answer = await self._fetch(url, encoding)
+        except BaseException as exc:
+            fut.set_exception(exc)
+            fut.exception()  # retrieved: waiters re-raise it
+            raise
+        finally:
+            self._inflight.pop(key, None)
+        fut.set_result(answer)
+        if len(answer.body) <= CACHE_MAX_BYTES and answer.status == 200:
+            self._cache[key] = answer
+            while len(self._cache) > CACHE_ENTRIES:
+                self._cache.popitem(last=False)
+        return answer
+
+    async def _fetch(self, url: str, encoding: str) -> CachedAnswer:
+        self.upstream_requests += 1
+        async with self.client().stream("GET", url, headers={"accept-encoding": encoding}
+                                        ) as upstream:
+            # The raw body: viser's gzip (if any) is passed through, not decoded.
+            chunks: list[bytes] = []
+            size = 0
+            async for chunk in upstream.aiter_raw():
+                size += len(chunk)
+                if size > CACHE_MAX_BYTES:
+                    raise httpx.DecodingError("viser answer larger than expected")
+                chunks.append(chunk)
+        body = b"".join(chunks)
+        headers = {k: upstream.headers[k] for k in _PASSED_RESPONSE_HEADERS
+                   if k in upstream.headers}
+        headers["vary"] = "Accept-Encoding"
+        headers.setdefault("cache-control", "no-cache")
+        digest = hashlib.sha256(body).hexdigest()[:32]
+        etag = f'"{digest}-gz"' if encoding == "gzip" else f'"{digest}"'
+        return CachedAnswer(upstream.status_code, headers, body, etag)
 
 def same_origin(websocket: WebSocket) -> bool:
     """An ``authorize`` check: true when the ``Origin`` header (if any) names this very host.
@@ -116,6 +218,9 @@ def make_viser_router(
     upstream_headers: Callable[[], Mapping[str, str]] | None = None,
     http_timeout_s: float = 10.0,
     open_timeout_s: float = 5.0,
+    pages: UpstreamPages | None = None,
+    admit: Callable[[WebSocket, bool], Callable[[], None] | None] | None = None,
+    warn: Callable[..., None] | None = None,
 ) -> fastapi.APIRouter:
     """Routes that put the internal viser server behind the app's own port.
 
@@ -140,9 +245,24 @@ def make_viser_router(
         Returns extra headers for the upstream handshake (read per connection), e.g. a secret
         that lets the viser side tell proxied connections from direct ones. Clients' own headers
         are never forwarded.
+    pages : UpstreamPages, optional
+        The shared client and page cache (default: a new one; close it with ``aclose``).
+    admit : callable, optional
+        ``admit(websocket, can_control)`` returns a release callable if the connection fits the
+        per-role caps, None to refuse it (close 1013 after accepting).
+    warn : callable, optional
+        ``warn(key, fmt, *args)`` for rate-limited warnings (default: the module logger).
     """
     router = fastapi.APIRouter()
     prefix = "/" + prefix.strip("/")
+    pages = pages if pages is not None else UpstreamPages(http_timeout_s)
+    router.viser_pages = pages  # type: ignore[attr-defined]
+
+    def _warn(key: str, fmt: str, *args: object) -> None:
+        if warn is not None:
+            warn(key, fmt, *args)
+        else:
+            logger.warning(fmt, *args)
 
     @router.get(prefix, include_in_schema=False)
     async def viser_root_redirect(request: Request) -> RedirectResponse:
@@ -151,25 +271,40 @@ def make_viser_router(
 
     @router.get(prefix + "/{path:path}", include_in_schema=False)
     async def viser_http(request: Request, path: str = "") -> Response:
-        url = f"http://{upstream_host}:{get_port()}/{path}"
-        headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
-        try:
-            async with httpx.AsyncClient(timeout=http_timeout_s) as client, \
-                    client.stream("GET", url, headers=headers) as upstream:
-                # The raw body: viser's gzip (if any) is passed through, not decoded.
-                body = b"".join([chunk async for chunk in upstream.aiter_raw()])
-        except httpx.HTTPError as exc:
-            logger.warning("viser proxy: GET %s failed: %s", url, exc)
+        if not _SAFE_PATH.fullmatch(path):
+            return Response("not found", status_code=404, media_type="text/plain")
+        port = get_port()
+        if port <= 0:
             return Response("viser view unavailable", status_code=503, media_type="text/plain")
-        out = {k: upstream.headers[k] for k in _PASSED_RESPONSE_HEADERS if k in upstream.headers}
-        out["vary"] = "Accept-Encoding"
-        return Response(content=body, status_code=upstream.status_code, headers=out)
+        encoding = "gzip" if "gzip" in request.headers.get("accept-encoding", "") else "identity"
+        url = f"http://{upstream_host}:{port}/{quote(path, safe='/')}"
+        try:
+            answer = await pages.get(url, port, path, encoding)
+        except (httpx.HTTPError, httpx.InvalidURL, OSError) as exc:
+            _warn("viser-http", "viser proxy: GET /%s failed: %s", path[:80], type(exc).__name__)
+            return Response("viser view unavailable", status_code=503, media_type="text/plain")
+        headers = {**answer.headers, "etag": answer.etag}
+        if answer.status == 200 and answer.etag in request.headers.get("if-none-match", ""):
+            return Response(status_code=304, headers={"etag": answer.etag,
+                                                      "vary": "Accept-Encoding"})
+        return Response(content=answer.body, status_code=answer.status, headers=headers)
 
     async def viser_ws(websocket: WebSocket) -> None:
         if not await _check(authorize, websocket, True):
             await websocket.close(code=1008)
             return
         allowed = await _check(can_control, websocket, True)
+        release = admit(websocket, allowed) if admit is not None else (lambda: None)
+        if release is None:
+            await websocket.accept()
+            await websocket.close(code=1013, reason="too many clients")
+            return
+        try:
+            await _serve_ws(websocket, allowed)
+        finally:
+            release()
+
+    async def _serve_ws(websocket: WebSocket, allowed: bool) -> None:
         offered = [Subprotocol(p) for p in websocket.scope.get("subprotocols", [])]
         peer = websocket.client.host if websocket.client else ""
         extra = dict(upstream_headers()) if upstream_headers is not None else {}
@@ -184,7 +319,7 @@ def make_viser_router(
                 open_timeout=open_timeout_s,
             )
         except (OSError, TimeoutError, websockets.exceptions.InvalidHandshake) as exc:
-            logger.warning("viser proxy: upstream websocket failed: %s", exc)
+            _warn("viser-ws", "viser proxy: upstream websocket failed: %s", type(exc).__name__)
             await websocket.close(code=1011)
             return
         try:

@@ -6,64 +6,92 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Depends, Request
+from pydantic import BaseModel, ValidationError
 
 from ..runner import RunnerUnavailableError
 from ..schemas import (
+    AccessResponse,
     ControlRequest,
-    ErrorResponse,
     OrjsonResponse,
     PresetRequest,
     PresetsResponse,
     State,
+    error_responses,
+    format_errors,
     presets_info,
     value_error_detail,
 )
-from .deps import RunnerDep, access, require_token
+from .deps import RunnerDep, access, read_json_object, require_token
 
 router = APIRouter(tags=["control"])
 
-_ERRORS: dict[int | str, dict[str, Any]] = {
-    403: {"model": ErrorResponse, "description": "no lab token (a viewer) or a foreign origin"},
-    422: {"model": ErrorResponse, "description": "bad action, name or seed; nothing changed"},
-}
+_ERRORS = error_responses(400, 403, 408, 413, 415, 422, 503)
 
 
-async def _run(call: Any) -> OrjsonResponse:
+def _body_openapi(model: type[BaseModel], example: dict[str, Any]) -> dict[str, Any]:
+    """``openapi_extra`` documenting a JSON body that the route parses itself (after the token)."""
+    return {"requestBody": {"required": True, "content": {"application/json": {
+        "schema": model.model_json_schema(), "example": example}}}}
+
+
+async def _parsed(request: Request, model: type[BaseModel]) -> Any:
+    """The body validated as ``model``; ValueError / ValidationError as for any bad input."""
+    data = await read_json_object(request)
+    return model.model_validate(data)
+
+
+async def _run(request: Request, model: type[BaseModel], call: Any) -> OrjsonResponse:
     try:
-        return OrjsonResponse(await call)
+        body = await _parsed(request, model)
+        return OrjsonResponse(await call(body))
+    except ValidationError as exc:
+        errors = [{**e, "loc": ("body", *e.get("loc", ()))} for e in exc.errors()]
+        return OrjsonResponse({"detail": format_errors(errors)}, status_code=422)
     except RunnerUnavailableError as exc:
-        return OrjsonResponse({"detail": str(exc)}, status_code=503)
+        return OrjsonResponse({"detail": value_error_detail(str(exc), where="server")},
+                              status_code=503)
     except ValueError as exc:
         return OrjsonResponse({"detail": value_error_detail(str(exc))}, status_code=422)
 
 
-@router.get("/state", response_model=State)
+@router.get("/state", response_model=State, responses=error_responses(403, 503))
 async def get_state(runner: RunnerDep) -> OrjsonResponse:
     """Running flag, simulated time, speed, measured real-time factor, clients, faults, timing."""
     return OrjsonResponse(runner.state())
 
 
 @router.post("/control", response_model=State, responses=_ERRORS,
-             dependencies=[Depends(require_token)])
-async def control(body: ControlRequest, runner: RunnerDep) -> OrjsonResponse:
-    """``start`` | ``pause`` | ``step`` (pause, then one frame) | ``reset`` (t = 0, optional seed)."""
-    return await _run(runner.control(body.action, body.seed))
+             dependencies=[Depends(require_token)],
+             openapi_extra=_body_openapi(ControlRequest, {"action": "reset", "seed": 7}))
+async def control(request: Request, runner: RunnerDep) -> OrjsonResponse:
+    """``start`` | ``pause`` | ``step`` (pause, then one frame) | ``reset`` (t = 0, optional seed).
+
+    Body: ``{"action": ..., "seed": optional}`` (:class:`~app.schemas.ControlRequest`), read only
+    after the token check.
+    """
+    return await _run(request, ControlRequest,
+                      lambda body: runner.control(body.action, body.seed))
 
 
 @router.post("/preset", response_model=State, responses=_ERRORS,
-             dependencies=[Depends(require_token)])
-async def preset(body: PresetRequest, runner: RunnerDep) -> OrjsonResponse:
-    """Restart the flight from a named scenario (always with the fixed-gain twin)."""
-    return await _run(runner.preset(body.name, body.seed))
+             dependencies=[Depends(require_token)],
+             openapi_extra=_body_openapi(PresetRequest, {"name": "paper"}))
+async def preset(request: Request, runner: RunnerDep) -> OrjsonResponse:
+    """Restart the flight from a named scenario (always with the fixed-gain twin).
+
+    Body: ``{"name": ..., "seed": optional}`` (:class:`~app.schemas.PresetRequest`).
+    """
+    return await _run(request, PresetRequest, lambda body: runner.preset(body.name, body.seed))
 
 
-@router.get("/presets", response_model=PresetsResponse)
+@router.get("/presets", response_model=PresetsResponse, responses=error_responses(403))
 async def presets() -> OrjsonResponse:
-    """The named scenarios ``POST /api/preset`` accepts."""
+    """The named scenarios ``POST /api/preset`` accepts, with what to watch in each."""
     return OrjsonResponse({"presets": presets_info()})
 
 
-@router.get("/access", tags=["access"])
+@router.get("/access", tags=["access"], response_model=AccessResponse,
+            responses=error_responses(403))
 async def get_access(request: Request) -> OrjsonResponse:
     """``{"control": may this client change anything, "token_required": is a lab token set}``.
 

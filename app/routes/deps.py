@@ -9,21 +9,24 @@ Access rules (see :class:`app.settings.Settings`):
   Without it the client is a read-only viewer: it reads everything, streams ``/ws`` and the 3D
   view, and every change is refused (``403`` over REST, an ``error`` message on ``/ws``);
 * a browser ``Origin`` (websocket handshakes and changing requests) must be this server's own
-  (its ``host:port`` equal to the ``Host`` header) or one of ``TETHERLAB_ALLOWED_ORIGINS``; a
-  request without ``Origin`` (scripts, tests) is accepted.
+  (same scheme, host and port as the request: ``http`` with the ``Host`` header) or one of
+  ``TETHERLAB_ALLOWED_ORIGINS``; a request without ``Origin`` (scripts, tests) is accepted;
+* in open mode (no token) the ``Host`` header itself must name the loopback lab (see
+  :class:`app.main.HostGuardMiddleware`), so a page whose name rebinds to 127.0.0.1 is refused
+  before any of this.
 """
 
 from __future__ import annotations
 
 import secrets
 from typing import Annotated, Any
-from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Request
 from starlette.requests import HTTPConnection
 
 from ..runner import Runner
-from ..settings import Settings, normalize_origin
+from ..schemas import parse_json
+from ..settings import DEFAULT_PORTS, Settings, origin_parts, split_host
 
 #: Cookie that carries the token after one request with a valid ``?token=``.
 TOKEN_COOKIE = "tetherlab_token"
@@ -40,13 +43,16 @@ FORBIDDEN_DETAIL: list[dict[str, Any]] = [
     {"loc": ["header", "authorization"], "msg": CONTROL_REFUSED, "type": "forbidden"}]
 ORIGIN_FORBIDDEN_DETAIL: list[dict[str, Any]] = [
     {"loc": ["header", "origin"], "msg": ORIGIN_REFUSED, "type": "forbidden"}]
+UNAVAILABLE_DETAIL: list[dict[str, Any]] = [
+    {"loc": ["server"], "msg": "server: the simulation loop is not running",
+     "type": "unavailable"}]
 
 
 def get_runner(request: Request) -> Runner:
     """The application's :class:`~app.runner.Runner` (503 before startup or after shutdown)."""
     runner: Runner | None = getattr(request.app.state, "runner", None)
     if runner is None or not runner.alive:
-        raise HTTPException(status_code=503, detail="server: the simulation loop is not running")
+        raise HTTPException(status_code=503, detail=UNAVAILABLE_DETAIL)
     return runner
 
 
@@ -103,26 +109,36 @@ def token_ok(conn: HTTPConnection) -> bool:
     return any(results)
 
 
+def own_origin(conn: HTTPConnection) -> tuple[str, str, int] | None:
+    """``(scheme, host, port)`` this request was addressed to (``ws``/``wss`` as ``http(s)``)."""
+    scheme = {"ws": "http", "wss": "https"}.get(conn.url.scheme, conn.url.scheme)
+    if scheme not in DEFAULT_PORTS:
+        return None
+    host = split_host(conn.headers.get("host", ""), DEFAULT_PORTS[scheme])
+    if host is None or host[1] is None:
+        return None
+    return scheme, host[0], host[1]
+
+
 def origin_ok(conn: HTTPConnection) -> bool:
     """A browser's ``Origin`` must be this server or an allowed origin; none is accepted.
 
-    Same origin means the ``host:port`` of ``Origin`` equals the ``Host`` header. Others are
-    accepted only if listed in ``TETHERLAB_ALLOWED_ORIGINS``. ``Origin: null`` is refused.
+    Same origin means equal scheme, host and port (a missing port is the scheme's default), the
+    request's own being ``http`` (``https`` behind TLS) and its ``Host`` header. Others are accepted
+    only if listed in ``TETHERLAB_ALLOWED_ORIGINS``. ``Origin: null`` is refused.
     """
     origin = conn.headers.get("origin")
     if origin is None:
         return True
-    normalized = normalize_origin(origin)
-    try:
-        netloc = urlsplit(normalized).netloc
-    except ValueError:
+    given = origin_parts(origin)
+    if given is None:
         return False
-    host = conn.headers.get("host", "").strip().lower()
-    if netloc and host and netloc == host:
+    own = own_origin(conn)
+    if own is not None and given == own:
         return True
     settings = _settings(conn)
     allowed = settings.allowed_origins if settings is not None else []
-    return normalized in allowed
+    return any(origin_parts(entry) == given for entry in allowed)
 
 
 def access(conn: HTTPConnection) -> dict[str, bool]:
@@ -136,6 +152,38 @@ def require_token(request: Request) -> None:
         raise HTTPException(status_code=403, detail=ORIGIN_FORBIDDEN_DETAIL)
     if not token_ok(request):
         raise HTTPException(status_code=403, detail=FORBIDDEN_DETAIL)
+
+
+UNSUPPORTED_MEDIA_DETAIL: list[dict[str, Any]] = [
+    {"loc": ["header", "content-type"], "msg": "content-type: must be application/json",
+     "type": "unsupported_media_type"}]
+
+
+def is_json_content_type(value: str | None) -> bool:
+    """True for ``application/json`` (any parameters) and ``application/*+json``."""
+    if not value:
+        return False
+    mime = value.split(";", 1)[0].strip().lower()
+    return mime == "application/json" or (mime.startswith("application/")
+                                          and mime.endswith("+json"))
+
+
+async def read_json_object(request: Request, what: str = "body") -> dict[str, Any]:
+    """The request body as a JSON object, read only now (after the token check).
+
+    Raises
+    ------
+    HTTPException
+        415 unless the body is declared ``application/json``.
+    ValueError
+        ``"body: ..."`` for malformed JSON, a bad encoding or a body that is not an object.
+    """
+    if not is_json_content_type(request.headers.get("content-type")):
+        raise HTTPException(status_code=415, detail=UNSUPPORTED_MEDIA_DETAIL)
+    data = parse_json(await request.body())
+    if not isinstance(data, dict):
+        raise ValueError(f"body: must be a JSON object {what}")
+    return data
 
 
 #: ``runner: RunnerDep`` in a route's signature injects the runner.

@@ -5,12 +5,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from ..runner import Runner
-from ..schemas import Health, OrjsonResponse
+from ..schemas import ErrorResponse, Health, OrjsonResponse
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", response_model=Health)
+@router.get("/health", response_model=Health, responses={
+    503: {"model": Health, "description": "the simulation loop is not running"},
+    403: {"model": ErrorResponse, "description": "Host not allowed (open mode)"}})
 async def health(request: Request) -> OrjsonResponse:
     """``{"status": "ok", "t_s", "running", "clients"}``; 503 with ``"error"`` if the loop is down."""
     runner: Runner | None = getattr(request.app.state, "runner", None)

@@ -14,35 +14,19 @@ from fastapi import APIRouter, Depends, Request
 
 from ..runner import RunnerUnavailableError
 from ..schemas import (
-    ErrorResponse,
     OrjsonResponse,
+    error_responses,
     params_patch_openapi,
-    parse_json,
     value_error_detail,
 )
-from .deps import RunnerDep, require_token
+from .deps import RunnerDep, read_json_object, require_token
 
 router = APIRouter(tags=["params"])
 
-_ERRORS: dict[int | str, dict[str, Any]] = {
-    403: {"model": ErrorResponse, "description": "no lab token (a viewer) or a foreign origin"},
-    413: {"model": ErrorResponse, "description": "body larger than 64 KiB"},
-    415: {"model": ErrorResponse, "description": "body is not application/json"},
-    422: {"model": ErrorResponse, "description": "a field is unknown, of the wrong type, not "
-                                                 "finite or out of range; nothing was changed"},
-}
+_ERRORS = error_responses(400, 403, 408, 413, 415, 422, 503)
 
 
-def is_json_content_type(value: str | None) -> bool:
-    """True for ``application/json`` (any parameters) and ``application/*+json``."""
-    if not value:
-        return False
-    mime = value.split(";", 1)[0].strip().lower()
-    return mime == "application/json" or (mime.startswith("application/")
-                                          and mime.endswith("+json"))
-
-
-@router.get("/params", response_model=dict[str, Any])
+@router.get("/params", response_model=dict[str, Any], responses=error_responses(403, 503))
 async def get_params(runner: RunnerDep) -> OrjsonResponse:
     """Every flat parameter of the live flight, plus ``speed`` (the real-time factor)."""
     return OrjsonResponse(runner.params())
@@ -55,21 +39,14 @@ async def patch_params(request: Request, runner: RunnerDep) -> OrjsonResponse:
 
     The change is validated at once and applied by the loop between two steps; the answer (all
     parameters, as ``GET``) comes once it is in effect. Booleans must be JSON booleans, choices JSON
-    strings, numbers finite JSON numbers.
+    strings, numbers finite JSON numbers. The token is checked before the body is read.
     """
-    if not is_json_content_type(request.headers.get("content-type")):
-        return OrjsonResponse({"detail": [{"loc": ["header", "content-type"],
-                                           "msg": "content-type: must be application/json",
-                                           "type": "unsupported_media_type"}]},
-                              status_code=415)
-    body = await request.body()
     try:
-        changes = parse_json(body)
-        if not isinstance(changes, dict):
-            raise ValueError("body: must be a JSON object mapping parameter names to values")
+        changes = await read_json_object(request, "mapping parameter names to values")
         params = await runner.update_params(changes)
     except RunnerUnavailableError as exc:
-        return OrjsonResponse({"detail": str(exc)}, status_code=503)
+        return OrjsonResponse({"detail": value_error_detail(str(exc), where="server")},
+                              status_code=503)
     except ValueError as exc:
         return OrjsonResponse({"detail": value_error_detail(str(exc))}, status_code=422)
     return OrjsonResponse(params)

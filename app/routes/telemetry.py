@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import Response, StreamingResponse
 
 from ..runner import csv_lines
-from ..schemas import OrjsonResponse, SchemaResponse
+from ..schemas import OrjsonResponse, SchemaResponse, error_responses
 from .deps import RunnerDep
 
 router = APIRouter(tags=["telemetry"])
@@ -18,16 +18,16 @@ router = APIRouter(tags=["telemetry"])
 MAX_CSV_DOWNLOADS: int = 2
 
 
-@router.get("/schema", response_model=SchemaResponse)
+@router.get("/schema", response_model=SchemaResponse, responses=error_responses(403, 503))
 async def schema(runner: RunnerDep) -> OrjsonResponse:
     """Every field of a frame, in column order, with its unit and meaning."""
     return OrjsonResponse({"fields": runner.schema()})
 
 
 @router.get("/telemetry.csv", response_class=StreamingResponse, response_model=None,
-            responses={200: {"content": {"text/csv": {}},
+            responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
                              "description": "header of field names, one row per frame"},
-                       429: {"description": "too many downloads at once"}})
+                       **error_responses(403, 429, 503)})
 async def telemetry_csv(request: Request, runner: RunnerDep) -> Response:
     """The buffered frames (up to the last 10 minutes since the last reset or preset) as CSV.
 
@@ -38,7 +38,9 @@ async def telemetry_csv(request: Request, runner: RunnerDep) -> Response:
     state = request.app.state
     active = getattr(state, "csv_downloads", 0)
     if active >= MAX_CSV_DOWNLOADS:
-        return OrjsonResponse({"detail": "telemetry.csv: too many downloads at once, retry"},
+        return OrjsonResponse({"detail": [{"loc": ["server"], "type": "too_many_requests",
+                                           "msg": "telemetry.csv: too many downloads at once, "
+                                                  "retry"}]},
                               status_code=429, headers={"Retry-After": "1"})
     names, rows = runner.history()
     state.csv_downloads = active + 1

@@ -16,8 +16,16 @@ Client to server (each acts exactly like its REST twin, through the same validat
     {"type": "control", "action": "start" | "pause" | "step" | "reset", "seed": 7}
     {"type": "preset", "name": "paper", "seed": 7}
 
-A refused message gets an ``error`` reply (with the request's ``id`` if it had one) and the
-connection stays open; success is visible in the ``params``/``state`` broadcasts to every client.
+A refused message gets an ``error`` reply (with the request's ``id`` if it had one: a short token
+of letters, digits and ``_.:-``, or an integer) and the connection stays open, whatever was sent:
+any JSON value, any bytes (binary frames), lone surrogates, huge numbers. While one error reply
+still waits to be sent, further refusals are counted and reported together as ``"N messages
+refused: <last reason>"``: a flood is answered in full, never dropped silently. Success is visible
+in the ``params``/``state`` broadcasts to every client.
+
+Clients are capped per role (``TETHERLAB_MAX_VIEWERS``, ``TETHERLAB_MAX_CONTROLLERS``): viewers
+have their own cap, so a room full of them never takes the token holder's slot (close 1013 when a
+role is full).
 
 Access: a browser ``Origin`` other than this server's (or ``TETHERLAB_ALLOWED_ORIGINS``) is refused
 at the handshake (HTTP 403). A client without the lab token, when one is configured, is a viewer:
@@ -41,9 +49,10 @@ from ..schemas import (
     MAX_BODY_BYTES,
     ControlRequest,
     PresetRequest,
-    clip,
     error_text,
     parse_json,
+    safe_id,
+    without_echo,
 )
 from .deps import CONTROL_REFUSED, access, origin_ok
 
@@ -54,7 +63,7 @@ router = APIRouter()
 MESSAGE_TYPES: tuple[str, ...] = ("set", "control", "preset")
 #: Close code for a refused handshake (policy violation).
 POLICY_VIOLATION = 1008
-#: Close code when the server already serves :data:`app.runner.MAX_CLIENTS` clients.
+#: Close code when the client's role (viewer, controller) is at its cap.
 TRY_AGAIN_LATER = 1013
 
 
@@ -78,8 +87,20 @@ async def handle_message(runner: Runner, data: str | bytes | None, *,
     Returns
     -------
     dict or None
-        An ``error`` message for the sender, or None on success.
+        An ``error`` message for the sender (always JSON-encodable, ``"<field>: <reason>"``
+        without the input), or None on success. It never raises.
     """
+    try:
+        return await _handle(runner, data, can_control)
+    except RunnerUnavailableError as exc:
+        return {"type": "error", "error": without_echo(str(exc))}
+    except Exception:  # a defect must cost one reply, not the connection
+        log.exception("websocket message handling failed")
+        return {"type": "error", "error": "message: could not be handled"}
+
+
+async def _handle(runner: Runner, data: str | bytes | None,
+                  can_control: bool) -> dict[str, Any] | None:
     if data is None:
         return {"type": "error", "error": "message: empty"}
     size = len(data) if isinstance(data, bytes) else len(data.encode("utf-8", "surrogatepass"))
@@ -89,18 +110,22 @@ async def handle_message(runner: Runner, data: str | bytes | None, *,
     try:
         msg = parse_json(data)
     except ValueError as exc:
-        return {"type": "error", "error": str(exc).replace("body:", "message:", 1)}
+        return {"type": "error",
+                "error": without_echo(str(exc).replace("body:", "message:", 1))}
     if not isinstance(msg, dict):
         return {"type": "error", "error": 'message: must be a JSON object with a "type"'}
     reply: dict[str, Any] = {"type": "error"}
-    req_id = msg.get("id")
-    if isinstance(req_id, str | int) and not isinstance(req_id, bool):
-        reply["id"] = clip(req_id, 64) if isinstance(req_id, str) else req_id
+    req_id = safe_id(msg.get("id"))
+    if req_id is not None:
+        reply["id"] = req_id
     kind = msg.get("type")
-    fields = {k: v for k, v in msg.items() if k not in ("type", "id")}
-    if kind in MESSAGE_TYPES and not can_control:
+    if not isinstance(kind, str) or kind not in MESSAGE_TYPES:
+        reply["error"] = f"type: must be one of {', '.join(MESSAGE_TYPES)}"
+        return reply
+    if not can_control:
         reply["error"] = CONTROL_REFUSED
         return reply
+    fields = {k: v for k, v in msg.items() if k not in ("type", "id")}
     try:
         if kind == "set":
             params = msg.get("params")
@@ -110,17 +135,15 @@ async def handle_message(runner: Runner, data: str | bytes | None, *,
         elif kind == "control":
             control = ControlRequest.model_validate(fields)
             await runner.control(control.action, control.seed)
-        elif kind == "preset":
+        else:
             preset = PresetRequest.model_validate(fields)
             await runner.preset(preset.name, preset.seed)
-        else:
-            raise ValueError(f"type: must be one of {', '.join(MESSAGE_TYPES)}")
     except ValidationError as exc:
         reply["error"] = error_text(exc.errors())
     except ValueError as exc:
-        reply["error"] = clip(str(exc))
+        reply["error"] = without_echo(str(exc))
     except RunnerUnavailableError as exc:
-        reply["error"] = str(exc)
+        reply["error"] = without_echo(str(exc))
     else:
         return None
     return reply
@@ -148,17 +171,23 @@ async def websocket_endpoint(websocket: WebSocket) -> None:
         await websocket.close(code=POLICY_VIOLATION)  # before accept: HTTP 403
         return
     rights = access(websocket)
+    role = "controller" if rights["control"] else "viewer"
     await websocket.accept()
-    if runner.full:
-        await websocket.close(code=TRY_AGAIN_LATER, reason="too many clients")
+    if not runner.has_room(role):
+        warn = getattr(websocket.app.state, "warn", None)
+        if warn is not None:
+            warn(f"ws-full-{role}", "websocket: %s refused, %ss at their cap", role, role)
+        await websocket.close(code=TRY_AGAIN_LATER, reason=f"too many {role}s")
         return
-    client = runner.connect(websocket.send_text, hello_extra={"access": rights})
+    client = runner.connect(websocket.send_text, hello_extra={"access": rights}, role=role)
     pump = asyncio.create_task(client.pump(), name="ws-pump")
     pump.add_done_callback(_pump_done)
     try:
         await _receive_loop(websocket, runner, client, rights["control"])
     except WebSocketDisconnect:
         pass
+    except (OSError, RuntimeError) as exc:  # the peer vanished mid-receive: not an error
+        log.debug("websocket client ended: %r", exc)
     except Exception:  # never let one client's connection take anything else down
         log.exception("websocket client error; closing its connection")
     finally:

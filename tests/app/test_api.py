@@ -24,6 +24,9 @@ from sim_core.params import flat_params
 from sim_core.telemetry import field_names, schema_dicts
 
 JSON = {"content-type": "application/json"}
+#: In-process requests address the lab by a loopback name (an open lab refuses other Hosts).
+BASE = "http://127.0.0.1:8000"
+WS = "ws://127.0.0.1:8000/ws"
 FORBIDDEN = {"detail": [{"loc": ["header", "authorization"],
                          "msg": "token: control needs the lab token", "type": "forbidden"}]}
 
@@ -37,7 +40,8 @@ def _settings(**kwargs: Any) -> Settings:
 @pytest.fixture(scope="module")
 def client() -> Iterator[TestClient]:
     """One app for the module, its loop starting paused so frame counts are deterministic."""
-    with TestClient(create_app(_settings(), runner_options={"running": False})) as c:
+    app = create_app(_settings(), runner_options={"running": False})
+    with TestClient(app, base_url=BASE) as c:
         yield c
 
 
@@ -104,25 +108,26 @@ def test_patch_empty_object_changes_nothing(client: TestClient) -> None:
 
 
 BAD_BODIES: list[tuple[str, bytes, str, str]] = [
-    ("out of range", b'{"noise_deg": 99}', "noise_deg", "must be between 0 and 10, got 99"),
+    ("out of range", b'{"noise_deg": 99}', "noise_deg", "must be between 0 and 10"),
     ("NaN literal", b'{"noise_deg": NaN}', "noise_deg", "must be finite"),
     ("Infinity literal", b'{"tether_density_kg_per_m": Infinity}', "tether_density_kg_per_m",
      "must be finite"),
     ("-Infinity literal", b'{"wind_speed_mps": -Infinity}', "wind_speed_mps", "must be finite"),
     ("overflowing number", b'{"noise_deg": 1e999}', "noise_deg", "must be finite"),
-    ("string for a number", b'{"noise_deg": "abc"}', "noise_deg", "must be a number, got str"),
-    ("bool for a number", b'{"noise_deg": true}', "noise_deg", "must be a number, got bool"),
+    ("string for a number", b'{"noise_deg": "abc"}', "noise_deg", "must be a number"),
+    ("bool for a number", b'{"noise_deg": true}', "noise_deg", "must be a number"),
     ("null for a number", b'{"forgetting": null}', "forgetting", "must be a number"),
-    ("unknown name", b'{"warp_factor": 9}', "warp_factor", "unknown parameter"),
+    ("unknown name", b'{"warp_factor": 9}', "params", "unknown parameter name"),
     ("string for a bool", b'{"adaptive": "false"}', "adaptive", "must be a boolean"),
     ("number for a bool", b'{"adaptive": 0}', "adaptive", "must be a boolean"),
     ("number for a choice", b'{"plant": 1}', "plant", "must be one of linear, nonlinear"),
     ("bad choice", b'{"turbulence": "hurricane"}', "turbulence", "must be one of"),
     ("degrees out of range", b'{"wind_dir_deg": 720}', "wind_dir_deg", "between -360 and 360"),
-    ("speed too high", b'{"speed": 11}', "speed", "must be between 0.25 and 10, got 11"),
+    ("speed too high", b'{"speed": 11}', "speed", "must be between 0.25 and 10"),
     ("speed NaN", b'{"speed": NaN}', "speed", "must be finite"),
-    ("speed bool", b'{"speed": true}', "speed", "must be a number, got bool"),
+    ("speed bool", b'{"speed": true}', "speed", "must be a number"),
     ("twin off", b'{"twin": false}', "twin", "always flies the fixed-gain twin"),
+    ("huge integer", b'{"noise_deg": 1' + b"0" * 5000 + b"}", "noise_deg", "out of range"),
     ("one bad among good", b'{"noise_deg": 1.0, "wind_speed_mps": 99}', "wind_speed_mps",
      "must be between 0 and 30"),
 ]
@@ -159,7 +164,7 @@ def test_patch_body_must_be_an_object(client: TestClient, raw: bytes) -> None:
 
 
 @pytest.mark.parametrize("raw", [b'{"noise_deg": ', b"{'noise_deg': 1}", b"[" * 50_000,
-                                 b'{"noise_deg": 1' + b"0" * 5000 + b"}", b"\xff\xfe\xfa"])
+                                 b"\xff\xfe\xfa"])
 def test_patch_malformed_json_is_422(client: TestClient, raw: bytes) -> None:
     before = _params(client)
     r = client.patch("/api/params", content=raw, headers=JSON)
@@ -254,7 +259,7 @@ def test_control_step_pause_reset_start(client: TestClient) -> None:
     ({"action": "reset", "seed": -1}, "seed"),
     ({"action": "reset", "seed": True}, "seed"),
     ({"action": "reset", "seed": 1.5}, "seed"),
-    ({"action": "start", "extra": 1}, "extra"),
+    ({"action": "start", "extra": 1}, "body"),  # an unknown key is never repeated
 ])
 def test_bad_control_is_422_naming_field(client: TestClient, body: dict[str, Any],
                                          field: str) -> None:
@@ -373,7 +378,7 @@ def test_plotly_is_served_from_the_installed_package(client: TestClient) -> None
 
 def test_token_guards_changes_when_configured() -> None:
     app = create_app(_settings(token="s3cret"), runner_options={"running": False})
-    with TestClient(app) as c:
+    with TestClient(app, base_url=BASE) as c:
         assert c.get("/api/params").status_code == 200
         refused = c.patch("/api/params", json={"noise_deg": 1.0})
         assert refused.status_code == 403 and refused.json() == FORBIDDEN
@@ -387,7 +392,7 @@ def test_token_guards_changes_when_configured() -> None:
 
 def test_websocket_viewer_in_process() -> None:
     app = create_app(_settings(token="s3cret"), runner_options={"running": False})
-    with TestClient(app) as c, c.websocket_connect("/ws") as ws:
+    with TestClient(app, base_url=BASE) as c, c.websocket_connect(WS) as ws:
         hello = ws.receive_json()
         assert hello["access"] == {"control": False, "token_required": True}
         ws.send_json({"type": "set", "params": {"noise_deg": 2.0}, "id": 7})
@@ -402,7 +407,7 @@ def test_exposed_host_without_token_generates_one() -> None:
     app = create_app(_settings(host="0.0.0.0"), runner_options={"running": False})
     token = app.state.settings.token
     assert token and len(token) >= 24
-    with TestClient(app) as c:
+    with TestClient(app, base_url=BASE) as c:
         assert c.patch("/api/params", json={"speed": 1}).status_code == 403
         assert c.patch("/api/params", json={"speed": 1},
                        headers={"X-Tetherlab-Token": token}).status_code == 200
@@ -414,7 +419,7 @@ def test_exposed_host_without_token_generates_one() -> None:
 
 
 def test_websocket_hello_and_errors_in_process(client: TestClient) -> None:
-    with client.websocket_connect("/ws") as ws:
+    with client.websocket_connect(WS) as ws:
         hello = ws.receive_json()
         assert hello["type"] == "hello"
         assert hello["access"] == {"control": True, "token_required": False}
@@ -436,7 +441,7 @@ def test_websocket_from_a_foreign_origin_is_refused(client: TestClient) -> None:
     from starlette.websockets import WebSocketDisconnect
 
     with pytest.raises(WebSocketDisconnect), client.websocket_connect(
-            "/ws", headers={"origin": "http://evil.example"}) as ws:
+            WS, headers={"origin": "http://evil.example"}) as ws:
         ws.receive_json()
 
 
