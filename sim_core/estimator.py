@@ -1,18 +1,255 @@
-"""Plackett's recursive least squares (eqs. 14-19), one 4-parameter ARX model per channel.
+"""The estimator family: pure functions over arrays with a leading axis, and the paper's RLS class.
 
 The ARX model of eq. 14, y(k) = -a1 y(k-1) - a2 y(k-2) + b1 u(k-1) + b2 u(k-2), is written
 y(k) = X^T theta (eq. 15) with theta = (-a1, -a2, b1, b2) and X = (y(k-1), y(k-2), u(k-1), u(k-2)).
 
-Closed-loop data from a marginally stable plant is hard on RLS, so the covariance update uses the
-expanded Joseph form (symmetric by construction, algebraically eq. 18), is bounded in trace when
-forgetting < 1, and an update that would produce a non-finite value is rejected whole.
+Every ``*_step`` function takes ``theta`` of shape (c, n), ``P`` (c, n, n), regressors ``X`` (c, n),
+outputs ``y`` (c,) and an ``active`` mask (c,), and returns an :class:`Step` with the new
+``theta`` and ``P``, the ``gain`` (c, n) and the a-priori ``residual`` (c,). The leading axis is
+whatever the caller batches: the four channels of one flight, or channels of many flights. An
+inactive channel (frozen: saturation, ground contact) and a channel whose update would produce a
+non-finite value keep their estimate and covariance.
+
+Numerics. The covariance update is the true Joseph form (I - K X^T) P (I - K X^T)^T / lambda
++ K K^T: a congruence of a positive definite P plus a positive semi-definite term, so rounding
+cannot take it indefinite, whatever lambda. The expanded form P - K X^T P - P X K^T + ... is
+algebraically the same, but its rounding error is amplified by 1/lambda every step and P went
+indefinite after ~1500 updates at lambda = 0.98. Bounds: exponential forgetting keeps trace(P)
+below ``trace_max`` (scaled down when it would grow past it, the windup under poor excitation);
+EFRA bounds P from both sides by construction; the Kalman filter's P is bounded below by Q.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
+
+
+class Step(NamedTuple):
+    """The result of one estimator update over the leading axis."""
+
+    theta: np.ndarray  # (c, n) new estimate
+    P: np.ndarray  # (c, n, n) new covariance (for NLMS: its step matrix)
+    gain: np.ndarray  # (c, n) K
+    residual: np.ndarray  # (c,) a-priori residual Y(k) - X_k^T theta_{k-1}
+
+
+def _keep(step: Step, theta: np.ndarray, P: np.ndarray, active: np.ndarray) -> Step:
+    """Inactive channels and channels with a non-finite result keep their old theta and P."""
+    ok = active & np.isfinite(step.theta).all(axis=1) & np.isfinite(step.P).all(axis=(1, 2))
+    if ok.all():
+        return step
+    return Step(np.where(ok[:, None], step.theta, theta), np.where(ok[:, None, None], step.P, P),
+                step.gain, step.residual)
+
+
+def _joseph(P: np.ndarray, X: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(I - K X^T) P (I - K X^T)^T over the leading axis."""
+    n = P.shape[-1]
+    A = np.eye(n) - K[:, :, None] * X[:, None, :]  # I - K X^T
+    return A @ P @ A.transpose(0, 2, 1)
+
+
+def rls_step(
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    forgetting: float = 1.0,
+    trace_max: float = math.inf,
+) -> Step:
+    """Plackett's RLS (eqs. 18-19) with exponential forgetting lambda, true Joseph form.
+
+    ``forgetting = 1`` is the paper's algorithm (estimator ``rls``); below 1 it is exponential
+    forgetting (estimator ``forgetting``), with trace(P) kept at most ``trace_max``.
+    """
+    return _keep(_rls_raw(theta, P, X, y, forgetting, trace_max), theta, P, active)
+
+
+def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0) -> np.ndarray:
+    """P with every eigenvalue put into [p_min, p_max], over the leading axis.
+
+    The windup bound of exponential forgetting: only the directions the data do not excite grow
+    (by 1/lambda per step), so only they are capped, while the well-determined directions keep
+    their small variance; scaling the whole P down to a trace bound would make those sluggish.
+    The result is symmetric positive definite whenever p_min > 0. Matrices already inside the
+    bound are returned untouched; the eigendecomposition is paid only where a bound binds.
+    """
+    n = P.shape[-1]
+    trace = np.trace(P, axis1=1, axis2=2)
+    # max eigenvalue <= trace: a cheap test that clears the common case.
+    over = trace > p_max
+    if p_min > 0.0:
+        over |= P[:, np.arange(n), np.arange(n)].min(axis=1) < p_min * n
+    if not over.any():
+        return P
+    rows = np.flatnonzero(over)
+    w, V = np.linalg.eigh(P[rows])
+    w = np.clip(w, p_min, p_max)
+    out = P.copy()
+    out[rows] = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
+    return out
+
+
+def _rls_raw(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray, forgetting: float,
+             trace_max: float) -> Step:
+    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
+    Px = (P @ X[:, :, None])[:, :, 0]  # P_{k-1} X_k
+    denom = forgetting + (X * Px).sum(axis=1)  # lambda + X_k^T P_{k-1} X_k
+    K = Px / denom[:, None]  # eq. 19's gain
+    theta_new = theta + K * residual[:, None]  # eq. 19
+    P_new = _joseph(P, X, K) / forgetting + K[:, :, None] * K[:, None, :]  # eq. 18, Joseph form
+    if trace_max < math.inf:
+        trace = np.trace(P_new, axis1=1, axis2=2)
+        scale = np.where(trace > trace_max, trace_max / np.maximum(trace, 1e-300), 1.0)
+        P_new = P_new * scale[:, None, None]  # windup bound under poor excitation
+    return Step(theta_new, P_new, K, residual)
+
+
+def kalman_step(
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+) -> Step:
+    """Kalman filter for parameters that drift as a random walk, theta_k = theta_{k-1} + w.
+
+    Parameters
+    ----------
+    Q : numpy.ndarray, shape (c, n) or (n,)
+        Variance per step of each parameter's random walk (the diagonal of Q).
+    R : numpy.ndarray, shape (c,) or scalar
+        Variance of the equation error. With Q = 0 and R = 1 this is RLS with lambda = 1.
+    """
+    residual = y - (X * theta).sum(axis=1)  # innovation Y(k) - X_k^T theta_{k|k-1}
+    Px = (P @ X[:, :, None])[:, :, 0]  # P_{k|k-1} X_k
+    denom = R + (X * Px).sum(axis=1)  # innovation variance S = R + X^T P X
+    K = Px / denom[:, None]  # Kalman gain
+    theta_new = theta + K * residual[:, None]  # measurement update
+    P_upd = _joseph(P, X, K) + (R * np.ones_like(denom))[:, None, None] * (
+        K[:, :, None] * K[:, None, :])  # Joseph form with R
+    n = P.shape[-1]
+    P_new = P_upd + np.broadcast_to(Q, theta.shape)[:, :, None] * np.eye(n)  # time update: + Q
+    return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+
+
+def efra_step(
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    forgetting: float,
+    alpha: float,
+    beta: float,
+    delta: float,
+) -> Step:
+    """Exponential forgetting and resetting (EFRA; Salgado, Goodwin and Middleton 1988).
+
+    P_k = P/lambda - alpha P X X^T P / (1 + X^T P X) + beta I - delta P^2. Without excitation P
+    tends to the root of delta p^2 - (1/lambda - 1) p - beta = 0; with it, it stays above about
+    beta / alpha: bounded from both sides whatever the data, the fix for windup and for the
+    vanishing gain of lambda = 1.
+    """
+    n = P.shape[-1]
+    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
+    Px = (P @ X[:, :, None])[:, :, 0]  # P_{k-1} X_k
+    denom = 1.0 + (X * Px).sum(axis=1)  # 1 + X^T P X
+    K = alpha * Px / denom[:, None]  # EFRA gain
+    theta_new = theta + K * residual[:, None]
+    P_new = (P / forgetting - K[:, :, None] * Px[:, None, :]  # P/lambda - alpha P X X^T P / d
+             + beta * np.eye(n) - delta * (P @ P))  # + beta I - delta P^2
+    P_new = 0.5 * (P_new + P_new.transpose(0, 2, 1))  # symmetric to the last bit
+    return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+
+
+def efra_steady_p(forgetting: float, beta: float, delta: float) -> float:
+    """EFRA's covariance level without excitation, the root of delta p^2 - eta p - beta = 0."""
+    eta = 1.0 / forgetting - 1.0
+    if delta <= 0.0:
+        return math.inf
+    return (eta + math.sqrt(eta * eta + 4.0 * delta * beta)) / (2.0 * delta)
+
+
+def nlms_step(
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    mu: float,
+    eps: float = 1e-9,
+) -> Step:
+    """Normalised gradient (NLMS): theta += mu X e / (eps + X^T X).
+
+    NLMS has no covariance; ``P`` returned is its step matrix mu / (eps + X^T X) I, so that
+    ``gain = P X`` as for the other estimators.
+    """
+    n = P.shape[-1]
+    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
+    step = mu / (eps + (X * X).sum(axis=1))  # mu / (eps + |X|^2)
+    K = step[:, None] * X  # gradient direction, normalised
+    theta_new = theta + K * residual[:, None]
+    P_new = step[:, None, None] * np.eye(n)
+    return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+
+
+class WindowBuffer(NamedTuple):
+    """The last N samples of each channel for the sliding-window least squares."""
+
+    X: np.ndarray  # (c, N, n)
+    y: np.ndarray  # (c, N)
+    pos: np.ndarray  # (c,) int: next slot to write
+
+
+def window_buffer(c: int, n: int, length: int) -> WindowBuffer:
+    """An empty window of ``length`` samples for ``c`` channels of ``n`` parameters."""
+    return WindowBuffer(np.zeros((c, length, n)), np.zeros((c, length)), np.zeros(c, dtype=int))
+
+
+def window_step(
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    buffer: WindowBuffer,
+    theta_prior: np.ndarray,
+    p0: float,
+) -> tuple[Step, WindowBuffer]:
+    """Finite (sliding) window least squares over the last N samples.
+
+    theta = (sum X X^T + I/p0)^-1 (sum X y + theta_prior/p0) over the window: the least-squares
+    fit of the last N samples, regularised toward ``theta_prior`` with weight 1/p0 so that a
+    direction the window does not excite stays at the prior instead of being singular. It is
+    solved from the stored samples every step, so no rounding accumulates (no downdating).
+    ``P`` is (sum X X^T + I/p0)^-1.
+    """
+    n = theta.shape[1]
+    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
+    rows = np.flatnonzero(active)
+    bx, by, pos = buffer.X.copy(), buffer.y.copy(), buffer.pos.copy()
+    bx[rows, pos[rows]] = X[rows]  # the newest sample overwrites the oldest
+    by[rows, pos[rows]] = y[rows]
+    pos[rows] = (pos[rows] + 1) % bx.shape[1]
+    info = bx.transpose(0, 2, 1) @ bx + np.eye(n) / p0  # sum X X^T + I/p0
+    rhs = (bx * by[:, :, None]).sum(axis=1) + theta_prior / p0  # sum X y + theta_prior/p0
+    theta_new = np.linalg.solve(info, rhs[:, :, None])[:, :, 0]
+    P_new = np.linalg.inv(info)
+    K = (P_new @ X[:, :, None])[:, :, 0]
+    step = _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+    return step, WindowBuffer(bx, by, pos)
+
+
+# ------------------------------------------------------------------------------------------------
+# The paper's algorithm as a class (public API), one channel.
+# ------------------------------------------------------------------------------------------------
 
 
 def rls_update(
@@ -21,102 +258,32 @@ def rls_update(
     x: np.ndarray,
     y: float,
     forgetting: float = 1.0,
-    trace_max: float = np.inf,
+    trace_max: float = math.inf,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]:
-    """One Plackett update, the pure-function form and the reference for :func:`rls_update_batch`.
-
-    Parameters
-    ----------
-    theta : numpy.ndarray, shape (n,)
-        Previous estimate theta_{k-1}.
-    P : numpy.ndarray, shape (n, n)
-        Previous covariance P_{k-1}.
-    x : numpy.ndarray, shape (n,)
-        Regressor X_k.
-    y : float
-        Measured output Y(k).
-    forgetting : float
-        Exponential forgetting factor lambda in (0, 1]; 1 is the paper's algorithm.
-    trace_max : float
-        Upper bound on trace(P); the covariance is scaled down to it if it grows past it.
+    """One Plackett update of one channel: :func:`rls_step` with a leading axis of 1.
 
     Returns
     -------
     theta, P, gain, residual, accepted
         The new estimate and covariance (the old ones if the update was rejected), the gain
-        vector, the a-priori residual Y(k) - X^T theta_{k-1}, and whether the update was applied.
-
-    Notes
-    -----
-    Products are written as element-wise multiplications summed over the last axis, the same
-    operations in the same order as the batched fast path, so the two agree to the last bit.
+        vector, the a-priori residual, and whether the update was applied.
     """
-    residual = float(y - (x * theta).sum())  # Y(k) - X_k^T theta_{k-1}
-    Px = (P * x).sum(axis=1)  # P_{k-1} X_k
-    denom = forgetting + float((x * Px).sum())  # lambda + X_k^T P_{k-1} X_k
-    gain = Px / denom  # eq. 19's gain
-    theta_new = theta + gain * residual  # eq. 19
-    # Eq. 18 in Joseph form, (I - K X^T) P (I - K X^T)^T + lambda K K^T, expanded: symmetric by
-    # construction, and it does not lose positive definiteness to rounding as P - K X^T P can.
-    KPx = gain[:, None] * Px[None, :]
-    P_new = (P - KPx - KPx.T + denom * (gain[:, None] * gain[None, :])) / forgetting
-    trace = float(np.trace(P_new))
-    if trace > trace_max:
-        P_new = P_new * (trace_max / trace)
-    if not (np.isfinite(theta_new.sum()) and np.isfinite(P_new.sum())):
-        return theta, P, gain, residual, False
-    return theta_new, P_new, gain, residual, True
+    raw = _rls_raw(theta[None], P[None], x[None], np.array([y]), forgetting, trace_max)
+    accepted = bool(np.isfinite(raw.theta).all() and np.isfinite(raw.P).all())
+    if not accepted:
+        return theta, P, raw.gain[0], float(raw.residual[0]), False
+    return raw.theta[0], raw.P[0], raw.gain[0], float(raw.residual[0]), True
 
 
-def rls_update_batch(
-    theta: np.ndarray,
-    P: np.ndarray,
-    X: np.ndarray,
-    y: np.ndarray,
-    active: np.ndarray,
-    forgetting: float = 1.0,
-    trace_max: float = np.inf,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`rls_update` for several independent channels at once (the simulation's fast path).
+def _kernel():  # noqa: ANN202 - a numba dispatcher
+    """The compiled single-channel update, imported (and compiled or loaded) on first use."""
+    from .rls_kernel import rls_update_inplace
 
-    Parameters
-    ----------
-    theta : numpy.ndarray, shape (c, n)
-    P : numpy.ndarray, shape (c, n, n)
-    X : numpy.ndarray, shape (c, n)
-    y : numpy.ndarray, shape (c,)
-    active : numpy.ndarray of bool, shape (c,)
-        Channels to update; the others keep their estimate (frozen).
-
-    Returns
-    -------
-    theta, P
-        New arrays; a channel whose update is rejected or inactive is returned unchanged.
-    """
-    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
-    Px = (P * X[:, None, :]).sum(axis=2)  # P_{k-1} X_k
-    denom = forgetting + (X * Px).sum(axis=1)  # lambda + X_k^T P_{k-1} X_k
-    gain = Px / denom[:, None]  # eq. 19's gain
-    theta_new = theta + gain * residual[:, None]  # eq. 19
-    KPx = gain[:, :, None] * Px[:, None, :]
-    KK = gain[:, :, None] * gain[:, None, :]
-    P_new = (P - KPx - KPx.transpose(0, 2, 1) + denom[:, None, None] * KK) / forgetting  # eq. 18
-    if trace_max < np.inf:
-        trace = np.trace(P_new, axis1=1, axis2=2)
-        over = trace > trace_max
-        if over.any():
-            P_new[over] = P_new[over] * (trace_max / trace[over])[:, None, None]
-    if np.isfinite(theta_new.sum() + P_new.sum()):
-        ok = active  # the common case: one check for every channel
-    else:
-        ok = active & np.isfinite(theta_new.sum(axis=1)) & np.isfinite(P_new.sum(axis=(1, 2)))
-    if ok.all():
-        return theta_new, P_new
-    return np.where(ok[:, None], theta_new, theta), np.where(ok[:, None, None], P_new, P)
+    return rls_update_inplace
 
 
 class PlackettRLS:
-    """Plackett's recursive least squares estimator (eqs. 18-19).
+    """Plackett's recursive least squares estimator (eqs. 18-19), one channel.
 
     Parameters
     ----------
@@ -140,6 +307,12 @@ class PlackettRLS:
     residual : float
         A-priori residual of the last update.
     n_updates, n_rejected, n_frozen : int
+
+    Notes
+    -----
+    The update is the maths of :func:`rls_step` (true Joseph form), compiled for one channel
+    (:mod:`sim_core.rls_kernel`), which makes it cheap enough to call per sample; numba is imported
+    on first use only, so the simulation never waits for it.
     """
 
     def __init__(
@@ -166,7 +339,8 @@ class PlackettRLS:
         if self.theta.shape != (n_params,):
             raise ValueError(f"theta0: must have shape ({n_params},)")
         self.P = p0 * np.eye(n_params)
-        self.gain = np.zeros(n_params)
+        self.gain = np.zeros(n_params)  # written in place by every update
+        self._update = _kernel()
         self.residual = 0.0
         self.n_updates = 0
         self.n_rejected = 0
@@ -178,14 +352,15 @@ class PlackettRLS:
         With ``frozen`` (actuators saturated, ground contact) the sample is not used: the data no
         longer follow the linear model, and feeding them would corrupt the estimate.
         """
-        x = np.asarray(x, dtype=float)
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            x = np.ascontiguousarray(x, dtype=float)
         if frozen:
             self.residual = float(y - x @ self.theta)
             self.n_frozen += 1
             return self.theta.copy()
-        self.theta, self.P, self.gain, self.residual, ok = rls_update(
-            self.theta, self.P, x, float(y), self.forgetting, self.trace_max
-        )
+        residual, ok = self._update(self.theta, self.P, x, float(y), self.forgetting,
+                                    self.trace_max, self.gain)
+        self.residual = residual
         self.n_updates += ok
         self.n_rejected += not ok
         return self.theta.copy()

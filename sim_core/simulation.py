@@ -15,10 +15,21 @@ from typing import Any
 import numpy as np
 
 from .controller import PIDA, adaptive_gain
-from .estimator import Prefilter, rls_update_batch
+from .estimator import (
+    Prefilter,
+    WindowBuffer,
+    clip_eigenvalues,
+    efra_step,
+    efra_steady_p,
+    kalman_step,
+    nlms_step,
+    rls_step,
+    window_buffer,
+    window_step,
+)
 from .integrators import integrate
 from .linear_plant import horizontal_accel_ned, model_b1, step_channels
-from .params import SimConfig, apply_changes, flat_params, validate
+from .params import SimConfig, apply_changes, climb_limit_m, flat_params, validate
 from .quadrotor import (
     gain_coefficients,
     hover_speed_radps,
@@ -32,6 +43,7 @@ from .references import reference_values
 from .rotations import euler_rate_matrix
 from .telemetry import (
     FAULT_ATTITUDE,
+    FAULT_BAND,
     FAULT_GROUND,
     FAULT_NAN,
     FAULT_SATURATION,
@@ -44,12 +56,15 @@ from .wind import Wind
 log = logging.getLogger(__name__)
 
 NOISE_BLOCK = 256
+#: Normalised initial estimates: arx4 (-a1, -a2, b1/b0, b2/b0) = (2, -1, 1, 1); known-a (1, 1).
+THETA0_ARX4 = np.array([2.0, -1.0, 1.0, 1.0])
+THETA0_KNOWN_A = np.array([1.0, 1.0])
 
 
 class Flight:
     """One controlled vehicle: plant state, per-channel estimators, PID-A and adaptive gains."""
 
-    def __init__(self, config: SimConfig, *, adaptive: bool) -> None:
+    def __init__(self, config: SimConfig, *, adaptive: bool = True) -> None:
         self.adaptive_override = adaptive
         self.config = config
         self.T = config.sample_time_s
@@ -62,9 +77,18 @@ class Flight:
         """Take a new config between steps; the flight's state carries over."""
         if config.plant != self.config.plant:
             self._switch_plant(config.plant)
+        old = self.config.estimator
         self.config = config
         self.ctrl.configure(config.gains)
         self._derive(config)
+        new = config.estimator
+        if (new.estimator, new.model_structure, new.window_length) != (
+                old.estimator, old.model_structure, old.window_length) or (
+                new.prefilter_radps != old.prefilter_radps):
+            # A new estimator starts from the present estimate (bumpless), with a fresh P.
+            self._init_estimator(self.theta)
+        elif new.estimator == "nlms" and new.nlms_step != old.nlms_step:
+            self.P = new.nlms_step * np.broadcast_to(np.eye(self._n), self.P.shape).copy()
 
     def _derive(self, config: SimConfig) -> None:
         """Constants that follow from the parameters alone: computed here, not every step."""
@@ -75,6 +99,17 @@ class Flight:
         self._plant_static = static_plant_constants(
             quad, tether.density_kg_per_m, (tether.anchor_x_m, -tether.anchor_y_m)
         )
+        # The regression runs on normalised parameters (-a1, -a2, b1/b0, b2/b0), b0 the model's
+        # b1 at m0, so that one P0, Q or EFRA bound fits every channel (b is ~1e-4 in rad, ~2e-6
+        # in m); theta = theta_n * scale.
+        self._b0 = model_b1(1.0 / self.M_nominal, self.T)
+        est = config.estimator
+        noise = np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
+        # Equation-error variance of the Kalman estimator: kalman_r times the (uniform) sensor
+        # noise variance, floored so a noiseless run does not divide by zero.
+        self._kalman_R = est.kalman_r * np.maximum(noise, 1e-5) ** 2 / 3.0
+        q = np.array([est.kalman_q_a] * 2 + [est.kalman_q_b] * 2) ** 2 * self.T
+        self._kalman_Q = q if est.model_structure == "arx4" else q[2:]
 
     @property
     def adaptive(self) -> bool:
@@ -88,10 +123,10 @@ class Flight:
         self.horiz = np.zeros(4)  # north, east, v_north, v_east
         # Nonlinear plant: 12-state NED vector (see quad_dynamics).
         self.x = [0.0] * 12
-        b1_0 = model_b1(linear_gains(cfg.quad.mass0_kg, cfg.quad), self.T)
-        self.theta = np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0])
-        self.P = np.stack([cfg.estimator.p0 * np.eye(4) for _ in range(4)])
+        b1_0 = self._b0
+        self._init_estimator(np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0]))
         self.M = self.M_nominal
+        self.band_hit = [False] * 4
         # Regressors of eq. 15 per channel (rows): y(k-1), y(k-2), u(k-1), u(k-2), prefiltered.
         self.X = np.zeros((4, 4))
         self.prefilter = Prefilter(cfg.estimator.prefilter_radps, self.T, (2, 4))
@@ -106,6 +141,86 @@ class Flight:
         self.ctrl.reset()
         self.u_last = np.zeros(4)
         self.omega = np.full(4, hover_speed_radps(cfg.quad.mass0_kg, cfg.quad))
+
+    def _init_estimator(self, theta: np.ndarray) -> None:
+        """Estimator state for the configured method and structure, starting from ``theta``.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray, shape (4, 4)
+            The present estimate (-a1, -a2, b1, b2) per channel, in physical units.
+        """
+        est = self.config.estimator
+        b0 = self._b0
+        if est.model_structure == "arx4":
+            self._n = 4
+            theta_n = theta / np.stack([np.ones(4), np.ones(4), b0, b0], axis=1)
+        else:
+            self._n = 2
+            theta_n = theta[:, 2:] / b0[:, None]
+        bad = ~np.isfinite(theta_n).all(axis=1)
+        theta_n[bad] = THETA0_ARX4 if self._n == 4 else THETA0_KNOWN_A
+        self.theta_n = theta_n
+        self._theta_prior = theta_n.copy()
+        n = self._n
+        if est.estimator == "efra":
+            p_init = min(est.p0, efra_steady_p(est.forgetting, est.efra_beta, est.efra_delta))
+        elif est.estimator == "nlms":
+            p_init = est.nlms_step
+        else:
+            p_init = est.p0
+        self.P = np.stack([p_init * np.eye(n) for _ in range(4)])
+        self.window: WindowBuffer | None = (
+            window_buffer(4, n, est.window_length) if est.estimator == "window" else None)
+        self.residual = np.zeros(4)
+        self._theta_from_normalised()
+
+    def _theta_from_normalised(self) -> None:
+        """Physical (-a1, -a2, b1, b2) per channel from the normalised estimate."""
+        b0 = self._b0
+        tn = self.theta_n
+        if self._n == 4:
+            self.theta = np.stack([tn[:, 0], tn[:, 1], tn[:, 2] * b0, tn[:, 3] * b0], axis=1)
+        else:
+            self.theta = np.stack([np.full(4, 2.0), np.full(4, -1.0), tn[:, 0] * b0,
+                                   tn[:, 1] * b0], axis=1)
+
+    def _identify(self, X: np.ndarray, y_id: np.ndarray, active: np.ndarray) -> None:
+        """One update of the configured estimator on the regressors of eq. 15."""
+        est = self.config.estimator
+        b0 = self._b0
+        if self._n == 4:
+            Xn = np.stack([X[:, 0], X[:, 1], X[:, 2] * b0, X[:, 3] * b0], axis=1)
+            yn = y_id
+        else:
+            # known-a: y(k) - 2 y(k-1) + y(k-2) = b1 u(k-1) + b2 u(k-2).
+            Xn = X[:, 2:] * b0[:, None]
+            yn = y_id - 2.0 * X[:, 0] + X[:, 1]
+        kind = est.estimator
+        th, P = self.theta_n, self.P
+        if kind == "rls":
+            step = rls_step(th, P, Xn, yn, active)
+        elif kind == "forgetting":
+            step = rls_step(th, P, Xn, yn, active, est.forgetting)
+            n = self._n
+            # Windup bound: unexcited directions capped at trace_max / n; a floor far below any
+            # variance the data can produce keeps P positive definite against rounding.
+            P_b = clip_eigenvalues(step.P, est.covariance_trace_max / n,
+                                   est.covariance_trace_max * 1e-14)
+            step = step._replace(P=P_b)
+        elif kind == "efra":
+            step = efra_step(th, P, Xn, yn, active, est.forgetting, est.efra_alpha,
+                             est.efra_beta, est.efra_delta)
+        elif kind == "kalman":
+            step = kalman_step(th, P, Xn, yn, active, self._kalman_Q, self._kalman_R)
+        elif kind == "nlms":
+            step = nlms_step(th, P, Xn, yn, active, est.nlms_step)
+        else:
+            assert self.window is not None
+            step, self.window = window_step(th, P, Xn, yn, active, self.window,
+                                            self._theta_prior, est.p0)
+        self.theta_n, self.P, self.residual = step.theta, step.P, step.residual
+        self._theta_from_normalised()
 
     def _switch_plant(self, plant: str) -> None:
         """Carry the state across a plant change, so a switch mid-flight is continuous."""
@@ -168,13 +283,9 @@ class Flight:
         X[:, 3] = X[:, 2]
         X[:, 2] = u_id_prev
         frozen = self.freeze_left
-        active_list = [finite and f == 0 for f in frozen]
-        if self.k >= 2 and any(active_list):
-            active = np.array(active_list)
-            trace_max = est.covariance_trace_max if est.forgetting < 1.0 else np.inf
-            self.theta, self.P = rls_update_batch(
-                self.theta, self.P, X, y_id, active, est.forgetting, trace_max
-            )
+        active_list = [finite and f == 0 and self.k >= 2 for f in frozen]
+        if any(active_list):
+            self._identify(X, y_id, np.array(active_list))
         X[:, 1] = X[:, 0]
         X[:, 0] = y_id
 
@@ -184,8 +295,13 @@ class Flight:
             th = self.theta
             b_hat = th[:, 2] if est.gain_source == "b1" else 0.5 * (th[:, 2] + th[:, 3])
             self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T, est.M_slew_per_s)
+            # The band is the last resort: say so whenever it, not the estimate, sets M.
+            lo_edge, hi_edge = M_nom / est.M_band, M_nom * est.M_band
+            band_hit = ((self.M <= lo_edge * (1 + 1e-12)) | (self.M >= hi_edge * (1 - 1e-12)))
+            self.band_hit = band_hit.tolist() if est.M_band > 1.0 else [False] * 4
         else:
             self.M = M_nom
+            self.band_hit = [False] * 4
 
         # PID-A, eq. 23, u = Gc M.
         error = refs - y_meas if finite else np.zeros(4)
@@ -205,9 +321,19 @@ class Flight:
             tilt = max(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5) if finite else 1.0
             m_est = carried_mass_kg(quad.mass0_kg, rho, float(y_meas[3]) if finite else 0.0)
             omega_trim = hover_speed_radps(m_est, quad) / math.sqrt(tilt)
-        omega, u = mix_with_priority(omega_trim, u_cmd, quad.omega_min_radps, quad.omega_max_radps)
-        saturated = u is not u_cmd  # the mixer hands back u_cmd itself when nothing had to give
-        clipped = (u != u_cmd).tolist() if saturated else [False] * 4
+        lo, hi = quad.omega_min_radps, quad.omega_max_radps
+        omega, u = mix_with_priority(omega_trim, u_cmd, lo, hi)
+        # The mixer hands back u_cmd itself when nothing had to give. A trim beyond the motor
+        # limit (a tether too heavy for the rotors) saturates even a zero command.
+        saturated = u is not u_cmd or not lo <= omega_trim <= hi
+        if saturated:
+            # What the rotors really deliver, relative to the trim (the mixer inverted).
+            w1, w2, w3, w4 = omega.tolist()
+            u = np.array([w4 - w2, w1 - w3, (w1 + w3) - (w2 + w4),
+                          (w1 + w2 + w3 + w4) - 4.0 * omega_trim])
+            clipped = (np.abs(u - u_cmd) > 1e-9 * (1.0 + np.abs(u_cmd))).tolist()
+        else:
+            clipped = [False] * 4
 
         # Plant.
         ground = False
@@ -252,6 +378,9 @@ class Flight:
             fault |= FAULT_GROUND
         if abs(y_true[0]) > math.pi / 2 or abs(y_true[1]) > math.pi / 2:
             fault |= FAULT_ATTITUDE
+        band_hit = self.band_hit
+        if any(band_hit):
+            fault |= FAULT_BAND
 
         self.freeze_left = [
             self.hold_steps if c else max(f - 1, 0) for f, c in zip(frozen, clipped, strict=True)
@@ -269,9 +398,12 @@ class Flight:
         b1m = model_b1(K, T).tolist()
         Ms = self.M.tolist()
         Mi = (1.0 / K).tolist()
+        trP = np.trace(self.P, axis1=1, axis2=2).tolist()
+        res = self.residual.tolist()
         for c in range(4):
             tc = th[c]
-            out += (yt[c], rf[c], ym[c], uu[c], -tc[0], -tc[1], tc[2], tc[3], b1m[c], Ms[c], Mi[c])
+            out += (yt[c], rf[c], ym[c], uu[c], -tc[0], -tc[1], tc[2], tc[3], b1m[c], Ms[c], Mi[c],
+                    trP[c], res[c], float(band_hit[c]), float(not active_list[c]))
         out += omega.tolist()
         out += (px, py, pz, vx, vy, vz, wx, wy, wz, float(fault))
 
@@ -303,7 +435,26 @@ class Simulation:
         return field_names(self._config.twin)
 
     def schema(self) -> list[dict[str, str]]:
-        return schema_dicts(self._config.twin)
+        return schema_dicts(self._config.twin, self.twin_label())
+
+    def twin_label(self) -> str:
+        """What the comparison flight flies, for the schema's meaning strings."""
+        t = self._config.twin_params
+        if t.control == "fixed":
+            return "fixed gain"
+        return f"adaptive, {t.estimator}, {t.model_structure}"
+
+    def notices(self) -> list[str]:
+        """Physics the student should be told about, e.g. a tether too heavy to lift."""
+        cfg = self._config
+        out = []
+        h_max = climb_limit_m(cfg)
+        if h_max < cfg.refs.alt_target_m:
+            out.append(
+                f"cannot climb above h = {h_max:.1f} m at omega_max = "
+                f"{cfg.quad.omega_max_radps:.0f} rad/s (tether {cfg.tether.density_kg_per_m:g} "
+                f"kg/m, target {cfg.refs.alt_target_m:g} m)")
+        return out
 
     def params(self) -> dict[str, Any]:
         return flat_params(self._config)
@@ -312,8 +463,11 @@ class Simulation:
         """Back to t = 0 at rest on the ground; a new ``seed`` replaces the old one."""
         if seed is not None:
             self.seed = int(seed)
-        noise_ss, wind_ss = np.random.SeedSequence(self.seed).spawn(2)
+        noise_ss, wind_ss, dither_ss = np.random.SeedSequence(self.seed).spawn(3)
         self._rng_noise = np.random.default_rng(noise_ss)
+        self._rng_dither = np.random.default_rng(dither_ss)
+        self._dither_sign = np.zeros(4)
+        self._dither_left = 0
         self.wind = Wind(self._config.wind, self._config.sample_time_s,
                          np.random.default_rng(wind_ss))
         self._noise_block = np.empty((0, 4))
@@ -321,8 +475,8 @@ class Simulation:
         self._noise_pos = 0
         self.k = 0
         self.t_s = 0.0
-        self.flight = Flight(self._config, adaptive=True)
-        self.twin = Flight(self._config, adaptive=False) if self._config.twin else None
+        self.flight = Flight(self._config)
+        self.twin = Flight(self._config.twin_config()) if self._config.twin else None
 
     def set_params(self, **changes: Any) -> SimConfig:
         """Apply flat parameter changes between steps and return the new config.
@@ -342,13 +496,13 @@ class Simulation:
             self.wind.set_params(new.wind)
         self.flight.configure(new)
         if new.twin and self.twin is None:
-            # The twin starts from the adaptive flight's present state, with adaptation off.
+            # The twin starts from the adaptive flight's present state (its own copy of it),
+            # then flies its own control.
             self.twin = copy.deepcopy(self.flight)
-            self.twin.adaptive_override = False
         elif not new.twin:
             self.twin = None
         if self.twin is not None:
-            self.twin.configure(new)
+            self.twin.configure(new.twin_config())
         return new
 
     def step(self) -> dict[str, float]:
@@ -361,6 +515,7 @@ class Simulation:
         t = self.t_s
         refs = reference_values(t, cfg.refs)
         wind = self.wind.step(t, max(float(refs[3]), 0.0))
+        refs = refs + self._next_dither()
         noise = self._next_noise() * self._noise_scale
         row: list[float] = [t]
         self.flight.step(refs, noise, wind, row)
@@ -379,6 +534,19 @@ class Simulation:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
         cfg = self._config
         self._noise_scale = np.array([math.radians(cfg.noise_deg)] * 3 + [cfg.noise_alt_m])
+
+    def _next_dither(self) -> np.ndarray:
+        """PRBS persistent excitation: random +-1 per channel, held for ``dither_period_s``.
+
+        The signs are drawn whatever the amplitude, so switching the dither on does not shift
+        any other random stream; the same dither reaches the flight and its twin.
+        """
+        d = self._config.dither
+        if self._dither_left <= 0:
+            self._dither_sign = np.where(self._rng_dither.random(4) < 0.5, -1.0, 1.0)
+            self._dither_left = max(1, round(d.period_s / self._config.sample_time_s))
+        self._dither_left -= 1
+        return self._dither_sign * np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
 
     def _next_noise(self) -> np.ndarray:
         """Uniform white noise in [-1, 1) per channel; drawn in blocks, same stream as one by one."""

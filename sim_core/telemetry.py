@@ -1,7 +1,9 @@
 """The one telemetry schema: every signal's name, unit and meaning.
 
-The same names are CSV columns, websocket fields and chart trace names. Fields of the fixed-gain twin
-flight carry the ``twin_`` prefix; the time column is shared.
+The same names are CSV columns, websocket fields and chart trace names. Fields of the comparison
+flight (the twin: fixed gain, or adaptive with its own estimator) carry the ``twin_`` prefix,
+whatever it flies, so the names stay one schema; the meaning strings say which control it flies.
+The time column is shared.
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ FAULT_NAN = 1
 FAULT_SATURATION = 2
 FAULT_GROUND = 4
 FAULT_ATTITUDE = 8
+FAULT_BAND = 16
 FAULT_BITS: dict[str, int] = {
     "nan": FAULT_NAN,
     "saturation": FAULT_SATURATION,
     "ground": FAULT_GROUND,
     "attitude": FAULT_ATTITUDE,
+    "band": FAULT_BAND,
 }
 
 
@@ -57,6 +61,13 @@ def _flight_fields() -> list[Field]:
             Field(f"M_{ch}", f"({INPUT_UNIT})/{unit}/s^2", f"adaptive gain M of {ch} in use"),
             Field(f"M_ideal_{ch}", f"({INPUT_UNIT})/{unit}/s^2",
                   f"ideal gain M* = 1/K of {ch} at the true current mass"),
+            Field(f"trace_P_{ch}", "1",
+                  f"trace of the {ch} estimator's covariance (normalised parameters)"),
+            Field(f"residual_{ch}", unit, f"a-priori residual of the {ch} estimator"),
+            Field(f"band_hit_{ch}", "bool",
+                  f"1 when the safety band, not the estimate, sets M of {ch}"),
+            Field(f"frozen_{ch}", "bool",
+                  f"1 when {ch} identification is frozen (saturation, ground contact)"),
         ]
     out += [Field(f"omega_{i}_radps", "rad/s", f"rotor {i} speed") for i in range(1, 5)]
     out += [
@@ -69,7 +80,8 @@ def _flight_fields() -> list[Field]:
         Field("wind_x_mps", "m/s", "wind velocity x (mean + turbulence + gust), world frame"),
         Field("wind_y_mps", "m/s", "wind velocity y, world frame"),
         Field("wind_z_mps", "m/s", "wind velocity z, world frame"),
-        Field("fault", "bits", "fault flags: 1 NaN state, 2 motor saturation, 4 ground, 8 attitude"),
+        Field("fault", "bits",
+              "fault flags: 1 NaN state, 2 motor saturation, 4 ground, 8 attitude, 16 M band"),
     ]
     return out
 
@@ -79,12 +91,16 @@ TIME_FIELD = Field("t_s", "s", "simulated time")
 TWIN_PREFIX = "twin_"
 
 
-def schema(twin: bool = True) -> tuple[Field, ...]:
-    """All fields of a frame, in column order; the twin's come last with the ``twin_`` prefix."""
+def schema(twin: bool = True, twin_label: str = "fixed gain") -> tuple[Field, ...]:
+    """All fields of a frame, in column order; the twin's come last with the ``twin_`` prefix.
+
+    ``twin_label`` says what the twin flies ("fixed gain", "adaptive, kalman, known-a"); it goes
+    into the meaning strings only, never into the names.
+    """
     out = (TIME_FIELD, *FLIGHT_FIELDS)
     if twin:
         out += tuple(
-            Field(TWIN_PREFIX + f.name, f.unit, f"fixed-gain twin: {f.meaning}")
+            Field(TWIN_PREFIX + f.name, f.unit, f"twin ({twin_label}): {f.meaning}")
             for f in FLIGHT_FIELDS
         )
     return out
@@ -95,9 +111,10 @@ def field_names(twin: bool = True) -> tuple[str, ...]:
     return tuple(f.name for f in schema(twin))
 
 
-def schema_dicts(twin: bool = True) -> list[dict[str, str]]:
+def schema_dicts(twin: bool = True, twin_label: str = "fixed gain") -> list[dict[str, str]]:
     """The schema as plain dictionaries, for JSON."""
-    return [{"name": f.name, "unit": f.unit, "meaning": f.meaning} for f in schema(twin)]
+    return [{"name": f.name, "unit": f.unit, "meaning": f.meaning}
+            for f in schema(twin, twin_label)]
 
 
 FLIGHT_NAMES: tuple[str, ...] = tuple(f.name for f in FLIGHT_FIELDS)
