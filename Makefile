@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: serve test lint run bench load-bench redraw-bench image container-check clean
+.PHONY: serve test lint run bench load-bench redraw-bench image container-check clean mutation
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -37,6 +37,12 @@ redraw-bench: $(STAMP)
 
 container-check: $(STAMP)
 	bash scripts/container_check.sh
+
+# Mutation testing (mutmut, [tool.mutmut] in pyproject.toml) of sim_core/ and the access and
+# validation modules against the fast tests; prints killed / survived / timeouts / equivalent.
+# MUTANTS='sim_core.controller.*' limits the run; MUTATION_JOBS sets the parallelism (default 2).
+mutation: $(STAMP)
+	set -f; $(PY) scripts/mutation_score.py --run $(MUTANTS)
 
 clean:
 	rm -rf $(VENV) runs test-artifacts .pytest_cache .ruff_cache

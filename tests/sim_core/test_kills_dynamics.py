@@ -1,0 +1,247 @@
+"""The plants against closed forms derived by hand, not against the code's own formulas.
+
+* the linear plant's step is the exact ZOH of a double integrator with the acceleration held;
+* the nonlinear dynamics are Newton-Euler written out in vectors: translational forces rotated by
+  R_world_body, Euler rates by eq. 2, and the body-rate derivative
+  I w' = M - w x (I w + h_r) with the rotors' angular momentum h_r = Ir Omega_r e_z, where each
+  rotor's spin direction is the opposite of the yaw reaction torque it puts on the body (eq. 8).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sim_core.integrators import integrate, rk4_step
+from sim_core.linear_plant import double_integrator_zoh, step_channels
+from sim_core.params import QuadParams
+from sim_core.quadrotor import (
+    body_wrench,
+    hover_speed_radps,
+    plant_constants,
+    quad_dynamics,
+)
+
+# A vehicle with three different inertias and a large rotor inertia, so that no term of the
+# body-rate equation can stand in for another one.
+QUAD = replace(QuadParams(), Ixx_kg_m2=7.1e-3, Iyy_kg_m2=11.3e-3, Izz_kg_m2=19.7e-3,
+               Ir_kg_m2=3.3e-4, arm_length_m=0.23, mass0_kg=2.3)
+
+
+# -- linear plant ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("T", [0.02, 0.005, 0.3])
+def test_step_channels_is_the_zoh_of_a_double_integrator(T: float) -> None:
+    rng = np.random.default_rng(11)
+    y, v, a = rng.normal(size=(3, 6)) * [[3.0], [2.0], [5.0]]
+    y1, v1 = step_channels(y, v, a, T)
+    np.testing.assert_allclose(y1, y + T * v + T * T / 2 * a, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(v1, v + T * a, rtol=1e-13, atol=1e-13)
+    # Scalars work the same way (the linear plant steps its horizontal position with floats).
+    ys, vs = step_channels(float(y[0]), float(v[0]), float(a[0]), T)
+    assert ys == pytest.approx(y1[0], rel=1e-14) and vs == pytest.approx(v1[0], rel=1e-14)
+
+
+def test_constant_acceleration_lands_on_the_parabola_after_many_steps() -> None:
+    T, n = 0.02, 500
+    y, v, a = np.array([1.0, -2.0]), np.array([0.5, 3.0]), np.array([-0.7, 0.25])
+    yk, vk = y.copy(), v.copy()
+    for _ in range(n):
+        yk, vk = step_channels(yk, vk, a, T)
+    t = n * T
+    np.testing.assert_allclose(yk, y + v * t + a * t * t / 2, rtol=1e-11)
+    np.testing.assert_allclose(vk, v + a * t, rtol=1e-11)
+
+
+def test_stepped_plant_obeys_the_arx_model_of_eq_22() -> None:
+    """y(k) = 2 y(k-1) - y(k-2) + b1 u(k-1) + b2 u(k-2) with (a1, a2, b1, b2) of the ZOH helper."""
+    T, K = 0.02, 0.37
+    a1, a2, b1, b2 = double_integrator_zoh(K, T)
+    assert (a1, a2) == pytest.approx((-2.0, 1.0), abs=1e-12)
+    assert b1 == pytest.approx(K * T * T / 2, rel=1e-12) and b2 == pytest.approx(b1, rel=1e-12)
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=200) * 40.0
+    y, v = np.zeros(1), np.zeros(1)
+    ys = [0.0]
+    for uk in u:
+        y, v = step_channels(y, v, np.array([K * uk]), T)
+        ys.append(float(y[0]))
+    ys_arr = np.array(ys)
+    pred = -a1 * ys_arr[1:-1] - a2 * ys_arr[:-2] + b1 * u[1:] + b2 * u[:-1]
+    np.testing.assert_allclose(ys_arr[2:], pred, rtol=1e-9, atol=1e-12)
+
+
+# -- nonlinear dynamics: a reference written out in vectors ----------------------------------------
+def _R(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Z-Y-X body-to-world rotation, as the product of its three elementary rotations."""
+    return _Rz(psi) @ _Ry(theta) @ _Rx(phi)
+
+
+def _euler_rates(phi: float, theta: float, rates: np.ndarray) -> np.ndarray:
+    """Eq. 2: the body rates (p, q, r) are the sum of the three Euler-angle rates, each about its
+    own intermediate axis; solve that linear relation instead of writing the inverse down."""
+    e1 = np.array([1.0, 0.0, 0.0])  # phi_dot about body x
+    e2 = _Rx(phi).T @ np.array([0.0, 1.0, 0.0])  # theta_dot about the intermediate y
+    e3 = _Rx(phi).T @ _Ry(theta).T @ np.array([0.0, 0.0, 1.0])  # psi_dot about world z
+    return np.linalg.solve(np.column_stack([e1, e2, e3]), rates)
+
+
+def _Rx(a: float) -> np.ndarray:
+    return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+
+
+def _Ry(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+def _Rz(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+
+def _yaw_reaction_signs(quad: QuadParams) -> np.ndarray:
+    """Sign of the yaw moment (about body +z) each rotor puts on the body, read off the model."""
+    p = plant_constants(quad, 0.0, (0.0, 0.0), (0.0, 0.0, 0.0))
+    hover = hover_speed_radps(quad.mass0_kg, quad)
+    x = [0.0] * 12
+    base = quad_dynamics(0.0, x, [hover] * 4, p)[11]
+    signs = []
+    for i in range(4):
+        w = [hover] * 4
+        w[i] += 10.0
+        signs.append(np.sign(quad_dynamics(0.0, x, w, p)[11] - base))
+    return np.array(signs)
+
+
+def _reference_derivative(x: np.ndarray, w: np.ndarray, quad: QuadParams, rho: float,
+                          anchor: tuple[float, float], wind: np.ndarray) -> np.ndarray:
+    pos, vel, ang, rates = x[0:3], x[3:6], x[6:9], x[9:12]
+    b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
+    s = w * w
+    thrust = b * s.sum()
+    moments = np.array([L * b * (s[3] - s[1]), L * b * (s[0] - s[2]),
+                        d * (s[0] + s[2] - s[1] - s[3])])  # eq. 8
+    # Tether: straight from the anchor, its whole weight rho g l pulling toward the anchor.
+    rel = pos - np.array([anchor[0], anchor[1], 0.0])
+    length = float(np.linalg.norm(rel))
+    mass = quad.mass0_kg + rho * length
+    f_tether = -rho * quad.g_mps2 * rel
+    v_air = wind - vel
+    f_drag = 0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2 * np.linalg.norm(v_air) * v_air
+    f_thrust = _R(*ang) @ np.array([0.0, 0.0, -thrust])
+    f_gravity = np.array([0.0, 0.0, quad.mass0_kg * quad.g_mps2])
+    acc = (f_thrust + f_tether + f_drag + f_gravity) / mass
+    # Newton-Euler with spinning rotors: each spins opposite to the yaw torque it exerts.
+    inertia = np.diag([quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2])
+    spin = -_yaw_reaction_signs(quad)
+    h_rotors = np.array([0.0, 0.0, quad.Ir_kg_m2 * float(spin @ w)])
+    rate_dot = np.linalg.solve(inertia, moments - np.cross(rates, inertia @ rates + h_rotors))
+    return np.concatenate([vel, acc, _euler_rates(ang[0], ang[1], rates), rate_dot])
+
+
+def _random_state(rng: np.random.Generator) -> np.ndarray:
+    pos = rng.uniform([-3, -3, -12], [3, 3, -1])
+    vel = rng.normal(size=3) * 2.0
+    ang = rng.uniform(-0.6, 0.6, size=3) * [1, 1, 3]
+    rates = rng.normal(size=3) * 3.0
+    return np.concatenate([pos, vel, ang, rates])
+
+
+def test_rotor_spin_directions_follow_eq_8() -> None:
+    # Rotors 1 and 3 turn one way, 2 and 4 the other (eq. 8's d (O1^2 + O3^2 - O2^2 - O4^2)).
+    signs = _yaw_reaction_signs(QUAD)
+    assert signs.tolist() == [1.0, -1.0, 1.0, -1.0]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_quad_dynamics_is_newton_euler(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x = _random_state(rng)
+    w = hover_speed_radps(QUAD.mass0_kg, QUAD) + rng.uniform(-250, 250, size=4)
+    rho = 0.35 if seed % 2 else 0.0
+    anchor = (float(rng.normal()), float(rng.normal()))
+    wind = rng.normal(size=3) * 4.0
+    p = plant_constants(QUAD, rho, anchor, wind)
+    got = np.array(quad_dynamics(0.0, x.tolist(), w.tolist(), p))
+    want = _reference_derivative(x, w, QUAD, rho, anchor, wind)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+
+
+def test_gyroscopic_term_alone() -> None:
+    """Equal inertias (no w x I w), balanced pairs (no roll or pitch moment): only the rotors'
+    gyroscopic torque -w x h_r is left in roll and pitch. With more speed on rotors 2 and 4, a roll
+    rate gives a pitch acceleration of +p Ir Omega_r / Iyy and a pitch rate a roll acceleration of
+    -q Ir Omega_r / Ixx."""
+    quad = replace(QUAD, Ixx_kg_m2=0.01, Iyy_kg_m2=0.01, Izz_kg_m2=0.01)
+    p = plant_constants(quad, 0.0, (0.0, 0.0), (0.0, 0.0, 0.0))
+    w13, w24 = 800.0, 900.0
+    omega_r = 2 * w24 - 2 * w13  # rotors 2 and 4 spin along +z body (down), 1 and 3 up
+    rates = (0.7, -1.3, 0.4)
+    x = [0.0] * 9 + list(rates)
+    xdot = quad_dynamics(0.0, x, [w13, w24, w13, w24], p)
+    ir = quad.Ir_kg_m2
+    assert xdot[9] == pytest.approx(-rates[1] * ir * omega_r / 0.01, rel=1e-12)
+    assert xdot[10] == pytest.approx(rates[0] * ir * omega_r / 0.01, rel=1e-12)
+    # Yaw: only the rotor drag torque (the gyroscopic torque has no z component).
+    yaw = quad.torque_coeff_N_m_s2 * 2 * (w13**2 - w24**2) / 0.01
+    assert xdot[11] == pytest.approx(yaw, rel=1e-12)
+
+
+def test_body_wrench_is_eq_8() -> None:
+    w = [900.0, 950.0, 1010.0, 870.0]
+    s = [v * v for v in w]
+    b, d, L = QUAD.thrust_coeff_N_s2, QUAD.torque_coeff_N_m_s2, QUAD.arm_length_m
+    got = body_wrench(w, QUAD)
+    assert got == pytest.approx((b * sum(s), L * b * (s[3] - s[1]), L * b * (s[0] - s[2]),
+                                 d * (s[0] + s[2] - s[1] - s[3])), rel=1e-14)
+
+
+def test_hover_is_an_equilibrium_and_the_tether_pulls_toward_the_anchor() -> None:
+    hover = hover_speed_radps(QUAD.mass0_kg, QUAD)
+    assert 4 * QUAD.thrust_coeff_N_s2 * hover**2 == pytest.approx(QUAD.mass0_kg * QUAD.g_mps2)
+    p = plant_constants(QUAD, 0.0, (0.0, 0.0), (0.0, 0.0, 0.0))
+    x = [0.0, 0.0, -5.0] + [0.0] * 9
+    np.testing.assert_allclose(quad_dynamics(0.0, x, [hover] * 4, p), np.zeros(12), atol=1e-12)
+    # With a tether straight above the anchor the quad sinks at rho g l / m.
+    rho = 0.2
+    p = plant_constants(QUAD, rho, (0.0, 0.0), (0.0, 0.0, 0.0))
+    xdot = quad_dynamics(0.0, x, [hover] * 4, p)
+    assert xdot[5] == pytest.approx(rho * QUAD.g_mps2 * 5.0 / (QUAD.mass0_kg + rho * 5.0))
+    # On the anchor (length 0) there is no tether force at all.
+    x0 = [0.0] * 12
+    np.testing.assert_allclose(quad_dynamics(0.0, x0, [hover] * 4, p), np.zeros(12), atol=1e-12)
+
+
+# -- the integrator ------------------------------------------------------------------------------
+def _harmonic(t: float, x: list[float], u: list[float], p: object) -> list[float]:
+    return [x[1], -x[0] + u[0] + math.cos(t)]
+
+
+def test_rk4_is_fourth_order_and_uses_the_time_argument() -> None:
+    # x'' + x = cos t from rest: x = t sin(t) / 2 (a forcing that depends on t).
+    def solve(n: int) -> float:
+        return integrate(_harmonic, 0.0, [0.0, 0.0], [0.0], None, 2.0 / n, n)[0]
+
+    exact = 1.0 * math.sin(2.0)
+    errors = [abs(solve(n) - exact) for n in (20, 40, 80)]
+    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
+    assert all(3.8 < o < 4.2 for o in orders), orders
+    assert errors[-1] < 1e-7
+
+
+def test_rk4_step_matches_the_classical_tableau() -> None:
+    def f(t: float, x: list[float], u: list[float], p: object) -> list[float]:
+        return [x[0] * t + u[0], x[0] - x[1] * x[1]]
+
+    t, x, u, h = 0.3, [1.2, -0.4], [0.5], 0.1
+    k1 = np.array(f(t, x, u, None))
+    k2 = np.array(f(t + h / 2, list(np.array(x) + h / 2 * k1), u, None))
+    k3 = np.array(f(t + h / 2, list(np.array(x) + h / 2 * k2), u, None))
+    k4 = np.array(f(t + h, list(np.array(x) + h * k3), u, None))
+    want = np.array(x) + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(rk4_step(f, t, x, u, None, h), want, rtol=1e-14)
+    # integrate() advances the time argument step by step.
+    two = integrate(f, t, x, u, None, h, 2)
+    np.testing.assert_allclose(two, rk4_step(f, t + h, rk4_step(f, t, x, u, None, h), u, None, h),
+                               rtol=1e-14)
