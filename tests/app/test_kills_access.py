@@ -222,7 +222,7 @@ def test_ws_controls_only_with_the_exact_token(lab: TestClient, channel: str) ->
 
 
 # -- origins ----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("origin", ["http://testserver", "http://TestServer/", "https://testserver",
+@pytest.mark.parametrize("origin", ["http://testserver", "http://TestServer/",
                                     ALLOWED_ORIGIN, ALLOWED_ORIGIN.upper(), ALLOWED_ORIGIN + "/"])
 def test_own_and_allowed_origins_may_change(lab: TestClient, origin: str) -> None:
     r = lab.patch("/api/params", json={"speed": 1},
@@ -232,7 +232,7 @@ def test_own_and_allowed_origins_may_change(lab: TestClient, origin: str) -> Non
         assert ws.receive_json()["type"] == "hello"
 
 
-@pytest.mark.parametrize("origin", ["http://evil.example", "null", "", "testserver",
+@pytest.mark.parametrize("origin", ["http://evil.example", "null", "", "testserver", "https://testserver",
                                     "http://testserver.evil", "http://testserver:81",
                                     "https://lab.example:8443", "http://lab.example",
                                     "http://[::1", "http://lab.example:8443.evil"])
@@ -260,7 +260,8 @@ def test_no_or_blank_token_on_loopback_lets_everyone_control(token: str | None) 
     assert settings.token is None and not settings.token_required
     assert with_token(settings) == (settings, False)
     app = create_app(settings, runner_options={"running": False})
-    with TestClient(app) as c:
+    # An open lab answers loopback host names only (DNS rebinding), so the client is 127.0.0.1.
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
         assert c.get("/api/access").json() == {"control": True, "token_required": False}
         assert c.get("/api/access?token=").json()["control"] is True
         assert "set-cookie" not in c.get("/?token=").headers
