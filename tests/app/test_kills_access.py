@@ -286,6 +286,7 @@ def test_loopback_hosts(host: str) -> None:
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "", "128.0.0.1", "10.0.0.1", "localhost.evil",
+                                  "Xlocalhost", "localhostX", "X::1",
                                   "[::2]", "lab.example", "not an address"])
 def test_exposed_hosts(host: str) -> None:
     assert not is_loopback(host)
@@ -300,3 +301,12 @@ def test_allowed_origins_are_normalised_from_a_list_or_a_comma_string() -> None:
     assert _settings(allowed_origins=("https://a.example",)).allowed_origins == expected[:1]
     assert _settings(allowed_origins="").allowed_origins == []
     assert normalize_origin("  HTTP://X.Example:9/ ") == "http://x.example:9"
+    assert normalize_origin("http://BOX") == "http://box"
+
+
+def test_a_generated_token_carries_24_random_bytes() -> None:
+    import base64
+
+    settings, _ = with_token(_settings(host="0.0.0.0"))
+    assert settings.token is not None and len(settings.token) == 32
+    assert len(base64.urlsafe_b64decode(settings.token + "=" * (-len(settings.token) % 4))) == 24
