@@ -42,7 +42,8 @@ import numpy as np
 import viser
 
 from app.viser_proxy import CONTROL_HEADER
-from sim_core.params import PLANTS, TURBULENCE_LEVELS, QuadParams, SimConfig, flat_params
+from sim_core import scenarios
+from sim_core.params import CHANNELS, SPEC, ParamSpec, QuadParams, SimConfig, flat_params
 from sim_core.rotations import quat_wxyz_zup
 
 logger = logging.getLogger(__name__)
@@ -71,48 +72,69 @@ NODE_NAMES: tuple[str, ...] = (
 
 ControlKind = Literal["slider", "number", "dropdown", "checkbox"]
 
+#: A number whose range holds more steps than this gets a number box instead of a slider (the
+#: dashboard's rule too, see static/controls.js).
+MAX_SLIDER_STEPS = 2000
+
 
 @dataclass(frozen=True)
 class Control:
-    """One dashboard parameter as a GUI input; ``name`` is the flat parameter it submits."""
+    """One parameter's GUI input, derived from its :class:`sim_core.params.ParamSpec`.
+
+    ``name`` is the flat parameter it submits, in SI units; the input shows ``value * scale`` in
+    ``unit`` (degrees for radians), and ``lo``, ``hi`` and ``step`` are in those display units.
+    """
 
     name: str
     kind: ControlKind
     label: str
     hint: str
+    group: str = ""
     lo: float = 0.0
     hi: float = 1.0
     step: float = 0.01
     options: tuple[str, ...] = ()
+    scale: float = 1.0
+    unit: str = ""
+
+    def to_display(self, value: Any) -> float:
+        return float(value) * self.scale
+
+    def from_display(self, value: Any) -> float:
+        return float(value) / self.scale
 
 
-CONTROLS: tuple[Control, ...] = (
-    Control("tether_density_kg_per_m", "slider", "Tether ρ (kg/m)",
-            "tether linear density rho in kg/m (mass m = m0 + rho h)", 0.0, 2.0, 0.01),
-    Control("wind_speed_mps", "slider", "Wind speed (m/s)", "mean wind speed in m/s",
-            0.0, 15.0, 0.1),
-    Control("wind_dir_deg", "slider", "Wind dir (deg)",
-            "heading the wind blows toward, in degrees from +x (north) toward +y (west)",
-            -180.0, 180.0, 1.0),
-    Control("turbulence", "dropdown", "Turbulence", "Dryden turbulence level",
-            options=TURBULENCE_LEVELS),
-    Control("roll_amp_rad", "slider", "Roll amp (rad)",
-            "amplitude of the roll reference, in RADIANS (0.1 rad = 5.7 deg)", 0.0, 1.5, 0.01),
-    Control("pitch_amp_rad", "slider", "Pitch amp (rad)",
-            "amplitude of the pitch reference, in RADIANS (0.1 rad = 5.7 deg)", 0.0, 1.5, 0.01),
-    Control("yaw_setpoint_rad", "slider", "Yaw setpoint (rad)",
-            "yaw reference, in RADIANS (pi/6 = 0.52 rad = 30 deg)", -3.14, 3.14, 0.01),
-    Control("alt_target_m", "slider", "Alt target (m)", "altitude the climb ends at, in m",
-            0.0, 50.0, 0.1),
-    Control("alt_climb_time_s", "number", "Climb time (s)",
-            "duration of the climb to the altitude target, in s", 0.1, 3600.0, 0.1),
-    Control("adaptive", "checkbox", "Adaptive gain (PID-A)",
-            "on: the RLS-identified gain M adapts; off: fixed model gain"),
-    Control("plant", "dropdown", "Plant", "linearised (eqs. 3-6) or full nonlinear 6-DOF model",
-            options=PLANTS),
-)
+def control_from_spec(spec: ParamSpec) -> Control:
+    """The GUI input of one spec entry: slider, number box, dropdown or checkbox."""
+    unit = spec.display_unit if spec.display_unit not in ("", "1") else ""
+    label = f"{spec.label} ({unit})" if unit else spec.label
+    common = {"name": spec.name, "label": label, "hint": spec.help or spec.label,
+              "group": spec.group or "Other", "unit": unit}
+    if spec.kind == "boolean":
+        return Control(kind="checkbox", **common)
+    if spec.kind == "choice":
+        return Control(kind="dropdown", options=tuple(spec.choices or ()), **common)
+    scale = float(spec.display_scale or 1.0)
+    lo = float(spec.lo) * scale if spec.lo is not None else -math.inf
+    hi = float(spec.hi) * scale if spec.hi is not None else math.inf
+    step = float(spec.step) if spec.step else (1.0 if spec.kind == "integer" else 0.01)
+    slider = math.isfinite(lo) and math.isfinite(hi) and (hi - lo) / step <= MAX_SLIDER_STEPS
+    return Control(kind="slider" if slider else "number", lo=lo, hi=hi, step=step, scale=scale,
+                   **common)
+
+
+#: Every parameter the spec marks ``ui``, in the spec's order (nothing hand-written here).
+CONTROLS: tuple[Control, ...] = tuple(control_from_spec(s) for s in SPEC.values() if s.ui)
 CONTROL_BY_NAME: dict[str, Control] = {c.name: c for c in CONTROLS}
 CONTROL_LABELS: dict[str, str] = {c.name: c.label for c in CONTROLS}
+#: The folders of the panel: the spec's groups, in the order they first appear.
+CONTROL_GROUPS: dict[str, tuple[Control, ...]] = {
+    g: tuple(c for c in CONTROLS if c.group == g) for g in dict.fromkeys(c.group for c in CONTROLS)
+}
+#: The frame's health flags the panel warns about (flight and twin).
+HEALTH_FIELDS: tuple[str, ...] = tuple(
+    f"{prefix}{kind}_{ch}" for prefix in ("", "twin_") for kind in ("band_hit", "frozen")
+    for ch in CHANNELS)
 BUTTON_LABELS: dict[str, str] = {"start": "Start", "pause": "Pause", "reset": "Reset"}
 """Button label per ``submit_control({"action": ...})`` action."""
 
@@ -147,11 +169,6 @@ def rotor_color(omega_radps: float, omega_max_radps: float) -> tuple[int, int, i
 
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
-
-
-def _wrap_deg(value: float) -> float:
-    """Wrap an angle in degrees into [-180, 180)."""
-    return (value + 180.0) % 360.0 - 180.0
 
 
 class _Airframe:
@@ -199,6 +216,8 @@ class _Panel:
     inputs: dict[str, Any] = field(default_factory=dict)
     buttons: dict[str, Any] = field(default_factory=dict)
     status: Any = None
+    lesson: Any = None
+    health: Any = None
     allowed: bool = True
 
 
@@ -209,9 +228,9 @@ class View3D:
     ----------
     submit_params : callable
         Called with ``{flat_name: value}`` when a permitted client moves a control (from a viser
-        thread). ``wind_dir_deg`` is submitted in degrees (a :data:`sim_core.params.DEGREE_ALIASES`
-        name). To refuse a change later (validation), call :meth:`apply_params` with the current
-        values: that snaps every panel back.
+        thread), the value in SI units (radians for angles, whatever the panel shows). To refuse
+        a change later (validation), call :meth:`apply_params` with the current values: that
+        snaps every panel back.
     submit_control : callable
         Called with ``{"action": "start" | "pause" | "reset"}`` (from a viser thread).
     host, port : str, int
@@ -257,6 +276,7 @@ class View3D:
         self._params: dict[str, Any] = {c.name: defaults[c.name] for c in CONTROLS}
         self._omega_max = float(defaults["omega_max_radps"])
         self._state: dict[str, Any] = {}
+        self._flags: dict[str, bool] = {}
         self._last_t = -math.inf
         self._trail = np.zeros((TRAIL_POINTS, 3), dtype=np.float32)
         self._trail_started = False
@@ -366,6 +386,14 @@ class View3D:
                 self._twin_tether.points = np.array([[self._anchor, (fx, fy, fz)]],
                                                     dtype=np.float32)
             self._twin_tether.visible = twin_ok
+        flags = {n: g(n) > 0.5 for n in HEALTH_FIELDS}
+        if flags != self._flags:
+            self._flags = flags
+            text = self._health_markdown()
+            with self._lock:
+                for panel in self._panels.values():
+                    if panel.health is not None:
+                        panel.health.content = text
 
     def _update_trail(self, p: np.ndarray, t: float) -> None:
         if not self._trail_started:
@@ -396,12 +424,10 @@ class View3D:
     def apply_params(self, params: Mapping[str, Any]) -> None:
         """Show these parameter values on every panel; nothing is submitted back.
 
-        Unknown names are ignored; ``wind_dir_rad`` is accepted in place of ``wind_dir_deg``;
-        ``omega_max_radps`` rescales the rotor colours.
+        Values are in SI units (flat names); unknown names are ignored; ``omega_max_radps``
+        rescales the rotor colours.
         """
         params = dict(params)
-        if "wind_dir_deg" not in params and "wind_dir_rad" in params:
-            params["wind_dir_deg"] = math.degrees(float(params["wind_dir_rad"]))
         if "omega_max_radps" in params:
             self._omega_max = float(params["omega_max_radps"])
         with self._lock:
@@ -412,14 +438,45 @@ class View3D:
                     self._show_value(panel, name, value)
 
     def apply_state(self, state: Mapping[str, Any]) -> None:
-        """Show the run state (``status`` or ``running``/``paused`` flags) and re-check access."""
+        """Show the run state (``status`` or ``running``/``paused`` flags), the lesson of the
+        preset (``preset``) and the physics notices (``notices``), and re-check access."""
         with self._lock:
             self._state = dict(state)
             text = self._status_markdown()
+            lesson = self._lesson_markdown()
             for panel in self._panels.values():
                 if panel.status is not None:
                     panel.status.content = text
+                if panel.lesson is not None and panel.lesson.content != lesson:
+                    panel.lesson.content = lesson
         self.refresh_access()
+
+    def _lesson_markdown(self) -> str:
+        """The preset's two-line "what to watch", then the notices (e.g. a thrust ceiling)."""
+        s = self._state
+        name = s.get("preset")
+        parts = []
+        if isinstance(name, str) and name:
+            watch = getattr(scenarios, "WATCH", {}).get(name, "")
+            lines = [ln.strip() for ln in watch.split("\n") if ln.strip()]
+            parts.append(f"**What to watch ({_md(name)}):**  \n" + "  \n".join(_md(ln)
+                                                                              for ln in lines))
+        notices = s.get("notices")
+        if isinstance(notices, (list, tuple)):
+            parts += [f"**Notice:** {_md(str(n))}" for n in notices if n]
+        return "\n\n".join(parts) or " "
+
+    def _health_markdown(self) -> str:
+        """Warnings from the latest frame: M held by the band, identification frozen."""
+        lines = []
+        for prefix, who in (("", ""), ("twin_", "twin ")):
+            band = [ch for ch in CHANNELS if self._flags.get(f"{prefix}band_hit_{ch}")]
+            frozen = [ch for ch in CHANNELS if self._flags.get(f"{prefix}frozen_{ch}")]
+            if band:
+                lines.append(f"⚠ {who}{', '.join(band)}: M held by the safety band")
+            if frozen:
+                lines.append(f"⚠ {who}{', '.join(frozen)}: identification frozen")
+        return "  \n".join(lines) or " "
 
     def refresh_access(self) -> None:
         """Re-evaluate who may control (e.g. after the lab became read-only) and (dis)able panels."""
@@ -487,14 +544,14 @@ class View3D:
             panel = _Panel(client=client, allowed=self._client_allowed(client.client_id))
             gui = client.gui
             panel.status = gui.add_markdown(self._status_markdown())
+            panel.lesson = gui.add_markdown(self._lesson_markdown())
+            panel.health = gui.add_markdown(self._health_markdown())
             with gui.add_folder("Run"):
                 for action, label in BUTTON_LABELS.items():
                     button = gui.add_button(label, disabled=not panel.allowed)
                     button.on_click(lambda event, a=action: self._on_button(a, event))
                     panel.buttons[action] = button
-            folders = {"Tether & wind": CONTROLS[:4], "References": CONTROLS[4:9],
-                       "Controller & plant": CONTROLS[9:]}
-            for title, controls in folders.items():
+            for title, controls in CONTROL_GROUPS.items():
                 with gui.add_folder(title):
                     for c in controls:
                         handle = self._add_input(gui, c, self._params[c.name], not panel.allowed)
@@ -505,14 +562,14 @@ class View3D:
     @staticmethod
     def _add_input(gui: viser.GuiApi, c: Control, value: Any, disabled: bool) -> Any:
         if c.kind == "slider":
-            v = float(value)
-            if c.name == "wind_dir_deg":
-                v = _wrap_deg(v)
+            v = c.to_display(value)
             lo, hi = min(c.lo, v), max(c.hi, v)
             return gui.add_slider(c.label, min=lo, max=hi, step=c.step, initial_value=v,
                                   hint=c.hint, disabled=disabled)
         if c.kind == "number":
-            return gui.add_number(c.label, float(value), min=c.lo, max=c.hi, step=c.step,
+            lo = c.lo if math.isfinite(c.lo) else None
+            hi = c.hi if math.isfinite(c.hi) else None
+            return gui.add_number(c.label, c.to_display(value), min=lo, max=hi, step=c.step,
                                   hint=c.hint, disabled=disabled)
         if c.kind == "dropdown":
             return gui.add_dropdown(c.label, c.options, initial_value=str(value), hint=c.hint,
@@ -528,11 +585,9 @@ class View3D:
         c = CONTROL_BY_NAME[name]
         try:
             if c.kind in ("slider", "number"):
-                v = float(value)
+                v = c.to_display(value)
                 if not math.isfinite(v):
                     return
-                if c.name == "wind_dir_deg":
-                    v = _wrap_deg(v)
                 if c.kind == "slider":  # widen the slider rather than show a clipped value
                     if v > handle.max:
                         handle.max = v
@@ -553,7 +608,7 @@ class View3D:
         client_id = event.client.client_id
         c = CONTROL_BY_NAME[name]
         raw = event.target.value
-        value: Any = float(raw) if c.kind in ("slider", "number") else (
+        value: Any = c.from_display(raw) if c.kind in ("slider", "number") else (
             bool(raw) if c.kind == "checkbox" else str(raw))
         if not self._client_allowed(client_id):
             with self._lock:  # snap this client's control back to the applied value
@@ -577,6 +632,11 @@ class View3D:
             self._submit_control({"action": action})
         except Exception:
             logger.exception("view3d: submit_control failed")
+
+
+def _md(text: str) -> str:
+    """Plain text for viser's markdown: the characters markdown would interpret, escaped."""
+    return "".join("\\" + ch if ch in "\\`*_{}[]<>#|" else ch for ch in text)
 
 
 def _refuse_share_url(*_args: Any, **_kwargs: Any) -> None:

@@ -1,34 +1,37 @@
-"""Measure how fast the dashboard redraws its live charts in headless Chromium.
+"""Measure how fast the dashboard redraws its live charts in headless Chromium, per chart.
 
-Starts the lab server on a free loopback port (or uses ``--url``), opens the page, lets it warm
-up, then reads ``window.tetherlab`` over a measuring window and prints:
+Starts the lab server on a free loopback port (or uses ``--url``), opens the page, and prints, for
+each mode and viewport:
 
-- the server's telemetry message rate and row rate as the page received them;
-- redraws per second: animation-frame passes that redrew at least one chart (at most ~30/s by
-  design, and at most one per new data unless charts are still catching up);
-- chart updates per second, per chart: how fresh each figure actually is;
-- the duration of a redraw pass and of one chart's Plotly.react, p50 and p99.
+- the telemetry message and row rates the page received;
+- redraw passes per second (animation frames that redrew at least one chart);
+- per chart: redraws per second, and its lag: how far the newest sample it plots is behind the
+  simulation (the server's ``t_s``, read over HTTP at the same moment), median and max over the
+  window, sampled four times a second;
+- which charts were still empty 5 s after the page loaded;
+- the duration of a redraw pass and of one chart's Plotly call, p50 and p99, and the page's
+  main-thread load.
 
-Two viewports by default: a tall one where every chart is on screen (every chart live), and a
-laptop-sized one where charts scrolled out of view refresh at a low rate.
+Two modes by default: ``no-3d`` (the page with ``?view3d=0``, chromium without a GPU) and ``3d``
+(the embedded viser view, WebGL through SwiftShader on the CPU, as on a machine without a GPU).
+Two viewports: a tall one where every chart is on screen, and a laptop-sized one where charts
+scrolled out of view need not draw (their rates are shown in brackets).
 
-The page is measured as it is served, with its embedded 3D view (viser, in a same-origin iframe:
-it shares the page's main thread and frame loop). Headless here, WebGL runs on the CPU
-(SwiftShader), which makes the 3D view far more expensive than on a real GPU; ``--no-view3d``
-opens the page with ``?view3d=0`` to measure the charts alone.
-
-Usage: python scripts/redraw_bench.py [--seconds 10] [--url http://127.0.0.1:8000] [--no-view3d]
+Usage: python scripts/redraw_bench.py [--seconds 8] [--url http://127.0.0.1:8000]
+                                      [--mode no-3d|3d|both] [--viewport NAME|both]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import statistics
 import subprocess
 import sys
 import time
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -38,16 +41,16 @@ from app.server import free_port, stop, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
-VIEWPORTS = {"all-charts-visible": (1500, 2600), "laptop": (1440, 900)}
+_COMMON = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+           "--disable-sync", "--no-first-run", "--disable-quic"]
+MODES = {
+    "no-3d": {"args": ["--disable-gpu", *_COMMON], "query": "view3d=0"},
+    "3d": {"args": ["--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                    "--ignore-gpu-blocklist", *_COMMON], "query": ""},
+}
+VIEWPORTS = {"all-charts-visible": (1500, 3000), "laptop": (1440, 900)}
+EMPTY_CHECK_S = 5.0
+SAMPLE_EVERY_S = 0.25
 
 SNAPSHOT_JS = """() => {
   const t = window.tetherlab;
@@ -61,6 +64,28 @@ SNAPSHOT_JS = """() => {
     chartMsLen: t.chartMs.length,
     lagLen: t.lagMs.length,
   };
+}"""
+
+# Per chart: the time of the newest sample it plots (the page's own record when it keeps one,
+# else the last x of its time-axis traces), whether it is on screen, and its point count.
+PLOTTED_JS = """() => {
+  const own = window.tetherlab.plottedT ? window.tetherlab.plottedT() : null;
+  const out = {};
+  for (const d of document.querySelectorAll('.chart')) {
+    let t = own && d.id in own ? own[d.id] : NaN;
+    let n = 0;
+    for (const tr of d.data || []) {
+      const len = tr.y ? tr.y.length : 0;
+      n += len;
+      if (!own && d.id !== 'chart-rollpitch' && len && tr.x && tr.x.length) {
+        const x = tr.x[tr.x.length - 1];
+        if (!(x <= t)) t = x;
+      }
+    }
+    const r = d.getBoundingClientRect();
+    out[d.id] = {t, n, visible: r.bottom > 0 && r.top < innerHeight && r.width > 0};
+  }
+  return out;
 }"""
 
 
@@ -79,6 +104,11 @@ def server(app: str) -> Iterator[str]:
         yield base
     finally:
         stop(proc)
+
+
+def sim_time(base: str) -> float:
+    with urllib.request.urlopen(base + "/api/state", timeout=5) as resp:
+        return float(json.loads(resp.read())["t_s"])
 
 
 def pct(values: list[float], q: float) -> float:
@@ -101,12 +131,25 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
         metrics = cdp.send("Performance.getMetrics")["metrics"]
         return next((m["value"] for m in metrics if m["name"] == "ThreadTime"), float("nan"))
 
-    page.goto(base + "/" + query)
+    t_load = time.monotonic()
+    page.goto(base + "/" + (f"?{query}" if query else ""))
     page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
-    time.sleep(warmup_s)
+    time.sleep(max(0.0, EMPTY_CHECK_S - (time.monotonic() - t_load)))
+    empty_at_5s = [k for k, v in page.evaluate(PLOTTED_JS).items() if v["n"] == 0]
+    time.sleep(max(0.0, warmup_s - EMPTY_CHECK_S))
     cpu0 = main_thread_cpu_s()
     a = page.evaluate(SNAPSHOT_JS)
-    time.sleep(seconds)
+    lags: dict[str, list[float]] = {}
+    visible: dict[str, bool] = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        sim_t = sim_time(base)
+        for k, v in page.evaluate(PLOTTED_JS).items():
+            visible[k] = v["visible"]
+            t = v["t"]
+            lags.setdefault(k, []).append(sim_t - t if isinstance(t, (int, float)) and t == t
+                                          else float("inf"))
+        time.sleep(SAMPLE_EVERY_S)
     b = page.evaluate(SNAPSHOT_JS)
     cpu1 = main_thread_cpu_s()
     # The timing arrays keep their last few thousand entries: take the ones added meanwhile.
@@ -117,8 +160,6 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
     lag_ms = page.evaluate("(n) => window.tetherlab.lagMs.slice(-n)",
                            b["lagLen"] - a["lagLen"] or 1)
     view3d = page.evaluate("window.tetherlab.view3d")
-    visible = page.evaluate("""() => [...document.querySelectorAll('.chart')].filter((d) => {
-        const r = d.getBoundingClientRect(); return r.bottom > 0 && r.top < innerHeight; }).length""")
     page.close()
     dt = (b["now"] - a["now"]) / 1000
     per_chart = {k: (b["draws"][k] - a["draws"].get(k, 0)) / dt for k in b["draws"]}
@@ -128,7 +169,9 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
         "row_rate": (b["rows"] - a["rows"]) / dt,
         "redraw_rate": (b["redraws"] - a["redraws"]) / dt,
         "per_chart": per_chart,
+        "lags": lags,
         "visible": visible,
+        "empty_at_5s": empty_at_5s,
         "redraw_ms": redraw_ms,
         "chart_ms": chart_ms,
         "lag_ms": lag_ms,
@@ -138,54 +181,73 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
     }
 
 
-def report(name: str, viewport: tuple[int, int], r: dict) -> None:
+def report(name: str, viewport: tuple[int, int], r: dict) -> dict:
     pc = r["per_chart"]
-    rates = sorted(pc.values())
-    print(f"\n== {name} ({viewport[0]}x{viewport[1]}, {r['visible']}/{len(pc)} charts on screen, "
+    vis = [k for k in pc if r["visible"].get(k)]
+    rates = sorted(pc[k] for k in vis)
+    print(f"\n== {name} ({viewport[0]}x{viewport[1]}, {len(vis)}/{len(pc)} charts on screen, "
           f"3D view {r['view3d']}, {r['seconds']:.1f} s) ==")
     print(f"telemetry messages : {r['msg_rate']:6.1f} /s  ({r['row_rate']:.0f} rows/s)")
-    print(f"redraws (passes)   : {r['redraw_rate']:6.1f} /s  (cap 30/s, one per animation frame)")
+    print(f"redraw passes      : {r['redraw_rate']:6.1f} /s")
     if rates:
-        print(f"chart updates      : {sum(rates):6.1f} /s in all; per chart min "
-              f"{rates[0]:.1f}, median {statistics.median(rates):.1f}, max {rates[-1]:.1f} /s")
+        print(f"visible charts     : redraws/s min {rates[0]:.1f}, median "
+              f"{statistics.median(rates):.1f}, max {rates[-1]:.1f}")
+    worst_lag = 0.0
+    print(f"    {'chart':22s} {'redraws/s':>9s} {'lag p50':>8s} {'lag max':>8s}")
     for k, v in pc.items():
-        print(f"    {k:20s} {v:5.1f} /s")
+        lag = r["lags"].get(k, [])
+        p50, mx = pct(lag, 50), max(lag) if lag else float("nan")
+        on = r["visible"].get(k)
+        if on and lag:
+            worst_lag = max(worst_lag, mx)
+        rate = f"{v:9.1f}" if on else f"{'(' + format(v, '.1f') + ')':>9s}"
+        print(f"    {k:22s} {rate} {p50:7.2f}s {mx:7.2f}s")
+    print(f"empty 5 s after load: {', '.join(r['empty_at_5s']) or 'none'}")
     print(f"redraw pass time   : p50 {pct(r['redraw_ms'], 50):6.1f} ms   "
           f"p99 {pct(r['redraw_ms'], 99):6.1f} ms")
-    print(f"one chart's react  : p50 {pct(r['chart_ms'], 50):6.1f} ms   "
+    print(f"one chart's draw   : p50 {pct(r['chart_ms'], 50):6.1f} ms   "
           f"p99 {pct(r['chart_ms'], 99):6.1f} ms")
     print(f"page main thread   : {100 * r['cpu']:5.0f} % busy (CPU time / wall time)")
     print(f"message age        : p50 {pct(r['lag_ms'], 50):6.1f} ms   "
           f"p99 {pct(r['lag_ms'], 99):6.1f} ms  (server send -> page receive)")
     if r["errors"]:
         print(f"console errors     : {len(r['errors'])}: {r['errors'][:3]}")
+    return {"min_rate": rates[0] if rates else 0.0, "worst_lag": worst_lag,
+            "empty": len(r["empty_at_5s"])}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="measuring window per viewport")
-    ap.add_argument("--warmup", type=float, default=4.0, help="seconds before measuring")
+    ap.add_argument("--seconds", type=float, default=8.0, help="measuring window per run")
+    ap.add_argument("--warmup", type=float, default=6.0, help="seconds before measuring (>= 5)")
     ap.add_argument("--url", help="use a running server instead of starting one")
     ap.add_argument("--app", default="app.main:create_app", help="uvicorn factory to start")
     ap.add_argument("--viewport", choices=[*VIEWPORTS, "both"], default="both")
-    ap.add_argument("--query", default="", help="appended to the page URL, e.g. '?budget=24'")
-    ap.add_argument("--no-view3d", action="store_true",
-                    help="leave the embedded 3D view out of the page (?view3d=0)")
+    ap.add_argument("--mode", choices=[*MODES, "both"], default="both",
+                    help="no-3d: ?view3d=0; 3d: the embedded 3D view under SwiftShader WebGL")
+    ap.add_argument("--query", default="", help="extra page query, e.g. 'budget=24'")
     args = ap.parse_args(argv)
-    query = args.query
-    if args.no_view3d:
-        query += ("&" if "?" in query else "?") + "view3d=0"
 
+    modes = list(MODES) if args.mode == "both" else [args.mode]
     names = list(VIEWPORTS) if args.viewport == "both" else [args.viewport]
+    summary = []
     ctx = contextlib.nullcontext(args.url.rstrip("/")) if args.url else server(args.app)
     with ctx as base, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            for name in names:
-                vp = VIEWPORTS[name]
-                report(name, vp, measure(browser, base, vp, args.warmup, args.seconds, query))
-        finally:
-            browser.close()
+        for mode in modes:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=MODES[mode]["args"])
+            try:
+                for name in names:
+                    query = "&".join(q for q in (MODES[mode]["query"], args.query) if q)
+                    vp = VIEWPORTS[name]
+                    r = measure(browser, base, vp, max(args.warmup, EMPTY_CHECK_S),
+                                args.seconds, query)
+                    summary.append((mode, name, report(f"{mode}, {name}", vp, r)))
+            finally:
+                browser.close()
+    print("\n== summary: slowest visible chart, worst lag, charts empty at 5 s ==")
+    for mode, name, s in summary:
+        print(f"{mode:6s} {name:20s} {s['min_rate']:5.1f} /s  {s['worst_lag']:5.2f} s  "
+              f"{s['empty']}")
     return 0
 
 

@@ -20,7 +20,17 @@ from fastapi import FastAPI
 from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
 
 import sim_core
-from app.view3d import BUTTON_LABELS, CONTROL_LABELS, NODE_NAMES, View3D, rotor_color
+from sim_core.params import SPEC
+from app.view3d import (
+    BUTTON_LABELS,
+    CONTROL_BY_NAME,
+    CONTROL_LABELS,
+    CONTROLS,
+    HEALTH_FIELDS,
+    NODE_NAMES,
+    View3D,
+    rotor_color,
+)
 from app.viser_proxy import client_message_allowed, make_viser_router, same_origin
 
 INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
@@ -224,22 +234,87 @@ def test_share_button_hidden(view: View3D, public_port: int) -> None:
 
 
 # -- GUI ----------------------------------------------------------------------------------------
+def wait_input(client: ViserTestClient, name: str):
+    """The input of parameter ``name`` (not a folder of the same title, e.g. "Plant")."""
+    label = CONTROL_LABELS[name]
+    gui = client.wait_for(lambda c: next((g for g in c.gui.values() if g.label == label
+                                          and g.type != "GuiFolderMessage"), None))
+    assert gui is not None, f"no input labelled {label!r}"
+    return gui
+
+
+def test_controls_are_derived_from_the_spec() -> None:
+    ui = [s for s in SPEC.values() if s.ui]
+    assert [c.name for c in CONTROLS] == [s.name for s in ui]
+    for s in ui:
+        c = CONTROL_BY_NAME[s.name]
+        assert s.label in c.label and c.group == s.group and c.hint == (s.help or s.label)
+        if s.kind == "choice":
+            assert c.kind == "dropdown" and c.options == tuple(s.choices)
+        elif s.kind == "boolean":
+            assert c.kind == "checkbox"
+        else:
+            assert c.kind in ("slider", "number")
+            assert math.isclose(c.lo, s.lo * s.display_scale)
+            assert math.isclose(c.hi, s.hi * s.display_scale)
+            assert c.step == s.step
+            assert math.isclose(c.from_display(c.to_display(s.default)), s.default)
+    assert "wind_dir_deg" not in CONTROL_BY_NAME
+    assert CONTROL_BY_NAME["wind_dir_rad"].unit == "deg"
+
+
+def test_panel_shows_lesson_notices_and_health(view: View3D, public_port: int,
+                                               frames: list[dict[str, float]]) -> None:
+    def markdown(c: ViserTestClient, needle: str):
+        return next((g for g in c.gui.values() if needle in str(g.props.get("_markdown", ""))),
+                    None)
+
+    with connected(public_port) as client:
+        view.apply_state({"running": True, "preset": "heavy-tether",
+                          "notices": ["cannot climb above h = 6.3 m at omega_max = 1300 rad/s"]})
+        first_line = sim_core.scenarios.WATCH["heavy-tether"].split("\n")[0]
+        assert client.wait_for(lambda c: markdown(c, "What to watch")), "no lesson text"
+        lesson = client.wait_for(lambda c: markdown(c, "cannot climb above"))
+        text = str(lesson.props["_markdown"])
+        assert "heavy-tether" in text.replace("\\", "") and first_line.split(":")[0][:20] in (
+            text.replace("\\", ""))
+        calm = dict.fromkeys(HEALTH_FIELDS, 0.0)
+        view.update({**frames[20], **calm, "band_hit_roll": 1.0, "twin_frozen_alt": 1.0})
+        health = client.wait_for(lambda c: markdown(c, "safety band"))
+        text = str(health.props["_markdown"])
+        assert "roll: M held by the safety band" in text and "twin alt: identification" in text
+        view.update({**frames[21], **calm})
+        assert client.wait_for(lambda c: markdown(c, "safety band") is None)
+
+
 def test_gui_changes_call_submit(view: View3D, public_port: int, recorder: Recorder) -> None:
     with connected(public_port) as client:
         slider = wait_gui(client, CONTROL_LABELS["tether_density_kg_per_m"])
         assert slider.type == "GuiSliderMessage"
-        assert (slider.props["min"], slider.props["max"]) == (0.0, 2.0)
+        spec = SPEC["tether_density_kg_per_m"]
+        assert (slider.props["min"], slider.props["max"]) == (spec.lo, spec.hi)
+        assert slider.props["step"] == spec.step
         assert slider.props["disabled"] is False
         client.set_gui_value(slider.uuid, 0.7)
         assert recorder.wait(lambda r: {"tether_density_kg_per_m": 0.7} in r.params), recorder.params
 
-        cases = {"turbulence": "moderate", "adaptive": False, "wind_dir_deg": 45.0,
-                 "plant": "nonlinear", "alt_climb_time_s": 30.0}
-        for name, value in cases.items():
-            gui = wait_gui(client, CONTROL_LABELS[name])
-            client.set_gui_value(gui.uuid, value)
-            assert recorder.wait(lambda r, n=name, v=value: {n: v} in r.params), (name,
-                                                                                   recorder.params)
+        # (shown value, submitted SI value): angles are shown in degrees, sent in radians.
+        cases = {"turbulence": ("moderate", "moderate"), "adaptive": (False, False),
+                 "wind_dir_rad": (45.0, math.radians(45.0)), "plant": ("nonlinear", "nonlinear"),
+                 "alt_climb_time_s": (30.0, 30.0), "estimator": ("kalman", "kalman"),
+                 "dither_amp_rad": (2.0, math.radians(2.0))}
+
+        def sent(r: Recorder, n: str, v) -> bool:
+            return any(n in p and (p[n] == v or (isinstance(v, float) and not isinstance(v, bool)
+                                                 and math.isclose(p[n], v, rel_tol=1e-12)))
+                       for p in r.params)
+
+        for name, (shown, value) in cases.items():
+            gui = wait_input(client, name)
+            client.set_gui_value(gui.uuid, shown)
+            assert recorder.wait(lambda r, n=name, v=value: sent(r, n, v)), (name,
+                                                                              recorder.params)
+        assert not any("wind_dir_deg" in p for p in recorder.params)
         pause = wait_gui(client, BUTTON_LABELS["pause"])
         client.set_gui_value(pause.uuid, True)
         assert recorder.wait(lambda r: {"action": "pause"} in r.controls), recorder.controls
@@ -254,7 +329,7 @@ def test_apply_params_moves_controls_without_submitting(view: View3D, public_por
         assert alt.value == 12.5
         slider = wait_gui(client, CONTROL_LABELS["tether_density_kg_per_m"])
         turbulence = wait_gui(client, CONTROL_LABELS["turbulence"])
-        wind_dir = wait_gui(client, CONTROL_LABELS["wind_dir_deg"])
+        wind_dir = wait_gui(client, CONTROL_LABELS["wind_dir_rad"])
         view.apply_params({"tether_density_kg_per_m": 1.3, "turbulence": "severe",
                            "wind_dir_rad": math.pi / 2, "wind_speed_mps": 25.0,
                            "Kp": 80.0})
@@ -306,7 +381,7 @@ def test_read_only_lab_refuses_and_reverts(recorder: Recorder) -> None:
         view.apply_state({"running": True})
         assert client.wait_for(lambda c: c.gui[slider.uuid].props["disabled"] is True)
         original = client.gui[slider.uuid].value
-        client.set_gui_value(slider.uuid, 0.3)  # a client that ignores "disabled"
+        client.set_gui_value(slider.uuid, 17.0)  # a client that ignores "disabled"
         assert client.wait_for(lambda c: (slider.uuid, {"value": original}) in c.gui_updates)
         time.sleep(0.3)
         assert recorder.params == []
@@ -316,8 +391,9 @@ def test_read_only_lab_refuses_and_reverts(recorder: Recorder) -> None:
         lab["open"] = True
         view.refresh_access()
         assert client.wait_for(lambda c: c.gui[slider.uuid].props["disabled"] is False)
-        client.set_gui_value(slider.uuid, 0.3)
-        assert recorder.wait(lambda r: r.params == [{"roll_amp_rad": 0.3}])
+        client.set_gui_value(slider.uuid, 17.0)  # degrees on the panel, radians submitted
+        assert recorder.wait(lambda r: len(r.params) == 1 and math.isclose(
+            r.params[0]["roll_amp_rad"], math.radians(17.0), rel_tol=1e-12)), recorder.params
 
 
 # -- protocol and ports -------------------------------------------------------------------------

@@ -94,7 +94,8 @@ def test_bridge_hands_gui_changes_to_the_runner_and_snaps_back_refusals() -> Non
         bridge.view.apply_params = snapped.append  # type: ignore[method-assign]
         try:
             # Called from another thread, as viser's callbacks are.
-            await asyncio.to_thread(bridge.submit_params, {"wind_dir_deg": 90.0})
+            # The panel shows degrees and submits radians under the flat name.
+            await asyncio.to_thread(bridge.submit_params, {"wind_dir_rad": math.pi / 2})
             for _ in range(50):
                 if math.isclose(runner.params()["wind_dir_rad"], math.pi / 2):
                     break
@@ -102,7 +103,7 @@ def test_bridge_hands_gui_changes_to_the_runner_and_snaps_back_refusals() -> Non
             assert math.isclose(runner.params()["wind_dir_rad"], math.pi / 2)
             assert snapped == []
             before = runner.params()
-            await asyncio.to_thread(bridge.submit_params, {"tether_density_kg_per_m": 5.0})
+            await asyncio.to_thread(bridge.submit_params, {"tether_density_kg_per_m": 6.0})
             for _ in range(50):
                 if snapped:
                     break

@@ -18,6 +18,7 @@ from websockets.sync.client import connect
 from ws_helpers import ws_until
 
 from app.view3d import CONTROL_LABELS
+from sim_core.params import SPEC
 
 DENSITY = CONTROL_LABELS["tether_density_kg_per_m"]
 
@@ -122,7 +123,8 @@ def test_refused_gui_change_snaps_back(live_server: str, reset_live: Callable[[]
     before = get_json(live_server, "/api/params")["tether_density_kg_per_m"]
     with viser_client(live_server) as client:
         slider = wait_gui(client, DENSITY)
-        client.set_gui_value(slider.uuid, 5.0)  # beyond the engine's range (0..2 kg/m)
+        # beyond the spec's range (a client that ignores the slider's max)
+        client.set_gui_value(slider.uuid, SPEC["tether_density_kg_per_m"].hi + 1.0)
         assert client.wait_for(lambda c: c.gui[slider.uuid].value == before
                                and (slider.uuid, {"value": before}) in c.gui_updates)
     assert get_json(live_server, "/api/params")["tether_density_kg_per_m"] == before
