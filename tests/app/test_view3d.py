@@ -20,7 +20,6 @@ from fastapi import FastAPI
 from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
 
 import sim_core
-from sim_core.params import SPEC
 from app.view3d import (
     BUTTON_LABELS,
     CONTROL_BY_NAME,
@@ -32,6 +31,7 @@ from app.view3d import (
     rotor_color,
 )
 from app.viser_proxy import client_message_allowed, make_viser_router, same_origin
+from sim_core.params import SPEC
 
 INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
