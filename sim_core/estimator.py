@@ -69,7 +69,8 @@ def rls_step(
     return _keep(_rls_raw(theta, P, X, y, forgetting, trace_max), theta, P, active)
 
 
-def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0) -> np.ndarray:
+def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0,
+                     reset_to: float | None = None) -> np.ndarray:
     """P with every eigenvalue put into [p_min, p_max], over the leading axis.
 
     The windup bound of exponential forgetting: only the directions the data do not excite grow
@@ -77,6 +78,9 @@ def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0) -> np.ndar
     their small variance; scaling the whole P down to a trace bound would make those sluggish.
     The result is symmetric positive definite whenever p_min > 0. Matrices already inside the
     bound are returned untouched; the eigendecomposition is paid only where a bound binds.
+    ``reset_to`` (at most p_max) is where an eigenvalue over p_max is put back: below p_max, a
+    direction that keeps winding up is clipped once every log(p_max/reset_to)/(1-lambda) steps
+    instead of every step.
     """
     n = P.shape[-1]
     trace = np.trace(P, axis1=1, axis2=2)
@@ -88,7 +92,8 @@ def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0) -> np.ndar
         return P
     rows = np.flatnonzero(over)
     w, V = np.linalg.eigh(P[rows])
-    w = np.clip(w, p_min, p_max)
+    top = p_max if reset_to is None else reset_to
+    w = np.where(w > p_max, top, np.maximum(w, p_min))
     out = P.copy()
     out[rows] = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
     return out
@@ -102,6 +107,7 @@ def _rls_raw(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray, for
     K = Px / denom[:, None]  # eq. 19's gain
     theta_new = theta + K * residual[:, None]  # eq. 19
     P_new = _joseph(P, X, K) / forgetting + K[:, :, None] * K[:, None, :]  # eq. 18, Joseph form
+    P_new = 0.5 * (P_new + P_new.transpose(0, 2, 1))  # symmetric to the last bit
     if trace_max < math.inf:
         trace = np.trace(P_new, axis1=1, axis2=2)
         scale = np.where(trace > trace_max, trace_max / np.maximum(trace, 1e-300), 1.0)
@@ -135,6 +141,7 @@ def kalman_step(
     P_upd = _joseph(P, X, K) + (R * np.ones_like(denom))[:, None, None] * (
         K[:, :, None] * K[:, None, :])  # Joseph form with R
     n = P.shape[-1]
+    P_upd = 0.5 * (P_upd + P_upd.transpose(0, 2, 1))  # symmetric to the last bit
     P_new = P_upd + np.broadcast_to(Q, theta.shape)[:, :, None] * np.eye(n)  # time update: + Q
     return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
 

@@ -62,7 +62,13 @@ def mix_with_priority(
     w4 = omega_trim + 0.5 * r - 0.25 * y + 0.25 * a
     if lo <= min(w1, w2, w3, w4) and max(w1, w2, w3, w4) <= hi:
         return np.array([w1, w2, w3, w4]), u
-    base = [min(max(omega_trim, lo), hi)] * 4
+    # The collective gives way first: move it (sacrificing altitude) just enough that roll and
+    # pitch fit, so a trim at or beyond the motor limit (a tether too heavy) keeps attitude
+    # authority instead of leaving every rotor pinned at the limit.
+    att = [row[0] * r + row[1] * p for row in _MIX_ROWS]
+    lo_b, hi_b = lo - min(att), hi - max(att)
+    collective = min(max(omega_trim, lo_b), hi_b) if lo_b <= hi_b else 0.5 * (lo + hi)
+    base = [collective] * 4
     scale = [1.0, 1.0, 1.0, 1.0]
     for cols in _PRIORITY_GROUPS:
         v = [sum(row[c] * uc[c] for c in cols) for row in _MIX_ROWS]

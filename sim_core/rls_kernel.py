@@ -65,5 +65,6 @@ def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float
     for i in range(n):
         theta[i] += K[i] * residual  # eq. 19
         for j in range(n):
-            P[i, j] = P_new[i, j] * scale
+            # Symmetric to the last bit: rounding in the two products is not.
+            P[i, j] = 0.5 * (P_new[i, j] + P_new[j, i]) * scale
     return residual, True

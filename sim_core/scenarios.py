@@ -58,8 +58,8 @@ NO_FORGETTING = replace(
 
 # Persistent excitation: a PRBS on every reference. Yaw (a constant set-point) and altitude (a
 # ramp) are otherwise excited by sensor noise only.
-EXCITATION = replace(PAPER, dither=DitherParams(amp_rad=math.radians(2.0), alt_m=0.05,
-                                                period_s=0.5))
+EXCITATION = replace(PAPER, dither=DitherParams(amp_rad=math.radians(1.0), alt_m=0.01,
+                                                period_s=1.0))
 
 # Two estimators race on identical noise and wind: forgetting RLS against a Kalman filter with a
 # random-walk parameter model.

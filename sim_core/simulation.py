@@ -59,6 +59,7 @@ NOISE_BLOCK = 256
 #: Normalised initial estimates: arx4 (-a1, -a2, b1/b0, b2/b0) = (2, -1, 1, 1); known-a (1, 1).
 THETA0_ARX4 = np.array([2.0, -1.0, 1.0, 1.0])
 THETA0_KNOWN_A = np.array([1.0, 1.0])
+_A_KNOWN = np.tile([2.0, -1.0], (4, 1))  # (-a1, -a2) of the double integrator, per channel
 
 
 class Flight:
@@ -77,18 +78,9 @@ class Flight:
         """Take a new config between steps; the flight's state carries over."""
         if config.plant != self.config.plant:
             self._switch_plant(config.plant)
-        old = self.config.estimator
         self.config = config
         self.ctrl.configure(config.gains)
         self._derive(config)
-        new = config.estimator
-        if (new.estimator, new.model_structure, new.window_length) != (
-                old.estimator, old.model_structure, old.window_length) or (
-                new.prefilter_radps != old.prefilter_radps):
-            # A new estimator starts from the present estimate (bumpless), with a fresh P.
-            self._init_estimator(self.theta)
-        elif new.estimator == "nlms" and new.nlms_step != old.nlms_step:
-            self.P = new.nlms_step * np.broadcast_to(np.eye(self._n), self.P.shape).copy()
 
     def _derive(self, config: SimConfig) -> None:
         """Constants that follow from the parameters alone: computed here, not every step."""
@@ -103,6 +95,8 @@ class Flight:
         # b1 at m0, so that one P0, Q or EFRA bound fits every channel (b is ~1e-4 in rad, ~2e-6
         # in m); theta = theta_n * scale.
         self._b0 = model_b1(1.0 / self.M_nominal, self.T)
+        self._scale4 = np.stack([np.ones(4), np.ones(4), self._b0, self._b0], axis=1)
+        self._scale2 = np.stack([self._b0, self._b0], axis=1)
         est = config.estimator
         noise = np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
         # Equation-error variance of the Kalman estimator: kalman_r times the (uniform) sensor
@@ -129,18 +123,29 @@ class Flight:
         self.band_hit = [False] * 4
         # Regressors of eq. 15 per channel (rows): y(k-1), y(k-2), u(k-1), u(k-2), prefiltered.
         self.X = np.zeros((4, 4))
-        self.prefilter = Prefilter(cfg.estimator.prefilter_radps, self.T, (2, 4))
+        self._init_prefilter()
         self._id_buf = np.zeros((2, 4))
-        # Samples touched by saturation or ground contact break the linear model; with the
-        # prefilter their effect lingers for a few filter time constants.
-        wc = cfg.estimator.prefilter_radps
-        self.hold_steps = 2 + (math.ceil(4.0 / (wc * self.T)) if wc > 0 else 0)
         self.freeze_left = [0, 0, 0, 0]
         self.clipped_prev = [False] * 4
         self.k = 0
         self.ctrl.reset()
         self.u_last = np.zeros(4)
         self.omega = np.full(4, hover_speed_radps(cfg.quad.mass0_kg, cfg.quad))
+
+    def _init_prefilter(self) -> None:
+        wc = self.config.estimator.prefilter_radps
+        self.prefilter_cutoff = wc
+        self.prefilter = Prefilter(wc, self.T, (2, 4))
+        # Samples touched by saturation or ground contact break the linear model; with the
+        # prefilter their effect lingers for a few filter time constants.
+        self.hold_steps = 2 + (math.ceil(4.0 / (wc * self.T)) if wc > 0 else 0)
+
+    @staticmethod
+    def _estimator_key(config: SimConfig) -> tuple[Any, ...]:
+        """The settings an estimator's state is built for; a change rebuilds the state."""
+        e = config.estimator
+        return (e.estimator, e.model_structure, e.window_length, e.prefilter_radps,
+                e.nlms_step if e.estimator == "nlms" else None)
 
     def _init_estimator(self, theta: np.ndarray) -> None:
         """Estimator state for the configured method and structure, starting from ``theta``.
@@ -173,28 +178,25 @@ class Flight:
         self.window: WindowBuffer | None = (
             window_buffer(4, n, est.window_length) if est.estimator == "window" else None)
         self.residual = np.zeros(4)
+        self._est_key = self._estimator_key(self.config)
         self._theta_from_normalised()
 
     def _theta_from_normalised(self) -> None:
         """Physical (-a1, -a2, b1, b2) per channel from the normalised estimate."""
-        b0 = self._b0
-        tn = self.theta_n
         if self._n == 4:
-            self.theta = np.stack([tn[:, 0], tn[:, 1], tn[:, 2] * b0, tn[:, 3] * b0], axis=1)
+            self.theta = self.theta_n * self._scale4
         else:
-            self.theta = np.stack([np.full(4, 2.0), np.full(4, -1.0), tn[:, 0] * b0,
-                                   tn[:, 1] * b0], axis=1)
+            self.theta = np.concatenate([_A_KNOWN, self.theta_n * self._scale2], axis=1)
 
     def _identify(self, X: np.ndarray, y_id: np.ndarray, active: np.ndarray) -> None:
         """One update of the configured estimator on the regressors of eq. 15."""
         est = self.config.estimator
-        b0 = self._b0
         if self._n == 4:
-            Xn = np.stack([X[:, 0], X[:, 1], X[:, 2] * b0, X[:, 3] * b0], axis=1)
+            Xn = X * self._scale4
             yn = y_id
         else:
             # known-a: y(k) - 2 y(k-1) + y(k-2) = b1 u(k-1) + b2 u(k-2).
-            Xn = X[:, 2:] * b0[:, None]
+            Xn = X[:, 2:] * self._scale2
             yn = y_id - 2.0 * X[:, 0] + X[:, 1]
         kind = est.estimator
         th, P = self.theta_n, self.P
@@ -205,8 +207,8 @@ class Flight:
             n = self._n
             # Windup bound: unexcited directions capped at trace_max / n; a floor far below any
             # variance the data can produce keeps P positive definite against rounding.
-            P_b = clip_eigenvalues(step.P, est.covariance_trace_max / n,
-                                   est.covariance_trace_max * 1e-14)
+            p_max = est.covariance_trace_max / n
+            P_b = clip_eigenvalues(step.P, p_max, est.covariance_trace_max * 1e-14, 0.5 * p_max)
             step = step._replace(P=P_b)
         elif kind == "efra":
             step = efra_step(th, P, Xn, yn, active, est.forgetting, est.efra_alpha,
@@ -269,6 +271,13 @@ class Flight:
         K = linear_gains(mass, quad, self._gain_coef)
         y_meas = y_true + noise
         finite = math.isfinite(float(y_true.sum())) and (linear or math.isfinite(sum(self.x)))
+
+        if self._est_key != self._estimator_key(cfg):
+            # A new estimator, structure or prefilter (set between the last step and this one)
+            # starts from the present estimate, so M moves on bumplessly, with a fresh P.
+            if est.prefilter_radps != self.prefilter_cutoff:
+                self._init_prefilter()
+            self._init_estimator(self.theta)
 
         # Identification, eqs. 14-19, on prefiltered data: regress y(k) on y(k-1), y(k-2),
         # u(k-1), u(k-2). The filter's rows lag together, so y_id(k) pairs with u_id(k-1).

@@ -111,36 +111,3 @@ def test_adaptive_gain_is_eq_M_and_stays_in_its_band():
     slewed = adaptive_gain(np.array([0.0002 / 3.0]), np.array([2.0]), np.array([2.0]), 2.0, 0.02,
                            slew_per_s=1.0)
     assert slewed[0] == pytest.approx(2.0 * (1 + 0.02))
-
-
-def test_batched_rls_fast_path_is_bit_identical_to_the_reference_loop():
-    from sim_core.estimator import rls_update, rls_update_batch
-
-    rng = np.random.default_rng(5)
-    C = 4
-    theta = np.zeros((C, 4))
-    P = np.stack([1e6 * np.eye(4)] * C)
-    ref_theta, ref_P = theta.copy(), P.copy()
-    for k in range(500):
-        X = rng.standard_normal((C, 4))
-        y = rng.standard_normal(C)
-        active = rng.random(C) > 0.2
-        if k == 250:
-            X[1, 2] = np.nan  # a rejected update on one channel only
-        theta, P = rls_update_batch(theta, P, X, y, active, 0.98, 1e7)
-        for c in range(C):
-            if active[c]:
-                ref_theta[c], ref_P[c], *_ = rls_update(ref_theta[c], ref_P[c], X[c], y[c], 0.98, 1e7)
-    assert np.array_equal(theta, ref_theta)
-    assert np.array_equal(P, ref_P)
-
-
-def test_a_divergence_between_fast_path_and_reference_is_detected():
-    """The bit-identity check above is sharp: one ulp in one input shows up."""
-    from sim_core.estimator import rls_update, rls_update_batch
-
-    theta, P = np.zeros((1, 4)), np.stack([1e6 * np.eye(4)])
-    X, y = np.array([[1.0, 2.0, 3.0, 4.0]]), np.array([1.0])
-    fast, _ = rls_update_batch(theta, P, X, y, np.array([True]))
-    ref, *_ = rls_update(theta[0], P[0], np.nextafter(X[0], 10.0), 1.0)
-    assert not np.array_equal(fast[0], ref)

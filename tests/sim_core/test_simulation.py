@@ -92,11 +92,19 @@ def test_invalid_parameters_raise_naming_the_field_and_change_nothing():
         "adaptive": "yes",
         "plant": 3,
         "roll_amp_rad": "1",
-        "no_such_param": 1.0,
     }
     for name, value in cases.items():
         with pytest.raises(ValueError, match=rf"^{name}"):
             sim.set_params(**{name: value})
+        assert sim.config is before
+    # Unknown names and bad values are never echoed back (they may be hostile markup).
+    with pytest.raises(ValueError, match=r"^params: unknown parameter name$"):
+        sim.set_params(no_such_param=1.0)
+    for name, value in {"adaptive": "<b>x</b>", "turbulence": "<b>x</b>",
+                        "wind_speed_mps": 10**400, "physics_substeps": 10**400}.items():
+        with pytest.raises(ValueError, match=rf"^{name}: ") as info:
+            sim.set_params(**{name: value})
+        assert "<b>" not in str(info.value) and "0000" not in str(info.value)
         assert sim.config is before
     # A batch with one bad value applies none of them.
     with pytest.raises(ValueError, match=r"^forgetting"):

@@ -94,15 +94,20 @@ def test_top_level_mass_and_duration() -> None:
 
 def test_fault_counts_count_each_bit() -> None:
     cols = _columns(n=16)
-    cols["fault"] = np.arange(16, dtype=float)  # every 4-bit pattern once: each bit set 8 times
-    assert summarize(cols, SimConfig())["fault_counts"] == {name: 8 for name in FAULT_BITS}
+    n_bits = len(FAULT_BITS)
+    cols = _columns(n=2**n_bits)
+    # Every bit pattern once: each bit is set in half of them.
+    cols["fault"] = np.arange(2**n_bits, dtype=float)
+    expected = {name: 2 ** (n_bits - 1) for name in FAULT_BITS}
+    assert summarize(cols, SimConfig())["fault_counts"] == expected
 
     fault = np.zeros(10)
     fault[[1, 2]] = FAULT_BITS["saturation"]
     fault[3] = FAULT_BITS["saturation"] | FAULT_BITS["ground"]
     fault[7] = FAULT_BITS["nan"] | FAULT_BITS["attitude"]
     fault[8] = np.nan  # a corrupt flag column counts as no fault
-    assert fault_counts(fault) == {"nan": 1, "saturation": 3, "ground": 1, "attitude": 1}
+    assert fault_counts(fault) == {"nan": 1, "saturation": 3, "ground": 1, "attitude": 1,
+                                   "band": 0}
 
 
 def test_diverged_run_gives_none_and_stays_json_safe() -> None:
