@@ -1,13 +1,32 @@
 """pytest plugin for mutation runs (``-p scripts.mutation_order``, set in ``[tool.mutmut]``).
 
-mutmut stops a mutant's tests at the first failure (``-x``), so the order decides how long a killed
-mutant costs: the targeted ``test_kills_*`` files run first, then the engine's tests, then the app's,
-each group in its usual order. A plain ``pytest`` run never loads this module.
+* Deselects the tests that exercise the code in another process (the session's real servers
+  ``live_server`` / ``secured_server``, and the few tests that spawn a server or an interpreter):
+  mutmut maps mutants to tests by the calls it records *in the test process*, so those tests are
+  never chosen for a mutant; they would only lengthen the stats and clean runs, and make them flaky
+  on a loaded machine (a server that takes more than its 30 s to answer). Their in-process
+  counterparts (``tests/app/test_api.py``, ``tests/app/test_kills_access.py``) stay.
+* Orders the rest so a killed mutant costs little: mutmut stops at the first failure (``-x``), so
+  the targeted ``test_kills_*`` files run first, then the engine's tests, then the app's, each group
+  in its usual order.
+
+A plain ``pytest`` run never loads this module.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+#: Fixtures that start a real server in a subprocess.
+OUT_OF_PROCESS_FIXTURES = frozenset({"live_server", "secured_server"})
+#: Tests that start a subprocess themselves (by name, wherever they live), or only time things.
+OUT_OF_PROCESS_TESTS = frozenset({
+    "test_exposed_host_generates_and_prints_a_token",
+    "test_importing_sim_core_loads_no_web_framework",
+    "test_cli_module_is_runnable",
+    "test_cli_module_does_not_import_the_web_stack",
+    "test_bench_reports_each_figure_with_units",
+})
 
 
 def _rank(nodeid: str) -> int:
@@ -20,6 +39,16 @@ def _rank(nodeid: str) -> int:
     return 2
 
 
+def _out_of_process(item: Any) -> bool:
+    name = getattr(item, "originalname", None) or item.name.split("[", 1)[0]
+    fixtures = set(getattr(item, "fixturenames", ()))
+    return name in OUT_OF_PROCESS_TESTS or bool(fixtures & OUT_OF_PROCESS_FIXTURES)
+
+
 def pytest_collection_modifyitems(session: Any, config: Any, items: list[Any]) -> None:
+    dropped = [item for item in items if _out_of_process(item)]
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+    kept = [item for item in items if not _out_of_process(item)]
     # sorted() is stable: within a group, pytest's order (and its fixture scoping) is kept.
-    items[:] = sorted(items, key=lambda item: _rank(item.nodeid))
+    items[:] = sorted(kept, key=lambda item: _rank(item.nodeid))
