@@ -16,9 +16,22 @@ then measures for ``--seconds`` (default 10):
 Targets (the issue's): 50 clients each >= 48 frames/s, latency p99 <= 20 ms, tick lateness p99 <= 5
 ms, RSS flat with the stalled clients.
 
+Two more modes (issue 10):
+
+* ``--classroom``: the server in token mode; 200 viewers (no token) plus the stalled clients, and
+  one controller (with the token) that changes ``noise_deg`` over its websocket every 0.5 s and
+  times how long until the ``params`` broadcast shows the change. Targets: every viewer >= 48
+  frames/s, latency p99 <= 20 ms, tick lateness p99 <= 5 ms, each change applied within 100 ms.
+* ``--soak``: speed x10 with 10 clients for ``--soak-seconds`` (default 300: 50 simulated
+  minutes); RSS is sampled every 5 s and compared from the moment the 10-minute history buffer is
+  full (30,000 frames, one simulated minute per 6 s at x10) to the end; the real-time factor is
+  measured from the simulated time. Targets: RSS growth <= 5 MB, real-time factor 10 +- 2 %.
+
 Usage::
 
     .venv/bin/python scripts/load_bench.py [--clients 1,10,50] [--stalled 3] [--seconds 10]
+    .venv/bin/python scripts/load_bench.py --classroom [--viewers 200] [--seconds 10]
+    .venv/bin/python scripts/load_bench.py --soak [--soak-seconds 300]
 """
 
 from __future__ import annotations
@@ -85,13 +98,16 @@ def get_json(url: str) -> dict:
         return json.loads(resp.read())
 
 
-def post_json(url: str, body: dict) -> dict:
+def post_json(url: str, body: dict, headers: dict[str, str] | None = None) -> dict:
     """POST (or PATCH, via ``_method``) JSON to ``url``."""
     method = body.pop("_method", "POST")
     req = urllib.request.Request(url, data=json.dumps(body).encode(), method=method,
-                                 headers={"Content-Type": "application/json"})
+                                 headers={"Content-Type": "application/json", **(headers or {})})
     with urllib.request.urlopen(req, timeout=10) as resp:
         return json.loads(resp.read())
+
+
+CLASSROOM_TOKEN = "load-bench-classroom-token"
 
 
 def open_stalled(host: str, port: int) -> socket.socket:
@@ -109,7 +125,7 @@ def open_stalled(host: str, port: int) -> socket.socket:
 async def reader(url: str, stats: ClientStats, window: Window, ready: asyncio.Event,
                  stop_event: asyncio.Event) -> None:
     """One reading client: count frames and latencies of messages inside the window."""
-    async with connect(url, max_queue=None) as ws:
+    async with connect(url, max_queue=None, open_timeout=30) as ws:
         await ws.recv()  # hello
         ready.set()
         while not stop_event.is_set():
@@ -148,18 +164,54 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, max(0, round(q * len(ordered)) - 1))]
 
 
+async def controller(url: str, token: str, window: Window, ready: asyncio.Event,
+                     stop_event: asyncio.Event, delays: list[float]) -> None:
+    """The token holder: a change every 0.5 s inside the window, timed until it is broadcast."""
+    async with connect(url, max_queue=None, open_timeout=30,
+                       additional_headers={"Authorization": f"Bearer {token}"}) as ws:
+        hello = orjson.loads(await ws.recv())
+        assert hello["access"]["control"], "the controller was not given control"
+        ready.set()
+        k = 0
+        while not stop_event.is_set():
+            await asyncio.sleep(0.5)
+            if not window.start <= time.monotonic() < window.end:
+                continue
+            k += 1
+            value = 0.5 + 0.01 * (k % 50)
+            sent = time.monotonic()
+            await ws.send(orjson.dumps({"type": "set", "params": {"noise_deg": value}}).decode())
+            while True:
+                msg = orjson.loads(await asyncio.wait_for(ws.recv(), 5))
+                if msg["type"] == "error":
+                    raise RuntimeError(f"controller refused: {msg['error']}")
+                if msg["type"] == "params" and msg["params"]["noise_deg"] == value:
+                    delays.append(time.monotonic() - sent)
+                    break
+
+
 async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
-                    warmup: float) -> dict[str, float]:
-    """Measure one load level (the stalled clients are already connected); returns the figures."""
+                    warmup: float, token: str | None = None) -> dict[str, float]:
+    """Measure one load level (the stalled clients are already connected); returns the figures.
+
+    With ``token``, one more client holds it and times its changes (``change_*`` figures).
+    """
     ws_url = base_url.replace("http://", "ws://") + "/ws"
     window = Window()
     stop_event = asyncio.Event()
     stats = [ClientStats() for _ in range(n_clients)]
     readies = [asyncio.Event() for _ in range(n_clients)]
-    tasks = [asyncio.create_task(reader(ws_url, s, window, r, stop_event))
-             for s, r in zip(stats, readies, strict=True)]
+    tasks = []
+    for s, r in zip(stats, readies, strict=True):
+        tasks.append(asyncio.create_task(reader(ws_url, s, window, r, stop_event)))
+        await asyncio.sleep(0.005)  # a classroom arrives over a second, not in one burst
+    delays: list[float] = []
+    if token is not None:
+        readies.append(asyncio.Event())
+        tasks.append(asyncio.create_task(controller(ws_url, token, window, readies[-1],
+                                                    stop_event, delays)))
     try:
-        await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 30)
+        await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
         await asyncio.sleep(warmup)
         state0 = await asyncio.to_thread(get_json, base_url + "/api/state")
         cpu0, rss0, wall0 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
@@ -169,7 +221,10 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
         state = await asyncio.to_thread(get_json, base_url + "/api/state")
     finally:
         stop_event.set()
-        await asyncio.gather(*tasks, return_exceptions=True)
+        results = await asyncio.gather(*tasks, return_exceptions=True)
+    errors = [r for r in results if isinstance(r, BaseException)]
+    if errors:
+        print(f"  {len(errors)} client(s) failed, first: {errors[0]!r}", flush=True)
     rates = [s.frames / seconds for s in stats]
     latencies = [x for s in stats for x in s.latencies_s]
     return {
@@ -187,7 +242,129 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
         "rss_end_mb": rss1,
         "dropped": state["dropped"] - state0["dropped"],
         "skipped_ticks": state["skipped_ticks"] - state0["skipped_ticks"],
+        "changes": len(delays),
+        "change_p50_ms": 1e3 * percentile(delays, 0.5),
+        "change_max_ms": 1e3 * max(delays) if delays else float("nan"),
     }
+
+
+def print_header() -> None:
+    """Column titles of :func:`print_row`."""
+    print(f"{'N':>3} {'conn':>5} {'fps min':>8} {'fps med':>8} {'msg/s':>6} "
+          f"{'lat p50':>8} {'lat p99':>8} {'late p99':>9} {'CPU %':>6} "
+          f"{'RSS0 MB':>8} {'RSS1 MB':>8} {'dropped':>8} {'skipped':>8}")
+
+
+def print_row(n: int, r: dict[str, float]) -> None:
+    """One line of figures of :func:`run_phase`."""
+    print(f"{n:>3} {r['connected']:>5} {r['fps_min']:>8.1f} {r['fps_median']:>8.1f} "
+          f"{r['msg_per_s_max']:>6.1f} {r['latency_p50_ms']:>6.2f}ms "
+          f"{r['latency_p99_ms']:>6.2f}ms {r['lateness_p99_ms']:>7.2f}ms "
+          f"{r['cpu_pct']:>6.1f} {r['rss_start_mb']:>8.1f} {r['rss_end_mb']:>8.1f} "
+          f"{r['dropped']:>8d} {r['skipped_ticks']:>8d}", flush=True)
+
+
+def classroom(args: argparse.Namespace) -> int:
+    """200 viewers + 1 controller + the stalled clients, token mode; figures printed."""
+    port = free_port()
+    base_url = f"http://127.0.0.1:{port}"
+    log_path = Path(tempfile.gettempdir()) / f"tetherlab-load-bench-{port}.log"
+    env = {"TETHERLAB_TOKEN": CLASSROOM_TOKEN,
+           # the stalled clients are viewers too: room for all of them
+           "TETHERLAB_MAX_VIEWERS": str(args.viewers + args.stalled + 10)}
+    auth = {"Authorization": f"Bearer {CLASSROOM_TOKEN}"}
+    with log_path.open("wb") as log_file:
+        proc = spawn(port, log_file=log_file, env=env)
+        try:
+            wait_healthy(base_url, proc)
+            post_json(base_url + "/api/preset", {"name": "paper"}, auth)
+            post_json(base_url + "/api/control", {"action": "start"}, auth)
+            print(f"classroom: server pid {proc.pid} at {base_url} in token mode (log: "
+                  f"{log_path}); {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+            stalled = [open_stalled("127.0.0.1", port) for _ in range(args.stalled)]
+            print(f"{args.viewers} viewers + 1 controller + {args.stalled} stalled clients, "
+                  f"{args.seconds:g} s window")
+            print_header()
+            r = asyncio.run(run_phase(base_url, proc.pid, args.viewers, args.seconds,
+                                      max(args.warmup, 3.0), token=CLASSROOM_TOKEN))
+            print_row(args.viewers, r)
+            print(f"controller: {r['changes']} changes, applied (broadcast back) after "
+                  f"p50 {r['change_p50_ms']:.1f} ms, max {r['change_max_ms']:.1f} ms")
+            ok = (r["fps_min"] >= 48 and r["latency_p99_ms"] <= 20 and r["lateness_p99_ms"] <= 5
+                  and r["change_max_ms"] <= 100)
+            print(f"targets (fps >= 48, latency p99 <= 20 ms, lateness p99 <= 5 ms, "
+                  f"changes <= 100 ms): {'met' if ok else 'NOT met'}")
+            for sock in stalled:
+                with contextlib.suppress(OSError):
+                    sock.close()
+        finally:
+            stop(proc)
+    return 0
+
+
+async def _soak_clients(url: str, n: int, stop_event: asyncio.Event) -> None:
+    stats = [ClientStats() for _ in range(n)]
+    readies = [asyncio.Event() for _ in range(n)]
+    window = Window(start=0.0, end=float("inf"))
+    tasks = [asyncio.create_task(reader(url, s, window, r, stop_event))
+             for s, r in zip(stats, readies, strict=True)]
+    await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def soak(args: argparse.Namespace) -> int:
+    """Speed x10 with 10 clients for ``--soak-seconds``: RSS growth and real-time factor."""
+    port = free_port()
+    base_url = f"http://127.0.0.1:{port}"
+    log_path = Path(tempfile.gettempdir()) / f"tetherlab-soak-{port}.log"
+    with log_path.open("wb") as log_file:
+        proc = spawn(port, log_file=log_file)
+        try:
+            wait_healthy(base_url, proc)
+            post_json(base_url + "/api/preset", {"name": "paper"})
+            post_json(base_url + "/api/params", {"_method": "PATCH", "speed": 10})
+            post_json(base_url + "/api/control", {"action": "start"})
+            print(f"soak: server pid {proc.pid} at {base_url} (log: {log_path}); speed x10, "
+                  f"{args.soak_clients} clients, {args.soak_seconds:g} s; "
+                  f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+
+            async def run() -> list[tuple[float, float, float, int]]:
+                stop_event = asyncio.Event()
+                url = base_url.replace("http://", "ws://") + "/ws"
+                clients = asyncio.create_task(_soak_clients(url, args.soak_clients, stop_event))
+                samples: list[tuple[float, float, float, int]] = []
+                end = time.monotonic() + args.soak_seconds
+                while (now := time.monotonic()) < end:
+                    state = await asyncio.to_thread(get_json, base_url + "/api/state")
+                    samples.append((now, state["t_s"], proc_rss_mb(proc.pid), state["frames"]))
+                    await asyncio.sleep(5.0)
+                stop_event.set()
+                await clients
+                return samples
+
+            samples = asyncio.run(run())
+            full = [s for s in samples if s[3] >= 30_000]
+            w0, t0, _, _ = samples[1] if len(samples) > 1 else samples[0]
+            w1, t1, rss_end, _ = samples[-1]
+            rtf = (t1 - t0) / (w1 - w0)
+            print(f"{'wall s':>7} {'sim s':>8} {'RSS MB':>7} {'frames':>7}")
+            for w, t, rss, frames in samples[:: max(1, len(samples) // 12)]:
+                print(f"{w - samples[0][0]:>7.0f} {t:>8.1f} {rss:>7.1f} {frames:>7d}")
+            if full:
+                growth = rss_end - full[0][2]
+                print(f"history full after {full[0][0] - samples[0][0]:.0f} s; RSS then "
+                      f"{full[0][2]:.1f} MB, at the end {rss_end:.1f} MB: growth {growth:+.1f} MB "
+                      f"(target <= 5 MB)")
+            else:
+                growth = float("nan")
+                print("the history buffer did not fill: run longer")
+            print(f"real-time factor {rtf:.3f} over {w1 - w0:.0f} s (target 10 +- 2 %: "
+                  f"{'met' if abs(rtf - 10) <= 0.2 else 'NOT met'}); RSS growth target "
+                  f"{'met' if growth <= 5 else 'NOT met'}")
+            health = get_json(base_url + "/api/health")
+            print(f"server still healthy: {health['status'] == 'ok'}")
+        finally:
+            stop(proc)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,7 +376,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baseline", type=float, default=5.0,
                         help="seconds of an empty 50 Hz sleeper measured first (0: skip)")
     parser.add_argument("--warmup", type=float, default=1.0, help="settling time per level, s")
+    parser.add_argument("--classroom", action="store_true",
+                        help="token mode: --viewers viewers + 1 controller + the stalled clients")
+    parser.add_argument("--viewers", type=int, default=200, help="viewers of --classroom")
+    parser.add_argument("--soak", action="store_true", help="speed x10 soak (RSS, real-time factor)")
+    parser.add_argument("--soak-seconds", type=float, default=300.0, help="soak duration, s")
+    parser.add_argument("--soak-clients", type=int, default=10, help="soak clients")
     args = parser.parse_args(argv)
+    if args.classroom:
+        return classroom(args)
+    if args.soak:
+        return soak(args)
     levels = [int(x) for x in args.clients.split(",") if x.strip()]
 
     port = free_port()
@@ -224,16 +411,10 @@ def main(argv: list[str] | None = None) -> int:
             stalled = [open_stalled(host, port) for _ in range(args.stalled)]
             print(f"{args.stalled} stalled clients connected for the whole run (handshake, then "
                   "never read); 'dropped' and 'skipped' count within each window")
-            print(f"{'N':>3} {'conn':>5} {'fps min':>8} {'fps med':>8} {'msg/s':>6} "
-                  f"{'lat p50':>8} {'lat p99':>8} {'late p99':>9} {'CPU %':>6} "
-                  f"{'RSS0 MB':>8} {'RSS1 MB':>8} {'dropped':>8} {'skipped':>8}")
+            print_header()
             for n in levels:
                 r = asyncio.run(run_phase(base_url, proc.pid, n, args.seconds, args.warmup))
-                print(f"{n:>3} {r['connected']:>5} {r['fps_min']:>8.1f} {r['fps_median']:>8.1f} "
-                      f"{r['msg_per_s_max']:>6.1f} {r['latency_p50_ms']:>6.2f}ms "
-                      f"{r['latency_p99_ms']:>6.2f}ms {r['lateness_p99_ms']:>7.2f}ms "
-                      f"{r['cpu_pct']:>6.1f} {r['rss_start_mb']:>8.1f} {r['rss_end_mb']:>8.1f} "
-                      f"{r['dropped']:>8d} {r['skipped_ticks']:>8d}", flush=True)
+                print_row(n, r)
             for sock in stalled:
                 with contextlib.suppress(OSError):
                     sock.close()
