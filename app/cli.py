@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import os
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -34,7 +35,7 @@ from typing import Any, NoReturn, TextIO
 import numpy as np
 
 from sim_core import PlackettRLS, SimConfig, Simulation, scenarios
-from sim_core.params import PLANTS, TURBULENCE_LEVELS, apply_changes, flat_params
+from sim_core.params import SPEC, apply_changes, flat_params
 from sim_core.summary import summarize
 
 log = logging.getLogger(__name__)
@@ -43,24 +44,22 @@ PROG = "tetherlab"
 #: Longest run accepted: an hour at 50 Hz is 180 000 frames, under 200 MB in memory with the twin.
 MAX_DURATION_S: float = 3600.0
 
-#: ``run`` options that map one-to-one onto flat parameters (argparse dest -> flat name).
-VALUE_OPTIONS: dict[str, str] = {
-    "plant": "plant",
-    "density": "tether_density_kg_per_m",
-    "wind_speed": "wind_speed_mps",
-    "wind_dir_deg": "wind_dir_deg",
-    "turbulence": "turbulence",
-    "noise_deg": "noise_deg",
-    "forgetting": "forgetting",
+#: Short spellings kept for scripts written before every parameter had its own option
+#: (option -> flat parameter name). Every flat parameter also has ``--<name-with-dashes>``.
+ALIASES: dict[str, str] = {
+    "--density": "tether_density_kg_per_m",
+    "--wind-speed": "wind_speed_mps",
+    "--wind-dir-deg": "wind_dir_deg",
 }
 
-#: Flat parameter name -> the command-line option that sets it, for error messages.
-OPTION_OF_PARAM: dict[str, str] = {
-    **{param: "--" + dest.replace("_", "-") for dest, param in VALUE_OPTIONS.items()},
-    "wind_dir_rad": "--wind-dir-deg",
-    "adaptive": "--fixed-gain",
-    "twin": "--twin",
-}
+
+def option_of(name: str) -> str:
+    """The command-line option of a flat parameter: ``--`` and the name with dashes."""
+    return "--" + name.replace("_", "-")
+
+
+def _dest(name: str) -> str:
+    return "param_" + name
 
 
 # --------------------------------------------------------------------------------------------
@@ -98,6 +97,48 @@ def _int_in(lo: int, hi: int) -> Callable[[str], int]:
     return parse
 
 
+def add_parameter_options(parser: argparse.ArgumentParser) -> None:
+    """One option per flat parameter, from its declaration in :data:`sim_core.params.SPEC`.
+
+    Values are given in SI units, as in the API; ranges are checked by the one validator
+    (:func:`sim_core.params.apply_changes`), whose message is then reported under the option.
+    Options left unset keep the scenario's values.
+    """
+    group = parser.add_argument_group(
+        "parameters", "every flat parameter, SI units (declared once in sim_core.params)")
+    for spec in SPEC.values():
+        options = [option_of(spec.name)]
+        options += [alias for alias, name in ALIASES.items() if name == spec.name]
+        unit = f" [{spec.unit}]" if spec.unit else ""
+        if spec.kind == "choice":
+            group.add_argument(*options, dest=_dest(spec.name), choices=spec.choices,
+                               help=f"{spec.help}{unit}")
+        elif spec.kind == "boolean":
+            group.add_argument(*options, dest=_dest(spec.name),
+                               action=argparse.BooleanOptionalAction, default=None,
+                               help=f"{spec.help}")
+        else:
+            group.add_argument(*options, dest=_dest(spec.name),
+                               type=int if spec.kind == "integer" else float,
+                               metavar=re.sub(r"[^A-Z0-9]+", "_", spec.unit.upper()
+                                              .replace("/", "_PER_")).strip("_") or "X",
+                               help=f"{spec.help}{unit}, {spec.lo:g} to {spec.hi:g}")
+    group.add_argument("--wind-dir-deg", dest=_dest("wind_dir_deg"), type=float, metavar="DEG",
+                       help="the wind direction in degrees (instead of --wind-dir-rad)")
+
+
+def parameter_changes(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    """The flat changes the options ask for, and how each was spelled (for messages)."""
+    changes: dict[str, Any] = {}
+    given: list[str] = []
+    for name in [*SPEC, "wind_dir_deg"]:
+        value = getattr(args, _dest(name), None)
+        if value is not None:
+            changes[name] = value
+            given.append(f"{option_of(name)} {value}")
+    return changes, given
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``tetherlab`` argument parser with its ``run``, ``bench`` and ``serve`` commands.
 
@@ -125,21 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="output directory (created if missing)")
     run.add_argument("--duration", type=_positive_float(MAX_DURATION_S), metavar="S",
                      help="simulated seconds (default: the scenario's, 80 s for paper)")
-    run.add_argument("--plant", choices=PLANTS, help="linearised (paper) or nonlinear 6-DOF plant")
-    run.add_argument("--density", type=float, metavar="KG_PER_M",
-                     help="tether linear density rho of eq. 24 (paper: 0.2)")
-    run.add_argument("--wind-speed", type=float, metavar="MPS", help="mean wind speed, m/s")
-    run.add_argument("--wind-dir-deg", type=float, metavar="DEG",
-                     help="heading the wind blows toward, degrees from +x (north) toward +y")
-    run.add_argument("--turbulence", choices=TURBULENCE_LEVELS, help="Dryden turbulence level")
-    run.add_argument("--noise-deg", type=float, metavar="DEG",
-                     help="angle measurement noise amplitude, degrees (paper: 0.5)")
-    run.add_argument("--forgetting", type=float, metavar="F",
-                     help="RLS forgetting factor in [0.9, 1] (1: none)")
+    add_parameter_options(run)
     run.add_argument("--fixed-gain", action="store_true",
-                     help="disable the adaptation: M stays at its nominal 2 kg value")
-    run.add_argument("--twin", action="store_true",
-                     help="also fly a fixed-gain twin and record it as twin_* columns")
+                     help="disable the adaptation: M stays at its nominal 2 kg value "
+                          "(the same as --no-adaptive)")
     run.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0, metavar="N",
                      help="random seed of noise and turbulence (default: 0)")
     run.set_defaults(handler=cmd_run)
@@ -155,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
                        metavar="S", help="simulated seconds per timed run (default: 65)")
     bench.add_argument("--repeats", type=_int_in(1, 100), default=3, metavar="N",
                        help="timed repeats; the best is reported (default: 3)")
+    bench.add_argument("--calls", type=_int_in(1, 10**7), default=20000, metavar="N",
+                       help="updates per timed estimator loop (default: 20000)")
     bench.set_defaults(handler=cmd_bench)
 
     serve = sub.add_parser(
@@ -184,8 +216,9 @@ def _option_error(exc: ValueError, given: Sequence[str]) -> str:
     """Turn ``apply_changes``'s ``"name: reason"`` into a message naming the command-line option."""
     text = str(exc)
     name, sep, reason = text.partition(": ")
-    if sep and name in OPTION_OF_PARAM:
-        return f"{OPTION_OF_PARAM[name]}: {reason}"
+    if sep and (name in SPEC or name == "wind_dir_deg"):
+        options = [option_of(name)] + [a for a, n in ALIASES.items() if n == name]
+        return f"{' / '.join(options)}: {reason}"
     # A cross-field check (e.g. the motors cannot hover the heavier tether): say what was asked.
     context = f" (with {' '.join(given)})" if given else ""
     return f"invalid configuration{context}: {text}"
@@ -292,19 +325,10 @@ def write_csv(path: Path, names: Sequence[str], data: np.ndarray) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """The ``run`` command: simulate, then write telemetry.csv, summary.json and report.html."""
-    changes: dict[str, Any] = {}
-    given: list[str] = []
-    for dest, param in VALUE_OPTIONS.items():
-        value = getattr(args, dest)
-        if value is not None:
-            changes[param] = value
-            given.append(f"--{dest.replace('_', '-')} {value}")
+    changes, given = parameter_changes(args)
     if args.fixed_gain:
         changes["adaptive"] = False
         given.append("--fixed-gain")
-    if args.twin:
-        changes["twin"] = True
-        given.append("--twin")
     try:
         config = apply_changes(scenarios.get(args.scenario), changes)
     except ValueError as exc:
@@ -418,6 +442,65 @@ def time_rls_update(n_calls: int = 20000, repeats: int = 3) -> float:
     return best
 
 
+def time_estimators(n_calls: int = 5000, repeats: int = 3) -> dict[str, float]:
+    """Seconds per update of every estimator of the family, four channels along the leading axis.
+
+    Each is the function the simulation calls (with its settings from the default parameters),
+    fed a noisy double-integrator ARX sample per channel.
+    """
+    from sim_core.estimator import (
+        bound_trace,
+        efra_step,
+        kalman_step,
+        nlms_step,
+        rls_step,
+        window_buffer,
+        window_step,
+    )
+    from sim_core.params import EstimatorParams
+
+    est = EstimatorParams()
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(n_calls, 4, 4))
+    Y = (X @ np.array([2.0, -1.0, 1.0, 1.0])) + 1e-3 * rng.normal(size=(n_calls, 4))
+    active = np.ones(4, dtype=bool)
+    tmax = est.covariance_trace_max
+
+    def forgetting(th, P, x, y, a):
+        out = rls_step(th, P, x, y, a, 0.995)
+        return out._replace(P=bound_trace(out.P, tmax, tmax * 1e-14))
+
+    window_state = {"buf": window_buffer(4, 4, est.window_length)}
+
+    def window(th, P, x, y, a):
+        out, window_state["buf"] = window_step(th, P, x, y, a, window_state["buf"],
+                                               np.zeros((4, 4)), est.p0)
+        return out
+
+    methods = {
+        "rls": lambda th, P, x, y, a: rls_step(th, P, x, y, a),
+        "forgetting": forgetting,
+        "efra": lambda th, P, x, y, a: efra_step(th, P, x, y, a, 0.995, est.efra_alpha,
+                                                 est.efra_beta, est.efra_delta),
+        "kalman": lambda th, P, x, y, a: kalman_step(th, P, x, y, a, np.full(4, 1e-6),
+                                                     np.full(4, 1e-4)),
+        "window": window,
+        "nlms": lambda th, P, x, y, a: nlms_step(th, P, x, y, a, est.nlms_step),
+    }
+    out: dict[str, float] = {}
+    for name, step in methods.items():
+        best = math.inf
+        for _ in range(repeats):
+            theta, P = np.zeros((4, 4)), np.stack([100.0 * np.eye(4)] * 4)
+            t0 = time.perf_counter()
+            for k in range(n_calls):
+                r = step(theta, P, X[k], Y[k], active)
+                theta, P = r.theta, r.P
+            best = min(best, (time.perf_counter() - t0) / n_calls)
+        out[name] = best
+    return out
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """The ``bench`` command: real-time factors of two scenarios and the RLS update cost."""
     if not any(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")):
@@ -434,9 +517,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         wall = time_run(config, seconds, repeats)
         print(f"{name} ({config.plant}{extra}) {seconds:g} s: {seconds / wall:,.0f}x real time "
               f"({wall * 1e3:.1f} ms, best of {repeats})", flush=True)
-    n_calls = 20000
-    per_call = time_rls_update(n_calls)
+    n_calls = args.calls
+    per_call = time_rls_update(n_calls, repeats)
     print(f"PlackettRLS(4).update: {per_call * 1e6:.2f} us per call (mean of {n_calls})")
+    for name, seconds_per in time_estimators(max(1, n_calls // 4), repeats).items():
+        print(f"estimator {name}: {seconds_per * 1e6:.1f} us per update of 4 channels "
+              f"({seconds_per * 1e6 / 4:.1f} us per channel)")
     return 0
 
 

@@ -143,7 +143,11 @@ def test_unset_options_keep_the_scenario_and_set_ones_apply(tmp_path: Path) -> N
         (["--plant", "quantum"], "--plant"),
         (["--duration", "0"], "--duration"),
         (["--scenario", "mars"], "--scenario"),
-        (["--density", "2"], "--density"),  # valid alone, but the motors cannot hover 22 kg
+        (["--density", "6"], "--density"),  # above the declared 5 kg/m
+        (["--tether-density-kg-per-m", "-1"], "--tether-density-kg-per-m"),
+        (["--estimator", "magic"], "--estimator"),
+        (["--window-length", "2.5"], "--window-length"),
+        (["--dither-alt-m", "inf"], "--dither-alt-m"),
     ],
 )
 def test_bad_arguments_exit_2_naming_the_option(
@@ -164,13 +168,16 @@ def test_value_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
         main(["run", "--out", str(tmp_path / "x"), "--density", "-1"])
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0
-    assert err.startswith("tetherlab: error: --density:")
+    assert err.startswith("tetherlab: error: --tether-density-kg-per-m / --density:")
 
 
 def test_bench_reports_each_figure_with_units(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "--seconds", "0.2", "--repeats", "1"]) == 0
+    assert main(["bench", "--seconds", "0.2", "--repeats", "1", "--calls", "20"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 3
+    assert len(lines) == 3 + 6
+    for line, name in zip(lines[3:], ("rls", "forgetting", "efra", "kalman", "window", "nlms"),
+                          strict=True):
+        assert line.startswith(f"estimator {name}: ") and "us per update of 4 channels" in line
     assert lines[0].startswith("paper (linear) 0.2 s:") and "x real time" in lines[0]
     assert lines[1].startswith("nonlinear-climb (") and "moderate turbulence" in lines[1]
     assert "x real time" in lines[1] and "ms" in lines[1]
