@@ -38,6 +38,7 @@ FIGURE_HEIGHT_PX: int = 380
 TEMPLATE = "plotly_white"
 PLOT_CONFIG: dict[str, Any] = {"displaylogo": False, "responsive": True}
 FIXED_LABEL = "fixed gain"
+"""What the twin flies when nothing says otherwise (the schema's default twin label)."""
 COLOURS: tuple[str, ...] = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 
 _UNITS: dict[str, str] = {f.name: f.unit for f in schema(twin=False)}
@@ -176,7 +177,17 @@ def _identification_figures(c: Mapping[str, np.ndarray]) -> list[Figure]:
     return out
 
 
-def _gain_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
+def twin_label(params: Mapping[str, Any]) -> str:
+    """What the twin flies, from the flat parameters: "fixed gain" or "adaptive, kalman, arx4"
+    (the words of the schema's meaning strings, :meth:`sim_core.Simulation.twin_label`)."""
+    if params.get("twin_control", "fixed") != "adaptive":
+        return FIXED_LABEL
+    what = [str(params[k]) for k in ("twin_estimator", "twin_model_structure") if params.get(k)]
+    return ", ".join(["adaptive", *what])
+
+
+def _gain_figures(c: Mapping[str, np.ndarray], twin: bool,
+                  label: str = FIXED_LABEL) -> list[Figure]:
     """Figs. 11-12: the adaptive gain M against its ideal M* = 1/K, two channels per figure."""
     t = c["t_s"]
     out: list[Figure] = []
@@ -190,7 +201,7 @@ def _gain_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
                                 dash="dash"), row=row, col=1)
             series = [c[f"M_{ch}"], c[f"M_ideal_{ch}"]]
             if twin:
-                fig.add_trace(_line(t, c[f"{TWIN_PREFIX}M_{ch}"], f"M {name}, {FIXED_LABEL}",
+                fig.add_trace(_line(t, c[f"{TWIN_PREFIX}M_{ch}"], f"M {name}, twin ({label})",
                                     colours[2], dash="dot"), row=row, col=1)
                 series.append(c[f"{TWIN_PREFIX}M_{ch}"])
             fig.update_yaxes(title_text=f"M {name} ({_UNITS[f'M_{ch}']})",
@@ -204,7 +215,8 @@ def _gain_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
     return out
 
 
-def _response_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
+def _response_figures(c: Mapping[str, np.ndarray], twin: bool,
+                      label: str = FIXED_LABEL) -> list[Figure]:
     """Figs. 13-16: each channel against its reference (and the fixed-gain twin)."""
     t = c["t_s"]
     out: list[Figure] = []
@@ -215,7 +227,7 @@ def _response_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
         fig.add_trace(_line(t, _display(ch, c[ch]), f"{name}, adaptive" if twin else name,
                             COLOURS[0]))
         if twin:
-            fig.add_trace(_line(t, _display(ch, c[TWIN_PREFIX + ch]), f"{name}, {FIXED_LABEL}",
+            fig.add_trace(_line(t, _display(ch, c[TWIN_PREFIX + ch]), f"{name}, twin ({label})",
                                 COLOURS[1], width=1.2))
         _layout(fig, x_title="time (s)", y_title=f"{name} ({_channel_unit(ch)})")
         out.append(Figure(f"fig{number}",
@@ -224,7 +236,8 @@ def _response_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
     return out
 
 
-def _roll_pitch_figure(c: Mapping[str, np.ndarray], twin: bool) -> Figure:
+def _roll_pitch_figure(c: Mapping[str, np.ndarray], twin: bool,
+                       label: str = FIXED_LABEL) -> Figure:
     """Fig. 17: roll against pitch during the climb."""
     fig = go.Figure()
     fig.add_trace(_line(np.degrees(c["pitch_ref"]), np.degrees(c["roll_ref"]), "reference",
@@ -233,7 +246,7 @@ def _roll_pitch_figure(c: Mapping[str, np.ndarray], twin: bool) -> Figure:
                         "adaptive" if twin else "response", COLOURS[0], width=1.0))
     if twin:
         fig.add_trace(_line(np.degrees(c[TWIN_PREFIX + "pitch"]),
-                            np.degrees(c[TWIN_PREFIX + "roll"]), FIXED_LABEL, COLOURS[1],
+                            np.degrees(c[TWIN_PREFIX + "roll"]), f"twin ({label})", COLOURS[1],
                             width=1.0))
     _layout(fig, x_title="pitch (deg)", y_title="roll (deg)")
     fig.update_layout(height=FIGURE_HEIGHT_PX + 120)
@@ -241,17 +254,56 @@ def _roll_pitch_figure(c: Mapping[str, np.ndarray], twin: bool) -> Figure:
     return Figure("fig17", caption, fig)
 
 
-def _vehicle_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
+def _health_figure(c: Mapping[str, np.ndarray], twin: bool, label: str = FIXED_LABEL) -> Figure:
+    """Estimator health: trace(P) per channel (log axis) and the a-priori residuals.
+
+    The caption gives, per channel, the share of frames in which the safety band (not the
+    estimate) set M and in which the identification was frozen (saturation, ground contact).
+    """
+    t = c["t_s"]
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08,
+                        specs=[[{}], [{"secondary_y": True}]])
+    for i, ch in enumerate(CHANNELS):
+        name = CHANNEL_TITLES[ch]
+        fig.add_trace(_line(t, c[f"trace_P_{ch}"], f"trace(P) {name}", COLOURS[i]), row=1, col=1)
+        if twin:
+            fig.add_trace(_line(t, c[f"{TWIN_PREFIX}trace_P_{ch}"],
+                                f"trace(P) {name}, twin ({label})", COLOURS[i], dash="dot",
+                                width=1.2), row=1, col=1)
+        fig.add_trace(_line(t, _display(ch, c[f"residual_{ch}"]),
+                            f"residual {name} ({_channel_unit(ch)})", COLOURS[i], width=1.0),
+                      row=2, col=1, secondary_y=ch == "alt")
+    _layout(fig, x_title="")
+    fig.update_layout(height=2 * FIGURE_HEIGHT_PX - 60)
+    fig.update_yaxes(type="log", exponentformat="power", title_text="trace(P) (-)", row=1, col=1)
+    fig.update_yaxes(title_text="residual, angles (deg)", row=2, col=1, secondary_y=False)
+    fig.update_yaxes(title_text="residual, altitude (m)", row=2, col=1, secondary_y=True,
+                     showgrid=False)
+    fig.update_xaxes(title_text="time (s)", row=2, col=1)
+    parts = []
+    for ch in CHANNELS:
+        band = float(np.nanmean(np.asarray(c[f"band_hit_{ch}"], dtype=float) > 0.5))
+        frozen = float(np.nanmean(np.asarray(c[f"frozen_{ch}"], dtype=float) > 0.5))
+        parts.append(f"{CHANNEL_TITLES[ch]} {100 * band:.0f} % / {100 * frozen:.0f} %")
+    caption = ("Estimator health: trace of the covariance P (log axis) and the a-priori "
+               "residuals. Frames with M held by the safety band / identification frozen: "
+               + ", ".join(parts) + ".")
+    return Figure("health", caption, fig)
+
+
+def _vehicle_figures(c: Mapping[str, np.ndarray], twin: bool,
+                     label: str = FIXED_LABEL) -> list[Figure]:
     """Figures beyond the paper: mass and tether, rotor speeds, wind."""
     t = c["t_s"]
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
     fig.add_trace(_line(t, c["mass_kg"], "mass (eq. 24)", COLOURS[0]), row=1, col=1)
     fig.add_trace(_line(t, c["tether_length_m"], "tether length", COLOURS[2]), row=2, col=1)
     if twin:
-        fig.add_trace(_line(t, c[TWIN_PREFIX + "mass_kg"], f"mass, {FIXED_LABEL}", COLOURS[1],
+        fig.add_trace(_line(t, c[TWIN_PREFIX + "mass_kg"], f"mass, twin ({label})", COLOURS[1],
                             dash="dot"), row=1, col=1)
         fig.add_trace(_line(t, c[TWIN_PREFIX + "tether_length_m"],
-                            f"tether length, {FIXED_LABEL}", COLOURS[3], dash="dot"), row=2, col=1)
+                            f"tether length, twin ({label})", COLOURS[3], dash="dot"),
+                      row=2, col=1)
     _layout(fig, x_title="")
     fig.update_layout(height=2 * FIGURE_HEIGHT_PX - 60)
     fig.update_yaxes(title_text="mass (kg)", row=1, col=1)
@@ -273,26 +325,29 @@ def _vehicle_figures(c: Mapping[str, np.ndarray], twin: bool) -> list[Figure]:
     return [mass, rotors, wind]
 
 
-def build_figures(columns: Mapping[str, np.ndarray]) -> list[Figure]:
+def build_figures(columns: Mapping[str, np.ndarray], *, twin: str = FIXED_LABEL) -> list[Figure]:
     """All figures of the report, in order, from (already decimated) telemetry columns.
 
     Parameters
     ----------
     columns : Mapping[str, numpy.ndarray]
-        Telemetry columns; the fixed-gain twin is drawn when its ``twin_`` columns are present.
+        Telemetry columns; the twin is drawn when its ``twin_`` columns are present.
+    twin : str, optional
+        What the twin flies, for its legends (see :func:`twin_label`).
 
     Returns
     -------
     list of Figure
-        Figs. 3-17 of the paper followed by the vehicle figures.
+        Figs. 3-17 of the paper, the estimator-health figure, then the vehicle figures.
     """
-    twin = TWIN_PREFIX + "roll" in columns
+    has_twin = TWIN_PREFIX + "roll" in columns
     return [
         *_identification_figures(columns),
-        *_gain_figures(columns, twin),
-        *_response_figures(columns, twin),
-        _roll_pitch_figure(columns, twin),
-        *_vehicle_figures(columns, twin),
+        *_gain_figures(columns, has_twin, twin),
+        *_response_figures(columns, has_twin, twin),
+        _roll_pitch_figure(columns, has_twin, twin),
+        _health_figure(columns, has_twin, twin),
+        *_vehicle_figures(columns, has_twin, twin),
     ]
 
 
@@ -313,12 +368,12 @@ def _scaled(value: float | None, factor: float) -> float | None:
     return None if value is None else value * factor
 
 
-def _summary_html(summary: Mapping[str, Any]) -> str:
+def _summary_html(summary: Mapping[str, Any], label: str = FIXED_LABEL) -> str:
     """The summary dictionary of :func:`sim_core.summary.summarize` as HTML tables."""
     fixed = summary.get("fixed")
     head = ["channel", "RMS error after 5 s"]
     if fixed:
-        head.append(f"RMS error, {FIXED_LABEL}")
+        head.append(f"RMS error, twin ({label})")
     head += ["median |M/M* - 1|", "final M", "final M*", "final a1, a2 (model -2, 1)",
              "final b1, b2", "model b1 = b2"]
     rows = []
@@ -353,7 +408,7 @@ def _summary_html(summary: Mapping[str, Any]) -> str:
     if fixed:
         twin_faults = ", ".join(f"{html.escape(k)}: {_fmt(v)}"
                                  for k, v in fixed.get("fault_counts", {}).items())
-        facts.append((f"frames with faults, {FIXED_LABEL}", twin_faults or "none"))
+        facts.append((f"frames with faults, twin ({label})", twin_faults or "none"))
     fact_rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in facts)
     return f"<table class='facts'>{fact_rows}</table>{table}"
 
@@ -399,7 +454,8 @@ def render_html(columns: Mapping[str, np.ndarray], summary: Mapping[str, Any], *
         The HTML text, with plotly.js inlined.
     """
     c = decimate(columns, max_points)
-    figures = build_figures(c)
+    label = twin_label(config_description)
+    figures = build_figures(c, twin=label)
     parts = []
     for f in figures:
         div = f.figure.to_html(full_html=False, include_plotlyjs=False, div_id=f.anchor,
@@ -417,7 +473,7 @@ def render_html(columns: Mapping[str, np.ndarray], summary: Mapping[str, Any], *
         f"<h1>{esc_title}</h1>\n"
         "<p>Angles are plotted in degrees (tetherlab computes in radians); dashed lines are the "
         "linearised model or the reference. Double-click a plot to autoscale it.</p>\n"
-        f"<h2>Summary</h2>\n{_summary_html(summary)}\n"
+        f"<h2>Summary</h2>\n{_summary_html(summary, label)}\n"
         f"<h2>Configuration</h2>\n{_config_html(config_description)}\n"
         f"<h2>Figures</h2>\n<p>{toc}</p>\n" + "\n".join(parts) + "\n</body>\n</html>\n"
     )

@@ -133,7 +133,7 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
 
     t_load = time.monotonic()
     page.goto(base + "/" + (f"?{query}" if query else ""))
-    page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
+    page.wait_for_function("() => window.tetherlab && window.tetherlab.connected", timeout=15000)
     time.sleep(max(0.0, EMPTY_CHECK_S - (time.monotonic() - t_load)))
     empty_at_5s = [k for k, v in page.evaluate(PLOTTED_JS).items() if v["n"] == 0]
     time.sleep(max(0.0, warmup_s - EMPTY_CHECK_S))

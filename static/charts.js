@@ -4,6 +4,9 @@
 // and, per panel, the traces as telemetry field names. Angles are radians in the data and degrees
 // on the axes. Every chart is created once with Plotly.newPlot and then updated with Plotly.react
 // on a constant `uirevision`, so a user's zoom or pan survives the stream of new data.
+//
+// Trace names may hold "{twin}" and "{flight}": what the comparison flight and the flight fly
+// (e.g. "twin (adaptive, kalman, arx4)"), filled in by ChartSet.setLabels from the parameters.
 
 const DEG = 180 / Math.PI;
 const FONT = 'system-ui, -apple-system, "Segoe UI", Roboto, "Helvetica Neue", Arial, sans-serif';
@@ -26,6 +29,8 @@ const C = {
 };
 
 const CH_LABEL = { roll: "Roll", pitch: "Pitch", yaw: "Yaw", alt: "Altitude" };
+const CH_COLOR = { roll: C.r1, pitch: C.r2, yaw: C.r3, alt: C.r4 };
+const CHANNELS = ["roll", "pitch", "yaw", "alt"];
 const isAngle = (ch) => ch !== "alt";
 const respUnit = (ch) => (isAngle(ch) ? "deg" : "m");
 
@@ -79,7 +84,7 @@ function gainPanel(chs, colors) {
     traces.push(
       tr(`M_${ch}`, `M ${ch}`, colors[i]),
       tr(`M_ideal_${ch}`, `M* ${ch}`, colors[i], { dash: "dash", width: 1.2 }),
-      tr(`twin_M_${ch}`, `M ${ch}, fixed twin`, colors[i], { dash: "dot", width: 1.2 }),
+      tr(`twin_M_${ch}`, `M ${ch}, {twin}`, colors[i], { dash: "dot", width: 1.2 }),
     );
   });
   return { yTitle: "M, M*", traces };
@@ -96,8 +101,8 @@ function responseChart(ch, fig) {
       {
         yTitle: `${ch === "alt" ? "altitude" : ch} (${respUnit(ch)})`,
         traces: [
-          tr(`twin_${ch}`, "fixed-gain twin", C.twin, { scale: s, width: 3.5 }),
-          tr(ch, "adaptive", C.adaptive, { scale: s }),
+          tr(`twin_${ch}`, "{twin}", C.twin, { scale: s, width: 3.5 }),
+          tr(ch, "{flight}", C.adaptive, { scale: s }),
           tr(`${ch}_ref`, "reference", C.ref, { dash: "dash", scale: s, width: 1.2 }),
         ],
       },
@@ -120,9 +125,9 @@ export const CHARTS = [
       {
         yTitle: "pitch (deg)",
         traces: [
-          tr("twin_pitch", "fixed-gain twin", C.twin,
+          tr("twin_pitch", "{twin}", C.twin,
             { scale: DEG, width: 3.5, xField: "twin_roll" }),
-          tr("pitch", "adaptive", C.adaptive, { scale: DEG, xField: "roll" }),
+          tr("pitch", "{flight}", C.adaptive, { scale: DEG, xField: "roll" }),
           tr("pitch_ref", "reference", C.ref,
             { dash: "dash", scale: DEG, width: 1.2, xField: "roll_ref" }),
         ],
@@ -138,8 +143,8 @@ export const CHARTS = [
       {
         yTitle: "mass (kg)",
         traces: [
-          tr("twin_mass_kg", "mass (fixed twin)", C.twin, { width: 3.5 }),
-          tr("mass_kg", "mass (adaptive)", C.adaptive),
+          tr("twin_mass_kg", "mass, {twin}", C.twin, { width: 3.5 }),
+          tr("mass_kg", "mass, {flight}", C.adaptive),
         ],
         y2: {
           title: "tether (m)",
@@ -161,6 +166,32 @@ export const CHARTS = [
     title: "Adaptive gain M and ideal M*: yaw, altitude",
     fig: "Fig. 12",
     panels: [gainPanel(["yaw", "alt"], [C.r3, C.r4])],
+  },
+  {
+    id: "chart-health",
+    group: "health",
+    title: "Estimator health: covariance trace and a-priori residuals",
+    fig: "",
+    panels: [
+      {
+        yTitle: "trace(P)",
+        log: true,
+        traces: [
+          ...CHANNELS.map((ch) => tr(`trace_P_${ch}`, `${ch}`, CH_COLOR[ch])),
+          ...CHANNELS.map((ch) =>
+            tr(`twin_trace_P_${ch}`, `${ch}, {twin}`, CH_COLOR[ch], { dash: "dot", width: 1.2 })),
+        ],
+      },
+      {
+        yTitle: "residual (deg)",
+        traces: ["roll", "pitch", "yaw"].map((ch) =>
+          tr(`residual_${ch}`, `residual ${ch}`, CH_COLOR[ch], { scale: DEG, width: 1.2 })),
+        y2: {
+          title: "altitude (m)",
+          traces: [tr("residual_alt", "residual altitude", C.r4, { width: 1.2 })],
+        },
+      },
+    ],
   },
   identChart("roll", 3, 4),
   identChart("pitch", 5, 6),
@@ -234,9 +265,10 @@ function baseLayout(spec) {
       ...AXIS,
       domain: [Math.max(0, top - h), top],
       title: { text: p.yTitle, standoff: 4 },
-      exponentformat: p.exponent ? "e" : "B",
+      exponentformat: p.log ? "power" : p.exponent ? "e" : "B",
       anchor: `x${sfx}`,
     };
+    if (p.log) layout[`yaxis${sfx}`].type = "log";
     const last = i === n - 1;
     layout[`xaxis${sfx}`] = {
       ...AXIS,
@@ -255,6 +287,7 @@ function baseLayout(spec) {
       layout[`yaxis${n + 1}`] = {
         ...AXIS,
         overlaying: `y${sfx}`,
+        anchor: `x${sfx}`,
         side: "right",
         title: { text: p.y2.title, standoff: 4 },
         gridcolor: "rgba(0,0,0,0)",
@@ -264,8 +297,19 @@ function baseLayout(spec) {
   return layout;
 }
 
+const DEFAULT_LABELS = { twin: "twin", flight: "flight" };
+
+// A trace name with its "{twin}" / "{flight}" filled in.
+function fill(name, labels) {
+  return name.replace(/\{(twin|flight)\}/g, (_, k) => labels[k] ?? DEFAULT_LABELS[k]);
+}
+
+function escapeHtml(text) {
+  return String(text).replace(/[&<>"']/g, (ch) => `&#${ch.charCodeAt(0)};`);
+}
+
 // Trace objects without data, in the order they are drawn; `axes` tells plotly the subplot.
-function traceTemplates(spec) {
+function traceTemplates(spec, labels = DEFAULT_LABELS) {
   const out = [];
   const y2 = `y${spec.panels.length + 1}`; // the right-hand axis, when a panel has one
   spec.panels.forEach((p, i) => {
@@ -278,16 +322,17 @@ function traceTemplates(spec) {
     plotly: {
       type: "scatter",
       mode: "lines",
-      name: t.name,
+      name: fill(t.name, labels),
+      meta: t.field,
       xaxis,
       yaxis,
       line: { color: t.color, width: t.width, dash: t.dash, simplify: true },
-      hovertemplate: `${t.name}: %{y:.4~g}<extra></extra>`,
+      hovertemplate: `${escapeHtml(fill(t.name, labels))}: %{y:.4~g}<extra></extra>`,
     },
   }));
 }
 
-function legendHtml(spec) {
+function legendHtml(spec, labels = DEFAULT_LABELS) {
   const items = [];
   for (const p of spec.panels) {
     const all = [...p.traces, ...(p.y2 ? p.y2.traces : [])];
@@ -306,7 +351,7 @@ function legendHtml(spec) {
         `<span class="key"${data}><svg width="22" height="8" aria-hidden="true">` +
         `<line x1="1" y1="4" x2="21" y2="4" stroke="${it.color}" ` +
         `stroke-width="${Math.max(2, it.width || 2)}"${da}/></svg>` +
-        `${it.name}</span>`
+        `${escapeHtml(fill(it.name, labels))}</span>`
       );
     })
     .join("");
@@ -337,6 +382,7 @@ export class ChartSet {
         layout: baseLayout(spec),
         templates: traceTemplates(spec),
         drawnVersion: -1,
+        drawnT: NaN,
         drawnAt: -Infinity,
         boostUntil: 0,
         draws: 0,
@@ -401,8 +447,22 @@ export class ChartSet {
     }
   }
 
+  // What the flight and the twin fly, for the legends and trace names: {twin, flight}.
+  setLabels(labels) {
+    const next = { ...DEFAULT_LABELS, ...(this.labels || {}), ...labels };
+    if (this.labels && next.twin === this.labels.twin && next.flight === this.labels.flight) return;
+    this.labels = next;
+    for (const c of this.charts) {
+      c.templates = traceTemplates(c.spec, next);
+      c.fig.querySelector(".legend").innerHTML = legendHtml(c.spec, next);
+      c.layoutDirty = true;
+    }
+    if (this.schemaNames) this.setSchema(this.schemaNames);
+  }
+
   // Grey out legend keys whose field the server's schema does not have (e.g. no twin).
   setSchema(names) {
+    this.schemaNames = names;
     const have = new Set(names);
     for (const c of this.charts) {
       for (const el of c.fig.querySelectorAll(".key[data-field]")) {
@@ -440,6 +500,7 @@ export class ChartSet {
       this.Plotly.react(c.div, data, c.layout);
       this.onChartDrawn?.(c.spec.id, performance.now() - c0);
       c.drawnVersion = store.version;
+      c.drawnT = store.count ? store.lastT : NaN;
       c.drawnAt = now;
       c.draws++;
       c.layoutDirty = false;
@@ -453,6 +514,25 @@ export class ChartSet {
   boost(ids, ms = 1500) {
     const until = performance.now() + ms;
     for (const c of this.charts) if (ids.includes(c.spec.id)) c.boostUntil = until;
+  }
+
+  // Every telemetry field the charts plot (y and x), once each.
+  fields() {
+    const out = new Set();
+    for (const c of this.charts) {
+      for (const tp of c.templates) {
+        out.add(tp.spec.field);
+        if (tp.spec.xField) out.add(tp.spec.xField);
+      }
+    }
+    return [...out];
+  }
+
+  // The time (t_s) of the newest sample each chart plots.
+  plottedT() {
+    const out = {};
+    for (const c of this.charts) out[c.spec.id] = c.drawnT;
+    return out;
   }
 
   // How many times each chart has been redrawn.

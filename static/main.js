@@ -1,6 +1,7 @@
-// Wires the page together: socket -> store -> charts, controls -> socket, the status line, the
-// error banner, the embedded 3D view, and one coalesced redraw per animation frame (at most ~30
-// per second).
+// Wires the page together: socket -> store -> charts, the parameter spec -> controls,
+// controls -> socket, the status line, the estimator-health warning, the physics notices, the
+// lesson's "what to watch", the error banner, the embedded 3D view, and one coalesced redraw per
+// animation frame (at most ~30 per second).
 //
 // Access: the server's `hello` carries `access: {control, token_required}`. With control false
 // the page is a viewer: every control is disabled, nothing is sent, and the status line says
@@ -26,7 +27,34 @@ const FAULT_NAMES = [
   [2, "motor saturation"],
   [4, "ground"],
   [8, "attitude"],
+  [16, "M held by the band"],
 ];
+const CHANNELS = ["roll", "pitch", "yaw", "alt"];
+const CH_NAME = { roll: "roll", pitch: "pitch", yaw: "yaw", alt: "altitude" };
+// The telemetry fields this file reads (a test checks them against the schema).
+const HEALTH_FIELDS = ["", "twin_"].flatMap((p) =>
+  ["band_hit", "frozen"].flatMap((k) => CHANNELS.map((ch) => `${p}${k}_${ch}`)));
+const MAIN_FIELDS = ["t_s", "fault", "twin_fault", ...HEALTH_FIELDS];
+
+// What a flight flies, from the parameters: "adaptive (kalman, arx4)" or "fixed gain".
+function flightLabel(p) {
+  if (!p) return "flight";
+  if (p.adaptive === false) return "fixed gain";
+  const what = [p.estimator, p.model_structure].filter(Boolean).join(", ");
+  return what ? `adaptive (${what})` : "adaptive";
+}
+
+function twinLabel(p, schema) {
+  if (p && p.twin_control === "fixed") return "twin (fixed gain)";
+  if (p && p.twin_control === "adaptive") {
+    const what = [p.twin_estimator, p.twin_model_structure].filter(Boolean).join(", ");
+    return `twin (adaptive${what ? `, ${what}` : ""})`;
+  }
+  // An older server without twin_control: the schema's meaning says "twin (<what>): ...".
+  const f = Array.isArray(schema) ? schema.find((x) => x.name === "twin_roll") : null;
+  const m = f && /^twin \(([^)]*)\)/.exec(f.meaning || "");
+  return m ? `twin (${m[1]})` : "twin";
+}
 
 const $ = (sel) => document.querySelector(sel);
 
@@ -59,6 +87,8 @@ const tl = {
   chartMs: [], // duration of each single chart's Plotly.react
   lagMs: [], // wall-clock age of each frames message on arrival (sent_wall_s)
   pointCounts: () => ({}),
+  // Every telemetry field the page names: the charts' and this file's.
+  fieldsUsed: () => [...new Set([...MAIN_FIELDS, ...(tl.chartFields ? tl.chartFields() : [])])],
   latest: () => NaN,
 };
 window.tetherlab = tl;
@@ -97,12 +127,15 @@ function main() {
     charts.init();
     tl.pointCounts = () => charts.pointCounts();
     tl.drawCounts = () => charts.drawCounts();
+    tl.plottedT = () => charts.plottedT();
+    tl.chartFields = () => charts.fields();
     charts.onChartDrawn = (_id, ms) => pushBounded(tl.chartMs, ms);
   }
 
   let socket = null;
   let canControl = true; // false: a viewer, which sends nothing
   const send = (msg) => (socket && canControl ? socket.send(msg) : false);
+  const paramPanels = $("#param-panels");
   const controls = new Controls($("#controls"), {
     send,
     onUserChange: (chartIds) => charts?.boost(chartIds),
@@ -129,14 +162,30 @@ function main() {
     });
   }
   const preset = $("#preset");
-  preset.addEventListener("change", () => send({ type: "preset", name: preset.value }));
+  preset.addEventListener("change", () => {
+    showLesson(preset.value);
+    send({ type: "preset", name: preset.value });
+  });
 
   // --- incoming messages ------------------------------------------------------------------------
   let state = {};
   let shownEngineError = null;
   let epoch; // the server's flight number: frames of a new epoch replace the old ones
+  let presetInfo = {}; // name -> {description, watch}
+  const showLesson = (name) => {
+    const info = presetInfo[name] || {};
+    $("#lesson-name").textContent = name || "–";
+    $("#lesson-description").textContent = info.description || "";
+    const lines = String(info.watch || "").split("\n").filter((l) => l.trim());
+    $("#lesson-text").replaceChildren(
+      ...lines.map((l) => Object.assign(document.createElement("span"), { textContent: l })),
+    );
+    $("#lesson").dataset.preset = name || "";
+    $("#lesson").hidden = !name;
+  };
   const applyPresets = (presets) => {
     if (!Array.isArray(presets) || !presets.length) return;
+    presetInfo = Object.fromEntries(presets.map((p) => [p.name, p]));
     const current = preset.value;
     preset.replaceChildren(
       ...presets.map((p) => {
@@ -148,6 +197,21 @@ function main() {
       }),
     );
     if ([...preset.options].some((o) => o.value === current)) preset.value = current;
+    showLesson(state.preset ?? preset.value);
+  };
+  const applySpec = (spec) => {
+    if (!Array.isArray(spec)) return;
+    tl.spec = spec;
+    controls.build(paramPanels, spec);
+  };
+  const noticesEl = $("#notices");
+  const showNotices = (notices) => {
+    const list = Array.isArray(notices) ? notices.filter((n) => typeof n === "string" && n) : [];
+    tl.notices = list;
+    noticesEl.replaceChildren(
+      ...list.map((n) => Object.assign(document.createElement("p"), { textContent: n })),
+    );
+    noticesEl.hidden = list.length === 0;
   };
   const applyState = (s) => {
     if (!s) return;
@@ -157,6 +221,8 @@ function main() {
     if (typeof s.preset === "string" && document.activeElement !== preset) {
       if ([...preset.options].some((o) => o.value === s.preset)) preset.value = s.preset;
     }
+    if (typeof s.preset === "string") showLesson(s.preset);
+    if ("notices" in s) showNotices(s.notices);
     if (typeof s.running === "boolean") updateRunButtons();
     if (s.error && s.error !== shownEngineError) showError(`simulation stopped: ${s.error}`);
     shownEngineError = s.error || null;
@@ -191,12 +257,21 @@ function main() {
     if (!p) return;
     tl.lastParams = { ...(tl.lastParams || {}), ...p };
     controls.apply(p);
+    updateLabels();
     if (charts) charts.setParams(tl.lastParams);
+  };
+  const updateLabels = () => {
+    const twin = twinLabel(tl.lastParams, tl.schema);
+    const flight = flightLabel(tl.lastParams);
+    tl.labels = { twin, flight };
+    charts?.setLabels({ twin, flight });
+    for (const e of document.querySelectorAll(".twin-what")) e.textContent = twin;
   };
   const applySchema = (schema) => {
     if (!Array.isArray(schema)) return;
     tl.schema = schema;
     if (charts) charts.setSchema(schema.map((f) => f.name));
+    updateLabels();
   };
 
   const onMessage = (msg) => {
@@ -204,6 +279,8 @@ function main() {
     switch (msg.type) {
       case "hello":
         applyPresets(msg.presets);
+        if (Array.isArray(msg.spec)) applySpec(msg.spec);
+        else if (!tl.spec) fetchSpec();
         applySchema(msg.schema);
         applyParams(msg.params);
         // A new flight (reset, preset or a restarted server) starts the charts afresh.
@@ -244,7 +321,8 @@ function main() {
         showError(text);
         // The server refused this page's token: it is a viewer, whatever it was told before.
         if (/^token\s*:/.test(text)) applyAccess({ ...(tl.access || {}), control: false });
-        const m = /^([A-Za-z_][A-Za-z0-9_]*)\s*:/.exec(text);
+        // "field: reason", or the server's summary "N messages refused: field: reason".
+        const m = /^(?:\d+ messages refused:\s*)?([A-Za-z_][A-Za-z0-9_]*)\s*:/.exec(text);
         controls.rejected(m ? m[1] : null);
         break;
       }
@@ -320,6 +398,17 @@ function main() {
     });
   }
 
+  // A server whose hello has no spec: ask the REST API once.
+  let specAsked = false;
+  function fetchSpec() {
+    if (specAsked) return;
+    specAsked = true;
+    fetch("/api/spec", { cache: "no-store" })
+      .then((r) => (r.ok ? r.json() : null))
+      .then((spec) => applySpec(spec))
+      .catch(() => showError("could not load the parameter spec (/api/spec): no controls"));
+  }
+
   socket = new LabSocket({ onMessage, onStatus });
   socket.open();
 
@@ -360,6 +449,41 @@ function main() {
     st.clients.textContent = state.clients === undefined ? "–" : String(state.clients);
     const seed = state.seed !== undefined ? `, seed ${state.seed}` : "";
     st.preset.textContent = `${state.preset ?? "–"}${seed}`;
+    updateHealth();
+  };
+
+  // --- estimator health: which channels' M the band holds, which identifications are frozen --
+  const healthEl = $("#health-warning");
+  let healthText = "";
+  const updateHealth = () => {
+    const items = [];
+    for (const [prefix, who] of [["", ""], ["twin_", "twin "]]) {
+      const band = CHANNELS.filter((ch) => store.latest(`${prefix}band_hit_${ch}`) > 0.5);
+      const frozen = CHANNELS.filter((ch) => store.latest(`${prefix}frozen_${ch}`) > 0.5);
+      const names = (chs) => chs.map((ch) => CH_NAME[ch]).join(", ");
+      if (band.length) {
+        items.push({ kind: "band", who: prefix || "flight", text:
+          `${who}${names(band)}: M is held by the safety band, not set by the estimate` });
+      }
+      if (frozen.length) {
+        items.push({ kind: "frozen", who: prefix || "flight", text:
+          `${who}${names(frozen)}: identification frozen (saturation or ground contact)` });
+      }
+    }
+    tl.health = items;
+    const text = items.map((i) => i.text).join(" | ");
+    if (text === healthText) return;
+    healthText = text;
+    healthEl.replaceChildren(
+      ...items.map((i) => {
+        const p = document.createElement("p");
+        p.dataset.kind = i.kind;
+        p.dataset.who = i.who;
+        p.textContent = `⚠ ${i.text[0].toUpperCase()}${i.text.slice(1)}`;
+        return p;
+      }),
+    );
+    healthEl.hidden = items.length === 0;
   };
 
   // --- the animation loop: one coalesced redraw per frame, at most ~30/s ------------------------

@@ -31,9 +31,13 @@ pytestmark = pytest.mark.browser
 
 CHART_IDS = [
     "chart-roll", "chart-pitch", "chart-yaw", "chart-alt", "chart-rollpitch", "chart-mass",
-    "chart-M-rollpitch", "chart-M-yawalt", "chart-id-roll", "chart-id-pitch", "chart-id-yaw",
-    "chart-id-alt", "chart-rotors", "chart-wind",
+    "chart-M-rollpitch", "chart-M-yawalt", "chart-health", "chart-id-roll", "chart-id-pitch",
+    "chart-id-yaw", "chart-id-alt", "chart-rotors", "chart-wind",
 ]
+
+
+#: The parameter controls are rendered from the spec once the hello has arrived.
+CONTROLS_RENDERED = "() => document.querySelector('#param-panels [data-param]') !== null"
 
 
 # --- helpers ------------------------------------------------------------------------------------
@@ -86,7 +90,8 @@ def dash(base_url: str, pw: Any) -> Iterator[Dashboard]:
                 if m.type == "error" else None)
         page.on("pageerror", lambda e: d.console_errors.append(f"pageerror: {e}"))
         page.goto(base_url + "/")
-        page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.connected", timeout=15000)
+        page.wait_for_function(CONTROLS_RENDERED, timeout=15000)
         yield d
     finally:
         with contextlib.suppress(Exception):
@@ -121,10 +126,12 @@ def test_every_control_has_a_label(dash: Dashboard) -> None:
         .filter((el) => !el.id || !document.querySelector(`label[for="${el.id}"]`))
         .map((el) => el.id || el.outerHTML)""")
     assert unlabeled == []
-    for el_id in ("tether_density_kg_per_m", "wind_speed_mps", "wind_dir_deg", "turbulence",
-                  "roll_amp_deg", "pitch_amp_deg", "roll_freq_radps", "pitch_phase_deg",
-                  "yaw_setpoint_deg", "alt_target_m", "alt_climb_time_s", "noise_deg",
-                  "forgetting", "adaptive", "plant", "speed", "preset", "seed", "btn-start",
+    for el_id in ("tether_density_kg_per_m", "wind_speed_mps", "wind_dir_rad", "turbulence",
+                  "roll_amp_rad", "pitch_amp_rad", "roll_freq_radps", "pitch_phase_rad",
+                  "yaw_setpoint_rad", "alt_target_m", "alt_climb_time_s", "noise_deg",
+                  "forgetting", "adaptive", "plant", "estimator", "model_structure",
+                  "twin_control", "twin_estimator", "dither_amp_rad", "omega_max_radps",
+                  "speed", "preset", "seed", "btn-start",
                   "btn-pause", "btn-step", "btn-reset", "download-csv", "status", "error-banner",
                   "access", "view3d", "view3d-fallback"):
         assert dash.page.locator(f"#{el_id}").count() == 1, f"#{el_id} missing"
@@ -134,14 +141,15 @@ def test_every_control_has_a_label(dash: Dashboard) -> None:
 
 
 def test_charts_receive_data(dash: Dashboard) -> None:
-    first = wait_for(lambda: (c := dash.point_counts()) and all(c[i] > 0 for i in CHART_IDS)
-                     and c, 10, "every chart to get points")
+    wait_for(lambda: (c := dash.point_counts()) and all(c[i] > 0 for i in CHART_IDS)
+             and c, 10, "every chart to get points")
+    first = dash.js("window.tetherlab.plottedT()")
     time.sleep(1.5)
-    later = dash.point_counts()
+    later = dash.js("window.tetherlab.plottedT()")
     assert set(CHART_IDS) <= set(later)
     visible = ["chart-roll", "chart-pitch", "chart-yaw", "chart-alt", "chart-mass"]
-    for chart_id in visible:
-        assert later[chart_id] > first[chart_id], f"{chart_id} did not grow: {first} -> {later}"
+    for chart_id in visible:  # the newest sample plotted moves on (the window may be full)
+        assert later[chart_id] > first[chart_id], f"{chart_id} did not move: {first} -> {later}"
     # Bounded: at most 1000 points per trace.
     traces = dash.js("""() => Object.fromEntries([...document.querySelectorAll('.chart')]
         .map((d) => [d.id, Math.max(...d.data.map((t) => t.y.length))]))""")
@@ -154,8 +162,8 @@ def test_charts_receive_data(dash: Dashboard) -> None:
 # (t, mass, altitude) at the instants both the mass chart's adaptive trace and the altitude chart's
 # adaptive trace have plotted (the two charts may have been redrawn at different moments).
 MASS_AND_ALT = """() => {
-  const m = document.getElementById('chart-mass').data.find((t) => t.name === 'mass (adaptive)');
-  const a = document.getElementById('chart-alt').data.find((t) => t.name === 'adaptive');
+  const m = document.getElementById('chart-mass').data.find((t) => t.meta === 'mass_kg');
+  const a = document.getElementById('chart-alt').data.find((t) => t.meta === 'alt');
   const alt = new Map();
   for (let i = 0; i < a.x.length; i++) alt.set(a.x[i], a.y[i]);
   const out = [];
@@ -219,7 +227,7 @@ def test_params_broadcast_moves_controls_without_echo(dash: Dashboard) -> None:
     rest(dash.base, "PATCH", "/api/params", {"wind_speed_mps": 3.5, "roll_amp_rad": 0.5})
     wait_for(lambda: dash.page.input_value("#wind_speed_mps") == "3.5", 3,
              "the wind slider to follow the broadcast")
-    wait_for(lambda: abs(float(dash.page.input_value("#roll_amp_deg")) - math.degrees(0.5)) < 0.1,
+    wait_for(lambda: abs(float(dash.page.input_value("#roll_amp_rad")) - math.degrees(0.5)) < 0.1,
              3, "the roll amplitude slider (degrees) to follow the broadcast")
     assert dash.page.inner_text("output[for=wind_speed_mps]") == "3.5"
     time.sleep(0.3)
@@ -231,7 +239,7 @@ def test_second_page_sees_the_same_controls(dash: Dashboard) -> None:
     other = dash.page.context.new_page()
     try:
         other.goto(dash.base + "/")
-        other.wait_for_function("window.tetherlab && window.tetherlab.lastParams", timeout=15000)
+        other.wait_for_function("() => window.tetherlab && window.tetherlab.lastParams", timeout=15000)
         dash.js("""() => { const el = document.getElementById('noise_deg');
             el.value = '1.25'; el.dispatchEvent(new Event('input', {bubbles: true}));
             el.dispatchEvent(new Event('change', {bubbles: true})); }""")
@@ -247,19 +255,165 @@ def test_second_page_sees_the_same_controls(dash: Dashboard) -> None:
 
 
 def test_refused_change_shows_error_and_reverts(dash: Dashboard) -> None:
-    before = rest(dash.base, "GET", "/api/params")["tether_density_kg_per_m"]
-    dash.js("""() => { const el = document.getElementById('tether_density_kg_per_m');
-        el.value = '2'; el.dispatchEvent(new Event('input', {bubbles: true}));
+    # The climb time is a number box (its range holds too many steps for a slider): a typed value
+    # below the spec's minimum goes to the server, which refuses it naming the field.
+    before = rest(dash.base, "GET", "/api/params")["alt_climb_time_s"]
+    assert dash.js("document.getElementById('alt_climb_time_s').type") == "number"
+    dash.js("""() => { const el = document.getElementById('alt_climb_time_s');
+        el.value = '0'; el.dispatchEvent(new Event('input', {bubbles: true}));
         el.dispatchEvent(new Event('change', {bubbles: true})); }""")
     banner = dash.page.locator("#error-banner")
     banner.wait_for(state="visible", timeout=3000)
     text = dash.page.inner_text("#error-text")
-    assert ":" in text and "hover" in text, text
-    assert rest(dash.base, "GET", "/api/params")["tether_density_kg_per_m"] == before
-    wait_for(lambda: math.isclose(float(dash.page.input_value("#tether_density_kg_per_m")), before),
-             3, "the slider to go back to the server's value")
+    assert text.startswith("alt_climb_time_s:"), text
+    assert rest(dash.base, "GET", "/api/params")["alt_climb_time_s"] == before
+    wait_for(lambda: math.isclose(float(dash.page.input_value("#alt_climb_time_s")), before),
+             3, "the number box to go back to the server's value")
     dash.page.click("#error-close")
     assert not banner.is_visible()
+
+
+# --- controls from the spec, estimator health, notices, lessons, twin labels ----------------
+SPEC_ON_PAGE = """() => [...document.querySelectorAll('#param-panels [data-param]')].map((el) => ({
+    name: el.dataset.param, id: el.id, tag: el.tagName, type: el.type,
+    min: el.min, max: el.max, step: el.step, title: el.title,
+    options: el.tagName === 'SELECT' ? [...el.options].map((o) => o.value) : null,
+    label: document.querySelector(`label[for="${el.id}"]`)?.textContent || '',
+    group: el.closest('section.panel')?.dataset.group || '',
+}))"""
+
+
+def test_controls_match_the_spec(dash: Dashboard) -> None:
+    spec = [p for p in rest(dash.base, "GET", "/api/spec") if p["ui"]]
+    assert spec, "the spec marks no parameter ui"
+    shown = {c["name"]: c for c in dash.js(SPEC_ON_PAGE)}
+    assert list(shown) == [p["name"] for p in spec], "one control per ui parameter, in order"
+    assert "wind_dir_deg" not in shown
+    sliders = 0
+    for p in spec:
+        c = shown[p["name"]]
+        assert c["id"] == p["name"], c
+        assert p["label"] in c["label"], (p["name"], c["label"])
+        if p["display_unit"] and p["display_unit"] != "1":
+            assert p["display_unit"] in c["label"], (p["name"], c["label"])
+        assert c["group"] == p["group"], (p["name"], c["group"])
+        if p["help"]:
+            assert c["title"] == p["help"], p["name"]
+        if p["kind"] == "choice":
+            assert c["tag"] == "SELECT" and c["options"] == p["choices"], (p["name"], c)
+        elif p["kind"] == "boolean":
+            assert c["type"] == "checkbox", (p["name"], c)
+        else:
+            assert c["type"] in ("range", "number"), (p["name"], c)
+            sliders += c["type"] == "range"
+            scale = p["display_scale"]
+            assert math.isclose(float(c["min"]), p["min"] * scale, abs_tol=1e-12), (p["name"], c)
+            assert math.isclose(float(c["max"]), p["max"] * scale, abs_tol=1e-12), (p["name"], c)
+            assert math.isclose(float(c["step"]), p["step"]), (p["name"], c)
+    assert sliders >= 10
+    # Every control of the panel names its parameter; the run controls are the only others.
+    unnamed = dash.js("""() => [...document.querySelectorAll('#controls input, #controls select')]
+        .filter((el) => !el.dataset.param).map((el) => el.id)""")
+    assert sorted(unnamed) == ["preset", "seed"], unnamed
+
+
+def test_angle_control_sends_radians_under_the_flat_name(dash: Dashboard) -> None:
+    dash.js("""() => { const el = document.getElementById('wind_dir_rad');
+        el.value = '90'; el.dispatchEvent(new Event('input', {bubbles: true}));
+        el.dispatchEvent(new Event('change', {bubbles: true})); }""")
+    wait_for(lambda: math.isclose(rest(dash.base, "GET", "/api/params")["wind_dir_rad"],
+                                  math.pi / 2, rel_tol=1e-9), 3, "wind_dir_rad = pi/2")
+    assert dash.page.inner_text("output[for=wind_dir_rad]") == "90"
+    rest(dash.base, "PATCH", "/api/params", {"wind_dir_rad": 0.0})
+
+
+def test_health_chart_draws(dash: Dashboard) -> None:
+    wait_for(lambda: dash.point_counts().get("chart-health", 0) > 0, 10, "health chart points")
+    axis = dash.js("document.getElementById('chart-health').layout.yaxis.type")
+    assert axis == "log", "trace(P) is drawn on a log axis"
+    fields = dash.js("document.getElementById('chart-health').data.map((t) => t.meta)")
+    for ch in ("roll", "pitch", "yaw", "alt"):
+        assert f"trace_P_{ch}" in fields and f"residual_{ch}" in fields, fields
+    assert dash.page.locator("#chart-health .main-svg").count() > 0
+
+
+def test_band_warning_appears(dash: Dashboard) -> None:
+    """A band of x1.01 around the model value: M reaches its edge as soon as it adapts (2 s)."""
+    try:
+        rest(dash.base, "POST", "/api/preset", {"name": "paper", "seed": 0})
+        rest(dash.base, "PATCH", "/api/params", {"M_band": 1.01})
+        rest(dash.base, "POST", "/api/control", {"action": "start"})
+        warning = dash.page.locator("#health-warning")
+        warning.wait_for(state="visible", timeout=15000)
+        wait_for(lambda: "safety band" in dash.page.inner_text("#health-warning"), 10,
+                 "the band warning")
+        kinds = dash.js("window.tetherlab.health.map((i) => i.kind)")
+        assert "band" in kinds, kinds
+        assert "M held by the band" in dash.page.inner_text("#status-fault")
+    finally:
+        restore_paper(dash.base)
+    wait_for(lambda: "safety band" not in dash.page.inner_text("#health-warning")
+             or not dash.page.locator("#health-warning").is_visible(), 10,
+             "the band warning to clear in the new flight")
+
+
+def test_notices_are_shown(dash: Dashboard) -> None:
+    try:
+        rest(dash.base, "PATCH", "/api/params", {"tether_density_kg_per_m": 5.0,
+                                                 "omega_max_radps": 1300.0})
+        notices = dash.page.locator("#notices")
+        notices.wait_for(state="visible", timeout=5000)
+        assert "cannot climb" in notices.inner_text(), notices.inner_text()
+    finally:
+        restore_paper(dash.base)
+    dash.page.locator("#notices").wait_for(state="hidden", timeout=5000)
+
+
+def test_lesson_text_follows_the_preset(dash: Dashboard) -> None:
+    from sim_core.scenarios import WATCH
+
+    assert dash.page.inner_text("#lesson-name") == "paper"
+    try:
+        dash.page.select_option("#preset", "heavy-tether")
+        wait_for(lambda: rest(dash.base, "GET", "/api/state")["preset"] == "heavy-tether", 5,
+                 "the server to switch preset")
+        text = dash.page.inner_text("#lesson-text")
+        for line in WATCH["heavy-tether"].split("\n"):
+            assert line in text, (line, text)
+        assert dash.page.locator("#lesson").is_visible()
+        # Another page's preset change (here REST) moves the lesson too.
+        rest(dash.base, "POST", "/api/preset", {"name": "excitation"})
+        wait_for(lambda: WATCH["excitation"].split("\n")[0] in
+                 dash.page.inner_text("#lesson-text"), 5, "the excitation lesson")
+    finally:
+        restore_paper(dash.base)
+    wait_for(lambda: dash.page.inner_text("#lesson-name") == "paper", 5, "the paper lesson")
+
+
+def test_twin_legends_say_what_it_flies(dash: Dashboard) -> None:
+    legend = "document.querySelector('#chart-roll').closest('figure').querySelector('.legend')"
+    wait_for(lambda: "twin (fixed gain)" in dash.js(f"{legend}.textContent"), 5,
+             "the fixed-gain twin's legend")
+    try:
+        rest(dash.base, "PATCH", "/api/params", {"twin_control": "adaptive",
+                                                 "twin_estimator": "kalman"})
+        wait_for(lambda: "twin (adaptive, kalman, arx4)" in dash.js(f"{legend}.textContent"), 5,
+                 "the adaptive twin's legend")
+        wait_for(lambda: "twin (adaptive, kalman, arx4)" in dash.js(
+            "document.getElementById('chart-roll').data.map((t) => t.name)"), 5,
+            "the roll chart's twin trace to be renamed")
+        assert "adaptive, kalman, arx4" in dash.page.inner_text("#h-flight")
+    finally:
+        restore_paper(dash.base)
+
+
+def test_page_names_only_schema_fields(dash: Dashboard) -> None:
+    from sim_core.telemetry import field_names
+
+    used = dash.js("window.tetherlab.fieldsUsed()")
+    assert len(used) > 50, used
+    missing = sorted(set(used) - set(field_names(True)))
+    assert missing == [], f"the page names fields the schema lacks: {missing}"
 
 
 def test_screenshot_and_no_console_errors(dash: Dashboard) -> None:
@@ -298,7 +452,7 @@ def test_older_server_without_access_and_token_refusal(dash: Dashboard) -> None:
         page = context.new_page()
         page.route_web_socket("**/ws", relay)
         page.goto(dash.base + "/?view3d=0")
-        page.wait_for_function("window.tetherlab && window.tetherlab.lastParams", timeout=15000)
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.lastParams", timeout=15000)
         assert page.evaluate("window.tetherlab.access") is None
         assert page.inner_text("#access") == "controller"
         assert page.evaluate("document.getElementById('controls-fieldset').disabled") is False
@@ -323,14 +477,14 @@ def test_view3d_missing_shows_fallback(dash: Dashboard) -> None:
         page.route("**/viser/**", lambda route: route.fulfill(
             status=404, content_type="application/json", body='{"detail":"Not Found"}'))
         page.goto(dash.base + "/")
-        page.wait_for_function("window.tetherlab && window.tetherlab.view3d === 'unavailable'",
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.view3d === 'unavailable'",
                                timeout=15000)
         fallback = page.locator("#view3d-fallback")
         assert fallback.is_visible()
         assert "3D view unavailable" in fallback.inner_text()
         assert page.locator("#view3d").is_hidden()
         # The rest of the page is unaffected.
-        page.wait_for_function("window.tetherlab.connected", timeout=15000)
+        page.wait_for_function("() => window.tetherlab.connected", timeout=15000)
         assert page.evaluate("document.getElementById('controls-fieldset').disabled") is False
     finally:
         context.close()
@@ -341,7 +495,7 @@ def test_view3d_can_be_hidden_and_shown(dash: Dashboard) -> None:
     try:
         page = context.new_page()
         page.goto(dash.base + "/")
-        page.wait_for_function("window.tetherlab && window.tetherlab.view3d === 'ok'",
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.view3d === 'ok'",
                                timeout=20000)
         page.click("#view3d-toggle")
         assert page.evaluate("window.tetherlab.view3d") == "off"
@@ -350,10 +504,10 @@ def test_view3d_can_be_hidden_and_shown(dash: Dashboard) -> None:
         assert page.get_attribute("#view3d", "src") == "about:blank"
         assert page.locator("#view3d-fallback").inner_text().startswith("3D view off")
         page.reload()  # the choice is remembered
-        page.wait_for_function("window.tetherlab && window.tetherlab.connected", timeout=15000)
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.connected", timeout=15000)
         assert page.evaluate("window.tetherlab.view3d") == "off"
         page.click("#view3d-toggle")
-        page.wait_for_function("window.tetherlab.view3d === 'ok'", timeout=20000)
+        page.wait_for_function("() => window.tetherlab.view3d === 'ok'", timeout=20000)
         assert page.inner_text("#view3d-toggle") == "Hide"
         assert page.locator("#view3d").is_visible()
     finally:

@@ -104,7 +104,7 @@ def scene(live_server: str, reset_paper: Callable[[], Any], pw: Any) -> Iterator
                 if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
         page.goto(live_server + "/")
-        page.wait_for_function("window.tetherlab && window.tetherlab.connected",
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.connected",
                                timeout=15_000)
         # /viser/ missing (404) shows the fallback: say so instead of waiting for a canvas.
         state = wait_for(lambda: page.evaluate(
