@@ -71,20 +71,16 @@ def rls_step(
 
 def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0,
                      reset_to: float | None = None) -> np.ndarray:
-    """P with every eigenvalue put into [p_min, p_max], over the leading axis.
+    """P with every eigenvalue above ``p_max`` put to ``reset_to`` and every one below ``p_min``
+    raised to it, over the leading axis.
 
-    The windup bound of exponential forgetting: only the directions the data do not excite grow
-    (by 1/lambda per step), so only they are capped, while the well-determined directions keep
-    their small variance; scaling the whole P down to a trace bound would make those sluggish.
-    The result is symmetric positive definite whenever p_min > 0. Matrices already inside the
-    bound are returned untouched; the eigendecomposition is paid only where a bound binds.
-    ``reset_to`` (at most p_max) is where an eigenvalue over p_max is put back: below p_max, a
-    direction that keeps winding up is clipped once every log(p_max/reset_to)/(1-lambda) steps
-    instead of every step.
+    The eigendecomposition is paid only for matrices whose trace (an upper bound of the largest
+    eigenvalue of a positive semi-definite matrix) exceeds ``p_max`` or whose diagonal dips
+    below ``p_min``; the others are returned untouched. The result is symmetric positive definite
+    whenever p_min > 0.
     """
     n = P.shape[-1]
     trace = np.trace(P, axis1=1, axis2=2)
-    # max eigenvalue <= trace: a cheap test that clears the common case.
     over = trace > p_max
     if p_min > 0.0:
         over |= P[:, np.arange(n), np.arange(n)].min(axis=1) < p_min * n
@@ -95,7 +91,36 @@ def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0,
     top = p_max if reset_to is None else reset_to
     w = np.where(w > p_max, top, np.maximum(w, p_min))
     out = P.copy()
-    out[rows] = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
+    rebuilt = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
+    out[rows] = 0.5 * (rebuilt + rebuilt.transpose(0, 2, 1))  # symmetric to the last bit
+    return out
+
+
+def bound_trace(P: np.ndarray, trace_max: float, p_min: float = 0.0) -> np.ndarray:
+    """The windup bound of exponential forgetting: trace(P) <= trace_max, directionally.
+
+    Under forgetting only the directions the data do not excite grow (by 1/lambda per step), so
+    only they are reset: once the trace passes ``trace_max``, every eigenvalue above
+    trace_max / (2n) is put back to trace_max / (2n), while the well-determined directions keep
+    their small variance (scaling the whole P down to the bound, as the paper-era code did, made
+    those sluggish and M lagged the mass). After a reset the trace is at most trace_max / 2, so
+    a direction that keeps winding up is reset once every ln 2 / (1 - lambda) steps or less
+    often, not every step. ``p_min`` floors the eigenvalues against rounding.
+    """
+    n = P.shape[-1]
+    level = trace_max / (2 * n)
+    trace = np.trace(P, axis1=1, axis2=2)
+    over = trace > trace_max
+    if p_min > 0.0:
+        over |= P[:, np.arange(n), np.arange(n)].min(axis=1) < p_min * n
+    if not over.any():
+        return P
+    rows = np.flatnonzero(over)
+    w, V = np.linalg.eigh(P[rows])
+    w = np.where(w > level, level, np.maximum(w, p_min))
+    out = P.copy()
+    rebuilt = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
+    out[rows] = 0.5 * (rebuilt + rebuilt.transpose(0, 2, 1))  # symmetric to the last bit
     return out
 
 

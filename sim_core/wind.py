@@ -48,14 +48,11 @@ they were computed at (the scale lengths change by well under 1 % per 0.5 m abov
 
 ALT_BUCKET_M = 0.5
 """Coefficients are computed at the altitude rounded to this grid, so a climb and the descent back
-hit the same cache entries."""
+use the same coefficients."""
 
 V_FLOOR_MPS = 0.1
 """Lowest airspeed used for the frozen-turbulence time scale L/V, even if ``min_airspeed_mps`` is
 set to zero: V = 0 would make L/V infinite."""
-
-_CACHE_MAX = 4096
-"""Bound on the coefficient cache (entries are a few hundred bytes); it is cleared when full."""
 
 _SQRT3 = math.sqrt(3.0)
 
@@ -264,25 +261,55 @@ def airspeed_for_turbulence(params: WindParams) -> float:
 _Coeffs = tuple[float, ...]
 
 
+def _tail(x: float, k: int) -> float:
+    """1 - e^-x (1 + x + ... + x^k / k!), accurate also where it is tiny (x small)."""
+    if x > 1.0:
+        return 1.0 - math.exp(-x) * sum(x**j / math.factorial(j) for j in range(k + 1))
+    term = x ** (k + 1) / math.factorial(k + 1)
+    total = 0.0
+    j = k + 1
+    while term > 1e-18 * total or total == 0.0:
+        total += term
+        j += 1
+        term *= x / j
+        if term == 0.0:
+            break
+    return math.exp(-x) * total
+
+
 def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs:
-    """Flatten the three filters into the floats that :meth:`Wind.step` uses.
+    """Flatten the three filters into the floats that :meth:`Wind.step` uses, in closed form.
 
     Layout: u (phi, l, c), then v and w each as (p00, p01, p10, p11, l00, l10, l11, c0, c1), where
     p is ``phi``, l the lower Cholesky factor and c the output row; 21 floats in all.
+
+    In the normalised realisation of :func:`dryden_discrete` everything depends on r = dt V / L
+    alone, and exactly: order 1 has phi = e^-r, stationary covariance 1/2 and so
+    qd = (1 - e^-2r) / 2, c = sigma sqrt(2); order 2 (a double pole at -1/tau) has
+    phi = e^-r [[1 + r, r], [-r, 1 - r]], stationary covariance I/4 (so qd = (I - phi phi^T)/4,
+    evaluated below as its integral to keep small r exact), c = sigma [1, sqrt(3)]. These equal the expm / Van Loan / Lyapunov construction of
+    :func:`dryden_discrete` (a test holds them to it) at a few microseconds per call, so a Wind
+    needs no coefficient cache as the altitude changes.
     """
     s_u, s_v, s_w, L_u, L_v, L_w = dryden_scales(altitude_m, level)
-    fu = dryden_discrete(s_u, L_u, V, dt, 1)
-    out: list[float] = [float(fu.phi[0, 0]), float(fu.chol[0, 0]), float(fu.c[0, 0])]
-    for s, L in ((s_v, L_v), (s_w, L_w)):
-        f = dryden_discrete(s, L, V, dt, 2)
-        p, ch, c = f.phi, f.chol, f.c
-        out += [float(p[0, 0]), float(p[0, 1]), float(p[1, 0]), float(p[1, 1]),
-                float(ch[0, 0]), float(ch[1, 0]), float(ch[1, 1]), float(c[0, 0]), float(c[0, 1])]
+    r = dt * V / L_u
+    out: list[float] = [math.exp(-r), math.sqrt(-0.5 * math.expm1(-2.0 * r)),
+                        s_u * math.sqrt(2.0)]
+    for sigma, L in ((s_v, L_v), (s_w, L_w)):
+        r = dt * V / L
+        e = math.exp(-r)
+        p00, p01, p10, p11 = e * (1.0 + r), e * r, -e * r, e * (1.0 - r)
+        # qd = integral_0^r e^(A s) b b^T e^(A^T s) ds with e^(A s) b = e^-s (s, 1 - s): the
+        # moments I_k = integral_0^r s^k e^-2s ds, written without cancellation for small r.
+        i0 = _tail(2.0 * r, 0) / 2.0
+        i1 = _tail(2.0 * r, 1) / 4.0
+        i2 = _tail(2.0 * r, 2) / 4.0
+        q00, q10, q11 = i2, i1 - i2, i0 - 2.0 * i1 + i2
+        l00 = math.sqrt(q00)
+        l10 = q10 / l00
+        l11 = math.sqrt(max(q11 - l10 * l10, 0.0))
+        out += [p00, p01, p10, p11, l00, l10, l11, sigma, sigma * _SQRT3]
     return tuple(out)
-
-
-# (level, altitude bucket, airspeed, dt) -> filter coefficients; pure values, safe to share.
-_COEFF_CACHE: dict[tuple[str, int, float, float], _Coeffs] = {}
 
 
 class Wind:
@@ -319,8 +346,6 @@ class Wind:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
         self._dt = float(dt_s)
-        # Shared by every Wind: coefficients depend only on the key, and resets reuse them.
-        self._cache = _COEFF_CACHE
         self._coeffs: _Coeffs = ()
         # Altitude the coefficients were computed at; NaN forces a computation at the next step.
         self._alt_ref = math.nan
@@ -394,15 +419,7 @@ class Wind:
         alt = min(max(altitude_m, H_MIN_FT * FT_M), H_MAX_FT * FT_M)
         bucket = round(alt / ALT_BUCKET_M)
         alt_bucket = bucket * ALT_BUCKET_M
-        p = self._params
-        key = (p.turbulence, bucket, self._V, self._dt)
-        coeffs = self._cache.get(key)
-        if coeffs is None:
-            if len(self._cache) >= _CACHE_MAX:
-                self._cache.clear()
-            coeffs = _coefficients(p.turbulence, alt_bucket, self._V, self._dt)
-            self._cache[key] = coeffs
-        self._coeffs = coeffs
+        self._coeffs = _coefficients(self._params.turbulence, alt_bucket, self._V, self._dt)
         # Measured from the altitude the coefficients belong to, so they are never more than
         # ALT_TOLERANCE_M off the (clamped) altitude in use.
         self._alt_ref = alt_bucket

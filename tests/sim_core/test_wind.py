@@ -187,9 +187,11 @@ def test_step_reproduces_pure_recursion_bit_for_bit() -> None:
         wind2.step(k * dt, altitude)
         parts.append(wind2.last_turbulence_mps.copy())
     parts = np.array(parts)
-    assert parts[:, 0].tolist() == ref_u
-    assert parts[:, 1].tolist() == ref_v
-    assert parts[:, 2].tolist() == ref_w
+    # The step uses the closed-form coefficients, which equal dryden_discrete's to rounding
+    # (test_closed_form_coefficients_equal_the_expm_construction).
+    np.testing.assert_allclose(parts[:, 0], ref_u, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(parts[:, 1], ref_v, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(parts[:, 2], ref_w, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(turb, parts, atol=1e-12)
     # And the vectorised filter used for the statistics is the same process.
     np.testing.assert_allclose(_lfilter_run(fv, noise[:, 1:3]), ref_v, rtol=0, atol=1e-9)
@@ -326,3 +328,21 @@ def test_rejects_bad_inputs() -> None:
     wind = Wind(WindParams(), 0.02, np.random.default_rng(0))
     with pytest.raises(ValueError, match="turbulence"):
         wind.set_params(WindParams(turbulence="hurricane"))
+
+
+@pytest.mark.parametrize("level", ["light", "moderate", "severe"])
+@pytest.mark.parametrize(("altitude_m", "V", "dt"), [(0.5, 1.0, 0.02), (10.0, 5.0, 0.02),
+                                                     (120.0, 20.0, 0.005), (400.0, 0.1, 0.1)])
+def test_closed_form_coefficients_equal_the_expm_construction(level: str, altitude_m: float,
+                                                              V: float, dt: float) -> None:
+    from sim_core.wind import _coefficients, dryden_discrete, dryden_scales
+
+    s_u, s_v, s_w, L_u, L_v, L_w = dryden_scales(altitude_m, level)
+    fu = dryden_discrete(s_u, L_u, V, dt, 1)
+    expected = [fu.phi[0, 0], fu.chol[0, 0], fu.c[0, 0]]
+    for sigma, L in ((s_v, L_v), (s_w, L_w)):
+        f = dryden_discrete(sigma, L, V, dt, 2)
+        expected += [f.phi[0, 0], f.phi[0, 1], f.phi[1, 0], f.phi[1, 1], f.chol[0, 0],
+                     f.chol[1, 0], f.chol[1, 1], f.c[0, 0], f.c[0, 1]]
+    np.testing.assert_allclose(_coefficients(level, altitude_m, V, dt), expected, rtol=1e-9,
+                               atol=1e-12)
