@@ -113,6 +113,14 @@ def bound_trace(P: np.ndarray, trace_max: float, p_min: float = 0.0) -> np.ndarr
     over = trace > trace_max
     if p_min > 0.0:
         over |= P[:, np.arange(n), np.arange(n)].min(axis=1) < p_min * n
+        if not over.all():
+            # Rounding at a condition number near 1/eps (p0 = 1e6 against a well-excited
+            # direction at 1e-7) can leave a tiny negative eigenvalue that no diagonal shows;
+            # a Cholesky factorisation is the cheap test of definiteness.
+            try:
+                np.linalg.cholesky(P)
+            except np.linalg.LinAlgError:
+                over[:] = True
     if not over.any():
         return P
     rows = np.flatnonzero(over)
@@ -307,7 +315,7 @@ def rls_update(
     return raw.theta[0], raw.P[0], raw.gain[0], float(raw.residual[0]), True
 
 
-def _kernel():  # noqa: ANN202 - a numba dispatcher
+def _kernel():  # a numba dispatcher
     """The compiled single-channel update, imported (and compiled or loaded) on first use."""
     from .rls_kernel import rls_update_inplace
 

@@ -18,9 +18,9 @@ from .controller import PIDA, adaptive_gain
 from .estimator import (
     Prefilter,
     WindowBuffer,
-    clip_eigenvalues,
-    efra_step,
+    bound_trace,
     efra_steady_p,
+    efra_step,
     kalman_step,
     nlms_step,
     rls_step,
@@ -29,7 +29,7 @@ from .estimator import (
 )
 from .integrators import integrate
 from .linear_plant import horizontal_accel_ned, model_b1, step_channels
-from .params import SimConfig, apply_changes, climb_limit_m, flat_params, validate
+from .params import CHANNELS, SimConfig, apply_changes, climb_limit_m, flat_params, validate
 from .quadrotor import (
     gain_coefficients,
     hover_speed_radps,
@@ -47,6 +47,7 @@ from .telemetry import (
     FAULT_GROUND,
     FAULT_NAN,
     FAULT_SATURATION,
+    FLIGHT_INDEX,
     field_names,
     schema_dicts,
 )
@@ -56,6 +57,24 @@ from .wind import Wind
 log = logging.getLogger(__name__)
 
 NOISE_BLOCK = 256
+
+# Offsets of the flight's telemetry fields, by name (telemetry.FLIGHT_FIELDS is the one order).
+N_FLIGHT_FIELDS = len(FLIGHT_INDEX)
+F_MASS, F_LENGTH, F_RHO, F_FORCE, F_FAULT = (FLIGHT_INDEX[n] for n in (
+    "mass_kg", "tether_length_m", "tether_density_kg_per_m", "tether_force_N", "fault"))
+F_OMEGA = tuple(FLIGHT_INDEX[f"omega_{i}_radps"] for i in range(1, 5))
+F_GEOMETRY = tuple(FLIGHT_INDEX[n] for n in (
+    "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "wind_x_mps", "wind_y_mps", "wind_z_mps"))
+#: Per channel, each signal's offset: the templates are telemetry's, the names filled here.
+CHANNEL_INDEX: tuple[dict[str, int], ...] = tuple(
+    {"y": FLIGHT_INDEX[ch], "ref": FLIGHT_INDEX[f"{ch}_ref"], "meas": FLIGHT_INDEX[f"{ch}_meas"],
+     "u": FLIGHT_INDEX[f"u_{ch}"], "a1": FLIGHT_INDEX[f"a1_{ch}"], "a2": FLIGHT_INDEX[f"a2_{ch}"],
+     "b1": FLIGHT_INDEX[f"b1_{ch}"], "b2": FLIGHT_INDEX[f"b2_{ch}"],
+     "b1_model": FLIGHT_INDEX[f"b1_model_{ch}"], "M": FLIGHT_INDEX[f"M_{ch}"],
+     "M_ideal": FLIGHT_INDEX[f"M_ideal_{ch}"], "trace_P": FLIGHT_INDEX[f"trace_P_{ch}"],
+     "residual": FLIGHT_INDEX[f"residual_{ch}"], "band_hit": FLIGHT_INDEX[f"band_hit_{ch}"],
+     "frozen": FLIGHT_INDEX[f"frozen_{ch}"]}
+    for ch in CHANNELS)
 #: Normalised initial estimates: arx4 (-a1, -a2, b1/b0, b2/b0) = (2, -1, 1, 1); known-a (1, 1).
 THETA0_ARX4 = np.array([2.0, -1.0, 1.0, 1.0])
 THETA0_KNOWN_A = np.array([1.0, 1.0])
@@ -200,16 +219,11 @@ class Flight:
             yn = y_id - 2.0 * X[:, 0] + X[:, 1]
         kind = est.estimator
         th, P = self.theta_n, self.P
+        tmax = est.covariance_trace_max
         if kind == "rls":
             step = rls_step(th, P, Xn, yn, active)
         elif kind == "forgetting":
             step = rls_step(th, P, Xn, yn, active, est.forgetting)
-            n = self._n
-            # Windup bound: unexcited directions capped at trace_max / n; a floor far below any
-            # variance the data can produce keeps P positive definite against rounding.
-            p_max = est.covariance_trace_max / n
-            P_b = clip_eigenvalues(step.P, p_max, est.covariance_trace_max * 1e-14, 0.5 * p_max)
-            step = step._replace(P=P_b)
         elif kind == "efra":
             step = efra_step(th, P, Xn, yn, active, est.forgetting, est.efra_alpha,
                              est.efra_beta, est.efra_delta)
@@ -221,6 +235,11 @@ class Flight:
             assert self.window is not None
             step, self.window = window_step(th, P, Xn, yn, active, self.window,
                                             self._theta_prior, est.p0)
+        if kind in ("rls", "forgetting", "kalman"):
+            # The windup bound on unexcited directions (it binds under forgetting and for the
+            # Kalman filter's random walk), and a floor far below any variance the data can
+            # produce, which keeps P positive definite against rounding.
+            step = step._replace(P=bound_trace(step.P, tmax, tmax * 1e-14))
         self.theta_n, self.P, self.residual = step.theta, step.P, step.residual
         self._theta_from_normalised()
 
@@ -305,8 +324,9 @@ class Flight:
             b_hat = th[:, 2] if est.gain_source == "b1" else 0.5 * (th[:, 2] + th[:, 3])
             self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T, est.M_slew_per_s)
             # The band is the last resort: say so whenever it, not the estimate, sets M.
-            lo_edge, hi_edge = M_nom / est.M_band, M_nom * est.M_band
-            band_hit = ((self.M <= lo_edge * (1 + 1e-12)) | (self.M >= hi_edge * (1 - 1e-12)))
+            at_low = M_nom / est.M_band * (1 + 1e-12) >= self.M
+            at_high = M_nom * est.M_band * (1 - 1e-12) <= self.M
+            band_hit = at_low | at_high
             self.band_hit = band_hit.tolist() if est.M_band > 1.0 else [False] * 4
         else:
             self.M = M_nom
@@ -401,7 +421,10 @@ class Flight:
         self.omega = omega
         self.k += 1
 
-        out += (mass, length, rho, tether_force_N(rho, length, quad.g_mps2))
+        # The frame is filled by field name; the order is telemetry.FLIGHT_FIELDS' alone.
+        rec = [math.nan] * N_FLIGHT_FIELDS
+        rec[F_MASS], rec[F_LENGTH], rec[F_RHO] = mass, length, rho
+        rec[F_FORCE] = tether_force_N(rho, length, quad.g_mps2)
         yt, rf, ym, uu = y_true.tolist(), refs.tolist(), y_meas.tolist(), u.tolist()
         th = self.theta.tolist()
         b1m = model_b1(K, T).tolist()
@@ -409,12 +432,19 @@ class Flight:
         Mi = (1.0 / K).tolist()
         trP = np.trace(self.P, axis1=1, axis2=2).tolist()
         res = self.residual.tolist()
-        for c in range(4):
+        for c, f in enumerate(CHANNEL_INDEX):
             tc = th[c]
-            out += (yt[c], rf[c], ym[c], uu[c], -tc[0], -tc[1], tc[2], tc[3], b1m[c], Ms[c], Mi[c],
-                    trP[c], res[c], float(band_hit[c]), float(not active_list[c]))
-        out += omega.tolist()
-        out += (px, py, pz, vx, vy, vz, wx, wy, wz, float(fault))
+            rec[f["y"]], rec[f["ref"]], rec[f["meas"]], rec[f["u"]] = yt[c], rf[c], ym[c], uu[c]
+            rec[f["a1"]], rec[f["a2"]], rec[f["b1"]], rec[f["b2"]] = -tc[0], -tc[1], tc[2], tc[3]
+            rec[f["b1_model"]], rec[f["M"]], rec[f["M_ideal"]] = b1m[c], Ms[c], Mi[c]
+            rec[f["trace_P"]], rec[f["residual"]] = trP[c], res[c]
+            rec[f["band_hit"]], rec[f["frozen"]] = float(band_hit[c]), float(not active_list[c])
+        for i, w in zip(F_OMEGA, omega.tolist(), strict=True):
+            rec[i] = w
+        for i, v in zip(F_GEOMETRY, (px, py, pz, vx, vy, vz, wx, wy, wz), strict=True):
+            rec[i] = v
+        rec[F_FAULT] = float(fault)
+        out += rec
 
 
 class Simulation:

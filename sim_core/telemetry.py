@@ -118,3 +118,5 @@ def schema_dicts(twin: bool = True, twin_label: str = "fixed gain") -> list[dict
 
 
 FLIGHT_NAMES: tuple[str, ...] = tuple(f.name for f in FLIGHT_FIELDS)
+#: Offset of each flight field in a frame's flight block: the engine fills frames by these names.
+FLIGHT_INDEX: dict[str, int] = {name: i for i, name in enumerate(FLIGHT_NAMES)}

@@ -287,7 +287,8 @@ def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs
     alone, and exactly: order 1 has phi = e^-r, stationary covariance 1/2 and so
     qd = (1 - e^-2r) / 2, c = sigma sqrt(2); order 2 (a double pole at -1/tau) has
     phi = e^-r [[1 + r, r], [-r, 1 - r]], stationary covariance I/4 (so qd = (I - phi phi^T)/4,
-    evaluated below as its integral to keep small r exact), c = sigma [1, sqrt(3)]. These equal the expm / Van Loan / Lyapunov construction of
+    evaluated below as its integral to keep small r exact), c = sigma [1, sqrt(3)]. These equal
+    the expm / Van Loan / Lyapunov construction of
     :func:`dryden_discrete` (a test holds them to it) at a few microseconds per call, so a Wind
     needs no coefficient cache as the altitude changes.
     """

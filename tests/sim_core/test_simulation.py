@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -181,3 +182,11 @@ def test_plant_switch_mid_flight_is_continuous():
     assert np.allclose(sim.flight.outputs(), before)
     frames = sim.run(200)
     assert np.all(np.isfinite(frames))
+
+
+def test_every_telemetry_field_is_filled_by_the_step() -> None:
+    """The step fills frames by name; a field of the schema it forgot would stay NaN."""
+    sim = Simulation(dataclasses.replace(scenarios.get("windy-climb"), twin=True), seed=1)
+    rows = sim.run(300)
+    assert rows.shape[1] == len(sim.field_names) == len(sim.schema())
+    assert np.isfinite(rows).all()
