@@ -29,6 +29,7 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     VIRTUAL_ENV=/opt/venv \
     PATH=/opt/venv/bin:$PATH \
+    NUMBA_CACHE_DIR=/opt/tetherlab/.numba-cache \
     TETHERLAB_HOST=0.0.0.0 \
     TETHERLAB_PORT=8000
 
@@ -48,14 +49,16 @@ RUN python3 -m venv /opt/venv \
 # The project itself, installed editable from /opt/tetherlab: the app finds its static files at
 # Path(app.__file__).parent.parent / "static", which holds only while the packages are imported
 # from the source tree (a regular install would put app/ in site-packages without static/).
-# The tree stays root-owned and read-only for the server; its bytecode is compiled here because
-# the server's user cannot write __pycache__ there.
+# The tree stays root-owned and read-only for the server; its bytecode, and numba's compiled
+# PlackettRLS update (NUMBA_CACHE_DIR), are built here because the server's user cannot write
+# there.
 COPY pyproject.toml README.md /opt/tetherlab/
 COPY sim_core/ /opt/tetherlab/sim_core/
 COPY app/ /opt/tetherlab/app/
 COPY static/ /opt/tetherlab/static/
 RUN pip install --no-cache-dir --no-deps --editable /opt/tetherlab \
     && python -m compileall -q /opt/tetherlab/sim_core /opt/tetherlab/app \
+    && python -c "import numpy as np; from sim_core import PlackettRLS; PlackettRLS(4).update(np.ones(4), 1.0)" \
     && python -c "import pathlib, app; s = pathlib.Path(app.__file__).resolve().parent.parent / 'static'; assert (s / 'index.html').is_file(), s" \
     && tetherlab --help > /dev/null
 
