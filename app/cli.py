@@ -21,6 +21,7 @@ web server (``serve``) or an unwritable output directory exits with status 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -542,7 +543,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         _fail(f"cannot start the web server: missing module {exc.name!r} ({exc})", status=1)
     except ImportError as exc:
         _fail(f"cannot start the web server: {exc}", status=1)
-    serve(args.host, args.port)
+    # uvicorn has already shut down gracefully when it re-raises the signal it caught: Ctrl-C is
+    # how a lab server is meant to stop, so it exits quietly with status 0.
+    with contextlib.suppress(KeyboardInterrupt):
+        serve(args.host, args.port)
     return 0
 
 
