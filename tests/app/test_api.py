@@ -122,7 +122,7 @@ BAD_BODIES: list[tuple[str, bytes, str, str]] = [
     ("number for a bool", b'{"adaptive": 0}', "adaptive", "must be a boolean"),
     ("number for a choice", b'{"plant": 1}', "plant", "must be one of linear, nonlinear"),
     ("bad choice", b'{"turbulence": "hurricane"}', "turbulence", "must be one of"),
-    ("degrees out of range", b'{"wind_dir_deg": 720}', "wind_dir_deg", "between -360 and 360"),
+    ("degrees out of range", b'{"wind_dir_deg": 720}', "wind_dir_deg", "between -180 and 180"),
     ("speed too high", b'{"speed": 11}', "speed", "must be between 0.25 and 10"),
     ("speed NaN", b'{"speed": NaN}', "speed", "must be finite"),
     ("speed bool", b'{"speed": true}', "speed", "must be a number"),
