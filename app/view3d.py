@@ -54,6 +54,12 @@ ARM_LENGTH_M = QuadParams().arm_length_m * VISUAL_SCALE
 TRAIL_POINTS = 500
 TRAIL_DT_S = 0.1
 """One trail point every 0.1 s of simulated time: 500 points show the last 50 s of path."""
+FOLLOW_TAU_S = 1.5
+"""The camera follows the quad's position low-passed with this time constant (simulated seconds):
+it climbs and drifts with the flight without shaking at every oscillation."""
+FOLLOW_EVERY_S = 0.1
+"""Camera updates for following, at most one per this much simulated time."""
+FOLLOW_LABEL = "Follow the quad"
 WIND_ARROW_M_PER_MPS = 0.25
 WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
 """The wind arrow starts this far from the quad (world frame) so it does not hide the airframe."""
@@ -216,6 +222,7 @@ class _Panel:
     inputs: dict[str, Any] = field(default_factory=dict)
     buttons: dict[str, Any] = field(default_factory=dict)
     status: Any = None
+    follow: bool = True
     lesson: Any = None
     health: Any = None
     allowed: bool = True
@@ -277,6 +284,8 @@ class View3D:
         self._omega_max = float(defaults["omega_max_radps"])
         self._state: dict[str, Any] = {}
         self._flags: dict[str, bool] = {}
+        self._follow_at: np.ndarray | None = None
+        self._last_follow_t = -math.inf
         self._last_t = -math.inf
         self._trail = np.zeros((TRAIL_POINTS, 3), dtype=np.float32)
         self._trail_started = False
@@ -364,6 +373,9 @@ class View3D:
             if math.isfinite(t) and t < self._last_t:  # the run was reset: drop the old path
                 self._trail_started = False
                 self._last_trail_t = -math.inf
+                self._follow_at = None
+                self._last_follow_t = -math.inf
+            self._follow(x, y, z, t)
             if math.isfinite(t):
                 self._last_t = t
             ok = self._quad.set_pose(x, y, z, g("roll"), g("pitch"), g("yaw"))
@@ -394,6 +406,31 @@ class View3D:
                 for panel in self._panels.values():
                     if panel.health is not None:
                         panel.health.content = text
+
+    def _follow(self, x: float, y: float, z: float, t: float) -> None:
+        """Move the camera of every client that follows the quad (orientation kept)."""
+        if not (_finite(x, y, z) and math.isfinite(t)):
+            return
+        p = np.array((x, y, z), dtype=float)
+        if self._follow_at is None:
+            self._follow_at = p
+        elif t - self._last_follow_t < FOLLOW_EVERY_S - 1e-9:
+            return
+        else:
+            alpha = 1.0 - math.exp(-(t - self._last_follow_t) / FOLLOW_TAU_S)
+            self._follow_at = self._follow_at + alpha * (p - self._follow_at)
+        self._last_follow_t = t
+        target = self._follow_at
+        with self._lock:
+            panels = [panel for panel in self._panels.values() if panel.follow]
+        for panel in panels:
+            try:
+                cam = panel.client.camera
+                shift = target - np.asarray(cam.look_at, dtype=float)
+                if float(np.abs(shift).max()) > 1e-3:
+                    cam.position = np.asarray(cam.position, dtype=float) + shift
+            except (AssertionError, ValueError, AttributeError):
+                pass  # no camera state from this client yet
 
     def _update_trail(self, p: np.ndarray, t: float) -> None:
         if not self._trail_started:
@@ -546,6 +583,10 @@ class View3D:
             panel.status = gui.add_markdown(self._status_markdown())
             panel.lesson = gui.add_markdown(self._lesson_markdown())
             panel.health = gui.add_markdown(self._health_markdown())
+            follow = gui.add_checkbox(FOLLOW_LABEL, panel.follow,
+                                      hint="keep the camera on the quad (orbit and zoom still "
+                                           "work); off: a free camera")
+            follow.on_update(lambda event, p=panel: setattr(p, "follow", bool(event.target.value)))
             with gui.add_folder("Run"):
                 for action, label in BUTTON_LABELS.items():
                     button = gui.add_button(label, disabled=not panel.allowed)

@@ -159,7 +159,8 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
                              b["chartMsLen"] - a["chartMsLen"] or 1)
     lag_ms = page.evaluate("(n) => window.tetherlab.lagMs.slice(-n)",
                            b["lagLen"] - a["lagLen"] or 1)
-    view3d = page.evaluate("window.tetherlab.view3d")
+    view3d = page.evaluate("""() => window.tetherlab.view3d + (window.tetherlab.view3dFps
+        ? ` (capped at ${window.tetherlab.view3dFps} fps)` : '')""")
     page.close()
     dt = (b["now"] - a["now"]) / 1000
     per_chart = {k: (b["draws"][k] - a["draws"].get(k, 0)) / dt for k in b["draws"]}
@@ -226,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", choices=[*MODES, "both"], default="both",
                     help="no-3d: ?view3d=0; 3d: the embedded 3D view under SwiftShader WebGL")
     ap.add_argument("--query", default="", help="extra page query, e.g. 'budget=24'")
+    ap.add_argument("--chromium-arg", action="append", default=[],
+                    help="one more chromium flag (repeatable), e.g. --disable-gpu-compositing")
     args = ap.parse_args(argv)
 
     modes = list(MODES) if args.mode == "both" else [args.mode]
@@ -234,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     ctx = contextlib.nullcontext(args.url.rstrip("/")) if args.url else server(args.app)
     with ctx as base, sync_playwright() as p:
         for mode in modes:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=MODES[mode]["args"])
+            browser = p.chromium.launch(executable_path=CHROMIUM,
+                                        args=[*MODES[mode]["args"], *args.chromium_arg])
             try:
                 for name in names:
                     query = "&".join(q for q in (MODES[mode]["query"], args.query) if q)

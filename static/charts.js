@@ -299,6 +299,62 @@ function baseLayout(spec) {
 
 const DEFAULT_LABELS = { twin: "twin", flight: "flight" };
 
+// Down-sampling to the chart's pixel width: a time trace keeps, per bucket of PX_PER_BUCKET
+// pixels, its smallest and largest sample (in time order), so peaks and noise bands stay exactly
+// where they are while a 1000-sample window costs a few hundred points. A chart about 500 px wide
+// cannot show more anyway, and plotly's cost grows with the points drawn.
+const PX_PER_BUCKET = 4;
+const MIN_BUCKETS = 60;
+
+function minMax(t, y, buckets) {
+  const n = y.length;
+  if (n <= 2 * buckets) return { x: t, y };
+  const xs = new Float64Array(2 * buckets);
+  const ys = new Float64Array(2 * buckets);
+  let k = 0;
+  for (let b = 0; b < buckets; b++) {
+    const i0 = Math.floor((b * n) / buckets);
+    const i1 = Math.floor(((b + 1) * n) / buckets);
+    let lo = -1;
+    let hi = -1;
+    for (let i = i0; i < i1; i++) {
+      const v = y[i];
+      if (v !== v) continue; // NaN
+      if (lo < 0 || v < y[lo]) lo = i;
+      if (hi < 0 || v > y[hi]) hi = i;
+    }
+    if (lo < 0) {
+      xs[k] = t[i0];
+      ys[k++] = NaN; // a gap stays a gap
+      continue;
+    }
+    const a = Math.min(lo, hi);
+    const z = Math.max(lo, hi);
+    xs[k] = t[a];
+    ys[k++] = y[a];
+    if (z !== a) {
+      xs[k] = t[z];
+      ys[k++] = y[z];
+    }
+  }
+  return { x: xs.subarray(0, k), y: ys.subarray(0, k) };
+}
+
+// An x-y trace (roll against pitch): every k-th sample, at most `max` of them.
+function strided(x, y, max) {
+  const n = y.length;
+  if (n <= max) return { x, y };
+  const k = Math.ceil(n / max);
+  const m = Math.ceil(n / k);
+  const xs = new Float64Array(m);
+  const ys = new Float64Array(m);
+  for (let i = n - 1 - (m - 1) * k, j = 0; j < m; i += k, j++) {
+    xs[j] = x[Math.max(i, 0)];
+    ys[j] = y[Math.max(i, 0)];
+  }
+  return { x: xs, y: ys };
+}
+
 // A trace name with its "{twin}" / "{flight}" filled in.
 function fill(name, labels) {
   return name.replace(/\{(twin|flight)\}/g, (_, k) => labels[k] ?? DEFAULT_LABELS[k]);
@@ -418,6 +474,15 @@ export class ChartSet {
       { rootMargin: "150px" },
     );
     for (const c of this.charts) this.observer.observe(c.div);
+    if ("ResizeObserver" in window) {
+      this.resizer = new ResizeObserver((entries) => {
+        for (const e of entries) {
+          const c = byDiv.get(e.target);
+          if (c) c.width = e.contentRect.width;
+        }
+      });
+      for (const c of this.charts) this.resizer.observe(c.div);
+    }
   }
 
   // Parameters that change chart decorations (the rotor-speed limit line).
@@ -475,31 +540,40 @@ export class ChartSet {
   // done (at least one chart per call). With a fast machine every visible chart is redrawn on
   // every call; on a slow one the visible charts take turns instead of stalling the page. Charts
   // scrolled out of view are refreshed at most every `hiddenEveryMs`. Returns the charts drawn.
-  draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 1000 } = {}) {
+  draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000 } = {}) {
     const due = [];
     for (const c of this.charts) {
       if (c.drawnVersion === store.version && !c.layoutDirty) continue;
       const boosted = c.boostUntil > now;
-      if (!c.visible && !boosted && now - c.drawnAt < hiddenEveryMs) continue;
-      due.push({ c, boosted });
+      const empty = c.draws === 0 || !c.hasData;
+      if (!c.visible && !boosted && !empty && now - c.drawnAt < hiddenEveryMs) continue;
+      // Priority: what the user is changing, then charts with nothing drawn yet (none stays
+      // empty for long), then the visible ones, stalest first; charts out of view come last.
+      const rank = boosted ? 0 : empty && store.count ? 1 : c.visible ? 2 : 3;
+      due.push({ c, boosted, rank });
     }
     if (!due.length) return 0;
-    // Charts showing what the user is changing first, then the longest-waiting (hidden charts
-    // only become due after `hiddenEveryMs`).
-    due.sort((a, b) => (b.boosted - a.boosted) || (a.c.drawnAt - b.c.drawnAt) || 0);
+    due.sort((a, b) => (a.rank - b.rank) || (a.c.drawnAt - b.c.drawnAt) || 0);
     const t0 = performance.now();
     let drawn = 0;
-    for (const { c, boosted } of due) {
+    for (const { c, boosted, rank } of due) {
       if (drawn > 0 && !boosted && performance.now() - t0 >= budgetMs) break;
+      if (drawn > 0 && rank === 3) break; // out of view: only when nothing else was due
+      const buckets = Math.max(MIN_BUCKETS, Math.floor(this._plotWidth(c) / PX_PER_BUCKET));
+      const t = store.series("t_s");
       const data = c.templates.map((tp) => {
         const sp = tp.spec;
-        const x = sp.xField ? store.series(sp.xField, sp.scale) : store.series("t_s");
-        return { ...tp.plotly, x, y: store.series(sp.field, sp.scale) };
+        const y = store.series(sp.field, sp.scale);
+        const xy = sp.xField
+          ? strided(store.series(sp.xField, sp.scale), y, 2 * buckets)
+          : minMax(t, y, buckets);
+        return { ...tp.plotly, x: xy.x, y: xy.y };
       });
       const c0 = performance.now();
       this.Plotly.react(c.div, data, c.layout);
       this.onChartDrawn?.(c.spec.id, performance.now() - c0);
       c.drawnVersion = store.version;
+      c.hasData = store.count > 0;
       c.drawnT = store.count ? store.lastT : NaN;
       c.drawnAt = now;
       c.draws++;
@@ -507,6 +581,13 @@ export class ChartSet {
       drawn++;
     }
     return drawn;
+  }
+
+  // The plotting area's width in CSS pixels, as last measured (ResizeObserver), so that reading it
+  // never forces a layout between two charts' updates.
+  _plotWidth(c) {
+    if (!(c.width > 0)) c.width = c.div.clientWidth || 500;
+    return Math.max(100, c.width - (c.layout.margin?.l || 0) - (c.layout.margin?.r || 0));
   }
 
   // Draw these charts first for the next `ms`: they show what the user is changing right now, so

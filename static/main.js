@@ -367,6 +367,7 @@ function main() {
     }
   };
   const queryOff = new URLSearchParams(window.location.search).get("view3d") === "0";
+  const fpsQuery = new URLSearchParams(window.location.search).get("view3d_fps");
   const toggle = $("#view3d-toggle");
   const view3d = $("#view3d")
     ? new View3D({
@@ -376,6 +377,7 @@ function main() {
         panel: $("#view3d-panel"),
         enabled: !queryOff && remembered !== "off",
         offDetail: queryOff ? "left out of this page (?view3d=0)" : "hidden: Show brings it back",
+        maxFps: fpsQuery === null ? null : Number(fpsQuery),
         onChange: (s) => {
           tl.view3d = s;
           if (toggle) {
@@ -387,6 +389,7 @@ function main() {
     : null;
   if (view3d) {
     tl.view3d = view3d.state;
+    Object.defineProperty(tl, "view3dFps", { get: () => view3d.capped, enumerable: true });
     toggle?.addEventListener("click", () => {
       if (view3d.state === "off") {
         remember(null);

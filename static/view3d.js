@@ -12,6 +12,12 @@
 // websocket) and on again (show()); main.js wires that to a button, `?view3d=0` and a remembered
 // choice.
 //
+// Under software WebGL (SwiftShader, llvmpipe: no GPU), every frame of the 3D view costs the CPU
+// that the charts need, and a busy compositor starves the page's own animation frames. The view's
+// frame rate is then capped (the frame is same-origin: its requestAnimationFrame is wrapped), by
+// default at SOFTWARE_FPS, and it does not render at all while scrolled out of view. `maxFps`
+// (`?view3d_fps=N` on the page's address, 0: no cap) overrides the default.
+//
 // The viser client connects its own websocket to /viser (it drops the page's query string); the
 // server puts the access token in a cookie when the dashboard is opened with a valid ?token=, so
 // that websocket carries it without anything done here.
@@ -20,11 +26,64 @@ const SRC = "/viser/";
 const RETRY_FIRST_MS = 5000;
 const RETRY_MAX_MS = 60000;
 const LOAD_TIMEOUT_MS = 20000;
+const SOFTWARE_FPS = 8;
+
+// Is WebGL drawn on the CPU here? (null: no WebGL at all.)
+export function softwareWebGL() {
+  try {
+    const canvas = document.createElement("canvas");
+    const gl = canvas.getContext("webgl2") || canvas.getContext("webgl");
+    if (!gl) return null;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    gl.getExtension("WEBGL_lose_context")?.loseContext();
+    return /swiftshader|llvmpipe|softpipe|software|basic render/i.test(name);
+  } catch {
+    return null;
+  }
+}
+
+// Wrap a window's requestAnimationFrame so that its callbacks run at most `fps` times a second,
+// and not at all while `active()` is false (they wait, in order, until it is true again).
+function capFrameRate(win, fps, active) {
+  if (!win || win.__tetherlabCapped || !(fps > 0)) return false;
+  const raf = win.requestAnimationFrame.bind(win);
+  const gap = 1000 / fps;
+  const waiting = new Map(); // id -> callback
+  let nextId = 1;
+  let last = -Infinity;
+  let timer = null;
+  const run = () => {
+    timer = null;
+    if (!active()) {
+      timer = setTimeout(run, 250);
+      return;
+    }
+    raf((ts) => {
+      last = performance.now();
+      const due = [...waiting.values()];
+      waiting.clear();
+      for (const cb of due) cb(ts);
+    });
+  };
+  win.requestAnimationFrame = (cb) => {
+    const id = nextId++;
+    waiting.set(id, cb);
+    if (timer === null) timer = setTimeout(run, Math.max(0, last + gap - performance.now()));
+    return id;
+  };
+  win.cancelAnimationFrame = (id) => {
+    waiting.delete(id);
+  };
+  win.__tetherlabCapped = true;
+  return true;
+}
 
 export class View3D {
   // panel: the element whose data-state follows the state (for the stylesheet).
   // onChange(state, detail) on every change: "loading" | "ok" | "unavailable" | "off".
-  constructor({ frame, fallback, reason, panel, onChange, enabled = true, offDetail = "" }) {
+  constructor({ frame, fallback, reason, panel, onChange, enabled = true, offDetail = "",
+    maxFps = null }) {
     this.frame = frame;
     this.fallback = fallback;
     this.reason = reason;
@@ -37,6 +96,14 @@ export class View3D {
     this._loadTimer = null;
     this._probing = false;
     this._loaded = false;
+    this.maxFps = maxFps; // null: SOFTWARE_FPS under software WebGL, else no cap
+    this.capped = 0; // the frame rate cap in force (0: none)
+    this.onScreen = true;
+    if ("IntersectionObserver" in window) {
+      new IntersectionObserver((entries) => {
+        for (const e of entries) this.onScreen = e.isIntersecting;
+      }).observe(frame);
+    }
     frame.addEventListener("load", () => this._onLoad());
     frame.addEventListener("error", () => this._unavailable("the frame failed to load"));
     if (!enabled) {
@@ -110,7 +177,23 @@ export class View3D {
       return;
     }
     this.retryMs = RETRY_FIRST_MS;
+    this._cap();
     this._set("ok");
+  }
+
+  _cap() {
+    let fps = this.maxFps;
+    if (fps === null || fps === undefined) {
+      if (this._software === undefined) this._software = softwareWebGL();
+      fps = this._software ? SOFTWARE_FPS : 0;
+    }
+    try {
+      if (capFrameRate(this.frame.contentWindow, fps, () => this.onScreen && !document.hidden)) {
+        this.capped = fps;
+      }
+    } catch {
+      // the frame is not ours to touch (it should be: same origin): leave it uncapped
+    }
   }
 
   _unavailable(detail) {

@@ -25,6 +25,7 @@ from app.view3d import (
     CONTROL_BY_NAME,
     CONTROL_LABELS,
     CONTROLS,
+    FOLLOW_LABEL,
     HEALTH_FIELDS,
     NODE_NAMES,
     View3D,
@@ -224,6 +225,27 @@ def test_wind_arrow_and_nan_frames(view: View3D, public_port: int,
                                and c.nodes["/twin"].visible is False)
         view.update(frames[11])
         assert client.wait_for(lambda c: c.nodes["/quad"].visible is True)
+
+
+def test_camera_follows_the_quad_until_switched_off(view: View3D, public_port: int,
+                                                    frames: list[dict[str, float]]) -> None:
+    with connected(public_port) as client:
+        follow = wait_gui(client, FOLLOW_LABEL)
+        assert follow.value is True  # on by default
+        climb = [dict(f, x_m=1.0, y_m=-2.0, z_m=4.0 + 0.01 * i) for i, f in enumerate(frames)]
+        for f in climb[:200]:
+            view.update(f)
+        assert client.wait_for(lambda c: "SetCameraPositionMessage" in c.message_types)
+        server_client = next(iter(view.server.get_clients().values()))
+        look_at = np.asarray(server_client.camera.look_at)
+        assert np.linalg.norm(look_at - (1.0, -2.0, 5.5)) < 1.0, look_at  # near the quad
+        client.set_gui_value(follow.uuid, False)
+        time.sleep(0.3)
+        before = client.message_types.count("SetCameraPositionMessage")
+        for f in climb[200:]:
+            view.update(f)
+        time.sleep(0.3)
+        assert client.message_types.count("SetCameraPositionMessage") == before
 
 
 def test_share_button_hidden(view: View3D, public_port: int) -> None:

@@ -52,6 +52,17 @@ CANVAS_JS = """() => {
 }"""
 
 
+#: The 3D panel's "Follow the quad" checkbox: "on", "off", or null while it is not there.
+FOLLOW_JS = """() => {
+  const box = [...document.querySelectorAll('input[type=checkbox]')].find((el) =>
+    (el.closest('label, .mantine-Checkbox-root, div')?.textContent || '').includes(
+      'Follow the quad') || (el.id && document.querySelector(`label[for="${el.id}"]`)
+      ?.textContent.includes('Follow the quad')));
+  return box ? (box.checked ? 'on' : 'off') : null;
+}"""
+UNFOLLOW_JS = FOLLOW_JS.replace("return box ?", "if (box && box.checked) box.click(); return box ?")
+
+
 class Scene:
     """The open page, its 3D frame and what was seen on the way."""
 
@@ -159,6 +170,11 @@ def test_view3d_renders_and_moves(scene: Scene) -> None:
     page = scene.page
     frame_box = page.locator("#view3d").bounding_box()
     assert frame_box and frame_box["width"] >= 300 and frame_box["height"] >= 240, frame_box
+    # The camera follows the quad by default; a fixed camera shows that only the quad moves.
+    follow = wait_for(lambda: scene.frame.evaluate(FOLLOW_JS), 30, "the follow toggle", 0.25)
+    assert follow == "on", follow
+    assert scene.frame.evaluate(UNFOLLOW_JS) == "off"
+    time.sleep(1.5)  # the last camera move lands
     for _attempt in range(3):
         before = scene.wait_canvas_settled()
         first = scene.shot("view3d_1.png")
