@@ -69,33 +69,6 @@ def rls_step(
     return _keep(_rls_raw(theta, P, X, y, forgetting, trace_max), theta, P, active)
 
 
-def clip_eigenvalues(P: np.ndarray, p_max: float, p_min: float = 0.0,
-                     reset_to: float | None = None) -> np.ndarray:
-    """P with every eigenvalue above ``p_max`` put to ``reset_to`` and every one below ``p_min``
-    raised to it, over the leading axis.
-
-    The eigendecomposition is paid only for matrices whose trace (an upper bound of the largest
-    eigenvalue of a positive semi-definite matrix) exceeds ``p_max`` or whose diagonal dips
-    below ``p_min``; the others are returned untouched. The result is symmetric positive definite
-    whenever p_min > 0.
-    """
-    n = P.shape[-1]
-    trace = np.trace(P, axis1=1, axis2=2)
-    over = trace > p_max
-    if p_min > 0.0:
-        over |= P[:, np.arange(n), np.arange(n)].min(axis=1) < p_min * n
-    if not over.any():
-        return P
-    rows = np.flatnonzero(over)
-    w, V = np.linalg.eigh(P[rows])
-    top = p_max if reset_to is None else reset_to
-    w = np.where(w > p_max, top, np.maximum(w, p_min))
-    out = P.copy()
-    rebuilt = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
-    out[rows] = 0.5 * (rebuilt + rebuilt.transpose(0, 2, 1))  # symmetric to the last bit
-    return out
-
-
 def bound_trace(P: np.ndarray, trace_max: float, p_min: float = 0.0) -> np.ndarray:
     """The windup bound of exponential forgetting: trace(P) <= trace_max, directionally.
 

@@ -13,7 +13,7 @@ import pytest
 
 from sim_core import PlackettRLS
 from sim_core.estimator import (
-    clip_eigenvalues,
+    bound_trace,
     efra_steady_p,
     efra_step,
     kalman_step,
@@ -63,6 +63,26 @@ def _closed_loop(n: int, rng: np.random.Generator, noise: float = 0.01,
     X = np.column_stack([ym[1:-1], ym[:-2], u[1:-1], u[:-2]])
     truth = np.column_stack([np.full(n, 2.0), np.full(n, -1.0), b, b])[2:]
     return X, ym[2:], truth
+
+
+def _family_step(method: str, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
+                 buf, *, lam: float, trace_max: float, delta: float, p0: float):
+    """One update of ``method`` with the engine's bounds (bound_trace after RLS and Kalman)."""
+    args = (theta, P, X, y, np.ones(len(y), dtype=bool))
+    floor = trace_max * 1e-14
+    if method in ("rls", "forgetting"):
+        out = rls_step(*args, forgetting=1.0 if method == "rls" else lam)
+        out = out._replace(P=bound_trace(out.P, trace_max, floor))
+    elif method == "efra":
+        out = efra_step(*args, forgetting=lam, alpha=0.5, beta=1e-6, delta=delta)
+    elif method == "kalman":
+        out = kalman_step(*args, Q=np.full(theta.shape[1], 1e-8), R=np.full(len(y), 1e-4))
+        out = out._replace(P=bound_trace(out.P, trace_max, floor))
+    elif method == "window":
+        out, buf = window_step(*args, buf, np.zeros_like(theta), p0)
+    else:
+        out = nlms_step(*args, mu=0.5)
+    return out, buf
 
 
 def _run(step, X: np.ndarray, Y: np.ndarray, theta0: np.ndarray, P0: np.ndarray, **kw):
@@ -154,25 +174,14 @@ def test_nlms_converges_on_a_persistently_exciting_input() -> None:
 def test_each_estimator_recovers_a_known_arx_system(method: str) -> None:
     rng = np.random.default_rng(4)
     X, Y, _ = _arx(3000, rng, noise=0.01)
-    theta, P = np.zeros((1, 4)), np.eye(4)[None] * 1e3
+    theta = np.zeros((1, 4))
+    # EFRA starts at or below its level without excitation; the others from a vague prior.
+    p_init = efra_steady_p(0.99, 1e-6, 1e-3) if method == "efra" else 1e3
+    P = np.eye(4)[None] * p_init
     buf = window_buffer(1, 4, 300)
     for k in range(len(Y)):
-        args = (theta, P, X[k][None], Y[k:k + 1], np.array([True]))
-        if method == "rls":
-            out = rls_step(*args)
-        elif method == "forgetting":
-            out = rls_step(*args, forgetting=0.99, trace_max=1e6)
-        elif method == "efra":
-            if k == 0:  # EFRA starts at or below its level without excitation
-                P = np.minimum(P, efra_steady_p(0.99, 1e-6, 1e-3))
-                args = (theta, P, *args[2:])
-            out = efra_step(*args, forgetting=0.99, alpha=0.5, beta=1e-6, delta=1e-3)
-        elif method == "kalman":
-            out = kalman_step(*args, Q=np.full(4, 1e-8), R=np.full(1, 1e-4))
-        elif method == "window":
-            out, buf = window_step(*args, buf, np.zeros((1, 4)), 1e6)
-        else:
-            out = nlms_step(*args, mu=0.5)
+        out, buf = _family_step(method, theta, P, X[k][None], Y[k:k + 1], buf, lam=0.99,
+                                trace_max=1e6, delta=1e-3, p0=1e6)
         theta, P = out.theta, out.P
     np.testing.assert_allclose(theta[0], THETA_TRUE, atol=0.02)
 
@@ -265,7 +274,7 @@ def test_a_divergence_between_the_compiled_and_reference_updates_is_detected() -
 
 
 @pytest.mark.parametrize("lam", [0.9, 0.95, 1.0])
-@pytest.mark.parametrize("method", ["forgetting", "efra", "kalman", "window", "nlms"])
+@pytest.mark.parametrize("method", ["rls", "forgetting", "efra", "kalman", "window", "nlms"])
 def test_every_estimator_keeps_p_positive_definite_and_bounded_under_poor_excitation(
         method: str, lam: float) -> None:
     """Channel 0 is excited, channel 1 sees only noise (like yaw and altitude): P stays SPD
@@ -279,40 +288,34 @@ def test_every_estimator_keeps_p_positive_definite_and_bounded_under_poor_excita
     theta = np.zeros((2, 4))
     P = np.stack([100.0 * np.eye(4)] * 2)
     buf = window_buffer(2, 4, 200)
-    p_max = 1e4 / 4
+    trace_max = 1e4
     for k in range(n_steps):
         X = np.stack([X0[k], X1[k]])
         y = np.array([Y0[k], Y1[k]])
-        args = (theta, P, X, y, np.array([True, True]))
-        if method == "forgetting":
-            out = rls_step(*args, forgetting=lam)
-            out = out._replace(P=clip_eigenvalues(out.P, p_max, 1e-10))
-        elif method == "efra":
-            out = efra_step(*args, forgetting=lam, alpha=0.5, beta=1e-6, delta=1e-4)
-        elif method == "kalman":
-            out = kalman_step(*args, Q=np.full(4, 1e-8), R=np.full(2, 1e-4))
-        elif method == "window":
-            out, buf = window_step(*args, buf, np.zeros((2, 4)), 1e4)
-        else:
-            out = nlms_step(*args, mu=0.5)
+        out, buf = _family_step(method, theta, P, X, y, buf, lam=lam, trace_max=trace_max,
+                                delta=1e-4, p0=1e4)
         theta, P = out.theta, out.P
         if k % 1000 == 0 or k == n_steps - 1:
             eig = np.linalg.eigvalsh(P)
             assert np.isfinite(P).all() and np.isfinite(theta).all()
             assert eig.min() > 0.0, (k, eig.min())
-            if method == "forgetting":
-                assert eig.max() <= p_max * (1 + 1e-9)
+            if method in ("forgetting", "kalman"):
+                assert eig.max() <= trace_max * (1 + 1e-9)
             if method == "efra":
                 assert eig.max() <= 1.1 * efra_steady_p(lam, 1e-6, 1e-4) + 100.0
             if method == "window":
                 assert eig.max() <= 1e4 * (1 + 1e-9)
 
 
-def test_clip_eigenvalues_caps_only_the_unexcited_direction() -> None:
+def test_bound_trace_resets_only_the_unexcited_directions() -> None:
     V = np.linalg.qr(np.random.default_rng(11).standard_normal((3, 3)))[0]
     P = (V * np.array([1e-2, 1.0, 1e8])) @ V.T
-    out = clip_eigenvalues(P[None], 1e3, 1e-12)[0]
-    np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(out)), [1e-2, 1.0, 1e3], rtol=1e-4)
+    out = bound_trace(P[None], 1e3, 1e-12)[0]
+    # Past the bound, the big direction goes to trace_max / (2 n); the others keep their values.
+    np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(out)), [1e-2, 1.0, 1e3 / 6], rtol=1e-4)
+    np.testing.assert_array_equal(out, out.T)
     inside = (V * np.array([1e-6, 1.0, 10.0])) @ V.T
-    assert clip_eigenvalues(inside[None], 1e3)[0] is not None
-    np.testing.assert_array_equal(clip_eigenvalues(inside[None], 1e3), inside[None])
+    np.testing.assert_array_equal(bound_trace(inside[None], 1e3, 1e-12), inside[None])
+    # A matrix made indefinite by rounding is repaired up to the floor.
+    bad = (V * np.array([-1e-9, 1.0, 10.0])) @ V.T
+    assert np.linalg.eigvalsh(bound_trace(bad[None], 1e3, 1e-8)[0]).min() >= 1e-8 * (1 - 1e-6)
