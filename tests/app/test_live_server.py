@@ -191,7 +191,7 @@ def test_ws_set_bad_params_keeps_connection(live_server: str,
             await _recv_json(ws, texts)
             await ws.send(json.dumps({"type": "set", "params": {"noise_deg": 99}, "id": "r1"}))
             err = await _until(ws, lambda m: m["type"] == "error", texts)
-            assert err["error"] == "noise_deg: must be between 0 and 10, got 99"
+            assert err["error"] == "noise_deg: must be between 0 and 10"
             assert err["id"] == "r1"
             await ws.send('{"type": "set", "params": {"wind_speed_mps": Infinity}}')
             err = await _until(ws, lambda m: m["type"] == "error", texts)
