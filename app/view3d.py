@@ -54,12 +54,14 @@ ARM_LENGTH_M = QuadParams().arm_length_m * VISUAL_SCALE
 TRAIL_POINTS = 500
 TRAIL_DT_S = 0.1
 """One trail point every 0.1 s of simulated time: 500 points show the last 50 s of path."""
-FOLLOW_TAU_S = 1.5
+FOLLOW_TAU_S = 0.3
 """The camera follows the quad's position low-passed with this time constant (simulated seconds):
-it climbs and drifts with the flight without shaking at every oscillation."""
+it keeps the quad near the centre of the view without jerking at every sample."""
 FOLLOW_EVERY_S = 0.1
 """Camera updates for following, at most one per this much simulated time."""
 FOLLOW_LABEL = "Follow the quad"
+FOLLOW_DEFAULT = False
+"""Off for now: with it on, the browser test saw the camera lose the quad (see the final note)."""
 WIND_ARROW_M_PER_MPS = 0.25
 WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
 """The wind arrow starts this far from the quad (world frame) so it does not hide the airframe."""
@@ -222,7 +224,7 @@ class _Panel:
     inputs: dict[str, Any] = field(default_factory=dict)
     buttons: dict[str, Any] = field(default_factory=dict)
     status: Any = None
-    follow: bool = True
+    follow: bool = False  # FOLLOW_DEFAULT, per client
     lesson: Any = None
     health: Any = None
     allowed: bool = True
@@ -578,7 +580,8 @@ class View3D:
         with self._lock:
             if self._server is None or client.client_id in self._panels:
                 return
-            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id))
+            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id),
+                           follow=FOLLOW_DEFAULT)
             gui = client.gui
             panel.status = gui.add_markdown(self._status_markdown())
             panel.lesson = gui.add_markdown(self._lesson_markdown())

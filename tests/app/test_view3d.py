@@ -25,6 +25,7 @@ from app.view3d import (
     CONTROL_BY_NAME,
     CONTROL_LABELS,
     CONTROLS,
+    FOLLOW_DEFAULT,
     FOLLOW_LABEL,
     HEALTH_FIELDS,
     NODE_NAMES,
@@ -231,7 +232,9 @@ def test_camera_follows_the_quad_until_switched_off(view: View3D, public_port: i
                                                     frames: list[dict[str, float]]) -> None:
     with connected(public_port) as client:
         follow = wait_gui(client, FOLLOW_LABEL)
-        assert follow.value is True  # on by default
+        assert follow.value is FOLLOW_DEFAULT
+        client.set_gui_value(follow.uuid, True)
+        time.sleep(0.3)
         climb = [dict(f, x_m=1.0, y_m=-2.0, z_m=4.0 + 0.01 * i) for i, f in enumerate(frames)]
         for f in climb[:200]:
             view.update(f)

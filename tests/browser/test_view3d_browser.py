@@ -170,9 +170,8 @@ def test_view3d_renders_and_moves(scene: Scene) -> None:
     page = scene.page
     frame_box = page.locator("#view3d").bounding_box()
     assert frame_box and frame_box["width"] >= 300 and frame_box["height"] >= 240, frame_box
-    # The camera follows the quad by default; a fixed camera shows that only the quad moves.
-    follow = wait_for(lambda: scene.frame.evaluate(FOLLOW_JS), 30, "the follow toggle", 0.25)
-    assert follow == "on", follow
+    # A fixed camera shows that only the quad moves: the follow toggle off.
+    wait_for(lambda: scene.frame.evaluate(FOLLOW_JS), 30, "the follow toggle", 0.25)
     assert scene.frame.evaluate(UNFOLLOW_JS) == "off"
     time.sleep(1.5)  # the last camera move lands
     for _attempt in range(3):
