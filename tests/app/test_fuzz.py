@@ -67,16 +67,23 @@ def _fuzz(base_url: str, headers: dict[str, str] | None = None) -> dict[str, int
             modes.append(GenerationMode.NEGATIVE)
         label = f"{op.method.upper()} {op.path}"
         for mode in modes:
-            @FUZZ_SETTINGS
-            @given(case=op.as_strategy(generation_mode=mode))
-            def run(case: Any, label: str = label) -> None:
-                response = case.call_and_validate(base_url=base_url, headers=headers,
-                                                  checks=CHECKS, timeout=15)
-                key = f"{label} {response.status_code}"
-                seen[key] = seen.get(key, 0) + 1
-
-            run()
+            _fuzz_one(op, mode, label, base_url, headers, seen)
     return seen
+
+
+def _fuzz_one(op: Any, mode: Any, label: str, base_url: str, headers: dict[str, str] | None,
+              seen: dict[str, int]) -> None:
+    """One operation in one generation mode (a function, so the test binds its own label)."""
+
+    @FUZZ_SETTINGS
+    @given(case=op.as_strategy(generation_mode=mode))
+    def run(case: Any) -> None:
+        response = case.call_and_validate(base_url=base_url, headers=headers,
+                                          checks=CHECKS, timeout=15)
+        key = f"{label} {response.status_code}"
+        seen[key] = seen.get(key, 0) + 1
+
+    run()
 
 
 def _observable(base_url: str) -> tuple[dict[str, Any], tuple[Any, ...]]:
