@@ -315,7 +315,7 @@ class References:
     alt_target_m: float = param(10.0, unit="m", lo=0.0, hi=100.0, label="Altitude target",
                                 group="References", help="eq. 28: the climb ends here",
                                 step=0.5, ui=True)
-    alt_climb_time_s: float = param(65.0, unit="s", lo=0.1, hi=3600.0, label="Climb time",
+    alt_climb_time_s: float = param(65.0, unit="s", lo=1.0, hi=3600.0, label="Climb time",
                                     group="References", help="eq. 28: time to reach the target",
                                     step=1.0, ui=True)
 
@@ -424,8 +424,15 @@ def _build_spec() -> dict[str, ParamSpec]:
     return out
 
 
-#: Every flat parameter's declaration, by flat name.
-SPEC: dict[str, ParamSpec] = _build_spec()
+#: The order the UIs show the groups in: what a lesson changes first.
+GROUP_ORDER: tuple[str, ...] = ("Tether & wind", "References", "Identification", "Comparison",
+                                "Excitation", "Plant", "Controller")
+
+#: Every flat parameter's declaration, by flat name, grouped in GROUP_ORDER.
+SPEC: dict[str, ParamSpec] = dict(sorted(
+    _build_spec().items(),
+    key=lambda item: GROUP_ORDER.index(item[1].group) if item[1].group in GROUP_ORDER
+    else len(GROUP_ORDER)))
 
 # Derived views of SPEC, for the validator and for callers that need one aspect.
 FLAT_PARAMS: dict[str, tuple[str, str]] = {n: (s.section, s.attr) for n, s in SPEC.items()}
