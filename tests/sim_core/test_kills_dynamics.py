@@ -208,6 +208,10 @@ def test_hover_is_an_equilibrium_and_the_tether_pulls_toward_the_anchor() -> Non
     p = plant_constants(QUAD, rho, (0.0, 0.0), (0.0, 0.0, 0.0))
     xdot = quad_dynamics(0.0, x, [hover] * 4, p)
     assert xdot[5] == pytest.approx(rho * QUAD.g_mps2 * 5.0 / (QUAD.mass0_kg + rho * 5.0))
+    # A short tether pulls the same way (no threshold other than being on the anchor).
+    for h in (0.5, 1e-3):
+        xdot = quad_dynamics(0.0, [0.0, 0.0, -h] + [0.0] * 9, [hover] * 4, p)
+        assert xdot[5] == pytest.approx(rho * QUAD.g_mps2 * h / (QUAD.mass0_kg + rho * h))
     # On the anchor (length 0) there is no tether force at all.
     x0 = [0.0] * 12
     np.testing.assert_allclose(quad_dynamics(0.0, x0, [hover] * 4, p), np.zeros(12), atol=1e-12)
