@@ -45,10 +45,14 @@ def _keep(step: Step, theta: np.ndarray, P: np.ndarray, active: np.ndarray) -> S
                 step.gain, step.residual)
 
 
+_EYE = {n: np.eye(n) for n in range(1, 9)}
+
+
 def _joseph(P: np.ndarray, X: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(I - K X^T) P (I - K X^T)^T over the leading axis."""
     n = P.shape[-1]
-    A = np.eye(n) - K[:, :, None] * X[:, None, :]  # I - K X^T
+    eye = _EYE[n] if n in _EYE else np.eye(n)
+    A = eye - K[:, :, None] * X[:, None, :]  # I - K X^T
     return A @ P @ A.transpose(0, 2, 1)
 
 
