@@ -45,9 +45,9 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocket
 
+from .lab import Lab
 from .routes import control, health, pages, params, spec, telemetry, ws
 from .routes.deps import TOKEN_COOKIE, TOKEN_QUERY, origin_ok, token_matches, token_ok
-from .runner import Runner
 from .schemas import MAX_BODY_BYTES, OrjsonResponse, dumps, format_errors
 from .settings import RateLimitedLog, Settings, with_token
 from .view_bridge import ViewBridge, start_view, stop_view
@@ -369,7 +369,7 @@ async def _internal_error(request: Request, exc: Exception) -> OrjsonResponse:
 
 
 class RoleSlots:
-    """Per-role connection caps for the 3D view's websockets (``/ws`` counts in the runner)."""
+    """Per-role connection caps for the 3D view's websockets (``/ws`` counts in the hub)."""
 
     def __init__(self, limits: Mapping[str, int]) -> None:
         self.limits = dict(limits)
@@ -392,21 +392,23 @@ class RoleSlots:
         return release
 
 
-def create_app(settings: Settings | None = None, *, runner_options: dict[str, Any] | None = None
-               ) -> FastAPI:
-    """Build the application; its lifespan starts and stops the simulation loop.
+def create_app(settings: Settings | None = None, *, lab_options: dict[str, Any] | None = None,
+               runner_options: dict[str, Any] | None = None) -> FastAPI:
+    """Build the application; its lifespan wires the :class:`~app.lab.Lab` and starts its loop.
 
     With ``settings.viser`` (the default) the lifespan also starts the viser 3D view on an internal
-    loopback port, fed by the runner, and ``/viser/`` serves it. When ``settings.host`` is not a
-    loopback address and no token is configured, a token is generated and logged (``tetherlab
-    serve`` generates and prints it before calling this).
+    loopback port, subscribed to the lab's hub, and ``/viser/`` serves it. When ``settings.host``
+    is not a loopback address and no token is configured, a token is generated and logged
+    (``tetherlab serve`` generates and prints it before calling this).
 
     Parameters
     ----------
     settings : Settings, optional
         Deployment settings (default: from ``TETHERLAB_*`` environment variables).
+    lab_options : dict, optional
+        Keyword arguments of :class:`~app.lab.Lab` (e.g. ``running=False`` for tests).
     runner_options : dict, optional
-        Keyword arguments of :class:`~app.runner.Runner` (e.g. ``running=False`` for tests).
+        The former name of ``lab_options`` (still used by some tests).
 
     Returns
     -------
@@ -418,7 +420,7 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
     if generated:
         log.warning("binding %s without TETHERLAB_TOKEN: control needs the generated token %s",
                     settings.host, settings.token)
-    options = dict(runner_options or {})
+    options = {**(runner_options or {}), **(lab_options or {})}
     warn = RateLimitedLog(log)
     # Open mode: every client controls, the one loopback user gets the viewers' cap.
     limits = {"viewer": settings.max_viewers,
@@ -428,21 +430,21 @@ def create_app(settings: Settings | None = None, *, runner_options: dict[str, An
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        runner = Runner(**options)
-        runner.set_limits(limits)
-        app.state.runner = runner
-        await runner.start()
+        lab = Lab(**options)
+        lab.hub.set_limits(limits)
+        app.state.lab = lab
+        await lab.start()
         bridge: ViewBridge | None = None
         if settings.viser:
-            bridge = await start_view(runner, internal_port=settings.viser_port)
+            bridge = await start_view(lab, internal_port=settings.viser_port)
         app.state.view = bridge
         try:
             yield
         finally:
             app.state.view = None
             await viser_pages.aclose()
-            await stop_view(runner, bridge)
-            await runner.stop()
+            await stop_view(lab, bridge)
+            await lab.stop()
 
     app = FastAPI(
         title="tetherlab",

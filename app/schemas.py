@@ -26,7 +26,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.responses import JSONResponse
 
 from sim_core import scenarios
-from sim_core.params import BOOLEANS, CHOICES, INTEGERS, RANGES, SimConfig, flat_params
 
 #: Largest request body (REST) or websocket message accepted, bytes.
 MAX_BODY_BYTES: int = 64 * 1024
@@ -44,7 +43,6 @@ _SAFE_ID = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 ID_INT_MAX: int = 2**53
 
 Action = Literal["start", "pause", "step", "reset"]
-ACTIONS: tuple[str, ...] = ("start", "pause", "step", "reset")
 PresetName = Literal[tuple(scenarios.NAMES)]  # type: ignore[valid-type]
 
 
@@ -444,42 +442,3 @@ def spec_info() -> list[dict[str, Any]]:
 
     spec_dicts = getattr(sim_params, "spec_dicts", None)
     return list(spec_dicts()) if spec_dicts is not None else []
-
-
-def params_patch_openapi(config: SimConfig | None = None) -> dict[str, Any]:
-    """The OpenAPI ``requestBody`` of ``PATCH /api/params`` (the body is parsed by hand).
-
-    Parameters
-    ----------
-    config : SimConfig, optional
-        Supplies each parameter's type (from its current value); defaults to the paper preset.
-
-    Returns
-    -------
-    dict
-        For ``openapi_extra``.
-    """
-    values = flat_params(config if config is not None else scenarios.get("paper"))
-    props: dict[str, Any] = {}
-    for name, value in values.items():
-        if name in CHOICES:
-            props[name] = {"type": "string", "enum": list(CHOICES[name])}
-        elif name in BOOLEANS or isinstance(value, bool):
-            props[name] = {"type": "boolean"}
-        else:
-            lo, hi = RANGES.get(name, (-360.0, 360.0))
-            props[name] = {"type": "integer" if name in INTEGERS else "number",
-                           "minimum": lo, "maximum": hi}
-    props["twin"] = {"type": "boolean", "enum": [True],
-                     "description": "the live server always flies the fixed-gain twin"}
-    props["speed"] = {"type": "number", "minimum": SPEED_MIN, "maximum": SPEED_MAX,
-                      "description": "real-time factor of the loop (not a physical parameter)"}
-    return {
-        "requestBody": {
-            "required": True,
-            "content": {"application/json": {
-                "schema": {"type": "object", "properties": props, "additionalProperties": False},
-                "example": {"tether_density_kg_per_m": 0.3, "wind_speed_mps": 3.0},
-            }},
-        },
-    }

@@ -1,12 +1,13 @@
 """The viser 3D view wired into the live server: lifecycle, GUI changes in, access out.
 
 :func:`start_view` runs in the FastAPI lifespan: it starts :class:`app.view3d.View3D` on an
-internal loopback port (off the event loop), attaches it to the :class:`~app.runner.Runner` (frames,
-params and state in) and returns a :class:`ViewBridge` whose ``submit_params`` /
-``submit_control`` (called on viser's threads when a permitted client moves a control) hand the
-change to the event loop, into the same validated path as ``PATCH /api/params`` and the
-websocket's ``set`` (:meth:`Runner.update_params`, :meth:`Runner.control`). A refused change snaps
-every panel back to the current parameters.
+internal loopback port (off the event loop), subscribes it to the lab's hub like any client
+(:class:`ViewSubscriber`: the newest frame once per tick, every ``params`` and ``state``
+broadcast) and returns a :class:`ViewBridge` whose ``submit_params`` / ``submit_control`` (called
+on viser's threads when a permitted client moves a control) hand the change to the event loop,
+into the same validated path as ``PATCH /api/params`` and the websocket's ``set``
+(:meth:`Lab.update_params`, :meth:`Lab.run_control`). A refused change snaps every panel back to
+the current parameters.
 
 Who may control through the 3D view is decided by the proxy (:mod:`app.viser_proxy`) from the
 websocket handshake (token header, query or cookie, see :mod:`app.routes.deps`) and passed to viser
@@ -24,9 +25,9 @@ import logging
 import secrets
 from collections.abc import Coroutine, Mapping
 from concurrent.futures import Future
-from typing import Any
+from typing import Any, Protocol
 
-from .runner import Runner, RunnerUnavailableError
+from .lab import Lab, LabUnavailableError
 from .view3d import View3D, ViewerClient
 
 log = logging.getLogger(__name__)
@@ -35,22 +36,64 @@ log = logging.getLogger(__name__)
 PROXY_SECRET_HEADER = "x-tetherlab-proxy"
 
 
+class FrameView(Protocol):
+    """What the hub feeds through :class:`ViewSubscriber` (:class:`app.view3d.View3D`).
+
+    Each method is called on the loop's thread and must return quickly (well under a millisecond
+    for ``update``).
+    """
+
+    def update(self, frame: Mapping[str, float]) -> None:
+        """Show one telemetry frame (field name -> value)."""
+
+    def apply_params(self, params: Mapping[str, Any]) -> None:
+        """Show the current parameters (after every change, from any source)."""
+
+    def apply_state(self, state: Mapping[str, Any]) -> None:
+        """Show the run state."""
+
+
+class ViewSubscriber:
+    """A :class:`FrameView` as a hub subscriber: ``frame`` -> ``update``, ``params`` ->
+    ``apply_params``, ``state`` -> ``apply_state``; other kinds are not its business."""
+
+    def __init__(self, view: FrameView) -> None:
+        self.view = view
+
+    def deliver(self, kind: str, message: Mapping[str, Any]) -> None:
+        """Show one hub message (errors are the hub's to log)."""
+        if kind == "frame":
+            self.view.update(message)
+        elif kind == "params":
+            self.view.apply_params(message["params"])
+        elif kind == "state":
+            self.view.apply_state(message["state"])
+
+
+def attach_view(lab: Lab, view: FrameView) -> ViewSubscriber:
+    """Subscribe ``view`` to ``lab`` (shown the current params and state at once)."""
+    subscriber = ViewSubscriber(view)
+    lab.subscribe(subscriber)
+    return subscriber
+
+
 class ViewBridge:
-    """Connects one :class:`View3D` to the runner on the server's event loop.
+    """Connects one :class:`View3D` to the lab on the server's event loop.
 
     Parameters
     ----------
-    runner : Runner
-        The live loop.
+    lab : Lab
+        The live lab.
     loop : asyncio.AbstractEventLoop
-        The server's event loop (where the runner lives).
+        The server's event loop (where the lab lives).
     internal_host, internal_port : str, int
         Where the viser server binds (loopback; port 0: any free one).
     """
 
-    def __init__(self, runner: Runner, loop: asyncio.AbstractEventLoop, *,
+    def __init__(self, lab: Lab, loop: asyncio.AbstractEventLoop, *,
                  internal_host: str = "127.0.0.1", internal_port: int = 0) -> None:
-        self.runner = runner
+        self.lab = lab
+        self.subscriber: ViewSubscriber | None = None
         self.loop = loop
         self.proxy_secret = secrets.token_urlsafe(24)
         self.view = View3D(submit_params=self.submit_params,
@@ -87,7 +130,7 @@ class ViewBridge:
             return False
         return client.proxy_can_control is True
 
-    # -- GUI -> runner (called on viser's threads) ----------------------------------------------
+    # -- GUI -> lab (called on viser's threads) ----------------------------------------------
     def submit_params(self, changes: Mapping[str, Any]) -> None:
         """Hand a GUI parameter change to the event loop (never blocks the viser thread)."""
         self._schedule(self._apply_params(dict(changes)))
@@ -106,18 +149,18 @@ class ViewBridge:
 
     async def _apply_params(self, changes: dict[str, Any]) -> None:
         try:
-            await self.runner.update_params(changes)
-        except (ValueError, RunnerUnavailableError) as exc:
+            self.lab.update_params(changes)
+        except (ValueError, LabUnavailableError) as exc:
             log.info("3D view: refused %s: %s", sorted(changes), exc)
-            self.view.apply_params(self.runner.params())
+            self.view.apply_params(self.lab.params())
 
     async def _control(self, command: dict[str, Any]) -> None:
         action = command.get("action")
         try:
             if not isinstance(action, str):
                 raise ValueError("action: must be a string")
-            await self.runner.control(action)
-        except (ValueError, RunnerUnavailableError) as exc:
+            self.lab.run_control(action)
+        except (ValueError, LabUnavailableError) as exc:
             log.info("3D view: refused control %r: %s", action, exc)
 
 
@@ -126,24 +169,26 @@ def _log_failure(future: Future[None]) -> None:
         log.error("3D view: a GUI change failed", exc_info=future.exception())
 
 
-async def start_view(runner: Runner, *, internal_port: int = 0) -> ViewBridge | None:
-    """Start the 3D view and attach it to ``runner``; None (logged) if viser cannot start."""
-    bridge = ViewBridge(runner, asyncio.get_running_loop(), internal_port=internal_port)
+async def start_view(lab: Lab, *, internal_port: int = 0) -> ViewBridge | None:
+    """Start the 3D view and subscribe it to ``lab``; None (logged) if viser cannot start."""
+    bridge = ViewBridge(lab, asyncio.get_running_loop(), internal_port=internal_port)
     try:
         port = await asyncio.to_thread(bridge.start)
     except Exception:
         log.exception("3D view: viser did not start; /viser/ is unavailable")
         return None
-    runner.attach_view(bridge.view)
+    bridge.subscriber = attach_view(lab, bridge.view)
     log.info("3D view: viser on internal port 127.0.0.1:%d, served under /viser/", port)
     return bridge
 
 
-async def stop_view(runner: Runner, bridge: ViewBridge | None) -> None:
-    """Detach and stop the 3D view (its blocking stop runs in a worker thread)."""
+async def stop_view(lab: Lab, bridge: ViewBridge | None) -> None:
+    """Unsubscribe and stop the 3D view (its blocking stop runs in a worker thread)."""
     if bridge is None:
         return
-    runner.attach_view(None)
+    if bridge.subscriber is not None:
+        lab.hub.unsubscribe(bridge.subscriber)
+        bridge.subscriber = None
     try:
         await asyncio.to_thread(bridge.stop)
     except Exception:

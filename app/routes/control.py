@@ -8,7 +8,7 @@ from typing import Any
 from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, ValidationError
 
-from ..runner import RunnerUnavailableError
+from ..lab import LabUnavailableError
 from ..schemas import (
     AccessResponse,
     ControlRequest,
@@ -21,7 +21,7 @@ from ..schemas import (
     presets_info,
     value_error_detail,
 )
-from .deps import RunnerDep, access, read_json_object, require_token
+from .deps import LabDep, access, read_json_object, require_token
 
 router = APIRouter(tags=["control"])
 
@@ -40,14 +40,15 @@ async def _parsed(request: Request, model: type[BaseModel]) -> Any:
     return model.model_validate(data)
 
 
-async def _run(request: Request, model: type[BaseModel], call: Any) -> OrjsonResponse:
+async def _run(request: Request, model: type[BaseModel], call: Any) -> Any:
+    """``call(body)`` (a state, checked by the route's response model) or the refusal."""
     try:
         body = await _parsed(request, model)
-        return OrjsonResponse(await call(body))
+        return call(body)
     except ValidationError as exc:
         errors = [{**e, "loc": ("body", *e.get("loc", ()))} for e in exc.errors()]
         return OrjsonResponse({"detail": format_errors(errors)}, status_code=422)
-    except RunnerUnavailableError as exc:
+    except LabUnavailableError as exc:
         return OrjsonResponse({"detail": value_error_detail(str(exc), where="server")},
                               status_code=503)
     except ValueError as exc:
@@ -55,46 +56,46 @@ async def _run(request: Request, model: type[BaseModel], call: Any) -> OrjsonRes
 
 
 @router.get("/state", response_model=State, responses=error_responses(403, 503))
-async def get_state(runner: RunnerDep) -> OrjsonResponse:
+async def get_state(lab: LabDep) -> Any:
     """Running flag, simulated time, speed, measured real-time factor, clients, faults, timing."""
-    return OrjsonResponse(runner.state())
+    return lab.state()
 
 
 @router.post("/control", response_model=State, responses=_ERRORS,
              dependencies=[Depends(require_token)],
              openapi_extra=_body_openapi(ControlRequest, {"action": "reset", "seed": 7}))
-async def control(request: Request, runner: RunnerDep) -> OrjsonResponse:
+async def control(request: Request, lab: LabDep) -> Any:
     """``start`` | ``pause`` | ``step`` (pause, then one frame) | ``reset`` (t = 0, optional seed).
 
     Body: ``{"action": ..., "seed": optional}`` (:class:`~app.schemas.ControlRequest`), read only
     after the token check.
     """
     return await _run(request, ControlRequest,
-                      lambda body: runner.control(body.action, body.seed))
+                      lambda body: lab.run_control(body.action, body.seed))
 
 
 @router.post("/preset", response_model=State, responses=_ERRORS,
              dependencies=[Depends(require_token)],
              openapi_extra=_body_openapi(PresetRequest, {"name": "paper"}))
-async def preset(request: Request, runner: RunnerDep) -> OrjsonResponse:
+async def preset(request: Request, lab: LabDep) -> Any:
     """Restart the flight from a named scenario (always with the fixed-gain twin).
 
     Body: ``{"name": ..., "seed": optional}`` (:class:`~app.schemas.PresetRequest`).
     """
-    return await _run(request, PresetRequest, lambda body: runner.preset(body.name, body.seed))
+    return await _run(request, PresetRequest, lambda body: lab.preset(body.name, body.seed))
 
 
 @router.get("/presets", response_model=PresetsResponse, responses=error_responses(403))
-async def presets() -> OrjsonResponse:
+async def presets() -> Any:
     """The named scenarios ``POST /api/preset`` accepts, with what to watch in each."""
-    return OrjsonResponse({"presets": presets_info()})
+    return {"presets": presets_info()}
 
 
 @router.get("/access", tags=["access"], response_model=AccessResponse,
             responses=error_responses(403))
-async def get_access(request: Request) -> OrjsonResponse:
+async def get_access(request: Request) -> Any:
     """``{"control": may this client change anything, "token_required": is a lab token set}``.
 
     The same object is the ``access`` field of the websocket's ``hello``.
     """
-    return OrjsonResponse(access(request))
+    return access(request)

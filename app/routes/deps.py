@@ -1,4 +1,4 @@
-"""Shared dependencies of the routers: the runner, the lab token and the origin check.
+"""Shared dependencies of the routers: the lab, the lab token and the origin check.
 
 Access rules (see :class:`app.settings.Settings`):
 
@@ -24,7 +24,7 @@ from typing import Annotated, Any
 from fastapi import Depends, HTTPException, Request
 from starlette.requests import HTTPConnection
 
-from ..runner import Runner
+from ..lab import Lab
 from ..schemas import parse_json
 from ..settings import DEFAULT_PORTS, Settings, origin_parts, split_host
 
@@ -48,12 +48,12 @@ UNAVAILABLE_DETAIL: list[dict[str, Any]] = [
      "type": "unavailable"}]
 
 
-def get_runner(request: Request) -> Runner:
-    """The application's :class:`~app.runner.Runner` (503 before startup or after shutdown)."""
-    runner: Runner | None = getattr(request.app.state, "runner", None)
-    if runner is None or not runner.alive:
+def get_lab(request: Request) -> Lab:
+    """The application's :class:`~app.lab.Lab` (503 before startup or after shutdown)."""
+    lab: Lab | None = getattr(request.app.state, "lab", None)
+    if lab is None or not lab.alive:
         raise HTTPException(status_code=503, detail=UNAVAILABLE_DETAIL)
-    return runner
+    return lab
 
 
 def _settings(conn: HTTPConnection) -> Settings | None:
@@ -186,5 +186,5 @@ async def read_json_object(request: Request, what: str = "body") -> dict[str, An
     return data
 
 
-#: ``runner: RunnerDep`` in a route's signature injects the runner.
-RunnerDep = Annotated[Runner, Depends(get_runner)]
+#: ``lab: LabDep`` in a route's signature injects the lab.
+LabDep = Annotated[Lab, Depends(get_lab)]

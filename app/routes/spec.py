@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter
 
-from ..schemas import OrjsonResponse, ParamSpecItem, error_responses, spec_info
+from ..schemas import ParamSpecItem, error_responses, spec_info
 
 router = APIRouter(tags=["params"])
 
 
 @router.get("/spec", response_model=list[ParamSpecItem], responses=error_responses(403))
-async def spec() -> OrjsonResponse:
+async def spec() -> Any:
     """The parameter declarations of :func:`sim_core.params.spec_dicts`: ``name``, ``unit``,
     ``default``, ``min``, ``max``, ``choices``, ``kind``, ``label``, ``group``, ``help``, display
     scale and whether it changes live. The websocket's ``hello`` carries the same list as ``spec``.
     """
-    return OrjsonResponse(spec_info())
+    return spec_info()

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import AsyncIterator
+from typing import Any
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response, StreamingResponse
 
-from ..runner import csv_lines
+from ..history import csv_chunks
 from ..schemas import OrjsonResponse, SchemaResponse, error_responses
-from .deps import RunnerDep
+from .deps import LabDep
 
 router = APIRouter(tags=["telemetry"])
 
@@ -19,16 +20,16 @@ MAX_CSV_DOWNLOADS: int = 2
 
 
 @router.get("/schema", response_model=SchemaResponse, responses=error_responses(403, 503))
-async def schema(runner: RunnerDep) -> OrjsonResponse:
+async def schema(lab: LabDep) -> Any:
     """Every field of a frame, in column order, with its unit and meaning."""
-    return OrjsonResponse({"fields": runner.schema()})
+    return {"fields": lab.schema()}
 
 
 @router.get("/telemetry.csv", response_class=StreamingResponse, response_model=None,
             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
                              "description": "header of field names, one row per frame"},
                        **error_responses(403, 429, 503)})
-async def telemetry_csv(request: Request, runner: RunnerDep) -> Response:
+async def telemetry_csv(request: Request, lab: LabDep) -> Response:
     """The buffered frames (up to the last 10 minutes since the last reset or preset) as CSV.
 
     The header is the current field names; values are written at full precision, NaN as ``nan``
@@ -42,12 +43,12 @@ async def telemetry_csv(request: Request, runner: RunnerDep) -> Response:
                                            "msg": "telemetry.csv: too many downloads at once, "
                                                   "retry"}]},
                               status_code=429, headers={"Retry-After": "1"})
-    names, rows = runner.history()
+    names, rows = lab.history.snapshot()
     state.csv_downloads = active + 1
 
     async def body() -> AsyncIterator[str]:
         try:
-            for chunk in csv_lines(names, rows):
+            for chunk in csv_chunks(names, rows):
                 yield chunk
                 await asyncio.sleep(0)
         finally:

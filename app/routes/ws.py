@@ -44,7 +44,8 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from ..runner import Client, Runner, RunnerUnavailableError
+from ..hub import Client
+from ..lab import Lab, LabUnavailableError
 from ..schemas import (
     MAX_BODY_BYTES,
     ControlRequest,
@@ -70,14 +71,14 @@ TRY_AGAIN_LATER = 1013
 __all__ = ["handle_message", "origin_ok", "router"]
 
 
-async def handle_message(runner: Runner, data: str | bytes | None, *,
+async def handle_message(lab: Lab, data: str | bytes | None, *,
                          can_control: bool = True) -> dict[str, Any] | None:
     """Execute one client message.
 
     Parameters
     ----------
-    runner : Runner
-        The live loop.
+    lab : Lab
+        The live lab.
     data : str or bytes
         The message as received.
     can_control : bool
@@ -91,15 +92,15 @@ async def handle_message(runner: Runner, data: str | bytes | None, *,
         without the input), or None on success. It never raises.
     """
     try:
-        return await _handle(runner, data, can_control)
-    except RunnerUnavailableError as exc:
+        return await _handle(lab, data, can_control)
+    except LabUnavailableError as exc:
         return {"type": "error", "error": without_echo(str(exc))}
     except Exception:  # a defect must cost one reply, not the connection
         log.exception("websocket message handling failed")
         return {"type": "error", "error": "message: could not be handled"}
 
 
-async def _handle(runner: Runner, data: str | bytes | None,
+async def _handle(lab: Lab, data: str | bytes | None,
                   can_control: bool) -> dict[str, Any] | None:
     if data is None:
         return {"type": "error", "error": "message: empty"}
@@ -131,25 +132,25 @@ async def _handle(runner: Runner, data: str | bytes | None,
             params = msg.get("params")
             if not isinstance(params, dict):
                 raise ValueError("params: must be a JSON object mapping parameter names to values")
-            await runner.update_params(params)
+            lab.update_params(params)
         elif kind == "control":
             control = ControlRequest.model_validate(fields)
-            await runner.control(control.action, control.seed)
+            lab.run_control(control.action, control.seed)
         else:
             preset = PresetRequest.model_validate(fields)
-            await runner.preset(preset.name, preset.seed)
+            lab.preset(preset.name, preset.seed)
     except ValidationError as exc:
         reply["error"] = error_text(exc.errors())
     except ValueError as exc:
         reply["error"] = without_echo(str(exc))
-    except RunnerUnavailableError as exc:
+    except LabUnavailableError as exc:
         reply["error"] = without_echo(str(exc))
     else:
         return None
     return reply
 
 
-async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client,
+async def _receive_loop(websocket: WebSocket, lab: Lab, client: Client,
                         can_control: bool) -> None:
     while True:
         message = await websocket.receive()
@@ -158,32 +159,32 @@ async def _receive_loop(websocket: WebSocket, runner: Runner, client: Client,
         data = message.get("text")
         if data is None:
             data = message.get("bytes")
-        reply = await handle_message(runner, data, can_control=can_control)
+        reply = await handle_message(lab, data, can_control=can_control)
         if reply is not None:
-            runner.send_to(client, reply)
+            lab.hub.send_to(client, reply)
 
 
 @router.websocket("/ws")
 async def websocket_endpoint(websocket: WebSocket) -> None:
     """Stream frames to one client and take its commands (see the module docstring)."""
-    runner: Runner | None = getattr(websocket.app.state, "runner", None)
-    if runner is None or not runner.alive or not origin_ok(websocket):
+    lab: Lab | None = getattr(websocket.app.state, "lab", None)
+    if lab is None or not lab.alive or not origin_ok(websocket):
         await websocket.close(code=POLICY_VIOLATION)  # before accept: HTTP 403
         return
     rights = access(websocket)
     role = "controller" if rights["control"] else "viewer"
     await websocket.accept()
-    if not runner.has_room(role):
+    if not lab.hub.has_room(role):
         warn = getattr(websocket.app.state, "warn", None)
         if warn is not None:
             warn(f"ws-full-{role}", "websocket: %s refused, %ss at their cap", role, role)
         await websocket.close(code=TRY_AGAIN_LATER, reason=f"too many {role}s")
         return
-    client = runner.connect(websocket.send_text, hello_extra={"access": rights}, role=role)
+    client = lab.connect(websocket.send_text, hello_extra={"access": rights}, role=role)
     pump = asyncio.create_task(client.pump(), name="ws-pump")
     pump.add_done_callback(_pump_done)
     try:
-        await _receive_loop(websocket, runner, client, rights["control"])
+        await _receive_loop(websocket, lab, client, rights["control"])
     except WebSocketDisconnect:
         pass
     except (OSError, RuntimeError) as exc:  # the peer vanished mid-receive: not an error
@@ -191,7 +192,7 @@ async def websocket_endpoint(websocket: WebSocket) -> None:
     except Exception:  # never let one client's connection take anything else down
         log.exception("websocket client error; closing its connection")
     finally:
-        runner.disconnect(client)
+        lab.hub.disconnect(client)
         pump.cancel()
 
 

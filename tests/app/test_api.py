@@ -1,4 +1,4 @@
-"""The REST API in-process (FastAPI TestClient, real runner loop): params, bad input, control,
+"""The REST API in-process (FastAPI TestClient, real lab loop): params, bad input, control,
 presets, schema, CSV, docs, and the pieces of the fan-out that need no network."""
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from app.control import live_config
+from app.hub import Client, encode
 from app.main import create_app
 from app.routes.pages import plotly_js_path
-from app.runner import Client, encode, live_config
 from app.settings import Settings
 from sim_core import scenarios
 from sim_core.params import flat_params
@@ -40,7 +41,7 @@ def _settings(**kwargs: Any) -> Settings:
 @pytest.fixture(scope="module")
 def client() -> Iterator[TestClient]:
     """One app for the module, its loop starting paused so frame counts are deterministic."""
-    app = create_app(_settings(), runner_options={"running": False})
+    app = create_app(_settings(), lab_options={"running": False})
     with TestClient(app, base_url=BASE) as c:
         yield c
 
@@ -377,7 +378,7 @@ def test_plotly_is_served_from_the_installed_package(client: TestClient) -> None
 
 
 def test_token_guards_changes_when_configured() -> None:
-    app = create_app(_settings(token="s3cret"), runner_options={"running": False})
+    app = create_app(_settings(token="s3cret"), lab_options={"running": False})
     with TestClient(app, base_url=BASE) as c:
         assert c.get("/api/params").status_code == 200
         refused = c.patch("/api/params", json={"noise_deg": 1.0})
@@ -391,7 +392,7 @@ def test_token_guards_changes_when_configured() -> None:
 
 
 def test_websocket_viewer_in_process() -> None:
-    app = create_app(_settings(token="s3cret"), runner_options={"running": False})
+    app = create_app(_settings(token="s3cret"), lab_options={"running": False})
     with TestClient(app, base_url=BASE) as c, c.websocket_connect(WS) as ws:
         hello = ws.receive_json()
         assert hello["access"] == {"control": False, "token_required": True}
@@ -404,7 +405,7 @@ def test_websocket_viewer_in_process() -> None:
 
 
 def test_exposed_host_without_token_generates_one() -> None:
-    app = create_app(_settings(host="0.0.0.0"), runner_options={"running": False})
+    app = create_app(_settings(host="0.0.0.0"), lab_options={"running": False})
     token = app.state.settings.token
     assert token and len(token) >= 24
     with TestClient(app, base_url=BASE) as c:
@@ -472,7 +473,7 @@ def test_client_queue_drops_oldest_frames_first() -> None:
     c = asyncio.run(scenario())
     assert len(c) == 5
     assert c.dropped == 6
-    assert [text for _, text in c._items] == ["s0", "f6", "f7", "f8", "f9"]
+    assert c.queued() == ["s0", "f6", "f7", "f8", "f9"]
 
 
 def test_client_queue_is_bounded_in_bytes() -> None:

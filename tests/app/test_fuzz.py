@@ -7,7 +7,7 @@ websocket message handler.
   no server error, carry a documented status code and content type, and match its documented
   schema; in token mode nothing may change.
 * **hypothesis** feeds :func:`app.routes.ws.handle_message` any JSON value, any JSON object with a
-  known ``type``, and any bytes, on a real runner: the answer is None (a valid effect) or one
+  known ``type``, and any bytes, on a real lab: the answer is None (a valid effect) or one
   JSON-encodable ``error`` reply in the ``"<field>: <reason>"`` form; it never raises, so the
   socket is never dropped.
 
@@ -37,8 +37,9 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from app.hub import encode
+from app.lab import Lab
 from app.routes.ws import MESSAGE_TYPES, handle_message
-from app.runner import Runner, encode
 
 #: Examples per operation and generation mode.
 EXAMPLES = 50
@@ -117,28 +118,28 @@ def test_schemathesis_token_mode_without_token(secured_server: Any,
 
 # -- the websocket message handler ------------------------------------------------------------
 class LoopThread:
-    """An asyncio loop in a thread running one :class:`Runner` (paused, so effects are small)."""
+    """An asyncio loop in a thread running one :class:`Lab` (paused, so effects are small)."""
 
     def __init__(self) -> None:
         self.loop = asyncio.new_event_loop()
         self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
         self.thread.start()
-        self.runner = Runner(running=False)
-        self.call(self.runner.start())
+        self.lab = Lab(running=False)
+        self.call(self.lab.start())
 
     def call(self, coro: Any, timeout: float = 30.0) -> Any:
         fut: Future[Any] = asyncio.run_coroutine_threadsafe(coro, self.loop)
         return fut.result(timeout)
 
     def close(self) -> None:
-        self.call(self.runner.stop())
+        self.call(self.lab.stop())
         self.loop.call_soon_threadsafe(self.loop.stop)
         self.thread.join(5)
         self.loop.close()
 
 
 @pytest.fixture(scope="module")
-def loop_runner() -> Iterator[LoopThread]:
+def loop_lab() -> Iterator[LoopThread]:
     lt = LoopThread()
     try:
         yield lt
@@ -147,8 +148,8 @@ def loop_runner() -> Iterator[LoopThread]:
 
 
 def _check_reply(lt: LoopThread, data: str | bytes, can_control: bool = True) -> None:
-    reply = lt.call(handle_message(lt.runner, data, can_control=can_control))
-    assert lt.runner.alive
+    reply = lt.call(handle_message(lt.lab, data, can_control=can_control))
+    assert lt.lab.alive
     if reply is None:
         return
     assert reply["type"] == "error"
@@ -185,21 +186,21 @@ def _dump(value: Any) -> str:
 @settings(max_examples=150, deadline=None, database=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 @given(value=_json)
-def test_any_json_value_gets_an_error_or_an_effect(loop_runner: LoopThread, value: Any) -> None:
-    _check_reply(loop_runner, _dump(value))
+def test_any_json_value_gets_an_error_or_an_effect(loop_lab: LoopThread, value: Any) -> None:
+    _check_reply(loop_lab, _dump(value))
 
 
 @settings(max_examples=200, deadline=None, database=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 @given(message=_messages, can_control=st.booleans())
-def test_any_message_object_gets_an_error_or_an_effect(loop_runner: LoopThread,
+def test_any_message_object_gets_an_error_or_an_effect(loop_lab: LoopThread,
                                                        message: dict[str, Any],
                                                        can_control: bool) -> None:
-    _check_reply(loop_runner, _dump(message), can_control)
+    _check_reply(loop_lab, _dump(message), can_control)
 
 
 @settings(max_examples=150, deadline=None, database=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 @given(data=st.binary(max_size=200) | st.text().map(lambda t: t.encode("utf-8", "surrogatepass")))
-def test_any_bytes_get_an_error_or_an_effect(loop_runner: LoopThread, data: bytes) -> None:
-    _check_reply(loop_runner, data)
+def test_any_bytes_get_an_error_or_an_effect(loop_lab: LoopThread, data: bytes) -> None:
+    _check_reply(loop_lab, data)

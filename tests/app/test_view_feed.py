@@ -1,5 +1,5 @@
 """The loop's side of the 3D view, in-process: newest frame once per tick, params and state after
-every change, a failing view never stops the loop; the GUI bridge into the runner's params path;
+every change, a failing view never stops the loop; the GUI bridge into the lab's params path;
 who may control through the proxy."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import threading
 from collections.abc import Mapping
 from typing import Any
 
-from app.runner import Runner
+from app.lab import Lab
 from app.view3d import ViewerClient
-from app.view_bridge import PROXY_SECRET_HEADER, ViewBridge
+from app.view_bridge import PROXY_SECRET_HEADER, ViewBridge, attach_view
 from app.viser_proxy import CONTROL_HEADER
 
 
@@ -49,14 +49,15 @@ class FakeView:
 
 def test_view_gets_newest_frame_per_tick_and_every_change() -> None:
     async def scenario() -> None:
-        runner = Runner(running=True)
-        await runner.start()
+        lab = Lab(running=True)
+        await lab.start()
         view = FakeView(fail_every=3)  # a third of the calls raise: the loop must not care
+        subscriber = None
         try:
-            runner.attach_view(view)
-            assert view.params and view.params[0] == runner.params()  # shown at once
+            subscriber = attach_view(lab, view)
+            assert view.params and view.params[0] == lab.params()  # shown at once
             assert view.states
-            await runner.update_params({"speed": 10})
+            lab.update_params({"speed": 10})
             view.frames.clear()
             await asyncio.sleep(1.0)
             frames = list(view.frames)
@@ -66,30 +67,31 @@ def test_view_gets_newest_frame_per_tick_and_every_change() -> None:
             steps = [round((b - a) / 0.02) for a, b in itertools.pairwise(times)]
             assert steps and sum(s == 10 for s in steps) >= 0.8 * len(steps), steps
             assert "x_m" in frames[-1] and "twin_z_m" in frames[-1]
-            await runner.update_params({"tether_density_kg_per_m": 0.4})
+            lab.update_params({"tether_density_kg_per_m": 0.4})
             await asyncio.sleep(0.3)
             assert view.params[-1]["tether_density_kg_per_m"] == 0.4
-            await runner.control("pause")
+            lab.run_control("pause")
             await asyncio.sleep(0.3)
             assert view.states[-1]["running"] is False
             n = len(view.frames)
-            await runner.control("step")  # a single step while paused is shown too
+            lab.run_control("step")  # a single step while paused is shown too
             assert len(view.frames) == n + 1
-            assert runner.alive and runner.state()["error"] is None
+            assert lab.alive and lab.state()["error"] is None
             assert view.thread_ids == {threading.get_ident()}  # all on the loop's thread
         finally:
-            runner.attach_view(None)
-            await runner.stop()
+            if subscriber is not None:
+                lab.hub.unsubscribe(subscriber)
+            await lab.stop()
 
     asyncio.run(scenario())
 
 
-def test_bridge_hands_gui_changes_to_the_runner_and_snaps_back_refusals() -> None:
+def test_bridge_hands_gui_changes_to_the_lab_and_snaps_back_refusals() -> None:
     async def scenario() -> None:
-        runner = Runner(running=False)
-        await runner.start()
+        lab = Lab(running=False)
+        await lab.start()
         loop = asyncio.get_running_loop()
-        bridge = ViewBridge(runner, loop)
+        bridge = ViewBridge(lab, loop)
         snapped: list[dict[str, Any]] = []
         bridge.view.apply_params = snapped.append  # type: ignore[method-assign]
         try:
@@ -97,37 +99,37 @@ def test_bridge_hands_gui_changes_to_the_runner_and_snaps_back_refusals() -> Non
             # The panel shows degrees and submits radians under the flat name.
             await asyncio.to_thread(bridge.submit_params, {"wind_dir_rad": math.pi / 2})
             for _ in range(50):
-                if math.isclose(runner.params()["wind_dir_rad"], math.pi / 2):
+                if math.isclose(lab.params()["wind_dir_rad"], math.pi / 2):
                     break
                 await asyncio.sleep(0.02)
-            assert math.isclose(runner.params()["wind_dir_rad"], math.pi / 2)
+            assert math.isclose(lab.params()["wind_dir_rad"], math.pi / 2)
             assert snapped == []
-            before = runner.params()
+            before = lab.params()
             await asyncio.to_thread(bridge.submit_params, {"tether_density_kg_per_m": 6.0})
             for _ in range(50):
                 if snapped:
                     break
                 await asyncio.sleep(0.02)
             assert snapped == [before]  # refused: every panel is shown the current values
-            assert runner.params() == before
+            assert lab.params() == before
             await asyncio.to_thread(bridge.submit_control, {"action": "start"})
             for _ in range(50):
-                if runner.state()["running"]:
+                if lab.state()["running"]:
                     break
                 await asyncio.sleep(0.02)
-            assert runner.state()["running"] is True
+            assert lab.state()["running"] is True
             await asyncio.to_thread(bridge.submit_control, {"action": "warp"})  # logged, ignored
             await asyncio.sleep(0.1)
-            assert runner.alive
+            assert lab.alive
         finally:
-            await runner.stop()
+            await lab.stop()
 
     asyncio.run(scenario())
 
 
 def test_only_the_proxy_can_grant_control_in_the_3d_view() -> None:
-    runner = Runner(running=False)
-    bridge = ViewBridge(runner, asyncio.new_event_loop())
+    lab = Lab(running=False)
+    bridge = ViewBridge(lab, asyncio.new_event_loop())
     secret = bridge.upstream_headers[PROXY_SECRET_HEADER]
 
     def client(**headers: str) -> ViewerClient:
