@@ -19,8 +19,10 @@ from typing import Any
 
 #: Fixtures that start a real server in a subprocess.
 OUT_OF_PROCESS_FIXTURES = frozenset({"live_server", "secured_server"})
-#: Tests that start a subprocess themselves (by name, wherever they live), or only time things.
+#: Tests that start a subprocess themselves (by name, wherever they live), or count frames per
+#: wall-clock second (they fail on a machine busy running mutants, whatever the code).
 OUT_OF_PROCESS_TESTS = frozenset({
+    "test_view_gets_newest_frame_per_tick_and_every_change",
     "test_exposed_host_generates_and_prints_a_token",
     "test_importing_sim_core_loads_no_web_framework",
     "test_cli_module_is_runnable",
