@@ -392,8 +392,8 @@ class RoleSlots:
         return release
 
 
-def create_app(settings: Settings | None = None, *, lab_options: dict[str, Any] | None = None,
-               runner_options: dict[str, Any] | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, *,
+               lab_options: dict[str, Any] | None = None) -> FastAPI:
     """Build the application; its lifespan wires the :class:`~app.lab.Lab` and starts its loop.
 
     With ``settings.viser`` (the default) the lifespan also starts the viser 3D view on an internal
@@ -407,8 +407,6 @@ def create_app(settings: Settings | None = None, *, lab_options: dict[str, Any] 
         Deployment settings (default: from ``TETHERLAB_*`` environment variables).
     lab_options : dict, optional
         Keyword arguments of :class:`~app.lab.Lab` (e.g. ``running=False`` for tests).
-    runner_options : dict, optional
-        The former name of ``lab_options`` (still used by some tests).
 
     Returns
     -------
@@ -420,7 +418,7 @@ def create_app(settings: Settings | None = None, *, lab_options: dict[str, Any] 
     if generated:
         log.warning("binding %s without TETHERLAB_TOKEN: control needs the generated token %s",
                     settings.host, settings.token)
-    options = {**(runner_options or {}), **(lab_options or {})}
+    options = dict(lab_options or {})
     warn = RateLimitedLog(log)
     # Open mode: every client controls, the one loopback user gets the viewers' cap.
     limits = {"viewer": settings.max_viewers,

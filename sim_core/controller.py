@@ -145,7 +145,7 @@ def adaptive_gain(
     out = []
     for b, M_prev, M_nom in zip(b_hat.tolist(), M_previous.tolist(), M_nominal.tolist(),
                                 strict=True):
-        M = half_T2 / b if b > 0.0 else M_prev  # b > 0 is also False for NaN
+        M = half_T2 / b if 0.0 < b < math.inf else M_prev  # also False for NaN
         if not math.isfinite(M):
             M = M_prev
         if slew < math.inf:

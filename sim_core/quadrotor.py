@@ -82,9 +82,12 @@ def mix_with_priority(
         for c in cols:
             scale[c] = a
         base = [min(max(b_i + a * v_i, lo), hi) for b_i, v_i in zip(base, v, strict=True)]
-    if scale == [1.0, 1.0, 1.0, 1.0]:
+    if scale == [1.0, 1.0, 1.0, 1.0] and collective == omega_trim:
         return np.array(base), u
-    return np.array(base), u * np.array(scale)
+    applied = u * np.array(scale)
+    # A moved collective is altitude input given up (+-u/4 on each rotor): it is applied too.
+    applied[3] += 4.0 * (collective - omega_trim)
+    return np.array(base), applied
 
 
 def hover_speed_radps(mass_kg: float, quad: QuadParams) -> float:

@@ -539,7 +539,9 @@ export class ChartSet {
   // Redraw charts whose data or decorations changed, stalest first, until `budgetMs` of work is
   // done (at least one chart per call). With a fast machine every visible chart is redrawn on
   // every call; on a slow one the visible charts take turns instead of stalling the page. Charts
-  // scrolled out of view are refreshed at most every `hiddenEveryMs`. Returns the charts drawn.
+  // scrolled out of view are refreshed at most every `hiddenEveryMs`, when nothing visible is
+  // due; one left behind for five times that queues with the visible ones, so a busy page never
+  // starves it. Returns the charts drawn.
   draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000 } = {}) {
     const due = [];
     for (const c of this.charts) {
@@ -548,8 +550,10 @@ export class ChartSet {
       const empty = c.draws === 0 || !c.hasData;
       if (!c.visible && !boosted && !empty && now - c.drawnAt < hiddenEveryMs) continue;
       // Priority: what the user is changing, then charts with nothing drawn yet (none stays
-      // empty for long), then the visible ones, stalest first; charts out of view come last.
-      const rank = boosted ? 0 : empty && store.count ? 1 : c.visible ? 2 : 3;
+      // empty for long), then the visible ones, stalest first; charts out of view come last
+      // unless they have waited five refresh intervals.
+      const starved = now - c.drawnAt > 5 * hiddenEveryMs;
+      const rank = boosted ? 0 : empty && store.count ? 1 : c.visible || starved ? 2 : 3;
       due.push({ c, boosted, rank });
     }
     if (!due.length) return 0;

@@ -53,7 +53,7 @@ def _settings(**kwargs: Any) -> Settings:
 def lab() -> Iterator[TestClient]:
     """A paused in-process lab with ``TOKEN`` configured and one extra allowed origin."""
     app = create_app(_settings(token=TOKEN, allowed_origins=[ALLOWED_ORIGIN]),
-                     runner_options={"running": False})
+                     lab_options={"running": False})
     with TestClient(app) as c:
         yield c
 
@@ -259,7 +259,7 @@ def test_no_or_blank_token_on_loopback_lets_everyone_control(token: str | None) 
     settings = _settings(token=token)
     assert settings.token is None and not settings.token_required
     assert with_token(settings) == (settings, False)
-    app = create_app(settings, runner_options={"running": False})
+    app = create_app(settings, lab_options={"running": False})
     # An open lab answers loopback host names only (DNS rebinding), so the client is 127.0.0.1.
     with TestClient(app, base_url="http://127.0.0.1:8000") as c:
         assert c.get("/api/access").json() == {"control": True, "token_required": False}

@@ -39,7 +39,7 @@ def _request(app: Any, headers: dict[str, str] | None = None, scheme: str = "htt
 
 
 def test_before_start_and_after_stop_the_api_answers_503() -> None:
-    app = create_app(_settings(), runner_options={"running": False})
+    app = create_app(_settings(), lab_options={"running": False})
     before = TestClient(app, base_url="http://127.0.0.1:8000")  # no lifespan: nothing started
     r = before.get("/api/params")
     assert r.status_code == 503 and r.json() == {"detail": UNAVAILABLE_DETAIL}

@@ -73,7 +73,7 @@ def test_split_host() -> None:
 
 
 def test_the_app_applies_the_host_rule_and_same_origin() -> None:
-    app = create_app(_settings(port=8000), runner_options={"running": False})
+    app = create_app(_settings(port=8000), lab_options={"running": False})
     with TestClient(app, base_url="http://127.0.0.1:8000") as c:
         assert c.get("/api/access").status_code == 200
         r = c.get("/api/access", headers={"host": "evil.example:8000"})

@@ -40,9 +40,12 @@ def _check_mix(trim: float, u: np.ndarray, lo: float = LO, hi: float = HI) -> np
     att = MIX[:, :3] @ applied[:3]
     collective = omega - att
     assert np.ptp(collective) < 1e-9 * max(1.0, hi), (omega, applied)
+    # The reported altitude input is the collective the rotors deliver, relative to the trim
+    # (a collective moved to make room for roll and pitch is altitude input given up).
+    assert applied[3] == pytest.approx(4.0 * (collective[0] - trim), abs=1e-6 * max(1.0, hi))
     with np.errstate(divide="ignore", invalid="ignore"):
         factor = np.where(u != 0, applied / u, 1.0)
-    assert np.all(factor >= -1e-12) and np.all(factor <= 1 + 1e-12), factor
+    assert np.all(factor[:3] >= -1e-12) and np.all(factor[:3] <= 1 + 1e-12), factor
     free = trim + MIX @ u
     if lo <= free.min() and free.max() <= hi:
         assert applied is u
@@ -86,12 +89,13 @@ def test_nothing_to_give_returns_u_itself() -> None:
     u = np.array([10.0, -20.0, 5.0, 30.0])
     omega, applied = mix_with_priority(715.0, u, LO, HI)
     assert applied is u
-    # A trim beyond the limit with no command: every rotor at the limit, nothing to scale.
+    # A trim beyond the limit with no command: every rotor at the limit, and the altitude input
+    # the rotors cannot deliver is reported (4 x the shortfall on each rotor).
     zero = np.zeros(4)
     omega, applied = mix_with_priority(HI + 10.0, zero, LO, HI)
-    assert applied is zero and omega.tolist() == [HI] * 4
+    assert omega.tolist() == [HI] * 4 and applied.tolist() == [0.0, 0.0, 0.0, -40.0]
     omega, applied = mix_with_priority(LO - 5.0, zero, LO, HI)
-    assert applied is zero and omega.tolist() == [LO] * 4
+    assert omega.tolist() == [LO] * 4 and applied.tolist() == [0.0, 0.0, 0.0, 20.0]
 
 
 def test_roll_and_pitch_are_served_before_altitude_and_yaw() -> None:

@@ -164,3 +164,26 @@ def test_euler_kinematics_eq2_track_the_rotation_matrix():
     R = np.asarray(R).reshape(3, 3)
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)
     assert np.allclose(R_world_body(*e), R, atol=1e-9)
+
+
+def test_a_moved_collective_is_reported_as_altitude_input_given_up() -> None:
+    """Near the motor limit roll is served by lowering the collective: the mixer must say so."""
+    from sim_core.quadrotor import mix_with_priority
+
+    trim = 1299.8
+    u = np.array([1.0, 0.0, 0.0, 0.0])
+    omega, applied = mix_with_priority(trim, u, 0.0, 1300.0)
+    assert applied is not u  # saturation is reported
+    assert omega.max() <= 1300.0
+    # What the rotors deliver, relative to the trim, is what the mixer reports as applied.
+    w1, w2, w3, w4 = omega
+    delivered = [w4 - w2, w1 - w3, (w1 + w3) - (w2 + w4), (w1 + w2 + w3 + w4) - 4 * trim]
+    np.testing.assert_allclose(applied, delivered, atol=1e-9)
+    assert applied[0] == pytest.approx(1.0) and applied[3] < 0.0
+
+
+def test_an_infinite_numerator_keeps_the_previous_gain() -> None:
+    from sim_core.controller import adaptive_gain
+
+    M = adaptive_gain(np.array([np.inf]), np.array([3.0]), np.array([2.0]), 2.0, 0.02)
+    assert M[0] == 3.0
