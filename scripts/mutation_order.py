@@ -41,8 +41,19 @@ def _rank(nodeid: str) -> int:
     return 2
 
 
+#: Test modules too long to run once per mutant (the one-hour session: a mutant of the simulation
+#: selects it and times out); shorter tests hold the same properties.
+TOO_LONG_MODULES = frozenset({"test_long_session.py"})
+TOO_LONG_TESTS = frozenset({
+    "test_plackett_rls_tracks_a_jump_and_stays_positive_definite_for_a_million_updates",
+})
+
+
 def _out_of_process(item: Any) -> bool:
     name = getattr(item, "originalname", None) or item.name.split("[", 1)[0]
+    module = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+    if module in TOO_LONG_MODULES or name in TOO_LONG_TESTS:
+        return True
     fixtures = set(getattr(item, "fixturenames", ()))
     return name in OUT_OF_PROCESS_TESTS or bool(fixtures & OUT_OF_PROCESS_FIXTURES)
 
