@@ -198,6 +198,7 @@ class Flight:
             window_buffer(4, n, est.window_length) if est.estimator == "window" else None)
         self.residual = np.zeros(4)
         self._est_key = self._estimator_key(self.config)
+        self._est_params = self.config.estimator  # the frozen object the key was read from
         self._theta_from_normalised()
 
     def _theta_from_normalised(self) -> None:
@@ -291,12 +292,15 @@ class Flight:
         y_meas = y_true + noise
         finite = math.isfinite(float(y_true.sum())) and (linear or math.isfinite(sum(self.x)))
 
-        if self._est_key != self._estimator_key(cfg):
-            # A new estimator, structure or prefilter (set between the last step and this one)
-            # starts from the present estimate, so M moves on bumplessly, with a fresh P.
-            if est.prefilter_radps != self.prefilter_cutoff:
-                self._init_prefilter()
-            self._init_estimator(self.theta)
+        # Parameters are frozen: only a new estimator object can carry a new key (not every step).
+        if cfg.estimator is not self._est_params:
+            self._est_params = cfg.estimator
+            if self._est_key != self._estimator_key(cfg):
+                # A new estimator, structure or prefilter (set between the last step and this
+                # one) starts from the present estimate, so M moves on bumplessly, with a fresh P.
+                if est.prefilter_radps != self.prefilter_cutoff:
+                    self._init_prefilter()
+                self._init_estimator(self.theta)
 
         # Identification, eqs. 14-19, on prefiltered data: regress y(k) on y(k-1), y(k-2),
         # u(k-1), u(k-2). The filter's rows lag together, so y_id(k) pairs with u_id(k-1).

@@ -52,8 +52,7 @@ def test_heavy_tether_fixed_twin_loses_the_loop_while_adaptive_holds() -> None:
     after = c["t_s"] > 5.0
     fault, twin_fault = c["fault"].astype(int), c["twin_fault"].astype(int)
     assert not (fault & FAULT_ATTITUDE).any()
-    twin_lost = (twin_fault & FAULT_ATTITUDE).any()
-    assert twin_lost or _rms(c, "roll", after, "twin_") > 5 * _rms(c, "roll", after)
+    assert (twin_fault & FAULT_ATTITUDE).any()  # the fixed twin loses the loop
     assert _rms(c, "roll", after, "twin_") > 5 * _rms(c, "roll", after)
     # The mass grew elevenfold and the adaptive M followed it down, inside its band.
     assert c["mass_kg"][-1] == pytest.approx(2.0 + 2.0 * 10.0, rel=0.01)
