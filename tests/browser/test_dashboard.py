@@ -394,6 +394,9 @@ def test_lesson_text_follows_the_preset(dash: Dashboard) -> None:
         dash.page.select_option("#preset", "heavy-tether")
         wait_for(lambda: rest(dash.base, "GET", "/api/state")["preset"] == "heavy-tether", 5,
                  "the server to switch preset")
+        # The page learns of the switch from the socket a moment after the server makes it.
+        wait_for(lambda: dash.page.inner_text("#lesson-name") == "heavy-tether", 5,
+                 "the page to show the heavy-tether lesson")
         text = dash.page.inner_text("#lesson-text")
         for line in WATCH["heavy-tether"].split("\n"):
             assert line in text, (line, text)
