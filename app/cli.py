@@ -7,6 +7,8 @@ Examples
     tetherlab run --scenario paper --out runs/paper
     tetherlab run --scenario paper --out runs/heavy --density 0.3 --twin
     tetherlab bench
+    tetherlab sweep --scenario paper --duration 20 --grid wind_speed_mps=0:8:5 --seeds 10 \\
+        --out runs/sweep
     tetherlab serve --port 8000
 
 ``run`` writes ``telemetry.csv`` (one column per :mod:`sim_core.telemetry` signal, SI units,
@@ -190,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="updates per timed estimator loop (default: 20000)")
     bench.set_defaults(handler=cmd_bench)
 
+    add_sweep_parser(sub)
+
     serve = sub.add_parser(
         "serve", help="start the web dashboard",
         description="Start the live web dashboard (app.server), with the 3D view under /viser/. "
@@ -228,6 +232,17 @@ def _option_error(exc: ValueError, given: Sequence[str]) -> str:
 # --------------------------------------------------------------------------------------------
 # run
 # --------------------------------------------------------------------------------------------
+
+
+def _output_dir(out: Path) -> Path:
+    """``--out``, created if missing; exit 2 if it is a file, 1 if it cannot be created."""
+    if out.exists() and not out.is_dir():
+        _fail(f"--out: {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _fail(f"--out: cannot create {out}: {exc.strerror or exc}", status=1)
+    return out
 
 
 class ProgressBar:
@@ -338,13 +353,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     duration = (args.duration if args.duration is not None
                 else scenarios.DEFAULT_DURATION_S[args.scenario])
     n_steps = max(1, round(duration / config.sample_time_s))
-    out: Path = args.out
-    if out.exists() and not out.is_dir():
-        _fail(f"--out: {out} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _fail(f"--out: cannot create {out}: {exc.strerror or exc}", status=1)
+    out: Path = _output_dir(args.out)
 
     # Imported here: plotly is only needed once there is something to plot.
     from app.report import write_report
@@ -524,6 +533,135 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name, seconds_per in time_estimators(max(1, n_calls // 4), repeats).items():
         print(f"estimator {name}: {seconds_per * 1e6:.1f} us per update of 4 channels "
               f"({seconds_per * 1e6 / 4:.1f} us per channel)")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# sweep
+# --------------------------------------------------------------------------------------------
+
+
+def add_sweep_parser(sub: Any) -> None:
+    """The ``sweep`` command's options (the syntax is fixed: scripts call it)."""
+    sweep = sub.add_parser(
+        "sweep", help="fly a grid of parameters times seeds, adaptive and fixed gain",
+        description="Fly every combination of the --grid values with seeds 0..K-1, adaptive and "
+                    "fixed gain on identical disturbances, and write DIR/results.parquet (one row "
+                    "per combination, seed and control), DIR/sweep.json and DIR/report.html "
+                    "(robustness maps). Any flat parameter may be a --grid or a --set "
+                    "(see 'tetherlab run --help' for the names).",
+    )
+    sweep.add_argument("--scenario", default="paper", metavar="NAME",
+                       help=f"named preset (default: paper; one of {', '.join(scenarios.NAMES)})")
+    sweep.add_argument("--duration", metavar="S",
+                       help="simulated seconds per flight (default: the scenario's)")
+    sweep.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES",
+                       help="a swept parameter: NAME=v1,v2,... or NAME=start:stop:count")
+    sweep.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                       help="a fixed change to the scenario")
+    sweep.add_argument("--seeds", default="1", metavar="K", help="fly seeds 0..K-1 (default: 1)")
+    sweep.add_argument("--out", required=True, type=Path, metavar="DIR",
+                       help="output directory (created if missing)")
+    sweep.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="run the chunks on this Dask distributed scheduler instead of the "
+                            "local cores")
+    sweep.add_argument("--keep-traces", default="0", metavar="K",
+                       help="keep K down-sampled flights (DIR/traces.npz) for plotting")
+    sweep.add_argument("--workers", default=None, metavar="N",
+                       help="local processes (default: every core)")
+    sweep.add_argument("--chunk-flights", default=None, metavar="N",
+                       help="flights per chunk, the unit of work (default: from the sweep's "
+                            "size, 16 to 250); the same chunks give the same numbers locally "
+                            "and on Dask")
+    sweep.set_defaults(handler=cmd_sweep)
+
+
+def _count(option: str, text: str | None, lo: int, hi: int) -> int | None:
+    """An integer option of ``sweep``, or exit 2 naming it (the text is not repeated)."""
+    if text is None:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        _fail(f"{option}: must be an integer")
+    if not lo <= value <= hi:
+        _fail(f"{option}: must be between {lo} and {hi}")
+    return value
+
+
+class SweepProgress:
+    """Flights done, flight-seconds per wall second and time left, on a terminal's bar."""
+
+    def __init__(self, total: int, duration_s: float, stream: TextIO | None = None) -> None:
+        self.bar = ProgressBar(total, stream)
+        self.duration_s = duration_s
+        self.t0 = time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        """Redraw after a chunk."""
+        wall = max(time.perf_counter() - self.t0, 1e-9)
+        rate = done / wall
+        left = (total - done) / rate if rate > 0 else math.inf
+        self.bar.update(done, f"{done}/{total} flights, {rate * self.duration_s:,.0f} flight-s/s, "
+                              f"{left:.0f} s left ")
+
+    def close(self) -> None:
+        """End the bar's line."""
+        self.bar.close()
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """The ``sweep`` command: fly the grid, then write results.parquet, sweep.json, report.html."""
+    from sim_core import sweep
+
+    duration: float | None = None
+    if args.duration is not None:
+        try:
+            duration = float(args.duration)
+        except ValueError:
+            _fail("--duration: must be a number")
+        if not math.isfinite(duration) or not 0.0 < duration <= MAX_DURATION_S:
+            _fail(f"--duration: must be > 0 and <= {MAX_DURATION_S:g}")
+    seeds = _count("--seeds", args.seeds, 1, sweep.MAX_SEEDS)
+    keep = _count("--keep-traces", args.keep_traces, 0, 10_000)
+    workers = _count("--workers", args.workers, 1, 1024)
+    chunk = _count("--chunk-flights", args.chunk_flights, 1, 1_000_000)
+    try:
+        spec = sweep.spec_from_cli(scenario=args.scenario, duration_s=duration, grids=args.grid,
+                                   sets=args.set, seeds=seeds or 1, keep_traces=keep or 0,
+                                   chunk_flights=chunk)
+    except ValueError as exc:
+        _fail(str(exc))
+    if args.scheduler is not None and not re.fullmatch(r"[a-z+]+://[^\s/]+", args.scheduler):
+        _fail("--scheduler: must be an address like tcp://HOST:PORT")
+    out: Path = _output_dir(args.out)
+
+    progress = SweepProgress(spec.n_flights, spec.duration_s)
+    try:
+        results, wall, executor = sweep.run(spec, scheduler=args.scheduler, workers=workers,
+                                            progress=progress)
+    except OSError as exc:  # the scheduler cannot be reached
+        _fail(f"--scheduler: cannot reach the Dask scheduler: {exc}", status=1)
+    finally:
+        progress.close()
+
+    from app.sweep_report import write_sweep_report  # plotly: only once there is a map to draw
+
+    command = " ".join(["tetherlab sweep", f"--scenario {spec.scenario}",
+                        f"--duration {spec.duration_s:g}", *(f"--grid {g}" for g in args.grid),
+                        *(f"--set {s}" for s in args.set), f"--seeds {spec.seeds}"])
+    try:
+        paths = sweep.write_outputs(out, spec, results, wall_s=wall, executor=executor,
+                                    extra={"command": command})
+        paths["report"] = out / "report.html"
+        write_sweep_report(results.table(), spec, paths["report"], title=command)
+    except OSError as exc:
+        _fail(f"--out: cannot write to {out}: {exc.strerror or exc}", status=1)
+    flight_s = spec.n_flights * spec.duration_s
+    print(f"flew {spec.n_flights} flights of {spec.duration_s:g} s (adaptive and fixed) in "
+          f"{wall:.2f} s: {flight_s / wall:,.0f} flight-s/s ({executor})")
+    for name, path in paths.items():
+        print(f"{name + ':':9s}{path}")
     return 0
 
 
