@@ -68,6 +68,7 @@ export class LabSocket {
         return; // not JSON: ignore rather than break the page
       }
       if (msg && msg.type === "hello") this.backoffMs = BACKOFF_FIRST_MS;
+      if (msg?.type === "sweep") window.dispatchEvent(new CustomEvent("tetherlab:sweep", { detail: msg })); // the Sweeps view (sweeps.js)
       this.onMessage?.(msg);
     };
     ws.onerror = () => {
