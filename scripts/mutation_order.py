@@ -15,6 +15,7 @@ A plain ``pytest`` run never loads this module.
 
 from __future__ import annotations
 
+import gc
 from typing import Any
 
 #: Fixtures that start a real server in a subprocess.
@@ -41,21 +42,52 @@ def _rank(nodeid: str) -> int:
     return 2
 
 
-#: Test modules too long to run once per mutant (the one-hour session: a mutant of the simulation
-#: selects it and times out); shorter tests hold the same properties.
-TOO_LONG_MODULES = frozenset({"test_long_session.py"})
+#: Test modules too long to run once per mutant: the one-hour session (a mutant of the simulation
+#: selects it and times out) and the lessons, each flying 20-60 s of a scenario (8 tests, about 22 s
+#: of the 36 s a surviving engine mutant would cost). The short simulation tests and the
+#: ``test_kills_*`` files hold the same properties at a fraction of the time; ``make test`` still
+#: runs them all.
+TOO_LONG_MODULES = frozenset({"test_long_session.py", "test_lessons.py"})
+#: Test modules of code outside the mutation scope: the parameter sweeps (sim_core/batch.py and
+#: sim_core/sweep.py: chunks in worker processes or on Dask workers, which mutmut cannot attribute)
+#: and the 3D view. They also fly Simulation, which the engine's own tests cover in a fraction of
+#: the time.
+OUT_OF_SCOPE_MODULES = frozenset({"test_sweep.py", "test_sweep_cli.py", "test_sweep_dask.py",
+                                  "test_view3d.py", "test_view_feed.py", "test_view_live.py"})
+#: Single tests too long to run once per mutant (seconds each, under the trampolines several times
+#: that): the million-update RLS run; the 18 poor-excitation runs of 20 000 updates per estimator
+#: (22 s, held by ``test_kills_params.py``'s collinear-data bounds and the estimator kill tests);
+#: the real-time pacing check (it measures wall-clock time, which a loaded machine breaks) and the
+#: report of a long run.
 TOO_LONG_TESTS = frozenset({
     "test_plackett_rls_tracks_a_jump_and_stays_positive_definite_for_a_million_updates",
+    "test_every_estimator_keeps_p_positive_definite_and_bounded_under_poor_excitation",
+    "test_the_loop_keeps_real_time_at_x1",
+    "test_report_of_a_long_run_stays_small",
+    "test_stalled_uploads_and_trickled_headers_are_closed",
 })
 
 
 def _out_of_process(item: Any) -> bool:
     name = getattr(item, "originalname", None) or item.name.split("[", 1)[0]
     module = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
-    if module in TOO_LONG_MODULES or name in TOO_LONG_TESTS:
+    if module in TOO_LONG_MODULES or module in OUT_OF_SCOPE_MODULES or name in TOO_LONG_TESTS:
+        return True
+    if item.get_closest_marker("slow") is not None:
         return True
     fixtures = set(getattr(item, "fixturenames", ()))
     return name in OUT_OF_PROCESS_TESTS or bool(fixtures & OUT_OF_PROCESS_FIXTURES)
+
+
+def pytest_configure(config: Any) -> None:
+    """Move everything imported so far out of the garbage collector's reach.
+
+    Each mutant's pytest session runs in a process forked from a server that imported the whole
+    suite (numpy, scipy, the web stack, every test module): a full collection walks all of it, about
+    0.3 s each time, several times a session. The frozen objects live as long as the process,
+    which is one mutant's session, so nothing is leaked beyond it.
+    """
+    gc.freeze()
 
 
 def pytest_collection_modifyitems(session: Any, config: Any, items: list[Any]) -> None:
