@@ -22,26 +22,19 @@ import plotly.offline
 from plotly.subplots import make_subplots
 
 from sim_core.params import CHANNELS
-from sim_core.telemetry import TWIN_PREFIX, schema
+
+from . import figures as figure_defs
 
 log = logging.getLogger(__name__)
 
 #: Upper bound on the points drawn per trace; 80 s at 50 Hz is exactly 4000.
 MAX_POINTS_PER_TRACE: int = 4000
-
 ANGLE_CHANNELS: frozenset[str] = frozenset({"roll", "pitch", "yaw"})
-CHANNEL_TITLES: dict[str, str] = {
-    "roll": "roll", "pitch": "pitch", "yaw": "yaw", "alt": "altitude",
-}
-MODEL_A: dict[str, float] = {"a1": -2.0, "a2": 1.0}  # linearised model: A(z^-1) = (1 - z^-1)^2
 FIGURE_HEIGHT_PX: int = 380
 TEMPLATE = "plotly_white"
 PLOT_CONFIG: dict[str, Any] = {"displaylogo": False, "responsive": True}
 FIXED_LABEL = "fixed gain"
 """What the twin flies when nothing says otherwise (the schema's default twin label)."""
-COLOURS: tuple[str, ...] = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
-
-_UNITS: dict[str, str] = {f.name: f.unit for f in schema(twin=False)}
 
 
 @dataclass(frozen=True)
@@ -51,13 +44,8 @@ class Figure:
     anchor: str
     caption: str
     figure: go.Figure
-
-    @property
-    def label(self) -> str:
-        """Short name for the table of contents: "Fig. 3", or the caption's first word."""
-        if self.caption.startswith("Fig. "):
-            return "Fig. " + self.caption.split(".")[1].strip()
-        return self.caption.split()[0].rstrip(":.")
+    label: str
+    """Short name for the table of contents: "Fig. 13", "Figs. 3-4", or the figure's title."""
 
 
 def decimate(columns: Mapping[str, np.ndarray], max_points: int = MAX_POINTS_PER_TRACE
@@ -96,11 +84,6 @@ def _x_kwargs(x: np.ndarray) -> dict[str, Any]:
     return {"x": x}
 
 
-def _display(ch: str, values: np.ndarray) -> np.ndarray:
-    """Channel values in display units: degrees for angles, metres for altitude."""
-    return np.degrees(values) if ch in ANGLE_CHANNELS else values
-
-
 def _channel_unit(ch: str) -> str:
     return "deg" if ch in ANGLE_CHANNELS else "m"
 
@@ -127,54 +110,13 @@ def _robust_range(series: Sequence[np.ndarray], t: np.ndarray, *, include: Seque
     return [float(lo - 0.1 * span), float(hi + 0.1 * span)]
 
 
-def _line(x: np.ndarray, y: np.ndarray, name: str, colour: str, *, dash: str | None = None,
+_DASH = {"solid": None, "dash": "dash", "dot": "dot"}
+
+
+def _line(x: np.ndarray, y: np.ndarray, name: str, colour: str, *, dash: str = "solid",
           width: float = 1.5) -> go.Scatter:
     return go.Scatter(**_x_kwargs(x), y=y, name=name, mode="lines",
-                      line={"color": colour, "dash": dash, "width": width})
-
-
-def _layout(fig: go.Figure, *, x_title: str, y_title: str | None = None) -> go.Figure:
-    fig.update_layout(template=TEMPLATE, height=FIGURE_HEIGHT_PX,
-                      margin={"l": 70, "r": 20, "t": 30, "b": 50},
-                      legend={"orientation": "h", "y": 1.12, "x": 0})
-    fig.update_xaxes(title_text=x_title)
-    if y_title is not None:
-        fig.update_yaxes(title_text=y_title)
-    return fig
-
-
-def _identification_figures(c: Mapping[str, np.ndarray]) -> list[Figure]:
-    """Figs. 3-10: the identified a1, a2 and b1, b2 against the linearised model, per channel."""
-    t = c["t_s"]
-    out: list[Figure] = []
-    number = 3
-    for ch in CHANNELS:
-        title = CHANNEL_TITLES[ch]
-        fig = go.Figure()
-        for i, p in enumerate(("a1", "a2")):
-            fig.add_trace(_line(t, c[f"{p}_{ch}"], f"{p} identified", COLOURS[i]))
-            ends = t[[0, -1]] if t.size else t
-            fig.add_trace(_line(ends, np.full(ends.shape, MODEL_A[p]), f"{p} linearised model",
-                                COLOURS[i], dash="dash", width=1.2))
-        rng = _robust_range([c[f"a1_{ch}"], c[f"a2_{ch}"]], t, include=list(MODEL_A.values()))
-        _layout(fig, x_title="time (s)", y_title="a1, a2 (-)")
-        fig.update_yaxes(range=rng)
-        out.append(Figure(f"fig{number}", f"Fig. {number}. Time history of a1 and a2 for {title}.",
-                          fig))
-        number += 1
-
-        fig = go.Figure()
-        for i, p in enumerate(("b1", "b2")):
-            fig.add_trace(_line(t, c[f"{p}_{ch}"], f"{p} identified", COLOURS[i]))
-        fig.add_trace(_line(t, c[f"b1_model_{ch}"], "b1 = b2 linearised model (K T²/2)",
-                            COLOURS[2], dash="dash", width=1.2))
-        rng = _robust_range([c[f"b1_{ch}"], c[f"b2_{ch}"], c[f"b1_model_{ch}"]], t)
-        _layout(fig, x_title="time (s)", y_title=f"b1, b2 ({_UNITS[f'b1_{ch}']})")
-        fig.update_yaxes(range=rng)
-        out.append(Figure(f"fig{number}", f"Fig. {number}. Time history of b1 and b2 for {title}.",
-                          fig))
-        number += 1
-    return out
+                      line={"color": colour, "dash": _DASH[dash], "width": width})
 
 
 def twin_label(params: Mapping[str, Any]) -> str:
@@ -186,146 +128,104 @@ def twin_label(params: Mapping[str, Any]) -> str:
     return ", ".join(["adaptive", *what])
 
 
-def _gain_figures(c: Mapping[str, np.ndarray], twin: bool,
-                  label: str = FIXED_LABEL) -> list[Figure]:
-    """Figs. 11-12: the adaptive gain M against its ideal M* = 1/K, two channels per figure."""
-    t = c["t_s"]
-    out: list[Figure] = []
-    for number, pair in ((11, ("roll", "pitch")), (12, ("yaw", "alt"))):
-        fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
-        for row, ch in enumerate(pair, start=1):
-            name = CHANNEL_TITLES[ch]
-            colours = COLOURS[3 * (row - 1):3 * row]  # distinct per panel: one shared legend
-            fig.add_trace(_line(t, c[f"M_{ch}"], f"M {name}", colours[0]), row=row, col=1)
-            fig.add_trace(_line(t, c[f"M_ideal_{ch}"], f"M* {name} (ideal, 1/K)", colours[1],
-                                dash="dash"), row=row, col=1)
-            series = [c[f"M_{ch}"], c[f"M_ideal_{ch}"]]
-            if twin:
-                fig.add_trace(_line(t, c[f"{TWIN_PREFIX}M_{ch}"], f"M {name}, twin ({label})",
-                                    colours[2], dash="dot"), row=row, col=1)
-                series.append(c[f"{TWIN_PREFIX}M_{ch}"])
-            fig.update_yaxes(title_text=f"M {name} ({_UNITS[f'M_{ch}']})",
-                             range=_robust_range(series, t), row=row, col=1)
-        _layout(fig, x_title="")
-        fig.update_layout(height=2 * FIGURE_HEIGHT_PX - 60)
-        fig.update_xaxes(title_text="time (s)", row=2, col=1)
-        label = " and ".join(CHANNEL_TITLES[ch] for ch in pair)
-        out.append(Figure(f"fig{number}",
-                          f"Fig. {number}. Time history of the M value for {label}.", fig))
-    return out
+def flight_label(params: Mapping[str, Any]) -> str:
+    """What the flight flies, as the live page says it: "adaptive (kalman, arx4)" or "fixed
+    gain"."""
+    if params.get("adaptive") is False:
+        return FIXED_LABEL
+    what = [str(params[k]) for k in ("estimator", "model_structure") if params.get(k)]
+    return f"adaptive ({', '.join(what)})" if what else "adaptive"
 
 
-def _response_figures(c: Mapping[str, np.ndarray], twin: bool,
-                      label: str = FIXED_LABEL) -> list[Figure]:
-    """Figs. 13-16: each channel against its reference (and the fixed-gain twin)."""
-    t = c["t_s"]
-    out: list[Figure] = []
-    for number, ch in zip(range(13, 17), CHANNELS, strict=True):
-        name = CHANNEL_TITLES[ch]
-        fig = go.Figure()
-        fig.add_trace(_line(t, _display(ch, c[f"{ch}_ref"]), "reference", "#444444", dash="dash"))
-        fig.add_trace(_line(t, _display(ch, c[ch]), f"{name}, adaptive" if twin else name,
-                            COLOURS[0]))
-        if twin:
-            fig.add_trace(_line(t, _display(ch, c[TWIN_PREFIX + ch]), f"{name}, twin ({label})",
-                                COLOURS[1], width=1.2))
-        _layout(fig, x_title="time (s)", y_title=f"{name} ({_channel_unit(ch)})")
-        out.append(Figure(f"fig{number}",
-                          f"Fig. {number}. Time history of the expected {name} and the input.",
-                          fig))
-    return out
+def _fill(label: str, labels: Mapping[str, str]) -> str:
+    """A trace label with its ``{twin}`` and ``{flight}`` filled in."""
+    return label.replace("{twin}", labels["twin"]).replace("{flight}", labels["flight"])
 
 
-def _roll_pitch_figure(c: Mapping[str, np.ndarray], twin: bool,
-                       label: str = FIXED_LABEL) -> Figure:
-    """Fig. 17: roll against pitch during the climb."""
-    fig = go.Figure()
-    fig.add_trace(_line(np.degrees(c["pitch_ref"]), np.degrees(c["roll_ref"]), "reference",
-                        "#444444", dash="dash", width=1.0))
-    fig.add_trace(_line(np.degrees(c["pitch"]), np.degrees(c["roll"]),
-                        "adaptive" if twin else "response", COLOURS[0], width=1.0))
-    if twin:
-        fig.add_trace(_line(np.degrees(c[TWIN_PREFIX + "pitch"]),
-                            np.degrees(c[TWIN_PREFIX + "roll"]), f"twin ({label})", COLOURS[1],
-                            width=1.0))
-    _layout(fig, x_title="pitch (deg)", y_title="roll (deg)")
-    fig.update_layout(height=FIGURE_HEIGHT_PX + 120)
-    caption = "Fig. 17. Relation between roll and pitch during the change of altitude."
-    return Figure("fig17", caption, fig)
-
-
-def _health_figure(c: Mapping[str, np.ndarray], twin: bool, label: str = FIXED_LABEL) -> Figure:
-    """Estimator health: trace(P) per channel (log axis) and the a-priori residuals.
-
-    The caption gives, per channel, the share of frames in which the safety band (not the
-    estimate) set M and in which the identification was frozen (saturation, ground contact).
-    """
-    t = c["t_s"]
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08,
-                        specs=[[{}], [{"secondary_y": True}]])
-    for i, ch in enumerate(CHANNELS):
-        name = CHANNEL_TITLES[ch]
-        fig.add_trace(_line(t, c[f"trace_P_{ch}"], f"trace(P) {name}", COLOURS[i]), row=1, col=1)
-        if twin:
-            fig.add_trace(_line(t, c[f"{TWIN_PREFIX}trace_P_{ch}"],
-                                f"trace(P) {name}, twin ({label})", COLOURS[i], dash="dot",
-                                width=1.2), row=1, col=1)
-        fig.add_trace(_line(t, _display(ch, c[f"residual_{ch}"]),
-                            f"residual {name} ({_channel_unit(ch)})", COLOURS[i], width=1.0),
-                      row=2, col=1, secondary_y=ch == "alt")
-    _layout(fig, x_title="")
-    fig.update_layout(height=2 * FIGURE_HEIGHT_PX - 60)
-    fig.update_yaxes(type="log", exponentformat="power", title_text="trace(P) (-)", row=1, col=1)
-    fig.update_yaxes(title_text="residual, angles (deg)", row=2, col=1, secondary_y=False)
-    fig.update_yaxes(title_text="residual, altitude (m)", row=2, col=1, secondary_y=True,
-                     showgrid=False)
-    fig.update_xaxes(title_text="time (s)", row=2, col=1)
+def _health_shares(c: Mapping[str, np.ndarray]) -> str:
+    """Per channel, the share of frames in which the safety band (not the estimate) set M and in
+    which the identification was frozen (saturation, ground contact)."""
     parts = []
     for ch in CHANNELS:
         band = float(np.nanmean(np.asarray(c[f"band_hit_{ch}"], dtype=float) > 0.5))
         frozen = float(np.nanmean(np.asarray(c[f"frozen_{ch}"], dtype=float) > 0.5))
-        parts.append(f"{CHANNEL_TITLES[ch]} {100 * band:.0f} % / {100 * frozen:.0f} %")
-    caption = ("Estimator health: trace of the covariance P (log axis) and the a-priori "
-               "residuals. Frames with M held by the safety band / identification frozen: "
-               + ", ".join(parts) + ".")
-    return Figure("health", caption, fig)
+        parts.append(f"{ch} {100 * band:.0f} % / {100 * frozen:.0f} %")
+    return " Frames with M held by the safety band / identification frozen: " + ", ".join(parts) + "."
 
 
-def _vehicle_figures(c: Mapping[str, np.ndarray], twin: bool,
-                     label: str = FIXED_LABEL) -> list[Figure]:
-    """Figures beyond the paper: mass and tether, rotor speeds, wind."""
-    t = c["t_s"]
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
-    fig.add_trace(_line(t, c["mass_kg"], "mass (eq. 24)", COLOURS[0]), row=1, col=1)
-    fig.add_trace(_line(t, c["tether_length_m"], "tether length", COLOURS[2]), row=2, col=1)
-    if twin:
-        fig.add_trace(_line(t, c[TWIN_PREFIX + "mass_kg"], f"mass, twin ({label})", COLOURS[1],
-                            dash="dot"), row=1, col=1)
-        fig.add_trace(_line(t, c[TWIN_PREFIX + "tether_length_m"],
-                            f"tether length, twin ({label})", COLOURS[3], dash="dot"),
-                      row=2, col=1)
-    _layout(fig, x_title="")
-    fig.update_layout(height=2 * FIGURE_HEIGHT_PX - 60)
-    fig.update_yaxes(title_text="mass (kg)", row=1, col=1)
-    fig.update_yaxes(title_text="tether length (m)", row=2, col=1)
-    fig.update_xaxes(title_text="time (s)", row=2, col=1)
-    mass = Figure("mass", "Mass carried (m = m0 + rho h) and tether length.", fig)
-
-    fig = go.Figure()
-    for i in range(1, 5):
-        fig.add_trace(_line(t, c[f"omega_{i}_radps"], f"rotor {i}", COLOURS[i - 1], width=1.0))
-    _layout(fig, x_title="time (s)", y_title="rotor speed (rad/s)")
-    rotors = Figure("rotors", "Rotor speeds.", fig)
-
-    fig = go.Figure()
-    for i, axis in enumerate("xyz"):
-        fig.add_trace(_line(t, c[f"wind_{axis}_mps"], f"wind {axis}", COLOURS[i], width=1.0))
-    _layout(fig, x_title="time (s)", y_title="wind velocity, world frame (m/s)")
-    wind = Figure("wind", "Wind: mean + turbulence + gust (x north, y west, z up).", fig)
-    return [mass, rotors, wind]
+#: What the report adds to a definition's caption, computed from the run.
+CAPTION_EXTRAS = {"chart-health": _health_shares}
 
 
-def build_figures(columns: Mapping[str, np.ndarray], *, twin: str = FIXED_LABEL) -> list[Figure]:
+def draw_figure(fig: figure_defs.Figure, c: Mapping[str, np.ndarray], labels: Mapping[str, str],
+                params: Mapping[str, Any]) -> Figure:
+    """One definition of :mod:`app.figures` drawn from telemetry columns.
+
+    Parameters
+    ----------
+    fig : app.figures.Figure
+        What to draw: panels, traces, model lines, axis titles and units.
+    c : Mapping[str, numpy.ndarray]
+        Telemetry columns (schema units; scaled here to the definition's display units).
+    labels : Mapping[str, str]
+        ``twin`` and ``flight``: what fills the traces' ``{twin}`` and ``{flight}``.
+    params : Mapping[str, Any]
+        The run's flat parameters, for limit lines (may be empty: no limit line).
+
+    Returns
+    -------
+    Figure
+        The plotly figure with its anchor, caption and table-of-contents label.
+    """
+    t = np.asarray(c["t_s"], dtype=float)
+    ends = t[[0, -1]] if t.size else t
+    n = len(fig.panels)
+    out = make_subplots(rows=n, cols=1, shared_xaxes=True, vertical_spacing=0.08,
+                        specs=[[{"secondary_y": p.right_title is not None}] for p in fig.panels])
+    for row, p in enumerate(fig.panels, start=1):
+        shown: list[np.ndarray] = []
+        for tr in p.traces:
+            y = np.asarray(c[tr.field], dtype=float) * tr.scale
+            x = np.asarray(c[tr.x_field], dtype=float) * tr.x_scale if tr.x_field else t
+            out.add_trace(_line(x, y, _fill(tr.label, labels), tr.colour, dash=tr.dash,
+                                width=tr.width_px), row=row, col=1,
+                          secondary_y=tr.right if p.right_title else None)
+            if not tr.right:
+                shown.append(y)
+        for ml in p.model_lines:
+            out.add_trace(_line(ends, np.full(ends.shape, ml.value), ml.label, ml.colour,
+                                dash="dash", width=1.2), row=row, col=1)
+        if fig.limit is not None and row == 1 and isinstance(params.get(fig.limit.param),
+                                                             (int, float)):
+            value = float(params[fig.limit.param])
+            out.add_trace(_line(ends, np.full(ends.shape, value), f"{fig.limit.label} {value:g}",
+                                fig.limit.colour, dash="dash"), row=row, col=1)
+        yaxis: dict[str, Any] = {"title_text": p.y_title}
+        if p.log:
+            yaxis.update(type="log", exponentformat="power")
+        elif p.exponent:
+            yaxis.update(exponentformat="e")
+        if p.settled:
+            yaxis["range"] = _robust_range(shown, t, include=[m.value for m in p.model_lines])
+        out.update_yaxes(row=row, col=1, **({"secondary_y": False} if p.right_title else {}),
+                         **yaxis)
+        if p.right_title:
+            out.update_yaxes(title_text=p.right_title, showgrid=False, row=row, col=1,
+                             secondary_y=True)
+    height = FIGURE_HEIGHT_PX if n == 1 else n * FIGURE_HEIGHT_PX - 60
+    if any(tr.x_field for p in fig.panels for tr in p.traces):
+        height += 120  # an x-y figure: nearer square
+    out.update_layout(template=TEMPLATE, height=height,
+                      margin={"l": 70, "r": 20, "t": 30, "b": 50},
+                      legend={"orientation": "h", "y": 1.12, "x": 0})
+    out.update_xaxes(title_text=fig.x_title, row=n, col=1)
+    extra = CAPTION_EXTRAS.get(fig.id)
+    caption = fig.caption + (extra(c) if extra else "")
+    return Figure(fig.id, caption, out, fig.paper or fig.title.split(":")[0])
+
+
+def build_figures(columns: Mapping[str, np.ndarray], *, twin: str = FIXED_LABEL,
+                  params: Mapping[str, Any] | None = None) -> list[Figure]:
     """All figures of the report, in order, from (already decimated) telemetry columns.
 
     Parameters
@@ -334,21 +234,26 @@ def build_figures(columns: Mapping[str, np.ndarray], *, twin: str = FIXED_LABEL)
         Telemetry columns; the twin is drawn when its ``twin_`` columns are present.
     twin : str, optional
         What the twin flies, for its legends (see :func:`twin_label`).
+    params : Mapping[str, Any], optional
+        The run's flat parameters: what the flight flies (legends) and limit lines.
 
     Returns
     -------
     list of Figure
-        Figs. 3-17 of the paper, the estimator-health figure, then the vehicle figures.
+        The figures of :data:`app.figures.FIGURES` (Figs. 3-17 of the paper, the estimator's
+        health, the vehicle), in the report's order: the paper's figures by number first.
     """
-    has_twin = TWIN_PREFIX + "roll" in columns
-    return [
-        *_identification_figures(columns),
-        *_gain_figures(columns, has_twin, twin),
-        *_response_figures(columns, has_twin, twin),
-        _roll_pitch_figure(columns, has_twin, twin),
-        _health_figure(columns, has_twin, twin),
-        *_vehicle_figures(columns, has_twin, twin),
-    ]
+    params = params or {}
+    has_twin = all(f in columns for d in figure_defs.FIGURES for f in d.fields)
+    labels = {"twin": f"twin ({twin})", "flight": flight_label(params)}
+    defs = sorted(figure_defs.figures(has_twin), key=_report_order)
+    return [draw_figure(d, columns, labels, params) for d in defs]
+
+
+def _report_order(fig: figure_defs.Figure) -> float:
+    """The paper's figures by number (Figs. 3-4 before Fig. 11), the others after, as defined."""
+    digits = "".join(ch if ch.isdigit() else " " for ch in fig.paper).split()
+    return float(digits[0]) if fig.paper.startswith("Fig") else math.inf
 
 
 def _fmt(value: Any) -> str:
@@ -384,7 +289,7 @@ def _summary_html(summary: Mapping[str, Any], label: str = FIXED_LABEL) -> str:
         scale = math.degrees(1.0) if ch in ANGLE_CHANNELS else 1.0
         unit = _channel_unit(ch)
         ident = s["final_identified"]
-        cells = [CHANNEL_TITLES[ch], f"{_fmt(_scaled(s['rms_error'], scale))} {unit}"]
+        cells = [figure_defs.CHANNEL_TITLES[ch], f"{_fmt(_scaled(s['rms_error'], scale))} {unit}"]
         if fixed:
             cells.append(f"{_fmt(_scaled(fixed[ch]['rms_error'], scale))} {unit}")
         cells += [
@@ -455,7 +360,7 @@ def render_html(columns: Mapping[str, np.ndarray], summary: Mapping[str, Any], *
     """
     c = decimate(columns, max_points)
     label = twin_label(config_description)
-    figures = build_figures(c, twin=label)
+    figures = build_figures(c, twin=label, params=config_description)
     parts = []
     for f in figures:
         div = f.figure.to_html(full_html=False, include_plotlyjs=False, div_id=f.anchor,

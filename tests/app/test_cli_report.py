@@ -16,6 +16,7 @@ import plotly.offline
 import pytest
 
 from app.cli import main
+from app.figures import FIGURES
 from app.report import decimate, write_report
 from sim_core import scenarios
 from sim_core.params import CHANNELS
@@ -24,7 +25,7 @@ from sim_core.telemetry import FAULT_BITS, field_names
 
 SUMMARY_CHANNEL_KEYS = {"rms_error", "final_identified", "final_model", "median_M_rel_error",
                         "final_M", "final_M_ideal"}
-CAPTIONS = [f"Fig. {n}." for n in range(3, 18)]
+PAPER_FIGURES = set(range(3, 18))
 
 
 def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
@@ -92,9 +93,17 @@ def test_report_is_self_contained_with_all_figure_captions(paper_run: Path) -> N
     assert "http" not in rest
     assert not re.search(r"<script[^>]*\ssrc\s*=", text)
     assert "<link" not in rest
-    for caption in CAPTIONS:
-        assert caption in text
-    assert text.count("Plotly.newPlot") >= 15
+    captions = re.findall(r"<figcaption>(.*?)</figcaption>", text)
+    shown: set[int] = set()
+    for caption in captions:
+        if m := re.match(r"Figs?\. (\d+)(?:-(\d+))?\. ", caption):
+            shown |= set(range(int(m[1]), int(m[2] or m[1]) + 1))
+    assert shown == PAPER_FIGURES, captions
+    # One figure per definition, anchored by its id: the same figures as the live page's charts.
+    assert len(captions) == len(FIGURES)
+    for fig in FIGURES:
+        assert f"id='{fig.id}-figure'" in text, fig.id
+    assert text.count("Plotly.newPlot") == len(FIGURES)
 
 
 def test_twin_run_records_the_fixed_gain_flight(twin_run: Path) -> None:
