@@ -47,6 +47,7 @@ from starlette.websockets import WebSocket
 
 from .lab import Lab
 from .routes import control, figures, health, pages, params, spec, telemetry, ws
+from .routes import sweeps as sweep_routes
 from .routes.deps import TOKEN_COOKIE, TOKEN_QUERY, origin_ok, token_matches, token_ok
 from .schemas import MAX_BODY_BYTES, OrjsonResponse, dumps, format_errors
 from .settings import RateLimitedLog, Settings, with_token
@@ -484,6 +485,7 @@ def create_app(settings: Settings | None = None, *,
     app.add_exception_handler(Exception, _internal_error)
     for module in (health, params, spec, control, telemetry, figures):
         app.include_router(module.router, prefix="/api")
+    app.include_router(sweep_routes.router, prefix="/api")
     app.include_router(ws.router)
     if settings.viser:
         app.include_router(make_viser_router(
