@@ -4,7 +4,8 @@
   the same text to every client; local subscribers get the message itself.
 * A client's queue holds at most :data:`CLIENT_QUEUE_MAX` messages and
   :data:`CLIENT_QUEUE_MAX_BYTES`; when full it drops its oldest ``frames`` (or, if it holds none,
-  its oldest message), so a stalled client costs bounded memory and never delays anyone.
+  its oldest message but ``hello`` and ``schema``, which name the fields of the rows to come), so
+  a stalled client costs bounded memory and never delays anyone.
 * ``state`` and ``params`` are coalesced: :meth:`Hub.mark` asks for one, :meth:`Hub.flush` sends
   at most one per :data:`MIN_BROADCAST_INTERVAL_S`, built by the builder given at construction.
 * Clients are capped per role (``viewer``, ``controller``).
@@ -41,6 +42,8 @@ MIN_BROADCAST_INTERVAL_S: float = 0.1
 SUBSCRIBER_ERROR_LOG_EVERY: int = 1000
 #: Kinds that are coalesced.
 COALESCED: tuple[str, ...] = ("params", "state")
+#: Kinds a full queue drops last: they carry the field names of the rows that follow.
+KEPT: tuple[str, ...] = ("hello", "schema")
 
 Sender = Callable[[str], Awaitable[None]]
 
@@ -54,8 +57,8 @@ class Subscriber(Protocol):
     """A local consumer of the hub's messages (called on the loop's thread; must be quick)."""
 
     def deliver(self, kind: str, message: Mapping[str, Any]) -> None:
-        """``kind``: ``frame`` (newest frame, field name -> value), ``frames``, ``params``,
-        ``state`` or ``schema`` (the websocket message)."""
+        """``kind``: ``frame`` (newest frame, field name -> value), ``frames`` (rows only),
+        ``params``, ``state`` or ``schema`` (the websocket message)."""
 
 
 class Client:
@@ -131,20 +134,28 @@ class Client:
                          "error": f"{n} messages refused: {self._refused_last}"[:300]})
 
     def _drop_one(self) -> None:
-        """Drop the oldest ``frames`` message, or the oldest message if there is none."""
-        for i, (k, queued) in enumerate(self._items):
-            if k == "frames":
-                kind, text = k, queued
-                del self._items[i]
-                break
-        else:
-            kind, text = self._items.popleft()
+        """Drop the oldest ``frames`` message (see :meth:`_victim`)."""
+        i = self._victim()
+        kind, text = self._items[i]
+        del self._items[i]
         self.queued_bytes -= len(text)
         self.dropped += 1
         if kind == "error":  # only when the queue holds nothing else: counted, not lost
             self._error_waiting = False
             self._refused += 1
             self._refused_last = self._refused_last or "message refused"
+
+    def _victim(self) -> int:
+        """Index of the message to drop: the oldest ``frames``; if there is none, the oldest one
+        not in :data:`KEPT` (``hello`` and ``schema`` name the fields of the rows to come); else
+        the oldest."""
+        fallback = None
+        for i, (kind, _) in enumerate(self._items):
+            if kind == "frames":
+                return i
+            if fallback is None and kind not in KEPT:
+                fallback = i
+        return 0 if fallback is None else fallback
 
     async def pump(self) -> None:
         """Send queued messages in order, forever (cancel to stop; send errors propagate)."""

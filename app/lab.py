@@ -3,6 +3,11 @@
 The four parts do not know each other. Here the pacer's step advances :attr:`Control.sim` and
 hands the row to the history and to the next ``frames`` message; once per tick the newest frame
 goes to the hub's local subscribers (the 3D view) and, every 40 ms, the batch to every client.
+
+A ``frames`` message carries rows only (values in schema order): the field names travel once, in
+``hello`` and in a ``schema`` message whenever they change. Each layout of fields has a number,
+:attr:`Lab.schema_id`, sent with the names and with every ``frames`` message, so a client maps a
+row to names only with the layout the row was written in.
 Changes from the API go straight to :class:`~app.control.Control`, between two steps; a restart
 (reset or preset) is known by :attr:`Control.epoch` and handled in :meth:`Lab._restarted` only.
 """
@@ -64,6 +69,9 @@ class Lab:
         self._latest: list[float] | None = None
         self._newest_wall_s = 0.0
         self._ticks_since_msg = 0
+        self._fields: tuple[str, ...] = ()
+        #: Number of the current layout of fields (bumped whenever the names change).
+        self.schema_id = -1
         self._set_fields()
 
     # -- lifecycle ----------------------------------------------------------------------------
@@ -122,9 +130,10 @@ class Lab:
         }
 
     def hello(self) -> dict[str, Any]:
-        """The first message a websocket client receives."""
-        return {"type": "hello", "schema": self.schema(), "params": self.params(),
-                "state": self.state(), "presets": presets_info(), "spec": spec_info()}
+        """The first message a websocket client receives (the names of the rows to come)."""
+        return {"type": "hello", "schema": self.schema(), "schema_id": self.schema_id,
+                "params": self.params(), "state": self.state(), "presets": presets_info(),
+                "spec": spec_info()}
 
     # -- changes (applied at once: we are between two steps) ----------------------------------
     def update_params(self, changes: Mapping[str, Any]) -> dict[str, Any]:
@@ -185,10 +194,11 @@ class Lab:
         self._pending = []
         self._latest = None
         self.error = None
-        old = self._fields
+        old = self.schema_id
         self._set_fields()
-        if self._fields != old:
-            self.hub.publish("schema", {"type": "schema", "schema": self.schema()})
+        if self.schema_id != old:  # queued before any row of the new layout
+            self.hub.publish("schema", {"type": "schema", "schema": self.schema(),
+                                        "schema_id": self.schema_id})
         self.pacer.set_sample_time(self.control.sim.config.sample_time_s)
         self._ticks_since_msg = 0
         self.hub.mark("state")
@@ -248,7 +258,7 @@ class Lab:
             return
         rows, self._pending = self._pending, []
         self.hub.publish("frames", {
-            "type": "frames", "epoch": self.control.epoch, "fields": self._fields_list,
+            "type": "frames", "epoch": self.control.epoch, "schema_id": self.schema_id,
             "rows": rows, "sent_wall_s": self._newest_wall_s})
 
     def _publish_frame(self) -> None:
@@ -263,8 +273,10 @@ class Lab:
         return {"type": "state", "state": self.state()}
 
     def _set_fields(self) -> None:
-        self._fields = tuple(self.control.sim.field_names)
-        self._fields_list = list(self._fields)
+        fields = tuple(self.control.sim.field_names)
+        if fields != self._fields:
+            self._fields = fields
+            self.schema_id += 1
         self.history.restart(self._fields)
         index = {name: i for i, name in enumerate(self._fields)}
         self._fault_idx = index.get("fault")

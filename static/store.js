@@ -1,4 +1,5 @@
-// Telemetry store: one fixed-size ring buffer per field, filled from `frames` messages.
+// Telemetry store: one fixed-size ring buffer per field, filled from `frames` messages (their rows
+// mapped to names by the socket, see socket.js).
 //
 // The ring holds the last `capacity` samples (1000 samples = 20 s at the 50 Hz sample rate), so
 // every chart trace is bounded to `capacity` points whatever the run's length or speed. Missing
@@ -16,7 +17,9 @@ export class Store {
     this._cache = new Map();
     this._cacheVersion = -1;
     this._fieldsKey = "";
+    this._fieldsRef = null;
     this._fieldCols = [];
+    this._absent = [];
   }
 
   clear() {
@@ -39,7 +42,10 @@ export class Store {
   // Append rows laid out as `fields`. Returns true when the time column went backwards, i.e. the
   // run was reset or the server restarted, in which case the old samples were dropped first.
   push(fields, rows) {
-    const key = fields.join(",");
+    // The socket hands the same names array with every message of one layout: compare it first,
+    // and join the names only when a different array comes.
+    const key = fields === this._fieldsRef ? this._fieldsKey : fields.join(",");
+    this._fieldsRef = fields;
     if (key !== this._fieldsKey) {
       this._fieldsKey = key;
       this._fieldCols = fields.map((f) => this._col(f));

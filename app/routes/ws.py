@@ -2,13 +2,18 @@
 
 Server to client::
 
-    {"type": "hello", "schema": [...], "params": {...}, "state": {...}, "presets": [...],
-     "access": {"control": true, "token_required": false}}
-    {"type": "frames", "epoch": 0, "fields": [...], "rows": [[...], ...], "sent_wall_s": 1.7e9}
+    {"type": "hello", "schema": [...], "schema_id": 0, "params": {...}, "state": {...},
+     "presets": [...], "spec": [...], "access": {"control": true, "token_required": false}}
+    {"type": "frames", "epoch": 0, "schema_id": 0, "rows": [[...], ...], "sent_wall_s": 1.7e9}
     {"type": "params", "params": {...}}
     {"type": "state", "state": {...}}
-    {"type": "schema", "schema": [...]}
+    {"type": "schema", "schema": [...], "schema_id": 1}
     {"type": "error", "error": "<field>: <reason>", "id": ...}
+
+A ``frames`` row holds the values of one frame in schema order (NaN and infinities as ``null``),
+without names: the names are those of the ``hello`` or ``schema`` message with the same
+``schema_id`` (a ``schema`` message comes whenever the fields change, e.g. the twin on or off,
+before the first row of the new layout). ``epoch`` counts restarts (reset, preset).
 
 Client to server (each acts exactly like its REST twin, through the same validation)::
 

@@ -88,6 +88,20 @@ def test_a_queue_full_of_non_frames_drops_its_oldest_message() -> None:
     assert c.queued() == ["s2", "s3", "s4"] and c.dropped == 2
 
 
+def test_a_full_queue_keeps_the_messages_that_name_the_fields() -> None:
+    # Rows carry no names: losing a hello or schema would leave the rows after it unreadable.
+    c = Client(_never, maxsize=3)
+    c.offer("hello", "h")
+    c.offer("schema", "s")
+    for i in range(4):
+        c.offer("state", f"s{i}")
+    assert c.queued() == ["h", "s", "s3"] and c.dropped == 3
+    c.offer("frames", "f")  # no frames queued: the state goes
+    assert c.queued() == ["h", "s", "f"]
+    c.offer("schema", "s2")  # frames first
+    assert c.queued() == ["h", "s", "s2"] and c.dropped == 5
+
+
 def test_pump_delivers_in_order() -> None:
     sent: list[str] = []
 

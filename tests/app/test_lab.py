@@ -6,12 +6,16 @@ from __future__ import annotations
 import ast
 import asyncio
 import json
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from app import control
 from app.lab import Lab, LabUnavailableError
+from sim_core import scenarios
 
 APP = Path(__file__).resolve().parents[2] / "app"
 
@@ -49,7 +53,9 @@ def test_a_reset_is_one_new_epoch_with_an_empty_history() -> None:
     _run(scenario)
 
 
-def test_frames_messages_carry_epoch_fields_and_rows() -> None:
+def _received(actions: Callable[[Lab], None], **extra: Any) -> list[dict[str, Any]]:
+    """The messages one client (connected with ``extra``) receives while ``actions(lab)`` runs on
+    a started, paused lab."""
     async def scenario() -> list[dict[str, Any]]:
         lab = Lab(running=False)
         await lab.start()
@@ -58,26 +64,64 @@ def test_frames_messages_carry_epoch_fields_and_rows() -> None:
         async def send(text: str) -> None:
             sent.append(text)
 
-        client = lab.connect(send, hello_extra={"access": {"control": True}})
+        client = lab.connect(send, **extra)
         pump = asyncio.create_task(client.pump())
         try:
-            lab.run_control("step")
-            lab.run_control("reset")
-            lab.run_control("step")
+            actions(lab)
             await asyncio.sleep(0.05)
         finally:
             pump.cancel()
             await lab.stop()
         return [json.loads(t) for t in sent]
 
-    messages = _run(scenario)
-    assert messages[0]["type"] == "hello" and messages[0]["access"] == {"control": True}
-    assert messages[0]["state"]["clients"] == 1
+    return _run(scenario)
+
+
+def test_frames_messages_carry_epoch_layout_and_rows_only() -> None:
+    def actions(lab: Lab) -> None:
+        lab.run_control("step")
+        lab.run_control("reset")
+        lab.run_control("step")
+
+    messages = _received(actions, hello_extra={"access": {"control": True}})
+    hello = messages[0]
+    assert hello["type"] == "hello" and hello["access"] == {"control": True}
+    assert hello["state"]["clients"] == 1
+    names = [f["name"] for f in hello["schema"]]
     frames = [m for m in messages if m["type"] == "frames"]
     assert [m["epoch"] for m in frames] == [0, 1]
-    for m in frames:
-        assert m["fields"][0] == "t_s" and len(m["rows"][0]) == len(m["fields"])
-    assert frames[1]["rows"][0][0] == 0.0  # the new epoch starts at t = 0
+    for m in frames:  # rows only, named by the hello's layout
+        assert set(m) == {"type", "epoch", "schema_id", "rows", "sent_wall_s"}
+        assert m["schema_id"] == hello["schema_id"] and len(m["rows"][0]) == len(names)
+    t_s = names.index("t_s")
+    assert frames[1]["rows"][0][t_s] == 0.0  # the new epoch starts at t = 0
+
+
+def test_a_new_layout_is_announced_before_its_first_row(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The live server always flies the twin; a flight without it has fewer fields, i.e. the
+    # layout a schema change brings (e.g. twin on/off).
+    def actions(lab: Lab) -> None:
+        lab.run_control("step")
+        monkeypatch.setattr(control, "live_config",
+                            lambda name: replace(scenarios.get(name), twin=False))
+        lab.preset("paper")
+        lab.run_control("step")
+        lab.run_control("reset")  # a new epoch, the same layout: no schema message
+        lab.run_control("step")
+
+    messages = _received(actions)
+    layouts = [m for m in messages if m["type"] in ("hello", "schema")]
+    assert [m["type"] for m in layouts] == ["hello", "schema"]
+    assert [m["schema_id"] for m in layouts] == [0, 1]
+    twin, solo = ([f["name"] for f in m["schema"]] for m in layouts)
+    assert "twin_z_m" in twin and "twin_z_m" not in solo and set(solo) < set(twin)
+    kinds = [(m["type"], m.get("schema_id")) for m in messages if m["type"] != "state"
+             and m["type"] != "params"]
+    assert kinds == [("hello", 0), ("frames", 0), ("schema", 1), ("frames", 1), ("frames", 1)]
+    for m in messages:
+        if m["type"] == "frames":
+            names = twin if m["schema_id"] == 0 else solo
+            assert all(len(row) == len(names) for row in m["rows"])
 
 
 def test_changes_are_applied_at_once_and_refusals_change_nothing() -> None:

@@ -5,8 +5,11 @@ from __future__ import annotations
 import asyncio
 import base64
 import contextlib
+import csv
+import io
 import itertools
 import json
+import math
 import os
 import socket
 import time
@@ -18,6 +21,7 @@ from urllib.parse import urlsplit
 
 import pytest
 from websockets.asyncio.client import ClientConnection, connect
+from ws_helpers import named_rows
 
 from sim_core.telemetry import schema_dicts
 
@@ -138,15 +142,18 @@ def test_frames_arrive_at_50_per_second(live_server: str, reset_live: Callable[[
     asyncio.run(scenario())
 
 
-def test_frames_carry_the_schema_fields(live_server: str, reset_live: Callable[[], Any]) -> None:
+def test_frames_carry_rows_in_schema_order(live_server: str,
+                                          reset_live: Callable[[], Any]) -> None:
     async def scenario() -> None:
         names = [f["name"] for f in schema_dicts(True)]
         async with connect(_ws_url(live_server)) as ws:
-            await _recv_json(ws)
+            hello = await _recv_json(ws)
+            assert [f["name"] for f in hello["schema"]] == names
             times: list[float] = []
             for _ in range(10):
                 msg = await _until(ws, lambda m: m["type"] == "frames")
-                assert msg["fields"] == names
+                assert set(msg) == {"type", "epoch", "schema_id", "rows", "sent_wall_s"}
+                assert msg["schema_id"] == hello["schema_id"]
                 assert isinstance(msg["sent_wall_s"], float)
                 assert 1 <= len(msg["rows"]) <= 2  # x1: two frames per message (one at most
                 for row in msg["rows"]:            # after a pause/step boundary)
@@ -156,6 +163,38 @@ def test_frames_carry_the_schema_fields(live_server: str, reset_live: Callable[[
         assert all(s >= 1 for s in steps)  # strictly increasing simulated time
 
     asyncio.run(scenario())
+
+
+def _csv_value(text: str) -> float | None:
+    """A CSV cell as the websocket sends it: non-finite values are JSON ``null``."""
+    value = float(text)
+    return value if math.isfinite(value) else None
+
+
+def test_frames_hold_no_names_and_rows_map_to_the_csv(live_server: str,
+                                                      reset_live: Callable[[], Any]) -> None:
+    async def scenario() -> tuple[dict[str, Any], list[str]]:
+        texts: list[str] = []
+        async with connect(_ws_url(live_server)) as ws:
+            hello = await _recv_json(ws)
+            for _ in range(5):
+                await _until(ws, lambda m: m["type"] == "frames", texts)
+        return hello, [t for t in texts if json.loads(t)["type"] == "frames"]
+
+    hello, texts = asyncio.run(scenario())
+    names = [f["name"] for f in hello["schema"]]
+    assert len(texts) == 5
+    for text in texts:  # not one field name in the text, not even as a substring of a key
+        assert not [n for n in names if f'"{n}"' in text]
+    received = [row for t in texts for row in named_rows(json.loads(t), hello)]
+    with urllib.request.urlopen(live_server + "/api/telemetry.csv", timeout=10) as resp:
+        table = list(csv.reader(io.StringIO(resp.read().decode())))
+    assert table[0] == names
+    by_t = {float(r[0]): r for r in table[1:]}
+    assert names[0] == "t_s" and len(received) >= 5
+    for row in received:
+        csv_row = by_t[row["t_s"]]  # the history holds every frame the stream sent
+        assert row == {n: _csv_value(v) for n, v in zip(names, csv_row, strict=True)}
 
 
 def test_patch_shows_in_frames_and_params_broadcast(live_server: str,
