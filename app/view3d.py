@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -41,6 +42,7 @@ from typing import Any, Literal
 import numpy as np
 import viser
 
+from app.view_camera import FOLLOW_PERIOD_S, UP_WORLD, ChaseCamera, low_pass_gain
 from app.viser_proxy import CONTROL_HEADER
 from sim_core import scenarios
 from sim_core.params import CHANNELS, SPEC, ParamSpec, QuadParams, SimConfig, flat_params
@@ -54,14 +56,10 @@ ARM_LENGTH_M = QuadParams().arm_length_m * VISUAL_SCALE
 TRAIL_POINTS = 500
 TRAIL_DT_S = 0.1
 """One trail point every 0.1 s of simulated time: 500 points show the last 50 s of path."""
-FOLLOW_TAU_S = 0.3
-"""The camera follows the quad's position low-passed with this time constant (simulated seconds):
-it keeps the quad near the centre of the view without jerking at every sample."""
-FOLLOW_EVERY_S = 0.1
-"""Camera updates for following, at most one per this much simulated time."""
-FOLLOW_LABEL = "Follow the quad"
-FOLLOW_DEFAULT = False
-"""Off for now: with it on, the browser test saw the camera lose the quad (see the final note)."""
+FOLLOW_LABEL = "Camera follows quad"
+FOLLOW_DEFAULT = True
+"""Each client's camera follows the quad (see :mod:`app.view_camera`) until the user moves the
+camera or unticks the box."""
 WIND_ARROW_M_PER_MPS = 0.25
 WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
 """The wind arrow starts this far from the quad (world frame) so it does not hide the airframe."""
@@ -224,7 +222,9 @@ class _Panel:
     inputs: dict[str, Any] = field(default_factory=dict)
     buttons: dict[str, Any] = field(default_factory=dict)
     status: Any = None
-    follow: bool = False  # FOLLOW_DEFAULT, per client
+    follow: bool = FOLLOW_DEFAULT
+    follow_box: Any = None
+    chase: ChaseCamera = field(default_factory=ChaseCamera)
     lesson: Any = None
     health: Any = None
     allowed: bool = True
@@ -256,6 +256,8 @@ class View3D:
         Tether anchor in the world frame (x north, y west, z up), metres.
     label : str
         Title of the viser control panel.
+    clock : callable
+        Wall-clock seconds (``time.monotonic``) that pace the camera updates; tests give their own.
     """
 
     def __init__(
@@ -269,6 +271,7 @@ class View3D:
         client_can_control: Callable[[ViewerClient], bool] | None = None,
         anchor: tuple[float, float, float] = (0.0, 0.0, 0.0),
         label: str = "tetherlab",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._submit_params = submit_params
         self._submit_control = submit_control
@@ -286,9 +289,10 @@ class View3D:
         self._omega_max = float(defaults["omega_max_radps"])
         self._state: dict[str, Any] = {}
         self._flags: dict[str, bool] = {}
+        self._clock = clock
+        self._epoch: int | None = None
         self._follow_at: np.ndarray | None = None
-        self._last_follow_t = -math.inf
-        self._last_t = -math.inf
+        self._follow_wall_s = -math.inf
         self._trail = np.zeros((TRAIL_POINTS, 3), dtype=np.float32)
         self._trail_started = False
         self._last_trail_t = -math.inf
@@ -357,11 +361,17 @@ class View3D:
         self._twin.root.visible = False
         self._ghost.root.visible = False
 
-    def update(self, frame: Mapping[str, float]) -> None:
-        """Move the scene to one telemetry frame (all of its changes grouped in ``atomic()``)."""
+    def update(self, frame: Mapping[str, float], epoch: int | None = None) -> None:
+        """Move the scene to one telemetry frame (all of its changes grouped in ``atomic()``).
+
+        ``epoch`` is the flight's number (the lab's, incremented by every reset and preset): a new
+        one starts a new trail and snaps the cameras to the new flight. Without it the frame is
+        taken as part of the current flight; time going backwards means nothing here.
+        """
         server = self._server
         if server is None:
             return
+        self.new_flight(epoch)
 
         def g(name: str) -> float:
             try:
@@ -372,14 +382,6 @@ class View3D:
         t = g("t_s")
         x, y, z = g("x_m"), g("y_m"), g("z_m")
         with server.atomic():
-            if math.isfinite(t) and t < self._last_t:  # the run was reset: drop the old path
-                self._trail_started = False
-                self._last_trail_t = -math.inf
-                self._follow_at = None
-                self._last_follow_t = -math.inf
-            self._follow(x, y, z, t)
-            if math.isfinite(t):
-                self._last_t = t
             ok = self._quad.set_pose(x, y, z, g("roll"), g("pitch"), g("yaw"))
             self._quad.set_rotor_speeds([g(f"omega_{i}_radps") for i in range(1, 5)],
                                         self._omega_max)
@@ -400,6 +402,8 @@ class View3D:
                 self._twin_tether.points = np.array([[self._anchor, (fx, fy, fz)]],
                                                     dtype=np.float32)
             self._twin_tether.visible = twin_ok
+        if ok:
+            self._follow(np.array((x, y, z), dtype=float))
         flags = {n: g(n) > 0.5 for n in HEALTH_FIELDS}
         if flags != self._flags:
             self._flags = flags
@@ -409,36 +413,95 @@ class View3D:
                     if panel.health is not None:
                         panel.health.content = text
 
-    def _follow(self, x: float, y: float, z: float, t: float) -> None:
-        """Move the camera of every client that follows the quad (orientation kept)."""
-        if not (_finite(x, y, z) and math.isfinite(t)):
+    def new_flight(self, epoch: int | None) -> None:
+        """Note the flight's number; a new one (reset, preset, seed) drops the old trail at once,
+        even while paused, and lets the cameras jump to the new flight instead of gliding."""
+        if epoch is None or epoch == self._epoch:
             return
-        p = np.array((x, y, z), dtype=float)
-        if self._follow_at is None:
-            self._follow_at = p
-        elif t - self._last_follow_t < FOLLOW_EVERY_S - 1e-9:
+        first, self._epoch = self._epoch is None, epoch
+        if first:
             return
-        else:
-            alpha = 1.0 - math.exp(-(t - self._last_follow_t) / FOLLOW_TAU_S)
-            self._follow_at = self._follow_at + alpha * (p - self._follow_at)
-        self._last_follow_t = t
-        target = self._follow_at
+        self._trail_started = False
+        self._last_trail_t = -math.inf
+        self._follow_at = None
+        if self._server is not None:
+            self._trail_h.visible = False  # until the new flight's first point
+        with self._lock:
+            for panel in self._panels.values():
+                panel.chase.distance_m = math.nan
+
+    def _follow(self, quad_world_m: np.ndarray) -> None:
+        """Aim every following client's camera at the quad, at most once per FOLLOW_PERIOD_S.
+
+        The followed point is the quad's position low-passed in wall-clock time, so the camera
+        glides; each client's camera keeps its own direction and frames the tether
+        (:class:`app.view_camera.ChaseCamera`).
+        """
+        now = self._clock()
+        dt = now - self._follow_wall_s
+        if self._follow_at is not None and dt < FOLLOW_PERIOD_S:
+            return
+        gain = 1.0 if self._follow_at is None else low_pass_gain(dt)
+        self._follow_at = quad_world_m if self._follow_at is None else (
+            self._follow_at + gain * (quad_world_m - self._follow_at))
+        self._follow_wall_s = now
         with self._lock:
             panels = [panel for panel in self._panels.values() if panel.follow]
-        for panel in panels:
-            try:
-                cam = panel.client.camera
-                shift = target - np.asarray(cam.look_at, dtype=float)
-                if float(np.abs(shift).max()) > 1e-3:
-                    cam.position = np.asarray(cam.position, dtype=float) + shift
-            except (AssertionError, ValueError, AttributeError):
-                pass  # no camera state from this client yet
+            for panel in panels:
+                self._aim(panel, self._follow_at, gain)
+
+    def _aim(self, panel: _Panel, target: np.ndarray, gain: float) -> None:
+        """One client's camera onto ``target`` (called with the lock held)."""
+        cam = panel.client.camera
+        try:
+            position = panel.chase.aim(target, self._anchor, cam.position, cam.look_at, cam.fov,
+                                       cam.aspect, gain)
+            if (float(np.max(np.abs(position - cam.position))) < 1e-3
+                    and float(np.max(np.abs(target - cam.look_at))) < 1e-3):
+                return  # nothing moved (paused): no message
+            with panel.client.atomic():
+                cam.up_direction = UP_WORLD
+                # Position first: viser shifts look_at along with it, then look_at is set.
+                cam.position = position
+                cam.look_at = target
+            panel.chase.commanded(position)
+        except (AssertionError, ValueError, ZeroDivisionError):
+            # AssertionError: no camera message from this client yet; ValueError: a degenerate
+            # pose viser refuses. Either way, try again at the next update.
+            logger.debug("view3d: camera of client %s not aimed", panel.client.client_id,
+                         exc_info=True)
+
+    def _on_camera(self, client_id: int, position_world_m: np.ndarray) -> None:
+        """A camera pose reported by a client: one we did not command means the user moved the
+        camera, so that client stops following (its box is unticked)."""
+        with self._lock:
+            panel = self._panels.get(client_id)
+            if panel is None or not panel.follow or not panel.chase.sent:
+                return
+            if panel.chase.is_echo(position_world_m):
+                return
+            logger.info("view3d: client %s moved its camera: following stops", client_id)
+            self._set_follow(panel, False)
+            if panel.follow_box is not None:
+                panel.follow_box.value = False  # programmatic: its callback sees client=None
+
+    def _follow_toggled(self, panel: _Panel, on: bool) -> None:
+        """The checkbox changed (by the user, or by us when a drag freed the camera)."""
+        with self._lock:
+            self._set_follow(panel, on)
+
+    @staticmethod
+    def _set_follow(panel: _Panel, on: bool) -> None:
+        if on != panel.follow:
+            panel.follow = on
+            panel.chase.restart()
 
     def _update_trail(self, p: np.ndarray, t: float) -> None:
         if not self._trail_started:
             self._trail[:] = p
             self._trail_started = True
             self._last_trail_t = t
+            self._trail_h.visible = True
         elif not math.isfinite(t) or t - self._last_trail_t >= TRAIL_DT_S - 1e-9:
             self._trail[:-1] = self._trail[1:]
             self._trail[-1] = p
@@ -478,7 +541,14 @@ class View3D:
 
     def apply_state(self, state: Mapping[str, Any]) -> None:
         """Show the run state (``status`` or ``running``/``paused`` flags), the lesson of the
-        preset (``preset``) and the physics notices (``notices``), and re-check access."""
+        preset (``preset``) and the physics notices (``notices``), and re-check access.
+
+        A new ``epoch`` (reset or preset, even while paused) is a new flight: see
+        :meth:`new_flight`.
+        """
+        epoch = state.get("epoch")
+        if isinstance(epoch, int) and not isinstance(epoch, bool):
+            self.new_flight(epoch)
         with self._lock:
             self._state = dict(state)
             text = self._status_markdown()
@@ -572,6 +642,12 @@ class View3D:
     async def _on_client_connect(self, client: viser.ClientHandle) -> None:
         self._build_panel(client)
 
+        # Async, so viser runs it on its loop right after it stored the reported pose.
+        async def camera_moved(camera: viser.CameraHandle) -> None:
+            self._on_camera(client.client_id, np.array(camera.position, dtype=float))
+
+        client.camera.on_update(camera_moved)
+
     async def _on_client_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._panels.pop(client.client_id, None)
@@ -580,16 +656,17 @@ class View3D:
         with self._lock:
             if self._server is None or client.client_id in self._panels:
                 return
-            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id),
-                           follow=FOLLOW_DEFAULT)
+            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id))
             gui = client.gui
             panel.status = gui.add_markdown(self._status_markdown())
             panel.lesson = gui.add_markdown(self._lesson_markdown())
             panel.health = gui.add_markdown(self._health_markdown())
-            follow = gui.add_checkbox(FOLLOW_LABEL, panel.follow,
-                                      hint="keep the camera on the quad (orbit and zoom still "
-                                           "work); off: a free camera")
-            follow.on_update(lambda event, p=panel: setattr(p, "follow", bool(event.target.value)))
+            panel.follow_box = gui.add_checkbox(
+                FOLLOW_LABEL, panel.follow,
+                hint="keep the quad in the middle of the view, tether and anchor in frame; "
+                     "moving the camera yourself frees it")
+            panel.follow_box.on_update(
+                lambda event, p=panel: self._follow_toggled(p, bool(event.target.value)))
             with gui.add_folder("Run"):
                 for action, label in BUTTON_LABELS.items():
                     button = gui.add_button(label, disabled=not panel.allowed)

@@ -2,12 +2,12 @@
 
 :func:`start_view` runs in the FastAPI lifespan: it starts :class:`app.view3d.View3D` on an
 internal loopback port (off the event loop), subscribes it to the lab's hub like any client
-(:class:`ViewSubscriber`: the newest frame once per tick, every ``params`` and ``state``
-broadcast) and returns a :class:`ViewBridge` whose ``submit_params`` / ``submit_control`` (called
-on viser's threads when a permitted client moves a control) hand the change to the event loop,
-into the same validated path as ``PATCH /api/params`` and the websocket's ``set``
-(:meth:`Lab.update_params`, :meth:`Lab.run_control`). A refused change snaps every panel back to
-the current parameters.
+(:class:`ViewSubscriber`: the newest frame once per tick with the flight's epoch, every
+``params`` and ``state`` broadcast) and returns a :class:`ViewBridge` whose ``submit_params`` /
+``submit_control`` (called on viser's threads when a permitted client moves a control) hand the
+change to the event loop, into the same validated path as ``PATCH /api/params`` and the
+websocket's ``set`` (:meth:`Lab.update_params`, :meth:`Lab.run_control`). A refused change snaps
+every panel back to the current parameters.
 
 Who may control through the 3D view is decided by the proxy (:mod:`app.viser_proxy`) from the
 websocket handshake (token header, query or cookie, see :mod:`app.routes.deps`) and passed to viser
@@ -23,7 +23,7 @@ import contextlib
 import io
 import logging
 import secrets
-from collections.abc import Coroutine, Mapping
+from collections.abc import Callable, Coroutine, Mapping
 from concurrent.futures import Future
 from typing import Any, Protocol
 
@@ -43,27 +43,38 @@ class FrameView(Protocol):
     for ``update``).
     """
 
-    def update(self, frame: Mapping[str, float]) -> None:
-        """Show one telemetry frame (field name -> value)."""
+    def update(self, frame: Mapping[str, float], epoch: int | None = None) -> None:
+        """Show one telemetry frame (field name -> value) of flight number ``epoch``."""
 
     def apply_params(self, params: Mapping[str, Any]) -> None:
         """Show the current parameters (after every change, from any source)."""
 
     def apply_state(self, state: Mapping[str, Any]) -> None:
-        """Show the run state."""
+        """Show the run state (its ``epoch`` included)."""
 
 
 class ViewSubscriber:
     """A :class:`FrameView` as a hub subscriber: ``frame`` -> ``update``, ``params`` ->
-    ``apply_params``, ``state`` -> ``apply_state``; other kinds are not its business."""
+    ``apply_params``, ``state`` -> ``apply_state``; other kinds are not its business.
 
-    def __init__(self, view: FrameView) -> None:
+    Parameters
+    ----------
+    view : FrameView
+        What shows the messages.
+    epoch : callable, optional
+        The lab's flight number now (:attr:`app.control.Control.epoch`). A frame is delivered
+        on the loop's thread right after the step that made it, so the number read then is the
+        frame's own: a new flight is known from it, never guessed from time going backwards.
+    """
+
+    def __init__(self, view: FrameView, epoch: Callable[[], int] | None = None) -> None:
         self.view = view
+        self._epoch = epoch
 
     def deliver(self, kind: str, message: Mapping[str, Any]) -> None:
         """Show one hub message (errors are the hub's to log)."""
         if kind == "frame":
-            self.view.update(message)
+            self.view.update(message, None if self._epoch is None else self._epoch())
         elif kind == "params":
             self.view.apply_params(message["params"])
         elif kind == "state":
@@ -72,7 +83,7 @@ class ViewSubscriber:
 
 def attach_view(lab: Lab, view: FrameView) -> ViewSubscriber:
     """Subscribe ``view`` to ``lab`` (shown the current params and state at once)."""
-    subscriber = ViewSubscriber(view)
+    subscriber = ViewSubscriber(view, epoch=lambda: lab.control.epoch)
     lab.subscribe(subscriber)
     return subscriber
 

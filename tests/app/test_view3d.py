@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -17,7 +18,7 @@ import pytest
 import uvicorn
 import viser
 from fastapi import FastAPI
-from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
+from viser_client import SUBPROTOCOL, Gui, ViserTestClient, wait_gui
 
 import sim_core
 from app.view3d import (
@@ -228,27 +229,165 @@ def test_wind_arrow_and_nan_frames(view: View3D, public_port: int,
         assert client.wait_for(lambda c: c.nodes["/quad"].visible is True)
 
 
-def test_camera_follows_the_quad_until_switched_off(view: View3D, public_port: int,
-                                                    frames: list[dict[str, float]]) -> None:
-    with connected(public_port) as client:
-        follow = wait_gui(client, FOLLOW_LABEL)
-        assert follow.value is FOLLOW_DEFAULT
+class FakeClock:
+    """Wall-clock seconds that move only when told (one 50 Hz tick per frame here)."""
+
+    def __init__(self) -> None:
+        self.now_s = 1000.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def fly(view: View3D, clock: FakeClock, frames: list[dict[str, float]],
+        epoch: int | None = None) -> None:
+    for f in frames:
+        clock.now_s += 0.02
+        view.update(f, epoch)
+
+
+def spy_camera_messages(view: View3D) -> list[str]:
+    """The types of the camera messages the server queues for its (one) client from now on."""
+    conn = next(iter(view.server.get_clients().values()))._websock_connection
+    queue, sent = conn.queue_message, []
+
+    def spy(message: Any) -> None:
+        if type(message).__name__.startswith("SetCamera"):
+            sent.append(type(message).__name__)
+        queue(message)
+
+    conn.queue_message = spy
+    return sent
+
+
+def camera_moves(client: ViserTestClient) -> int:
+    with client._cond:
+        return sum(kind == "SetCameraPositionMessage" for _, kind in client.camera_moves)
+
+
+@pytest.fixture
+def clocked(recorder: Recorder) -> Iterator[tuple[View3D, FakeClock, int]]:
+    clock = FakeClock()
+    with running_view(recorder, clock=clock) as v, serving(proxy_app(v)) as port:
+        yield v, clock, port
+
+
+def climb(frames: list[dict[str, float]]) -> list[dict[str, float]]:
+    """The quad climbs from 4 m at 0.5 m/s, 2 m north and 3 m west of the anchor, then hovers."""
+    return [dict(f, x_m=2.0, y_m=3.0, z_m=4.0 + 0.01 * min(i, 200)) for i, f in enumerate(frames)]
+
+
+@contextlib.contextmanager
+def following(clocked: tuple[View3D, FakeClock, int]) -> Iterator[tuple[ViserTestClient, Gui]]:
+    """A connected client and its follow box."""
+    with connected(clocked[2]) as client:
+        yield client, wait_gui(client, FOLLOW_LABEL)
+
+
+def test_camera_follows_the_quad_by_default(clocked: tuple[View3D, FakeClock, int],
+                                            frames: list[dict[str, float]]) -> None:
+    view, clock, _ = clocked
+    path = climb(frames)
+    with following(clocked) as (client, follow):
+        assert follow.value is True and FOLLOW_DEFAULT is True
+        sent = spy_camera_messages(view)
+        fly(view, clock, path[:100])  # 2 s
+        n = sent.count("SetCameraPositionMessage")
+        # At most 12 camera updates a second; 50 Hz frames make it one every fifth frame.
+        assert 10 * 2 - 1 <= n <= 12 * 2 + 1, sent
+        assert client.wait_for(lambda c: camera_moves(c) >= 1)
+        fly(view, clock, path[100:])  # the climb ends at 6 m; 2 s of hover
+        quad = np.array((2.0, 3.0, 6.0))
+        assert client.wait_for(lambda c: np.linalg.norm(c.camera["look_at"] - quad) < 0.05), (
+            client.camera)
+        server_cam = next(iter(view.server.get_clients().values())).camera
+        assert np.allclose(server_cam.look_at, client.camera["look_at"], atol=1e-9)
+        assert np.allclose(server_cam.position, client.camera["position"], atol=1e-9)
+        # The quad in the middle; the anchor (so the whole tether) inside 85 % of the frustum.
+        assert client.sees(quad, margin=0.05)
+        assert client.sees((0.0, 0.0, 0.0), margin=0.85)
+        assert not client.sees((0.0, 0.0, 0.0), margin=0.6)  # and not from far away
+        offset = client.camera["position"] - quad
+        elevation = math.degrees(math.atan2(offset[2], math.hypot(offset[0], offset[1])))
+        assert 25.0 - 1e-6 <= elevation <= 75.0, elevation  # looks down on the tether
+        # The browser reports the pose it was given: that is not the user moving the camera.
+        client.echo_camera()
+        time.sleep(0.3)
+        assert client.gui[follow.uuid].value is True
+
+
+def test_moving_the_camera_frees_it(clocked: tuple[View3D, FakeClock, int],
+                                    frames: list[dict[str, float]]) -> None:
+    view, clock, _ = clocked
+    path = climb(frames)
+    with following(clocked) as (client, follow):
+        fly(view, clock, path[:50])
+        assert client.wait_for(lambda c: camera_moves(c) >= 3)
+        client.echo_camera()
+        user_pose = (np.array((-20.0, 5.0, 3.0)), np.array((0.0, 0.0, 2.0)))
+        client.send_camera(*user_pose)  # a drag: a pose the server never sent
+        assert client.wait_for(lambda c: c.gui[follow.uuid].value is False), "follow not freed"
+        time.sleep(0.2)
+        before = camera_moves(client)
+        fly(view, clock, path[50:250])
+        time.sleep(0.3)
+        assert camera_moves(client) == before  # the camera stays where the user put it
+        server_cam = next(iter(view.server.get_clients().values())).camera
+        assert np.allclose(server_cam.position, user_pose[0])
+        assert np.allclose(server_cam.look_at, user_pose[1])
+        # Ticked again: following resumes, from the user's side of the quad.
         client.set_gui_value(follow.uuid, True)
         time.sleep(0.3)
-        climb = [dict(f, x_m=1.0, y_m=-2.0, z_m=4.0 + 0.01 * i) for i, f in enumerate(frames)]
-        for f in climb[:200]:
-            view.update(f)
-        assert client.wait_for(lambda c: "SetCameraPositionMessage" in c.message_types)
-        server_client = next(iter(view.server.get_clients().values()))
-        look_at = np.asarray(server_client.camera.look_at)
-        assert np.linalg.norm(look_at - (1.0, -2.0, 5.5)) < 1.0, look_at  # near the quad
+        fly(view, clock, path[250:])
+        assert client.wait_for(lambda c: camera_moves(c) > before)
+        assert client.wait_for(lambda c: np.linalg.norm(c.camera["look_at"] - (2.0, 3.0, 6.0))
+                               < 0.5), client.camera
+        # From the user's side (south: x is north) and above, not from where it started.
+        assert (client.camera["position"] - client.camera["look_at"])[0] < 0
+
+
+def test_unticked_box_keeps_the_camera(clocked: tuple[View3D, FakeClock, int],
+                                       frames: list[dict[str, float]]) -> None:
+    view, clock, _ = clocked
+    with following(clocked) as (client, follow):
         client.set_gui_value(follow.uuid, False)
         time.sleep(0.3)
-        before = client.message_types.count("SetCameraPositionMessage")
-        for f in climb[200:]:
-            view.update(f)
+        fly(view, clock, climb(frames))
         time.sleep(0.3)
-        assert client.message_types.count("SetCameraPositionMessage") == before
+        assert camera_moves(client) == 0
+        server_cam = next(iter(view.server.get_clients().values())).camera
+        assert np.allclose(server_cam.position, (10.0, -10.0, 8.0))
+
+
+def test_new_epoch_restarts_the_trail_even_at_the_same_time(
+        view: View3D, public_port: int, frames: list[dict[str, float]]) -> None:
+    def trail(c: ViserTestClient) -> np.ndarray:
+        return np.asarray(c.nodes["/trail"].props["points"]).reshape(-1, 2, 3)
+
+    with connected(public_port) as client:
+        for f in frames[:100]:
+            view.update(f, epoch=3)
+        assert client.wait_for(lambda c: "/trail" in c.nodes
+                               and np.ptp(trail(c).reshape(-1, 3), axis=0).max() > 0.05)
+        # Paused, then reset: the new flight's state (epoch 4) shows before any frame.
+        view.apply_state({"running": False, "epoch": 4})
+        assert client.wait_for(lambda c: c.nodes["/trail"].visible is False)
+        # Its first frame has the same time as the last one shown: the epoch says it is new.
+        restart = dict(frames[99], x_m=5.0, y_m=-1.0, z_m=2.0)
+        view.update(restart, epoch=4)
+        assert client.wait_for(lambda c: c.nodes["/trail"].visible is True
+                               and np.allclose(trail(c), (5.0, -1.0, 2.0), atol=1e-5)), trail(client)
+        # A second reset to the very same time and place still starts over.
+        for f in frames[100:150]:
+            view.update(f, epoch=4)
+        assert client.wait_for(lambda c: not np.allclose(trail(c), (5.0, -1.0, 2.0), atol=1e-3))
+        view.update(restart, epoch=5)
+        assert client.wait_for(lambda c: np.allclose(trail(c), (5.0, -1.0, 2.0), atol=1e-5))
+        # The same epoch again, time going backwards: not a new flight (the trail goes on).
+        view.update(dict(frames[10], x_m=7.0), epoch=5)
+        view.update(dict(frames[5], x_m=7.0), epoch=5)
+        time.sleep(0.3)
+        assert np.allclose(trail(client)[:-1], (5.0, -1.0, 2.0), atol=1e-5)
 
 
 def test_share_button_hidden(view: View3D, public_port: int) -> None:

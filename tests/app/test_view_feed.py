@@ -22,6 +22,7 @@ class FakeView:
 
     def __init__(self, fail_every: int = 0) -> None:
         self.frames: list[dict[str, float]] = []
+        self.epochs: list[int | None] = []
         self.params: list[dict[str, Any]] = []
         self.states: list[dict[str, Any]] = []
         self.fail_every = fail_every
@@ -34,8 +35,9 @@ class FakeView:
         if self.fail_every and self.calls % self.fail_every == 0:
             raise RuntimeError("view broke")
 
-    def update(self, frame: Mapping[str, float]) -> None:
+    def update(self, frame: Mapping[str, float], epoch: int | None = None) -> None:
         self.frames.append(dict(frame))
+        self.epochs.append(epoch)
         self._maybe_fail()
 
     def apply_params(self, params: Mapping[str, Any]) -> None:
@@ -81,6 +83,31 @@ def test_view_gets_newest_frame_per_tick_and_every_change() -> None:
         finally:
             if subscriber is not None:
                 lab.hub.unsubscribe(subscriber)
+            await lab.stop()
+
+    asyncio.run(scenario())
+
+
+def test_each_frame_carries_its_flight_number() -> None:
+    """A reset is known from the epoch, even when the new flight's frame has the old time."""
+    async def scenario() -> None:
+        lab = Lab(running=False)
+        await lab.start()
+        view = FakeView()
+        subscriber = attach_view(lab, view)
+        try:
+            lab.run_control("step")
+            lab.run_control("reset")  # while paused
+            await asyncio.sleep(0.3)  # the coalesced state goes out
+            assert view.states[-1]["epoch"] == 1
+            lab.run_control("step")
+            lab.preset("paper")  # a second restart, again to t = 0
+            lab.run_control("step")
+            times = [f["t_s"] for f in view.frames]
+            assert len(times) == 3 and len(set(times)) == 1, times  # time cannot tell them apart
+            assert view.epochs == [0, 1, 2]
+        finally:
+            lab.hub.unsubscribe(subscriber)
             await lab.stop()
 
     asyncio.run(scenario())

@@ -12,11 +12,15 @@ Protocol of the installed viser (checked against ``viser/infra/_infra.py`` and t
   dict, ``type`` = class name, e.g. ``{"type": "GuiUpdateMessage", "uuid": ..., "updates":
   {"value": 0.7}}`` (what the browser sends when a slider moves);
 * viser only registers a client (``on_client_connect``, per-client GUI) after its first
-  ``ViewerCameraMessage``.
+  ``ViewerCameraMessage``;
+* the server moves a client's camera with ``SetCameraPositionMessage`` (the look-at point moves
+  along), ``SetCameraLookAtMessage`` and ``SetCameraUpDirectionMessage`` (field ``position``);
+  a browser then reports its new pose in a ``ViewerCameraMessage`` (:meth:`ViserTestClient.echo_camera`).
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -113,6 +117,9 @@ class ViserTestClient:
         self.gui_updates: list[tuple[str, dict[str, Any]]] = []
         self.message_types: list[str] = []
         self.theme: dict[str, Any] | None = None
+        #: The camera as the server has set it (what a browser would show), world frame.
+        self.camera: dict[str, Any] = dict(INITIAL_CAMERA)
+        self.camera_moves: list[tuple[float, str]] = []  # (monotonic time, message type)
         self.closed: ConnectionClosed | None = None
         self._cond = threading.Condition()
         self._ws: ClientConnection = connect(
@@ -166,6 +173,13 @@ class ViserTestClient:
                         gui.value = value
                     else:
                         gui.props[key] = value
+        elif kind in CAMERA_FIELDS and not m.get("initial"):
+            value = np.asarray(m[CAMERA_FIELDS[kind][1]], dtype=float)
+            if kind == "SetCameraPositionMessage":  # the browser's orbit target moves along
+                offset = value - self.camera["position"]
+                self.camera["look_at"] = self.camera["look_at"] + offset
+            self.camera[CAMERA_FIELDS[kind][0]] = value
+            self.camera_moves.append((time.monotonic(), kind))
         elif kind == "GuiRemoveMessage":
             self.gui.pop(m["uuid"], None)
         elif kind == "ThemeConfigurationMessage":
@@ -200,14 +214,42 @@ class ViserTestClient:
     def send(self, message: dict[str, Any]) -> None:
         self._ws.send(encode_message(message))
 
-    def send_camera(self) -> None:
-        """The camera message a browser sends first: it makes viser register this client."""
+    def send_camera(self, position: Any = None, look_at: Any = None) -> None:
+        """A camera message as a browser sends it: the first makes viser register this client;
+        later ones report a pose (the user's own move, or :meth:`echo_camera`)."""
+        c = self.camera
         self.send({
             "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-            "position": [10.0, -10.0, 8.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
-            "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
-            "up_direction": [0.0, 0.0, 1.0],
+            "position": [float(v) for v in (c["position"] if position is None else position)],
+            "fov": c["fov"], "near": 0.01, "far": 1000.0,
+            "image_height": c["image_height"], "image_width": c["image_width"],
+            "look_at": [float(v) for v in (c["look_at"] if look_at is None else look_at)],
+            "up_direction": [float(v) for v in c["up_direction"]],
         })
+
+    def echo_camera(self) -> None:
+        """Report the pose the server set, as a browser does after applying it."""
+        with self._cond:
+            position, look_at = self.camera["position"].copy(), self.camera["look_at"].copy()
+        self.send_camera(position, look_at)
+
+    def sees(self, point: Any, margin: float = 1.0) -> bool:
+        """Whether ``point`` (world frame) is inside this camera's view frustum (``margin``: the
+        share of the half-angles it may use), with the pose the server set."""
+        with self._cond:
+            c = {k: np.asarray(v, dtype=float) if k in ("position", "look_at", "up_direction")
+                 else v for k, v in self.camera.items()}
+        forward = c["look_at"] - c["position"]
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, c["up_direction"])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        rel = np.asarray(point, dtype=float) - c["position"]
+        depth = float(rel @ forward)
+        tan_v = math.tan(0.5 * c["fov"]) * margin
+        tan_h = tan_v * c["image_width"] / c["image_height"]
+        return depth > 0 and abs(float(rel @ up)) <= depth * tan_v and abs(
+            float(rel @ right)) <= depth * tan_h
 
     def set_gui_value(self, uuid: str, value: Any) -> None:
         """What the browser sends when a slider, dropdown or checkbox changes (or a button)."""
@@ -222,6 +264,20 @@ class ViserTestClient:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+#: The pose :meth:`ViserTestClient.send_camera` reports first (a 640 x 480 view, 1 rad high).
+INITIAL_CAMERA: dict[str, Any] = {
+    "position": np.array((10.0, -10.0, 8.0)), "look_at": np.zeros(3),
+    "up_direction": np.array((0.0, 0.0, 1.0)), "fov": 1.0, "image_width": 640,
+    "image_height": 480,
+}
+#: Camera messages from the server: message type -> (camera key, message field).
+CAMERA_FIELDS: dict[str, tuple[str, str]] = {
+    "SetCameraPositionMessage": ("position", "position"),
+    "SetCameraLookAtMessage": ("look_at", "look_at"),
+    "SetCameraUpDirectionMessage": ("up_direction", "position"),
+}
 
 
 def wait_gui(client: ViserTestClient, label: str) -> Gui:
