@@ -36,13 +36,46 @@ class Step(NamedTuple):
     residual: np.ndarray  # (c,) a-priori residual Y(k) - X_k^T theta_{k-1}
 
 
-def _keep(step: Step, theta: np.ndarray, P: np.ndarray, active: np.ndarray) -> Step:
-    """Inactive channels and channels with a non-finite result keep their old theta and P."""
-    ok = active & np.isfinite(step.theta).all(axis=1) & np.isfinite(step.P).all(axis=(1, 2))
-    if ok.all():
-        return step
-    return Step(np.where(ok[:, None], step.theta, theta), np.where(ok[:, None, None], step.P, P),
-                step.gain, step.residual)
+def _rows():  # the compiled module
+    """The compiled per-row maths (:mod:`sim_core.rls_kernel`), imported on first use.
+
+    The batch engine's kernel calls the same row functions, so a channel updated here and the
+    same channel of a batch flight give the same bits.
+    """
+    from . import rls_kernel
+
+    return rls_kernel
+
+
+def _prepare(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
+             active: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Fresh float copies of theta and P (updated in place), contiguous inputs, gain and residual
+    buffers: the arguments of the compiled row functions."""
+    th = np.array(theta, dtype=float)
+    Pn = np.array(P, dtype=float)
+    c = th.shape[0]
+    X = np.ascontiguousarray(X, dtype=float)
+    y = np.ascontiguousarray(np.broadcast_to(np.asarray(y, dtype=float), (c,)))
+    act = np.ascontiguousarray(np.broadcast_to(np.asarray(active, dtype=bool), (c,)))
+    return th, Pn, X, y, act, np.zeros_like(th), np.zeros(c)
+
+
+def _update(kind: str, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
+            active: np.ndarray, Q: np.ndarray | float = 0.0, R: np.ndarray | float = 1.0,
+            **par: float) -> Step:
+    """One update of a recursive estimator over the leading axis, by the compiled row maths."""
+    rows = _rows()
+    th, Pn, X, y, act, K, res = _prepare(theta, P, X, y, active)
+    c, n = th.shape
+    values = {"forgetting": 1.0, "trace_max": math.inf, "alpha": 0.0, "beta": 0.0,
+              "delta": 0.0, "mu": 0.0, "eps": 0.0} | par
+    code = {"rls": rows.ROW_RLS, "kalman": rows.ROW_KALMAN, "efra": rows.ROW_EFRA,
+            "nlms": rows.ROW_NLMS}[kind]
+    rows.update_rows(code, th, Pn, X, y, act, np.array([float(v) for v in values.values()]),
+                     np.ascontiguousarray(np.broadcast_to(np.asarray(Q, dtype=float), (c, n))),
+                     np.ascontiguousarray(np.broadcast_to(np.asarray(R, dtype=float), (c,))),
+                     K, res)
+    return Step(th, Pn, K, res)
 
 
 _EYE = {n: np.eye(n) for n in range(1, 9)}
@@ -70,7 +103,7 @@ def rls_step(
     ``forgetting = 1`` is the paper's algorithm (estimator ``rls``); below 1 it is exponential
     forgetting (estimator ``forgetting``), with trace(P) kept at most ``trace_max``.
     """
-    return _keep(_rls_raw(theta, P, X, y, forgetting, trace_max), theta, P, active)
+    return _update("rls", theta, P, X, y, active, forgetting=forgetting, trace_max=trace_max)
 
 
 def bound_trace(P: np.ndarray, trace_max: float, p_min: float = 0.0) -> np.ndarray:
@@ -84,28 +117,8 @@ def bound_trace(P: np.ndarray, trace_max: float, p_min: float = 0.0) -> np.ndarr
     a direction that keeps winding up is reset once every ln 2 / (1 - lambda) steps or less
     often, not every step. ``p_min`` floors the eigenvalues against rounding.
     """
-    n = P.shape[-1]
-    level = trace_max / (2 * n)
-    trace = np.trace(P, axis1=1, axis2=2)
-    over = trace > trace_max
-    if p_min > 0.0:
-        over |= P[:, np.arange(n), np.arange(n)].min(axis=1) < p_min * n
-        if not over.all():
-            # Rounding at a condition number near 1/eps (p0 = 1e6 against a well-excited
-            # direction at 1e-7) can leave a tiny negative eigenvalue that no diagonal shows;
-            # a Cholesky factorisation is the cheap test of definiteness.
-            try:
-                np.linalg.cholesky(P)
-            except np.linalg.LinAlgError:
-                over[:] = True
-    if not over.any():
-        return P
-    rows = np.flatnonzero(over)
-    w, V = np.linalg.eigh(P[rows])
-    w = np.where(w > level, level, np.maximum(w, p_min))
-    out = P.copy()
-    rebuilt = (V * w[:, None, :]) @ V.transpose(0, 2, 1)
-    out[rows] = 0.5 * (rebuilt + rebuilt.transpose(0, 2, 1))  # symmetric to the last bit
+    out = np.array(P, dtype=float)
+    _rows().bound_trace_batch(out, float(trace_max), float(p_min))
     return out
 
 
@@ -143,17 +156,7 @@ def kalman_step(
     R : numpy.ndarray, shape (c,) or scalar
         Variance of the equation error. With Q = 0 and R = 1 this is RLS with lambda = 1.
     """
-    residual = y - (X * theta).sum(axis=1)  # innovation Y(k) - X_k^T theta_{k|k-1}
-    Px = (P @ X[:, :, None])[:, :, 0]  # P_{k|k-1} X_k
-    denom = R + (X * Px).sum(axis=1)  # innovation variance S = R + X^T P X
-    K = Px / denom[:, None]  # Kalman gain
-    theta_new = theta + K * residual[:, None]  # measurement update
-    P_upd = _joseph(P, X, K) + (R * np.ones_like(denom))[:, None, None] * (
-        K[:, :, None] * K[:, None, :])  # Joseph form with R
-    n = P.shape[-1]
-    P_upd = 0.5 * (P_upd + P_upd.transpose(0, 2, 1))  # symmetric to the last bit
-    P_new = P_upd + np.broadcast_to(Q, theta.shape)[:, :, None] * np.eye(n)  # time update: + Q
-    return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+    return _update("kalman", theta, P, X, y, active, Q, R)
 
 
 def efra_step(
@@ -174,16 +177,8 @@ def efra_step(
     beta / alpha: bounded from both sides whatever the data, the fix for windup and for the
     vanishing gain of lambda = 1.
     """
-    n = P.shape[-1]
-    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
-    Px = (P @ X[:, :, None])[:, :, 0]  # P_{k-1} X_k
-    denom = 1.0 + (X * Px).sum(axis=1)  # 1 + X^T P X
-    K = alpha * Px / denom[:, None]  # EFRA gain
-    theta_new = theta + K * residual[:, None]
-    P_new = (P / forgetting - K[:, :, None] * Px[:, None, :]  # P/lambda - alpha P X X^T P / d
-             + beta * np.eye(n) - delta * (P @ P))  # + beta I - delta P^2
-    P_new = 0.5 * (P_new + P_new.transpose(0, 2, 1))  # symmetric to the last bit
-    return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+    return _update("efra", theta, P, X, y, active, forgetting=forgetting, alpha=alpha, beta=beta,
+                   delta=delta)
 
 
 def efra_steady_p(forgetting: float, beta: float, delta: float) -> float:
@@ -208,13 +203,7 @@ def nlms_step(
     NLMS has no covariance; ``P`` returned is its step matrix mu / (eps + X^T X) I, so that
     ``gain = P X`` as for the other estimators.
     """
-    n = P.shape[-1]
-    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
-    step = mu / (eps + (X * X).sum(axis=1))  # mu / (eps + |X|^2)
-    K = step[:, None] * X  # gradient direction, normalised
-    theta_new = theta + K * residual[:, None]
-    P_new = step[:, None, None] * np.eye(n)
-    return _keep(Step(theta_new, P_new, K, residual), theta, P, active)
+    return _update("nlms", theta, P, X, y, active, mu=mu, eps=eps)
 
 
 class WindowBuffer(NamedTuple):
@@ -248,20 +237,13 @@ def window_step(
     solved from the stored samples every step, so no rounding accumulates (no downdating).
     ``P`` is (sum X X^T + I/p0)^-1.
     """
-    n = theta.shape[1]
-    residual = y - (X * theta).sum(axis=1)  # Y(k) - X_k^T theta_{k-1}
-    rows = np.flatnonzero(active)
-    bx, by, pos = buffer.X.copy(), buffer.y.copy(), buffer.pos.copy()
-    bx[rows, pos[rows]] = X[rows]  # the newest sample overwrites the oldest
-    by[rows, pos[rows]] = y[rows]
-    pos[rows] = (pos[rows] + 1) % bx.shape[1]
-    info = bx.transpose(0, 2, 1) @ bx + np.eye(n) / p0  # sum X X^T + I/p0
-    rhs = (bx * by[:, :, None]).sum(axis=1) + theta_prior / p0  # sum X y + theta_prior/p0
-    theta_new = np.linalg.solve(info, rhs[:, :, None])[:, :, 0]
-    P_new = np.linalg.inv(info)
-    K = (P_new @ X[:, :, None])[:, :, 0]
-    step = _keep(Step(theta_new, P_new, K, residual), theta, P, active)
-    return step, WindowBuffer(bx, by, pos)
+    th, Pn, X, y, act, K, res = _prepare(theta, P, X, y, active)
+    bx = np.array(buffer.X, dtype=float)
+    by = np.array(buffer.y, dtype=float)
+    pos = np.array(buffer.pos, dtype=np.int64)
+    prior = np.ascontiguousarray(np.broadcast_to(np.asarray(theta_prior, dtype=float), th.shape))
+    _rows().window_rows(th, Pn, X, y, act, bx, by, pos, prior, float(p0), K, res)
+    return Step(th, Pn, K, res), WindowBuffer(bx, by, pos)
 
 
 # ------------------------------------------------------------------------------------------------
