@@ -19,7 +19,7 @@ import gc
 from typing import Any
 
 #: Fixtures that start a real server in a subprocess.
-OUT_OF_PROCESS_FIXTURES = frozenset({"live_server", "secured_server"})
+OUT_OF_PROCESS_FIXTURES = frozenset({"live_server", "secured_server", "classroom"})
 #: Tests that start a subprocess themselves (by name, wherever they live), or count frames per
 #: wall-clock second (they fail on a machine busy running mutants, whatever the code).
 OUT_OF_PROCESS_TESTS = frozenset({
@@ -53,7 +53,12 @@ TOO_LONG_MODULES = frozenset({"test_long_session.py", "test_lessons.py"})
 #: and the 3D view. They also fly Simulation, which the engine's own tests cover in a fraction of
 #: the time.
 OUT_OF_SCOPE_MODULES = frozenset({"test_sweep.py", "test_sweep_cli.py", "test_sweep_dask.py",
-                                  "test_view3d.py", "test_view_feed.py", "test_view_live.py"})
+                                  "test_view3d.py", "test_view_feed.py", "test_view_live.py",
+                                  "test_hub.py", "test_pacer.py", "test_history.py",
+                                  "test_cli_report.py"})
+#: Test modules whose every test runs the code in a server process of its own.
+OUT_OF_PROCESS_MODULES = frozenset({"test_serve_signal.py", "test_sweeps_api.py",
+                                    "test_live_server.py"})
 #: Single tests too long to run once per mutant (seconds each, under the trampolines several times
 #: that): the million-update RLS run; the 18 poor-excitation runs of 20 000 updates per estimator
 #: (22 s, held by ``test_kills_params.py``'s collinear-data bounds and the estimator kill tests);
@@ -71,7 +76,9 @@ TOO_LONG_TESTS = frozenset({
 def _out_of_process(item: Any) -> bool:
     name = getattr(item, "originalname", None) or item.name.split("[", 1)[0]
     module = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
-    if module in TOO_LONG_MODULES or module in OUT_OF_SCOPE_MODULES or name in TOO_LONG_TESTS:
+    if module in TOO_LONG_MODULES | OUT_OF_SCOPE_MODULES | OUT_OF_PROCESS_MODULES:
+        return True
+    if name in TOO_LONG_TESTS:
         return True
     if item.get_closest_marker("slow") is not None:
         return True
