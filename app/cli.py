@@ -640,8 +640,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         results, wall, executor = sweep.run(spec, scheduler=args.scheduler, workers=workers,
                                             progress=progress)
-    except OSError as exc:  # the scheduler cannot be reached
-        _fail(f"--scheduler: cannot reach the Dask scheduler: {exc}", status=1)
+    except OSError as exc:
+        if not args.scheduler:
+            raise
+        # Not distributed's message: it repeats the address.
+        _fail(f"--scheduler: cannot reach the Dask scheduler ({type(exc).__name__})", status=1)
     finally:
         progress.close()
 

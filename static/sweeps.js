@@ -244,7 +244,8 @@ class SweepsView {
     const table = document.createElement("table");
     table.className = "sweep-heatmap";
     table.id = "sweep-heatmap";
-    const caption = table.createCaption();
+    const caption = document.createElement("p");
+    caption.className = "sweep-caption";
     caption.textContent = `${METRICS[key]}, ${m.channel}: median over ${m.seeds} seed(s). ` +
       "× : the fixed gain diverged in more than half. Click a cell to fly it live.";
     // Rows from the highest y value down, like a plot's axis.
@@ -290,7 +291,7 @@ class SweepsView {
     axisNote.textContent = `x: ${m.x ? m.x.name : "–"}; y: ${m.y ? m.y.name : "–"}; ` +
       `colour from ${fmt(lo)} to ${fmt(hi)}.`;
     $("#sweep-download").href = this.record.parquet;
-    this.mapBox.replaceChildren(table, axisNote);
+    this.mapBox.replaceChildren(caption, table, axisNote);
   }
 
   // Load the flight that stands for a cell into the live lab and fly it: the sweep's settings
