@@ -25,7 +25,6 @@ from __future__ import annotations
 import concurrent.futures
 import difflib
 import hashlib
-import itertools
 import json
 import logging
 import math
@@ -672,12 +671,6 @@ def write_outputs(out: Path, spec: SweepSpec, results: Results, *, wall_s: float
         np.savez_compressed(paths["traces"], traces=traces, signals=np.array(
             ["t_s", *TRACE_SIGNALS]), controls=np.array(CONTROLS))
     return paths
-
-
-def combinations_table(spec: SweepSpec) -> list[dict[str, Any]]:
-    """Every combination's grid values, in member order (for listings and reports)."""
-    return [dict(zip(spec.grid_names, values, strict=True))
-            for values in itertools.product(*(v for _, v in spec.grids))]
 
 
 def run(spec: SweepSpec, *, scheduler: str | None = None, workers: int | None = None,
