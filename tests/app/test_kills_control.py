@@ -81,16 +81,24 @@ def test_a_non_object_is_refused() -> None:
                                    "values")
 
 
-def test_a_name_that_is_no_keyword_is_an_unknown_name(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("error", "message"), [
+    # a name that is no keyword (e.g. a lone surrogate) is an unknown name
+    (TypeError("keywords must be strings"), "params: unknown parameter name"),
+    # the engine's message loses an echoed value
+    (ValueError("noise_deg: must be between 0 and 10, got 99"),
+     "noise_deg: must be between 0 and 10"),
+])
+def test_the_engines_refusals_are_reworded_without_echo(monkeypatch: pytest.MonkeyPatch,
+                                                        error: Exception, message: str) -> None:
     c = Control()
 
-    def only_keywords(**changes: Any) -> None:
-        raise TypeError("keywords must be strings")
+    def refusing(**_: Any) -> None:
+        raise error
 
-    monkeypatch.setattr(c.sim, "set_params", only_keywords)
+    monkeypatch.setattr(c.sim, "set_params", refusing)
     with pytest.raises(ValueError) as info:
-        c.apply({"x": 1})
-    assert str(info.value) == "params: unknown parameter name"
+        c.apply({"noise_deg": 99})
+    assert str(info.value) == message
 
 
 @pytest.mark.parametrize(("changes", "field"), [
@@ -113,19 +121,6 @@ def test_a_defect_in_a_check_is_a_refusal_naming_the_field_and_is_logged(
     (record,) = [r for r in caplog.records if r.name == "app.control"]
     assert record.levelno == logging.ERROR and record.exc_info is not None
     assert "'tether_density_kg_per_m'" in record.getMessage()
-
-
-def test_a_value_error_of_the_engine_loses_the_echoed_value(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    c = Control()
-
-    def echoing(**_: Any) -> None:
-        raise ValueError("noise_deg: must be between 0 and 10, got 99")
-
-    monkeypatch.setattr(c.sim, "set_params", echoing)
-    with pytest.raises(ValueError) as info:
-        c.apply({"noise_deg": 99})
-    assert str(info.value) == "noise_deg: must be between 0 and 10"
 
 
 def test_reset_keeps_or_replaces_the_seed_and_counts_the_epoch() -> None:
