@@ -43,7 +43,7 @@ import numpy as np
 import viser
 
 from app.view_camera import FOLLOW_PERIOD_S, UP_WORLD, ChaseCamera, low_pass_gain
-from app.viser_proxy import CONTROL_HEADER
+from app.viser_proxy import CONTROL_HEADER, RENDER_HEADER
 from sim_core import scenarios
 from sim_core.params import CHANNELS, SPEC, ParamSpec, QuadParams, SimConfig, flat_params
 from sim_core.rotations import quat_wxyz_zup
@@ -161,6 +161,11 @@ class ViewerClient:
         """The proxy's verdict from the ``x-tetherlab-control`` header; None without a proxy."""
         value = self.headers.get(CONTROL_HEADER)
         return None if value is None else value.strip() == "1"
+
+    @property
+    def software_rendering(self) -> bool:
+        """True when the client's page said its WebGL is drawn on the CPU (through the proxy)."""
+        return self.headers.get(RENDER_HEADER, "").strip() == "software"
 
 
 def rotor_color(omega_radps: float, omega_max_radps: float) -> tuple[int, int, int]:
@@ -657,6 +662,10 @@ class View3D:
             if self._server is None or client.client_id in self._panels:
                 return
             panel = _Panel(client=client, allowed=self._client_allowed(client.client_id))
+            if self.viewer_client(client.client_id).software_rendering:
+                # Three cascaded shadow maps, each a pass over the scene per frame, on the CPU
+                # that also draws the page's charts: this client's view goes without shadows.
+                client.scene.configure_default_lights(enabled=True, cast_shadow=False)
             gui = client.gui
             panel.status = gui.add_markdown(self._status_markdown())
             panel.lesson = gui.add_markdown(self._lesson_markdown())

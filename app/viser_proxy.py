@@ -52,6 +52,11 @@ logger = logging.getLogger(__name__)
 SUBPROTOCOL_PREFIX = "viser-v"
 CONTROL_HEADER = "x-tetherlab-control"
 """Upstream handshake header with the proxy's verdict: ``1`` may control, ``0`` read-only."""
+RENDER_COOKIE = "tetherlab_render"
+"""Cookie the dashboard sets (``software``) when its WebGL is drawn on the CPU."""
+RENDER_HEADER = "x-tetherlab-render"
+"""Upstream handshake header ``software`` when the client said so (:data:`RENDER_COOKIE`): the 3D
+view then spares that client the shadow passes. Only that one value is ever forwarded."""
 
 ALWAYS_DROPPED: frozenset[str] = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
 READ_ONLY_MESSAGES: frozenset[str] = frozenset({
@@ -308,6 +313,8 @@ def make_viser_router(
         offered = [Subprotocol(p) for p in websocket.scope.get("subprotocols", [])]
         peer = websocket.client.host if websocket.client else ""
         extra = dict(upstream_headers()) if upstream_headers is not None else {}
+        if websocket.cookies.get(RENDER_COOKIE) == "software":
+            extra[RENDER_HEADER] = "software"
         try:
             upstream = await connect(
                 f"ws://{upstream_host}:{get_port()}/",

@@ -13,10 +13,15 @@
 // choice.
 //
 // Under software WebGL (SwiftShader, llvmpipe: no GPU), every frame of the 3D view costs the CPU
-// that the charts need, and a busy compositor starves the page's own animation frames. The view's
-// frame rate is then capped (the frame is same-origin: its requestAnimationFrame is wrapped), by
-// default at SOFTWARE_FPS, and it does not render at all while scrolled out of view. `maxFps`
-// (`?view3d_fps=N` on the page's address, 0: no cap) overrides the default.
+// that the charts need, and a busy compositor starves the page's own animation frames. Then
+// - the view's frame rate is capped (the frame is same-origin: its requestAnimationFrame is
+//   wrapped), by default at SOFTWARE_FPS, and it does not render at all while scrolled out of view;
+//   `maxFps` (`?view3d_fps=N` on the page's address, 0: no cap) overrides the default;
+// - its pixel ratio is fixed at SOFTWARE_DPR through viser's own `?fixedDpr=` (its adaptive
+//   resolution would only step down to 3/4, after seconds of slow frames): a quarter of the
+//   pixels to shade. `pixelRatio` (`?view3d_dpr=R`, 0: viser's own) overrides it;
+// - the cookie `tetherlab_render=software` (path /viser) goes with the view's websocket, and the
+//   server then leaves the shadow passes out of that client's scene (app/view3d.py).
 //
 // The viser client connects its own websocket to /viser (it drops the page's query string); the
 // server puts the access token in a cookie when the dashboard is opened with a valid ?token=, so
@@ -27,6 +32,8 @@ const RETRY_FIRST_MS = 5000;
 const RETRY_MAX_MS = 60000;
 const LOAD_TIMEOUT_MS = 20000;
 const SOFTWARE_FPS = 8;
+const SOFTWARE_DPR = 0.5;
+const RENDER_COOKIE = "tetherlab_render";
 
 // Is WebGL drawn on the CPU here? (null: no WebGL at all.)
 export function softwareWebGL() {
@@ -83,7 +90,7 @@ export class View3D {
   // panel: the element whose data-state follows the state (for the stylesheet).
   // onChange(state, detail) on every change: "loading" | "ok" | "unavailable" | "off".
   constructor({ frame, fallback, reason, panel, onChange, enabled = true, offDetail = "",
-    maxFps = null }) {
+    maxFps = null, pixelRatio = null }) {
     this.frame = frame;
     this.fallback = fallback;
     this.reason = reason;
@@ -98,6 +105,17 @@ export class View3D {
     this._loaded = false;
     this.maxFps = maxFps; // null: SOFTWARE_FPS under software WebGL, else no cap
     this.capped = 0; // the frame rate cap in force (0: none)
+    this._software = softwareWebGL(); // null: no WebGL at all
+    let dpr = pixelRatio;
+    if (dpr === null || dpr === undefined || Number.isNaN(dpr)) {
+      dpr = this._software ? SOFTWARE_DPR : 0;
+    }
+    this.pixelRatio = dpr > 0 ? dpr : 0; // the fixed pixel ratio asked of viser (0: its own)
+    // Before the frame's websocket opens (a cookie already set by an earlier page is refreshed).
+    document.cookie = this._software
+      ? `${RENDER_COOKIE}=software; path=/viser; SameSite=Strict`
+      : `${RENDER_COOKIE}=; path=/viser; max-age=0; SameSite=Strict`;
+    this.src = this.pixelRatio ? `${SRC}?fixedDpr=${this.pixelRatio}` : SRC;
     this.onScreen = true;
     if ("IntersectionObserver" in window) {
       new IntersectionObserver((entries) => {
@@ -111,6 +129,11 @@ export class View3D {
       return;
     }
     if (this.panel) this.panel.dataset.state = this.state;
+    if (this.src !== SRC) {
+      // The markup's src started loading with the page: load it again with the pixel ratio.
+      this.reload();
+      return;
+    }
     // The load event may have fired before this module ran.
     if (this._frameDocumentReady()) this._onLoad();
     this._armLoadTimeout();
@@ -184,7 +207,6 @@ export class View3D {
   _cap() {
     let fps = this.maxFps;
     if (fps === null || fps === undefined) {
-      if (this._software === undefined) this._software = softwareWebGL();
       fps = this._software ? SOFTWARE_FPS : 0;
     }
     try {
@@ -246,7 +268,7 @@ export class View3D {
     this._clearTimers();
     this._set("loading");
     this._armLoadTimeout();
-    this.frame.src = SRC;
+    this.frame.src = this.src;
   }
 
   // Switch the view off: the frame is emptied (its rendering and websocket stop).

@@ -33,7 +33,12 @@ from app.view3d import (
     View3D,
     rotor_color,
 )
-from app.viser_proxy import client_message_allowed, make_viser_router, same_origin
+from app.viser_proxy import (
+    RENDER_COOKIE,
+    client_message_allowed,
+    make_viser_router,
+    same_origin,
+)
 from sim_core.params import SPEC
 
 INDEX_HTML = Path(viser.__file__).parent / "client" / "build" / "index.html"
@@ -388,6 +393,26 @@ def test_new_epoch_restarts_the_trail_even_at_the_same_time(
         view.update(dict(frames[5], x_m=7.0), epoch=5)
         time.sleep(0.3)
         assert np.allclose(trail(client)[:-1], (5.0, -1.0, 2.0), atol=1e-5)
+
+
+def test_software_rendering_clients_get_no_shadows(view: View3D, public_port: int) -> None:
+    def lights(c: ViserTestClient) -> list[bool]:
+        with c._cond:
+            return [m["cast_shadow"] for m in c.raw if m.get("type") == "EnableLightsMessage"]
+
+    with connected(public_port, record=True) as gpu, connected(
+            public_port, record=True,
+            additional_headers={"Cookie": f"{RENDER_COOKIE}=software"}) as cpu:
+        wait_gui(gpu, FOLLOW_LABEL)
+        wait_gui(cpu, FOLLOW_LABEL)
+        assert cpu.wait_for(lambda c: lights(c) == [False]), lights(cpu)
+        assert lights(gpu) == []  # viser's default lights, shadows included
+    # Any other value is not forwarded.
+    with connected(public_port, record=True,
+                   additional_headers={"Cookie": f"{RENDER_COOKIE}=fast"}) as other:
+        wait_gui(other, FOLLOW_LABEL)
+        time.sleep(0.3)
+        assert lights(other) == []
 
 
 def test_share_button_hidden(view: View3D, public_port: int) -> None:

@@ -110,8 +110,11 @@ class ViserTestClient:
 
     def __init__(self, url: str, *, subprotocols: list[str] | None = None,
                  additional_headers: dict[str, str] | None = None,
-                 open_timeout: float = 10.0) -> None:
+                 open_timeout: float = 10.0, record: bool = False) -> None:
         self.url = url
+        #: Every message received, as decoded (only with ``record``).
+        self.raw: list[dict[str, Any]] = []
+        self._record = record
         self.nodes: dict[str, Node] = {}
         self.gui: dict[str, Gui] = {}
         self.gui_updates: list[tuple[str, dict[str, Any]]] = []
@@ -151,6 +154,8 @@ class ViserTestClient:
     def _apply(self, m: dict[str, Any]) -> None:
         kind = m.get("type", "")
         self.message_types.append(kind)
+        if self._record:
+            self.raw.append(m)
         name = m.get("name")
         if kind == "RemoveSceneNodeMessage":
             self.nodes.pop(name, None)
