@@ -555,7 +555,15 @@ def run_local(spec: SweepSpec, *, workers: int | None = None,
                 raise RuntimeError("sweep: cancelled")
             store(index, run_chunk(payload, index))
         return results
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=_pool_context()) as pool:
+    context = _pool_context()
+    if context.get_start_method() == "fork":
+        # Load the compiled engine once, here: forked workers inherit it instead of each loading
+        # it from numba's cache (about a second of CPU apiece).
+        from .batch import fly_metrics
+
+        base = spec.base_config()
+        fly_metrics([base], [0], base.sample_time_s)
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         futures = {pool.submit(run_chunk, payload, i): i for i in range(spec.n_chunks)}
         try:
             for fut in concurrent.futures.as_completed(futures):
