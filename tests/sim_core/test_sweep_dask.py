@@ -62,6 +62,15 @@ class Cluster:
         with Client(self.address, timeout=timeout_s) as client:
             client.wait_for_workers(n_workers, timeout=timeout_s)
 
+    def processing(self, name: str) -> int:
+        """Tasks the scheduler counts as running on worker ``name``."""
+        from distributed import Client
+
+        with Client(self.address, timeout=30) as client:
+            workers = client.scheduler_info()["workers"]
+            address = next(a for a, w in workers.items() if w["name"] == name)
+            return len(client.processing()[address])
+
     def close(self) -> None:
         for proc in reversed(self.procs):
             if proc.poll() is None:
@@ -102,7 +111,8 @@ def test_dask_equals_local_to_the_last_bit_and_survives_a_killed_worker(
     local = run_local(spec, workers=1).table()
     _assert_tables_equal(run_dask(spec, cluster.address).table(), local)
 
-    # A longer sweep; one worker is killed once the first chunk is in.
+    # A longer sweep; one worker is killed while it holds chunks. It is stopped (SIGSTOP) before
+    # the sweep starts, so whatever the engine's speed its chunks cannot finish before the kill.
     spec = _spec(seeds=6, chunk_flights=2)  # 24 flights in 12 chunks
     local = run_local(spec, workers=1).table()
     first_chunk = threading.Event()
@@ -120,16 +130,21 @@ def test_dask_equals_local_to_the_last_bit_and_survives_a_killed_worker(
         except BaseException as exc:  # reported by the main thread
             outcome["error"] = exc
 
+    victim = cluster.workers[0]
+    victim.send_signal(signal.SIGSTOP)
     thread = threading.Thread(target=sweep)
     thread.start()
-    assert first_chunk.wait(120), "no chunk finished"
-    victim = cluster.workers[0]
-    victim.send_signal(signal.SIGKILL)
-    done_at_kill = progress[-1]
+    try:
+        assert first_chunk.wait(120), "no chunk finished"
+        held = cluster.processing("w0")
+        done_at_kill = progress[-1]
+    finally:
+        victim.send_signal(signal.SIGKILL)
     victim.wait(10)
     thread.join(300)
     assert not thread.is_alive()
     assert "error" not in outcome, outcome.get("error")
+    assert held > 0, "the killed worker held no chunk"
     assert done_at_kill < spec.n_flights, "the sweep ended before the worker was killed"
     assert victim.returncode == -signal.SIGKILL
     table = outcome["table"]
