@@ -4,7 +4,7 @@ Each :class:`Figure` says what it shows as plain data: its panels (stacked subpl
 axis), per panel the traces as telemetry field names with their legend labels, the model lines,
 and the axis titles. Units and display scales are not written here: they come from the telemetry
 schema (:mod:`sim_core.telemetry`), with radians shown in degrees (:data:`DISPLAY_UNITS`). The page
-fetches the definitions from ``GET /api/figures`` (:func:`figures_json`) and :mod:`app.report`
+fetches the definitions from ``GET /api/figures`` (these dataclasses as JSON) and :mod:`app.report`
 draws the same ones with plotly's Python API.
 
 Trace labels may hold ``{twin}`` and ``{flight}``: what the comparison flight and the flight fly
@@ -15,7 +15,7 @@ Trace labels may hold ``{twin}`` and ``{flight}``: what the comparison flight an
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from sim_core.params import CHANNELS
@@ -309,8 +309,3 @@ def figures(twin: bool = True) -> tuple[Figure, ...]:
         if any(p.traces for p in panels):
             out.append(replace(fig, panels=tuple(p for p in panels if p.traces)))
     return tuple(out)
-
-
-def figures_json(twin: bool = True) -> list[dict[str, Any]]:
-    """The figures as plain dictionaries for the page (``GET /api/figures``)."""
-    return [asdict(f) for f in figures(twin)]

@@ -5,12 +5,16 @@ each mode and viewport:
 
 - the telemetry message and row rates the page received;
 - redraw passes per second (animation frames that redrew at least one chart);
-- per chart: redraws per second, and its lag: how far the newest sample it plots is behind the
-  simulation (the server's ``t_s``, read over HTTP at the same moment), median and max over the
-  window, sampled four times a second;
+- per chart: redraws per second (of which full ``Plotly.react`` redraws; the others set only the
+  lines' paths), and its lag: how far the newest sample it plots is behind the simulation (the
+  server's ``t_s``, read over HTTP at the same moment), median and max over the window, sampled
+  four times a second;
 - which charts were still empty 5 s after the page loaded;
-- the duration of a redraw pass and of one chart's Plotly call, p50 and p99, and the page's
-  main-thread load.
+- the duration of a redraw pass and of one chart's redraw, p50 and p99, the page's main-thread
+  load and the machine's load average (other work on the machine slows every figure);
+- a PASS or FAIL line per target of issue 9: every on-screen chart redraws at least 10 times a
+  second without the 3D view and 5 with it, the newest plotted sample is at most 1 s behind the
+  simulation, and no chart is empty 5 s after the page loads. The exit status is 1 when one fails.
 
 Two modes by default: ``no-3d`` (the page with ``?view3d=0``, chromium without a GPU) and ``3d``
 (the embedded viser view, WebGL through SwiftShader on the CPU, as on a machine without a GPU).
@@ -26,6 +30,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -50,6 +55,9 @@ MODES = {
 }
 VIEWPORTS = {"all-charts-visible": (1500, 3000), "laptop": (1440, 900)}
 EMPTY_CHECK_S = 5.0
+#: The targets: redraws per second of every on-screen chart, per mode, and the largest lag.
+TARGET_RATE = {"no-3d": 10.0, "3d": 5.0}
+MAX_LAG_S = 1.0
 SAMPLE_EVERY_S = 0.25
 
 SNAPSHOT_JS = """() => {
@@ -60,6 +68,7 @@ SNAPSHOT_JS = """() => {
     messages: t.frameMessages,
     rows: t.rows,
     draws: t.drawCounts ? t.drawCounts() : {},
+    full: t.drawCounts ? t.drawCounts(true) : {},
     redrawMsLen: t.redrawMs.length,
     chartMsLen: t.chartMs.length,
     lagLen: t.lagMs.length,
@@ -164,12 +173,15 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
     page.close()
     dt = (b["now"] - a["now"]) / 1000
     per_chart = {k: (b["draws"][k] - a["draws"].get(k, 0)) / dt for k in b["draws"]}
+    per_chart_full = {k: (b["full"].get(k, 0) - a["full"].get(k, 0)) / dt for k in b["full"]}
     return {
         "seconds": dt,
         "msg_rate": (b["messages"] - a["messages"]) / dt,
         "row_rate": (b["rows"] - a["rows"]) / dt,
         "redraw_rate": (b["redraws"] - a["redraws"]) / dt,
         "per_chart": per_chart,
+        "per_chart_full": per_chart_full,
+        "load": os.getloadavg()[0],
         "lags": lags,
         "visible": visible,
         "empty_at_5s": empty_at_5s,
@@ -184,17 +196,19 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
 
 def report(name: str, viewport: tuple[int, int], r: dict) -> dict:
     pc = r["per_chart"]
+    full = r["per_chart_full"]
     vis = [k for k in pc if r["visible"].get(k)]
     rates = sorted(pc[k] for k in vis)
     print(f"\n== {name} ({viewport[0]}x{viewport[1]}, {len(vis)}/{len(pc)} charts on screen, "
-          f"3D view {r['view3d']}, {r['seconds']:.1f} s) ==")
+          f"3D view {r['view3d']}, {r['seconds']:.1f} s, load average {r['load']:.1f}) ==")
     print(f"telemetry messages : {r['msg_rate']:6.1f} /s  ({r['row_rate']:.0f} rows/s)")
     print(f"redraw passes      : {r['redraw_rate']:6.1f} /s")
     if rates:
         print(f"visible charts     : redraws/s min {rates[0]:.1f}, median "
               f"{statistics.median(rates):.1f}, max {rates[-1]:.1f}")
     worst_lag = 0.0
-    print(f"    {'chart':22s} {'redraws/s':>9s} {'lag p50':>8s} {'lag max':>8s}")
+    print(f"    {'chart':22s} {'redraws/s':>9s} {'full/s':>7s} {'lag p50':>8s} {'lag max':>8s}"
+          "   (off screen in brackets)")
     for k, v in pc.items():
         lag = r["lags"].get(k, [])
         p50, mx = pct(lag, 50), max(lag) if lag else float("nan")
@@ -202,7 +216,7 @@ def report(name: str, viewport: tuple[int, int], r: dict) -> dict:
         if on and lag:
             worst_lag = max(worst_lag, mx)
         rate = f"{v:9.1f}" if on else f"{'(' + format(v, '.1f') + ')':>9s}"
-        print(f"    {k:22s} {rate} {p50:7.2f}s {mx:7.2f}s")
+        print(f"    {k:22s} {rate} {full.get(k, float('nan')):7.1f} {p50:7.2f}s {mx:7.2f}s")
     print(f"empty 5 s after load: {', '.join(r['empty_at_5s']) or 'none'}")
     print(f"redraw pass time   : p50 {pct(r['redraw_ms'], 50):6.1f} ms   "
           f"p99 {pct(r['redraw_ms'], 99):6.1f} ms")
@@ -213,8 +227,21 @@ def report(name: str, viewport: tuple[int, int], r: dict) -> dict:
           f"p99 {pct(r['lag_ms'], 99):6.1f} ms  (server send -> page receive)")
     if r["errors"]:
         print(f"console errors     : {len(r['errors'])}: {r['errors'][:3]}")
-    return {"min_rate": rates[0] if rates else 0.0, "worst_lag": worst_lag,
-            "empty": len(r["empty_at_5s"])}
+    return {"min_rate": rates[0] if rates else 0.0, "worst_lag": worst_lag if vis else math.inf,
+            "empty": r["empty_at_5s"], "load": r["load"]}
+
+
+def verdicts(mode: str, s: dict) -> list[tuple[bool, str]]:
+    """The issue's targets for one measured run, each as (met, description)."""
+    need = TARGET_RATE[mode]
+    return [
+        (s["min_rate"] >= need,
+         f"every visible chart redraws >= {need:g}/s (slowest {s['min_rate']:.1f}/s)"),
+        (s["worst_lag"] <= MAX_LAG_S,
+         f"newest plotted sample <= {MAX_LAG_S:g} s behind (worst {s['worst_lag']:.2f} s)"),
+        (not s["empty"], f"no chart empty {EMPTY_CHECK_S:g} s after load "
+                         f"({', '.join(s['empty']) or 'none'})"),
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -248,11 +275,17 @@ def main(argv: list[str] | None = None) -> int:
                     summary.append((mode, name, report(f"{mode}, {name}", vp, r)))
             finally:
                 browser.close()
-    print("\n== summary: slowest visible chart, worst lag, charts empty at 5 s ==")
+    print("\n== summary: slowest visible chart, worst lag, charts empty at 5 s, load average ==")
     for mode, name, s in summary:
         print(f"{mode:6s} {name:20s} {s['min_rate']:5.1f} /s  {s['worst_lag']:5.2f} s  "
-              f"{s['empty']}")
-    return 0
+              f"{len(s['empty'])}  {s['load']:4.1f}")
+    print("\n== targets (issue 9, 'A page that keeps up') ==")
+    failed = 0
+    for mode, name, s in summary:
+        for ok, what in verdicts(mode, s):
+            failed += not ok
+            print(f"{'PASS' if ok else 'FAIL'}  {mode:6s} {name:20s} {what}")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

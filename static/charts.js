@@ -1,234 +1,23 @@
-// The live charts: the paper's figures (Figs. 3-17) plus mass, rotor speeds and wind.
+// The live charts, built from the server's figure definitions (GET /api/figures, app/figures.py:
+// the same ones report.html draws). Each definition gives the chart's panels (stacked subplots
+// sharing the x axis), per panel the traces as telemetry field names with their labels, colours and
+// display scales (radians to degrees, from the schema's units), the axis titles with their units,
+// the model lines and the limit lines. Nothing about a figure is written here.
 //
-// Each chart is declared once in CHARTS below: its panels (stacked subplots sharing the time axis)
-// and, per panel, the traces as telemetry field names. Angles are radians in the data and degrees
-// on the axes. Every chart is created once with Plotly.newPlot and then updated with Plotly.react
-// on a constant `uirevision`, so a user's zoom or pan survives the stream of new data.
+// Keeping up with 50 Hz: one Plotly.react of a two-panel chart costs 10-20 ms, most of it in
+// plotly's axes (ticks, labels, their text measurements), so a page of 15 charts cannot be fully
+// redrawn ten times a second. Charts therefore own their axis ranges: the time axis moves on in
+// steps (a few seconds of sim time, staggered between charts) and the value axes only widen when
+// the data leave them or narrow when the data use half of them. While a chart's ranges stay put its
+// lines are redrawn by setting their SVG paths directly through plotly's own axis mappings (well
+// under a millisecond), and the chart's `data` is updated to match; a full Plotly.react happens
+// only when a range, a label or a decoration changes. A user's zoom or pan turns the range keeping
+// off for that chart (it then keeps the user's ranges) until a double-click autoscales it again.
 //
-// Trace names may hold "{twin}" and "{flight}": what the comparison flight and the flight fly
+// Trace labels may hold "{twin}" and "{flight}": what the comparison flight and the flight fly
 // (e.g. "twin (adaptive, kalman, arx4)"), filled in by ChartSet.setLabels from the parameters.
 
-const DEG = 180 / Math.PI;
 const FONT = 'system-ui, -apple-system, "Segoe UI", Roboto, "Helvetica Neue", Arial, sans-serif';
-
-// Colours: adaptive flight blue, fixed-gain twin orange, references and models dashed.
-const C = {
-  adaptive: "#1f5fbf",
-  twin: "#f2a541", // drawn wide and under the adaptive flight: visible where the two coincide
-  ref: "#222222",
-  a1: "#1f5fbf",
-  a2: "#2e9e44",
-  model: "#777777",
-  ideal: "#222222",
-  r1: "#1f5fbf",
-  r2: "#2e9e44",
-  r3: "#c23b22",
-  r4: "#8a4fbf",
-  limit: "#d62728",
-  tether: "#8a4fbf",
-};
-
-const CH_LABEL = { roll: "Roll", pitch: "Pitch", yaw: "Yaw", alt: "Altitude" };
-const CH_COLOR = { roll: C.r1, pitch: C.r2, yaw: C.r3, alt: C.r4 };
-const CHANNELS = ["roll", "pitch", "yaw", "alt"];
-const isAngle = (ch) => ch !== "alt";
-const respUnit = (ch) => (isAngle(ch) ? "deg" : "m");
-
-// One trace: a telemetry field drawn against t_s (or against `xField`), times `scale`.
-function tr(field, name, color, opts = {}) {
-  return {
-    field,
-    name,
-    color,
-    dash: opts.dash || "solid",
-    scale: opts.scale || 1,
-    width: opts.width || 1.5,
-    xField: opts.xField,
-  };
-}
-
-function identChart(ch, figA, figB) {
-  return {
-    id: `chart-id-${ch}`,
-    group: "ident",
-    title: `${CH_LABEL[ch]}: identified ARX parameters`,
-    fig: `Figs. ${figA}-${figB}`,
-    panels: [
-      {
-        yTitle: "a1, a2",
-        traces: [tr(`a1_${ch}`, "a1", C.a1), tr(`a2_${ch}`, "a2", C.a2)],
-        // The linearised model's values, eq. 22: a1 = -2, a2 = 1.
-        hlines: [
-          { y: -2, color: C.a1, name: "a1 model = -2" },
-          { y: 1, color: C.a2, name: "a2 model = 1" },
-        ],
-      },
-      {
-        yTitle: "b1, b2",
-        exponent: true,
-        traces: [
-          tr(`b1_${ch}`, "b1", C.a1),
-          tr(`b2_${ch}`, "b2", C.a2),
-          tr(`b1_model_${ch}`, "b1 = b2 model (K T²/2)", C.model, { dash: "dash" }),
-        ],
-      },
-    ],
-  };
-}
-
-// Figs. 11-12 put two channels in one figure; M of roll and pitch (Ixx = Iyy) share a scale, and
-// yaw and altitude are close enough to share one too.
-function gainPanel(chs, colors) {
-  const traces = [];
-  chs.forEach((ch, i) => {
-    traces.push(
-      tr(`M_${ch}`, `M ${ch}`, colors[i]),
-      tr(`M_ideal_${ch}`, `M* ${ch}`, colors[i], { dash: "dash", width: 1.2 }),
-      tr(`twin_M_${ch}`, `M ${ch}, {twin}`, colors[i], { dash: "dot", width: 1.2 }),
-    );
-  });
-  return { yTitle: "M, M*", traces };
-}
-
-function responseChart(ch, fig) {
-  const s = isAngle(ch) ? DEG : 1;
-  return {
-    id: `chart-${ch}`,
-    group: "flight",
-    title: `${CH_LABEL[ch]} and its reference`,
-    fig: `Fig. ${fig}`,
-    panels: [
-      {
-        yTitle: `${ch === "alt" ? "altitude" : ch} (${respUnit(ch)})`,
-        traces: [
-          tr(`twin_${ch}`, "{twin}", C.twin, { scale: s, width: 3.5 }),
-          tr(ch, "{flight}", C.adaptive, { scale: s }),
-          tr(`${ch}_ref`, "reference", C.ref, { dash: "dash", scale: s, width: 1.2 }),
-        ],
-      },
-    ],
-  };
-}
-
-export const CHARTS = [
-  responseChart("roll", 13),
-  responseChart("pitch", 14),
-  responseChart("yaw", 15),
-  responseChart("alt", 16),
-  {
-    id: "chart-rollpitch",
-    group: "flight",
-    title: "Roll against pitch",
-    fig: "Fig. 17",
-    xTitle: "roll (deg)",
-    panels: [
-      {
-        yTitle: "pitch (deg)",
-        traces: [
-          tr("twin_pitch", "{twin}", C.twin,
-            { scale: DEG, width: 3.5, xField: "twin_roll" }),
-          tr("pitch", "{flight}", C.adaptive, { scale: DEG, xField: "roll" }),
-          tr("pitch_ref", "reference", C.ref,
-            { dash: "dash", scale: DEG, width: 1.2, xField: "roll_ref" }),
-        ],
-      },
-    ],
-  },
-  {
-    id: "chart-mass",
-    group: "flight",
-    title: "Mass carried and tether length",
-    fig: "eq. 24",
-    panels: [
-      {
-        yTitle: "mass (kg)",
-        traces: [
-          tr("twin_mass_kg", "mass, {twin}", C.twin, { width: 3.5 }),
-          tr("mass_kg", "mass, {flight}", C.adaptive),
-        ],
-        y2: {
-          title: "tether (m)",
-          traces: [tr("tether_length_m", "tether length", C.tether, { dash: "dash" })],
-        },
-      },
-    ],
-  },
-  {
-    id: "chart-M-rollpitch",
-    group: "gain",
-    title: "Adaptive gain M and ideal M*: roll, pitch",
-    fig: "Fig. 11",
-    panels: [gainPanel(["roll", "pitch"], [C.adaptive, C.a2])],
-  },
-  {
-    id: "chart-M-yawalt",
-    group: "gain",
-    title: "Adaptive gain M and ideal M*: yaw, altitude",
-    fig: "Fig. 12",
-    panels: [gainPanel(["yaw", "alt"], [C.r3, C.r4])],
-  },
-  {
-    id: "chart-health",
-    group: "health",
-    title: "Estimator health: covariance trace and a-priori residuals",
-    fig: "",
-    panels: [
-      {
-        yTitle: "trace(P)",
-        log: true,
-        traces: [
-          ...CHANNELS.map((ch) => tr(`trace_P_${ch}`, `${ch}`, CH_COLOR[ch])),
-          ...CHANNELS.map((ch) =>
-            tr(`twin_trace_P_${ch}`, `${ch}, {twin}`, CH_COLOR[ch], { dash: "dot", width: 1.2 })),
-        ],
-      },
-      {
-        yTitle: "residual (deg)",
-        traces: ["roll", "pitch", "yaw"].map((ch) =>
-          tr(`residual_${ch}`, `residual ${ch}`, CH_COLOR[ch], { scale: DEG, width: 1.2 })),
-        y2: {
-          title: "altitude (m)",
-          traces: [tr("residual_alt", "residual altitude", C.r4, { width: 1.2 })],
-        },
-      },
-    ],
-  },
-  identChart("roll", 3, 4),
-  identChart("pitch", 5, 6),
-  identChart("yaw", 7, 8),
-  identChart("alt", 9, 10),
-  {
-    id: "chart-rotors",
-    group: "vehicle",
-    title: "Rotor speeds and the saturation limit",
-    fig: "",
-    omegaLimit: true,
-    panels: [
-      {
-        yTitle: "ω (rad/s)",
-        traces: [1, 2, 3, 4].map((i) =>
-          tr(`omega_${i}_radps`, `rotor ${i}`, C[`r${i}`], { width: 1.2 }),
-        ),
-      },
-    ],
-  },
-  {
-    id: "chart-wind",
-    group: "vehicle",
-    title: "Wind at the vehicle",
-    fig: "",
-    panels: [
-      {
-        yTitle: "wind (m/s)",
-        traces: [
-          tr("wind_x_mps", "x (north)", C.r1),
-          tr("wind_y_mps", "y (west)", C.r2),
-          tr("wind_z_mps", "z (up)", C.r3),
-        ],
-      },
-    ],
-  },
-];
 
 const AXIS = {
   gridcolor: "#e6e8eb",
@@ -242,54 +31,74 @@ const AXIS = {
   ticklabeloverflow: "allow", // skips plotly's per-redraw label overflow pass
 };
 
-function baseLayout(spec) {
-  const n = spec.panels.length;
+// The time axis moves on in steps of about STEP_S of wall-clock time, so that its ticks (and the
+// chart's full redraw) change a few times a second at most across all charts.
+const STEP_WALL_S = 2;
+// A value axis is narrowed once its data use less than this share of it.
+const SHRINK_BELOW = 0.5;
+const PAD = 0.08; // share of the data's span added on each side of a new value range
+
+// Panel i draws on x{i+1}/y{i+1} ("x"/"y" for the first); these are the suffixes.
+function panelAxes(n) {
+  return Array.from({ length: n }, (_, i) => (i === 0 ? "" : String(i + 1)));
+}
+
+// Each panel's right-hand axis ("y3" ...: numbered after the panels'), or null.
+function rightAxes(fig) {
+  let k = fig.panels.length;
+  return fig.panels.map((p) => (p.right_title ? `y${++k}` : null));
+}
+
+function baseLayout(fig) {
+  const n = fig.panels.length;
   const gap = 0.08;
   const h = (1 - gap * (n - 1)) / n;
+  const sfx = panelAxes(n);
+  const rights = rightAxes(fig);
   const layout = {
     font: { family: FONT, size: 11, color: "#1d2125" },
-    margin: { l: 64, r: spec.panels.some((p) => p.y2) ? 62 : 12, t: 6, b: 34 },
+    margin: { l: 64, r: fig.panels.some((p) => p.right_title) ? 62 : 12, t: 6, b: 34 },
     paper_bgcolor: "#ffffff",
     plot_bgcolor: "#ffffff",
     showlegend: false,
-    hovermode: spec.xTitle ? "closest" : "x",
+    hovermode: fig.panels.some((p) => p.traces.some((t) => t.x_field)) ? "closest" : "x",
     hoverlabel: { font: { family: FONT, size: 11 } },
     uirevision: "tetherlab",
     shapes: [],
     annotations: [],
   };
-  spec.panels.forEach((p, i) => {
-    const sfx = i === 0 ? "" : String(i + 1);
+  fig.panels.forEach((p, i) => {
     const top = 1 - i * (h + gap);
-    layout[`yaxis${sfx}`] = {
+    layout[`yaxis${sfx[i]}`] = {
       ...AXIS,
       domain: [Math.max(0, top - h), top],
-      title: { text: p.yTitle, standoff: 4 },
+      title: { text: p.y_title, standoff: 4 },
       exponentformat: p.log ? "power" : p.exponent ? "e" : "B",
-      anchor: `x${sfx}`,
+      anchor: `x${sfx[i]}`,
     };
-    if (p.log) layout[`yaxis${sfx}`].type = "log";
+    if (p.log) layout[`yaxis${sfx[i]}`].type = "log";
     const last = i === n - 1;
-    layout[`xaxis${sfx}`] = {
+    layout[`xaxis${sfx[i]}`] = {
       ...AXIS,
-      anchor: `y${sfx}`,
+      anchor: `y${sfx[i]}`,
       showticklabels: last,
-      title: last ? { text: spec.xTitle || "t (s)", standoff: 2 } : undefined,
+      title: last ? { text: fig.x_title, standoff: 2 } : undefined,
     };
-    if (i > 0) layout[`xaxis${sfx}`].matches = "x";
-    for (const hl of p.hlines || []) {
+    if (i > 0) layout[`xaxis${sfx[i]}`].matches = "x";
+    for (const ml of p.model_lines) {
       layout.shapes.push({
-        type: "line", xref: `x${sfx} domain`, x0: 0, x1: 1, yref: `y${sfx}`, y0: hl.y, y1: hl.y,
-        line: { color: hl.color, width: 1.2, dash: "dash" }, layer: "below",
+        type: "line", xref: `x${sfx[i]} domain`, x0: 0, x1: 1, yref: `y${sfx[i]}`,
+        y0: ml.value, y1: ml.value, line: { color: ml.colour, width: 1.2, dash: "dash" },
+        layer: "below",
       });
     }
-    if (p.y2) {
-      layout[`yaxis${n + 1}`] = {
+    if (rights[i]) {
+      layout[`yaxis${rights[i].slice(1)}`] = {
         ...AXIS,
-        overlaying: `y${sfx}`,
-        anchor: `x${sfx}`,
+        overlaying: `y${sfx[i]}`,
+        anchor: `x${sfx[i]}`,
         side: "right",
-        title: { text: p.y2.title, standoff: 4 },
+        title: { text: p.right_title, standoff: 4 },
         gridcolor: "rgba(0,0,0,0)",
       };
     }
@@ -355,6 +164,40 @@ function strided(x, y, max) {
   return { x: xs, y: ys };
 }
 
+// The smallest and largest finite value (positive only, on a log axis) of `arrays` and `extra`.
+function extent(arrays, extra, log) {
+  let lo = Infinity;
+  let hi = -Infinity;
+  const take = (v) => {
+    if (!(v === v) || v === Infinity || v === -Infinity || (log && v <= 0)) return;
+    if (v < lo) lo = v;
+    if (v > hi) hi = v;
+  };
+  for (const a of arrays) for (let i = 0; i < a.length; i++) take(a[i]);
+  for (const v of extra) take(v);
+  return lo <= hi ? [lo, hi] : null;
+}
+
+// A value axis's range (log10 units on a log axis, as plotly's), kept while the data fit in it
+// and use at least SHRINK_BELOW of it; otherwise the data's span padded by PAD on both sides.
+function valueRange(current, ext, log) {
+  if (!ext) return current;
+  const [lo, hi] = log ? [Math.log10(ext[0]), Math.log10(ext[1])] : ext;
+  if (current) {
+    const [c0, c1] = current;
+    if (lo >= c0 && hi <= c1 && hi - lo >= SHRINK_BELOW * (c1 - c0)) return current;
+  }
+  const span = hi - lo || Math.max(Math.abs(hi) * 0.1, log ? 0.5 : 1e-9);
+  return [lo - PAD * span, hi + PAD * span];
+}
+
+// A step of sim time ("nice": 1, 2 or 5 times a power of ten) of at least `s` seconds.
+function niceStep(s) {
+  const p = 10 ** Math.floor(Math.log10(s));
+  for (const m of [1, 2, 5, 10]) if (m * p >= s) return m * p;
+  return 10 * p;
+}
+
 // A trace name with its "{twin}" / "{flight}" filled in.
 function fill(name, labels) {
   return name.replace(/\{(twin|flight)\}/g, (_, k) => labels[k] ?? DEFAULT_LABELS[k]);
@@ -364,48 +207,49 @@ function escapeHtml(text) {
   return String(text).replace(/[&<>"']/g, (ch) => `&#${ch.charCodeAt(0)};`);
 }
 
-// Trace objects without data, in the order they are drawn; `axes` tells plotly the subplot.
-function traceTemplates(spec, labels = DEFAULT_LABELS) {
+// Trace objects without data, in the order they are drawn; `xaxis`/`yaxis` name the subplot.
+function traceTemplates(fig, labels = DEFAULT_LABELS) {
+  const sfx = panelAxes(fig.panels.length);
+  const rights = rightAxes(fig);
   const out = [];
-  const y2 = `y${spec.panels.length + 1}`; // the right-hand axis, when a panel has one
-  spec.panels.forEach((p, i) => {
-    const sfx = i === 0 ? "" : String(i + 1);
-    for (const t of p.traces) out.push({ t, xaxis: `x${sfx}`, yaxis: `y${sfx}` });
-    if (p.y2) for (const t of p.y2.traces) out.push({ t, xaxis: `x${sfx}`, yaxis: y2 });
+  fig.panels.forEach((p, i) => {
+    for (const t of p.traces) {
+      const yaxis = t.right ? rights[i] : `y${sfx[i]}`;
+      out.push({
+        spec: t,
+        plotly: {
+          type: "scatter",
+          mode: "lines",
+          name: fill(t.label, labels),
+          meta: t.field,
+          xaxis: `x${sfx[i]}`,
+          yaxis,
+          line: { color: t.colour, width: t.width_px, dash: t.dash, simplify: true },
+          hovertemplate: `${escapeHtml(fill(t.label, labels))}: %{y:.4~g}<extra></extra>`,
+        },
+      });
+    }
   });
-  return out.map(({ t, xaxis, yaxis }) => ({
-    spec: t,
-    plotly: {
-      type: "scatter",
-      mode: "lines",
-      name: fill(t.name, labels),
-      meta: t.field,
-      xaxis,
-      yaxis,
-      line: { color: t.color, width: t.width, dash: t.dash, simplify: true },
-      hovertemplate: `${escapeHtml(fill(t.name, labels))}: %{y:.4~g}<extra></extra>`,
-    },
-  }));
+  return out;
 }
 
-function legendHtml(spec, labels = DEFAULT_LABELS) {
+function legendHtml(fig, labels = DEFAULT_LABELS) {
   const items = [];
-  for (const p of spec.panels) {
-    const all = [...p.traces, ...(p.y2 ? p.y2.traces : [])];
-    for (const t of all) {
-      items.push({ name: t.name, color: t.color, dash: t.dash, field: t.field, width: t.width });
+  for (const p of fig.panels) {
+    for (const t of p.traces) {
+      items.push({ name: t.label, color: t.colour, dash: t.dash, field: t.field, width: t.width_px });
     }
-    for (const hl of p.hlines || []) items.push({ name: hl.name, color: hl.color, dash: "dash" });
+    for (const ml of p.model_lines) items.push({ name: ml.label, color: ml.colour, dash: "dash" });
   }
-  if (spec.omegaLimit) items.push({ name: "ω max (saturation)", color: C.limit, dash: "dash" });
+  if (fig.limit) items.push({ name: fig.limit.label, color: fig.limit.colour, dash: "dash" });
   const dashArray = { solid: "", dash: "5 3", dot: "1.5 2.5" };
   return items
     .map((it) => {
       const da = dashArray[it.dash] ? ` stroke-dasharray="${dashArray[it.dash]}"` : "";
-      const data = it.field ? ` data-field="${it.field}"` : "";
+      const data = it.field ? ` data-field="${escapeHtml(it.field)}"` : "";
       return (
         `<span class="key"${data}><svg width="22" height="8" aria-hidden="true">` +
-        `<line x1="1" y1="4" x2="21" y2="4" stroke="${it.color}" ` +
+        `<line x1="1" y1="4" x2="21" y2="4" stroke="${escapeHtml(it.color)}" ` +
         `stroke-width="${Math.max(2, it.width || 2)}"${da}/></svg>` +
         `${escapeHtml(fill(it.name, labels))}</span>`
       );
@@ -413,39 +257,69 @@ function legendHtml(spec, labels = DEFAULT_LABELS) {
     .join("");
 }
 
+// The SVG path of a line through (x, y) in the axes' pixels, broken at gaps, as plotly draws it.
+function linePath(xa, ya, x, y) {
+  let d = "";
+  let pen = false;
+  for (let i = 0; i < y.length; i++) {
+    const px = xa.c2p(x[i]);
+    const py = ya.c2p(y[i]);
+    if (!Number.isFinite(px) || !Number.isFinite(py)) {
+      pen = false;
+      continue;
+    }
+    d += `${pen ? "L" : "M"}${px.toFixed(2)},${py.toFixed(2)}`;
+    pen = true;
+  }
+  return d;
+}
+
 export class ChartSet {
-  // containers: {groupName: element}; Plotly: the plotly.js global.
-  constructor(Plotly, containers, specs = CHARTS) {
+  // figures: the definitions of GET /api/figures; containers: {group: element}; Plotly: the
+  // plotly.js global.
+  constructor(Plotly, containers, figures) {
     this.Plotly = Plotly;
+    this.figures = figures;
     this.charts = [];
-    for (const spec of specs) {
-      const host = containers[spec.group];
-      if (!host) continue;
-      const fig = document.createElement("figure");
-      fig.className = "card";
-      const figNote = spec.fig ? ` <span class="fig">${spec.fig}</span>` : "";
-      fig.innerHTML =
-        `<figcaption><h3>${spec.title}${figNote}</h3>` +
-        `<div class="legend">${legendHtml(spec)}</div></figcaption>` +
-        `<div class="chart${spec.panels.length > 1 ? " tall" : ""}" id="${spec.id}" ` +
-        `role="img" aria-label="${spec.title}"></div>`;
-      host.appendChild(fig);
-      const div = fig.querySelector(".chart");
+    this.simRate = 1; // sim seconds per wall second, smoothed: sets the time axis's step
+    figures.forEach((fig) => {
+      const host = containers[fig.group];
+      if (!host) return;
+      const el = document.createElement("figure");
+      el.className = "card";
+      const note = fig.paper ? ` <span class="fig">${escapeHtml(fig.paper)}</span>` : "";
+      el.innerHTML =
+        `<figcaption><h3>${escapeHtml(fig.title)}${note}</h3>` +
+        `<div class="legend">${legendHtml(fig)}</div></figcaption>` +
+        `<div class="chart${fig.panels.length > 1 ? " tall" : ""}" ` +
+        `id="${escapeHtml(fig.id)}" role="img" aria-label="${escapeHtml(fig.title)}"></div>`;
+      host.appendChild(el);
+      const layout = baseLayout(fig);
       this.charts.push({
-        spec,
-        div,
         fig,
-        layout: baseLayout(spec),
-        templates: traceTemplates(spec),
+        div: el.querySelector(".chart"),
+        el,
+        layout,
+        templates: traceTemplates(fig),
+        xy: fig.panels.some((p) => p.traces.some((t) => t.x_field)),
+        phase: 0,
+        ranges: null, // axis name -> [lo, hi] as last drawn (null: plotly autoranges)
+        userZoom: false,
+        uirevision: 0,
         drawnVersion: -1,
         drawnT: NaN,
         drawnAt: -Infinity,
         boostUntil: 0,
         draws: 0,
+        fullDraws: 0,
         visible: true,
         layoutDirty: false,
       });
-    }
+    });
+    // Stagger the charts' time-axis steps so that their full redraws fall in different frames.
+    this.charts.forEach((c, i) => {
+      c.phase = i / this.charts.length;
+    });
     this._observe();
   }
 
@@ -457,6 +331,21 @@ export class ChartSet {
         responsive: true,
         displaylogo: false,
         modeBarButtonsToRemove: ["select2d", "lasso2d"],
+      });
+      // A zoom or pan by the user: keep the user's ranges; a double-click (autorange): ours again.
+      c.div.on?.("plotly_relayout", (ev) => {
+        const keys = Object.keys(ev || {});
+        if (keys.some((k) => /autorange/.test(k))) {
+          c.userZoom = false;
+          // A new uirevision: plotly forgets the user's autorange, so ranges are ours again.
+          c.layout = { ...c.layout, uirevision: `tetherlab-${++c.uirevision}` };
+        } else if (keys.some((k) => /axis\d*\.range/.test(k))) {
+          c.userZoom = true;
+        } else {
+          return;
+        }
+        c.ranges = null;
+        c.layoutDirty = true;
       });
     }
   }
@@ -485,29 +374,33 @@ export class ChartSet {
     }
   }
 
-  // Parameters that change chart decorations (the rotor-speed limit line).
+  // Parameters some charts draw as lines (the rotor-speed limit).
   setParams(params) {
-    if (!params || typeof params.omega_max_radps !== "number") return;
+    if (!params) return;
     for (const c of this.charts) {
-      if (!c.spec.omegaLimit) continue;
-      if (c.omegaMax === params.omega_max_radps) continue;
-      c.omegaMax = params.omega_max_radps;
+      const lim = c.fig.limit;
+      if (!lim || typeof params[lim.param] !== "number" || c.limitValue === params[lim.param]) {
+        continue;
+      }
+      const v = (c.limitValue = params[lim.param]);
       c.layout = {
         ...c.layout,
         shapes: [
+          ...c.layout.shapes.filter((s) => !s.limit),
           {
-            type: "line", xref: "x domain", x0: 0, x1: 1, yref: "y",
-            y0: c.omegaMax, y1: c.omegaMax, line: { color: C.limit, width: 1.5, dash: "dash" },
+            type: "line", xref: "x domain", x0: 0, x1: 1, yref: "y", y0: v, y1: v, limit: true,
+            line: { color: lim.colour, width: 1.5, dash: "dash" },
           },
         ],
         annotations: [
           {
-            xref: "x domain", x: 1, xanchor: "right", yref: "y", y: c.omegaMax, yanchor: "bottom",
-            text: `ω max ${c.omegaMax.toFixed(0)} rad/s`, showarrow: false,
-            font: { color: C.limit, size: 10 },
+            xref: "x domain", x: 1, xanchor: "right", yref: "y", y: v, yanchor: "bottom",
+            text: `${escapeHtml(lim.label)} ${v.toFixed(0)}`, showarrow: false,
+            font: { color: lim.colour, size: 10 },
           },
         ],
       };
+      c.limitExtra = [v];
       c.layoutDirty = true;
     }
   }
@@ -518,8 +411,8 @@ export class ChartSet {
     if (this.labels && next.twin === this.labels.twin && next.flight === this.labels.flight) return;
     this.labels = next;
     for (const c of this.charts) {
-      c.templates = traceTemplates(c.spec, next);
-      c.fig.querySelector(".legend").innerHTML = legendHtml(c.spec, next);
+      c.templates = traceTemplates(c.fig, next);
+      c.el.querySelector(".legend").innerHTML = legendHtml(c.fig, next);
       c.layoutDirty = true;
     }
     if (this.schemaNames) this.setSchema(this.schemaNames);
@@ -530,19 +423,21 @@ export class ChartSet {
     this.schemaNames = names;
     const have = new Set(names);
     for (const c of this.charts) {
-      for (const el of c.fig.querySelectorAll(".key[data-field]")) {
+      for (const el of c.el.querySelectorAll(".key[data-field]")) {
         el.classList.toggle("absent", !have.has(el.dataset.field));
       }
     }
   }
 
   // Redraw charts whose data or decorations changed, stalest first, until `budgetMs` of work is
-  // done (at least one chart per call). With a fast machine every visible chart is redrawn on
-  // every call; on a slow one the visible charts take turns instead of stalling the page. Charts
-  // scrolled out of view are refreshed at most every `hiddenEveryMs`, when nothing visible is
-  // due; one left behind for five times that queues with the visible ones, so a busy page never
-  // starves it. Returns the charts drawn.
+  // done (at least one chart per call). Most redraws only set the lines' paths and cost a fraction
+  // of a millisecond, so every visible chart is normally redrawn on every call; the full ones
+  // (a range or a label changed) take turns on a slow machine instead of stalling the page.
+  // Charts scrolled out of view are refreshed at most every `hiddenEveryMs`, when nothing visible
+  // is due; one left behind for five times that queues with the visible ones, so a busy page
+  // never starves it. Returns the charts drawn.
   draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000 } = {}) {
+    this._trackRate(store, now);
     const due = [];
     for (const c of this.charts) {
       if (c.drawnVersion === store.version && !c.layoutDirty) continue;
@@ -563,19 +458,15 @@ export class ChartSet {
     for (const { c, boosted, rank } of due) {
       if (drawn > 0 && !boosted && performance.now() - t0 >= budgetMs) break;
       if (drawn > 0 && rank === 3) break; // out of view: only when nothing else was due
-      const buckets = Math.max(MIN_BUCKETS, Math.floor(this._plotWidth(c) / PX_PER_BUCKET));
-      const t = store.series("t_s");
-      const data = c.templates.map((tp) => {
-        const sp = tp.spec;
-        const y = store.series(sp.field, sp.scale);
-        const xy = sp.xField
-          ? strided(store.series(sp.xField, sp.scale), y, 2 * buckets)
-          : minMax(t, y, buckets);
-        return { ...tp.plotly, x: xy.x, y: xy.y };
-      });
       const c0 = performance.now();
-      this.Plotly.react(c.div, data, c.layout);
-      this.onChartDrawn?.(c.spec.id, performance.now() - c0);
+      const data = this._data(c, store);
+      const ranges = c.userZoom ? c.ranges : this._ranges(c, store, data);
+      if (c.layoutDirty || !this._sameRanges(c.ranges, ranges) || !this._setPaths(c, data)) {
+        this.Plotly.react(c.div, data, this._layout(c, ranges));
+        c.ranges = ranges;
+        c.fullDraws++;
+      }
+      this.onChartDrawn?.(c.fig.id, performance.now() - c0);
       c.drawnVersion = store.version;
       c.hasData = store.count > 0;
       c.drawnT = store.count ? store.lastT : NaN;
@@ -585,6 +476,122 @@ export class ChartSet {
       drawn++;
     }
     return drawn;
+  }
+
+  // Sim seconds per wall second (the speed setting, as the data show it).
+  _trackRate(store, now) {
+    const last = this._rateAt;
+    this._rateAt = { t: store.lastT, now };
+    if (!last || !Number.isFinite(last.t) || !Number.isFinite(store.lastT)) return;
+    const dWall = (now - last.now) / 1000;
+    const dSim = store.lastT - last.t;
+    if (dWall > 0 && dSim > 0) this.simRate += 0.2 * (dSim / dWall - this.simRate);
+  }
+
+  // The chart's traces with their (down-sampled) data, in display units.
+  _data(c, store) {
+    const buckets = Math.max(MIN_BUCKETS, Math.floor(this._plotWidth(c) / PX_PER_BUCKET));
+    const t = store.series("t_s");
+    return c.templates.map((tp) => {
+      const sp = tp.spec;
+      const y = store.series(sp.field, sp.scale);
+      const xy = sp.x_field
+        ? strided(store.series(sp.x_field, sp.x_scale), y, 2 * buckets)
+        : minMax(t, y, buckets);
+      return { ...tp.plotly, x: xy.x, y: xy.y };
+    });
+  }
+
+  // The axis ranges the chart should show now: {axisName: [lo, hi]}; an axis without data is left
+  // out (plotly autoranges it).
+  _ranges(c, store, data) {
+    const prev = c.ranges || {};
+    const out = {};
+    const sfx = panelAxes(c.fig.panels.length);
+    const rights = rightAxes(c.fig);
+    if (c.xy) {
+      const r = valueRange(prev.xaxis, extent(data.map((d) => d.x), [], false), false);
+      if (r) out.xaxis = r;
+    } else if (store.count) {
+      const t = store.series("t_s");
+      const step = niceStep(STEP_WALL_S * Math.max(1, this.simRate));
+      const shift = c.phase * step;
+      const t1 = Math.ceil((store.lastT + shift) / step) * step - shift;
+      const span = (store.capacity - 1) * (t.length > 1 ? (t[t.length - 1] - t[0]) / (t.length - 1)
+        : 0.02);
+      const full = store.count >= store.capacity;
+      const t0 = full ? t1 - niceStep(span) - step : Math.floor((t[0] + shift) / step) * step - shift;
+      out.xaxis = [t0, Math.max(t1, t0 + step)];
+    }
+    c.fig.panels.forEach((p, i) => {
+      const name = `yaxis${sfx[i]}`;
+      const left = data.filter((d) => d.yaxis === `y${sfx[i]}`).map((d) => d.y);
+      const extra = [...p.model_lines.map((m) => m.value), ...(i === 0 && c.limitExtra || [])];
+      const r = valueRange(prev[name], extent(left, extra, p.log), p.log);
+      if (r) out[name] = r;
+      if (rights[i]) {
+        const rname = `yaxis${rights[i].slice(1)}`;
+        const right = data.filter((d) => d.yaxis === rights[i]).map((d) => d.y);
+        const rr = valueRange(prev[rname], extent(right, [], false), false);
+        if (rr) out[rname] = rr;
+      }
+    });
+    return out;
+  }
+
+  _sameRanges(a, b) {
+    if (!a || !b) return a === b;
+    const ka = Object.keys(a);
+    if (ka.length !== Object.keys(b).length) return false;
+    return ka.every((k) => b[k] && a[k][0] === b[k][0] && a[k][1] === b[k][1]);
+  }
+
+  // The layout with `ranges` (the user's zoomed ranges are plotly's own, kept by uirevision).
+  _layout(c, ranges) {
+    if (c.userZoom || !ranges) return c.layout;
+    const out = { ...c.layout };
+    for (const k of Object.keys(c.layout)) {
+      if (!/^[xy]axis\d*$/.test(k) || out[k].matches) continue;
+      out[k] = ranges[k]
+        ? { ...out[k], range: ranges[k], autorange: false }
+        : { ...out[k], autorange: true };
+    }
+    return out;
+  }
+
+  // The fast redraw: the lines' SVG paths set from the data through plotly's axis mappings, and
+  // the chart's `data` made to match. False when it cannot be done (a trace with data that plotly
+  // has not drawn yet, or a layout plotly has not laid out): then the chart needs Plotly.react.
+  _setPaths(c, data) {
+    const gd = c.div;
+    const fl = gd._fullLayout;
+    if (!fl || !gd.data || gd.data.length !== data.length) return false;
+    const paths = new Map();
+    for (const g of gd.querySelectorAll("g.trace.scatter")) {
+      const cd = g.__data__;
+      const index = cd && cd[0] && cd[0].trace ? cd[0].trace.index : -1;
+      paths.set(index, g.querySelector("path.js-line"));
+    }
+    const todo = [];
+    for (let i = 0; i < data.length; i++) {
+      const d = data[i];
+      const xa = fl[`xaxis${d.xaxis.slice(1)}`];
+      const ya = fl[`yaxis${d.yaxis.slice(1)}`];
+      if (!xa || !ya || typeof xa.c2p !== "function" || typeof ya.c2p !== "function") return false;
+      const path = paths.get(i);
+      const hasData = d.y.some((v) => Number.isFinite(v));
+      if (hasData && !path) return false;
+      todo.push({ path, xa, ya, d });
+    }
+    for (const { path, xa, ya, d } of todo) {
+      if (path) path.setAttribute("d", linePath(xa, ya, d.x, d.y));
+    }
+    // Fresh arrays: the next Plotly.react must see new data (it compares arrays by identity).
+    data.forEach((d, i) => {
+      gd.data[i].x = d.x.slice();
+      gd.data[i].y = d.y.slice();
+    });
+    return true;
   }
 
   // The plotting area's width in CSS pixels, as last measured (ResizeObserver), so that reading it
@@ -598,7 +605,7 @@ export class ChartSet {
   // they follow a dragged slider at the full redraw rate.
   boost(ids, ms = 1500) {
     const until = performance.now() + ms;
-    for (const c of this.charts) if (ids.includes(c.spec.id)) c.boostUntil = until;
+    for (const c of this.charts) if (ids.includes(c.fig.id)) c.boostUntil = until;
   }
 
   // Every telemetry field the charts plot (y and x), once each.
@@ -607,7 +614,7 @@ export class ChartSet {
     for (const c of this.charts) {
       for (const tp of c.templates) {
         out.add(tp.spec.field);
-        if (tp.spec.xField) out.add(tp.spec.xField);
+        if (tp.spec.x_field) out.add(tp.spec.x_field);
       }
     }
     return [...out];
@@ -616,14 +623,14 @@ export class ChartSet {
   // The time (t_s) of the newest sample each chart plots.
   plottedT() {
     const out = {};
-    for (const c of this.charts) out[c.spec.id] = c.drawnT;
+    for (const c of this.charts) out[c.fig.id] = c.drawnT;
     return out;
   }
 
-  // How many times each chart has been redrawn.
-  drawCounts() {
+  // How many times each chart has been redrawn (`full`: with Plotly.react, not only its lines).
+  drawCounts(full = false) {
     const out = {};
-    for (const c of this.charts) out[c.spec.id] = c.draws;
+    for (const c of this.charts) out[c.fig.id] = full ? c.fullDraws : c.draws;
     return out;
   }
 
@@ -633,7 +640,7 @@ export class ChartSet {
     for (const c of this.charts) {
       let n = 0;
       for (const t of c.div.data || []) n += t.y ? t.y.length : 0;
-      out[c.spec.id] = n;
+      out[c.fig.id] = n;
     }
     return out;
   }

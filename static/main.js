@@ -122,15 +122,27 @@ function main() {
   for (const el of document.querySelectorAll("[data-chart-group]")) {
     groups[el.dataset.chartGroup] = el;
   }
-  const charts = Plotly ? new ChartSet(Plotly, groups) : null;
-  if (charts) {
+  // The charts are built from the server's figure definitions (app/figures.py), once fetched.
+  let charts = null;
+  const buildCharts = (figures) => {
+    if (!Plotly || !Array.isArray(figures)) return;
+    tl.figures = figures;
+    charts = new ChartSet(Plotly, groups, figures);
     charts.init();
     tl.pointCounts = () => charts.pointCounts();
-    tl.drawCounts = () => charts.drawCounts();
+    tl.drawCounts = (full) => charts.drawCounts(full);
     tl.plottedT = () => charts.plottedT();
     tl.chartFields = () => charts.fields();
     charts.onChartDrawn = (_id, ms) => pushBounded(tl.chartMs, ms);
-  }
+    // What arrived before the definitions did.
+    if (tl.schema) charts.setSchema(tl.schema.map((f) => f.name));
+    if (tl.labels) charts.setLabels(tl.labels);
+    if (tl.lastParams) charts.setParams(tl.lastParams);
+  };
+  fetch("/api/figures", { cache: "no-store" })
+    .then((r) => (r.ok ? r.json() : Promise.reject(new Error(`HTTP ${r.status}`))))
+    .then(buildCharts)
+    .catch((e) => showError(`could not load the figure definitions (/api/figures): ${e.message}`));
 
   let socket = null;
   let canControl = true; // false: a viewer, which sends nothing

@@ -1,27 +1,41 @@
-"""The report's figure definitions name only telemetry fields the schema has.
+"""The figure definitions (app/figures.py) name only schema fields, and both renderers follow them.
 
-The live page's side of the same check is ``test_page_names_only_schema_fields`` in
-``test_dashboard.py`` (it asks the page which fields its charts and warnings read). Here the
-report's figures are built from a mapping that records every column they ask for.
+- Every field a figure names exists in the telemetry schema, with and without the twin, and the
+  axis units are the schema's (radians shown in degrees).
+- The report's figures are built from a mapping that records every column they ask for: it asks
+  only for schema fields.
+- The live page's charts are the definitions: the same ids, groups, traces (field, colour, dash,
+  axis), axis titles and log axes, with the display scale applied (checked on Fig. 17's x-y trace
+  while the flight is paused).
 """
 
 from __future__ import annotations
 
+import json
+import math
+import urllib.request
 from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
+import pytest
+from browser_support import CHROMIUM, CHROMIUM_ARGS, block_external, wait_for
 
+from app.figures import FIGURES, figures, trace
 from app.report import build_figures
-from sim_core.telemetry import field_names
+from sim_core.telemetry import TWIN_PREFIX, field_names, schema
+
+#: Schema units as the axes show them (the one conversion the definitions make).
+SHOWN_AS = {"rad": ("deg", math.degrees(1.0)), "1": ("-", 1.0)}
 
 
 class Recording(Mapping[str, np.ndarray]):
     """Telemetry columns (every schema field, plus any other name) that record what is read."""
 
-    def __init__(self, n: int = 50) -> None:
+    def __init__(self, twin: bool = True, n: int = 50) -> None:
         self.n = n
         self.read: set[str] = set()
-        self._names = field_names(True)
+        self._names = field_names(twin)
 
     def __getitem__(self, key: str) -> np.ndarray:
         self.read.add(key)
@@ -39,11 +53,166 @@ class Recording(Mapping[str, np.ndarray]):
         return key in self._names
 
 
-def test_report_names_only_schema_fields() -> None:
-    columns = Recording()
-    figures = build_figures(columns)
-    assert any(f.anchor == "health" for f in figures), [f.anchor for f in figures]
-    missing = sorted(columns.read - set(field_names(True)))
+# --- the definitions ----------------------------------------------------------------------------
+@pytest.mark.parametrize("twin", [True, False])
+def test_every_figure_names_only_schema_fields(twin: bool) -> None:
+    names = set(field_names(twin))
+    figs = figures(twin)
+    assert [f.id for f in figs] == [f.id for f in FIGURES]  # no figure shows only the twin
+    for fig in figs:
+        missing = sorted(fig.fields - names)
+        assert missing == [], f"{fig.id} names fields the schema lacks: {missing}"
+        assert all(p.traces for p in fig.panels), fig.id
+    if not twin:
+        assert not any(t.field.startswith(TWIN_PREFIX) for f in figs for p in f.panels
+                       for t in p.traces)
+
+
+def test_axis_units_are_the_schema_units() -> None:
+    units = {f.name: f.unit for f in schema(twin=True)}
+    for fig in FIGURES:
+        for p in fig.panels:
+            for t in p.traces:
+                shown, scale = SHOWN_AS.get(units[t.field], (units[t.field], 1.0))
+                assert (t.unit, t.scale) == (shown, scale), (fig.id, t.field)
+                title = p.right_title if t.right else p.y_title
+                assert title.endswith(f"({shown})"), (fig.id, t.field, title)
+                if t.x_field:
+                    x_shown, x_scale = SHOWN_AS.get(units[t.x_field], (units[t.x_field], 1.0))
+                    assert t.x_scale == x_scale and fig.x_title.endswith(f"({x_shown})")
+        if not any(t.x_field for p in fig.panels for t in p.traces):
+            assert fig.x_title == f"t ({units['t_s']})", fig.id
+
+
+def test_a_field_the_schema_lacks_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"^rol: not a telemetry field of the schema$"):
+        trace("rol", "roll", "#000000")
+    with pytest.raises(ValueError, match=r"^pitch_rate: not a telemetry field"):
+        trace("pitch", "pitch", "#000000", x_field="pitch_rate")
+
+
+@pytest.mark.parametrize("twin", [True, False])
+def test_report_names_only_schema_fields(twin: bool) -> None:
+    columns = Recording(twin)
+    figs = build_figures(columns)
+    assert sorted(f.anchor for f in figs) == sorted(f.id for f in FIGURES)  # one per definition
+    missing = sorted(columns.read - set(field_names(twin)))
     assert missing == [], f"report.py names fields the schema lacks: {missing}"
-    for ch in ("roll", "pitch", "yaw", "alt"):
-        assert {f"trace_P_{ch}", f"residual_{ch}"} <= columns.read
+    wanted = set().union(*(f.fields for f in figures(twin)))
+    assert wanted <= columns.read, sorted(wanted - columns.read)
+
+
+# --- the live page ------------------------------------------------------------------------------
+def _rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(base + path, data=data, method=method,
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+CHARTS_JS = """() => Object.fromEntries([...document.querySelectorAll('.chart')].map((d) => [d.id, {
+  group: d.closest('[data-chart-group]').dataset.chartGroup,
+  traces: d.data.map((t) => [t.meta, t.line.color, t.line.dash, t.line.width, t.yaxis, t.name]),
+  axes: Object.fromEntries(Object.keys(d.layout).filter((k) => /^[xy]axis/.test(k)).map((k) =>
+    [k, [d.layout[k].title ? d.layout[k].title.text : null, d.layout[k].type || null]])),
+}]))"""
+
+
+@pytest.fixture(scope="module")
+def page(live_server: str, pw: Any) -> Iterator[Any]:
+    base = live_server.rstrip("/")
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    context = browser.new_context(viewport={"width": 1440, "height": 900})
+    blocked: list[str] = []
+    block_external(context, blocked)
+    pg = context.new_page()
+    try:
+        pg.goto(base + "/?view3d=0")
+        pg.wait_for_function("() => window.tetherlab && window.tetherlab.connected",
+                             timeout=15000)
+        wait_for(lambda: pg.evaluate("document.querySelectorAll('.chart').length")
+                 == len(FIGURES), 15, "the charts to be built from /api/figures")
+        pg.base = base
+        yield pg
+    finally:
+        browser.close()
+    assert blocked == []
+
+
+def test_the_page_serves_the_definitions(live_server: str) -> None:
+    served = _rest(live_server.rstrip("/"), "GET", "/api/figures")
+    assert [f["id"] for f in served] == [f.id for f in FIGURES]
+    assert served[0]["panels"][0]["traces"][1] == {
+        "field": "roll", "label": "{flight}", "colour": FIGURES[0].panels[0].traces[1].colour,
+        "dash": "solid", "width_px": 1.5, "x_field": None, "right": False, "unit": "deg",
+        "scale": math.degrees(1.0), "x_scale": 1.0}
+
+
+def _expected(fig: Any, labels: dict[str, str]) -> tuple[list[list[Any]], dict[str, list[Any]]]:
+    """A figure's traces (field, colour, dash, width, axis, name) and axes (title, type) as the
+    page should draw them."""
+    traces, axes = [], {}
+    right = len(fig.panels)
+    for i, p in enumerate(fig.panels):
+        sfx = "" if i == 0 else str(i + 1)
+        axes[f"yaxis{sfx}"] = [p.y_title, "log" if p.log else None]
+        if p.right_title:
+            right += 1
+            axes[f"yaxis{right}"] = [p.right_title, None]
+        for t in p.traces:
+            name = t.label.replace("{twin}", labels["twin"]).replace("{flight}", labels["flight"])
+            traces.append([t.field, t.colour, t.dash, t.width_px,
+                           f"y{right}" if t.right else f"y{sfx}", name])
+    axes[f"xaxis{'' if len(fig.panels) == 1 else len(fig.panels)}"] = [fig.x_title, None]
+    return traces, axes
+
+
+def test_the_page_charts_are_the_figures(page: Any) -> None:
+    labels = page.evaluate("window.tetherlab.labels")
+
+    def differences() -> list[Any]:
+        charts = page.evaluate(CHARTS_JS)
+        out: list[Any] = [] if set(charts) == {f.id for f in FIGURES} else [sorted(charts)]
+        for fig in FIGURES:
+            got = charts.get(fig.id)
+            traces, axes = _expected(fig, labels)
+            if got is None or got["group"] != fig.group or got["traces"] != traces:
+                out.append((fig.id, got and got["group"], got and got["traces"], traces))
+                continue
+            for k, (title, kind) in axes.items():
+                if got["axes"][k][0] != title or (got["axes"][k][1] == "log") != (kind == "log"):
+                    out.append((fig.id, k, got["axes"][k], title, kind))
+        return out
+
+    # Charts scrolled out of view take up new trace names at their next refresh (every 2 s).
+    try:
+        wait_for(lambda: not differences(), 10, "the charts to match the figure definitions")
+    except BaseException:
+        assert differences() == []
+        raise
+    used = set(page.evaluate("window.tetherlab.chartFields()"))
+    assert used == set().union(*(f.fields for f in FIGURES)) - {"t_s"}
+    assert set(page.evaluate("window.tetherlab.fieldsUsed()")) <= set(field_names(True))
+
+
+def test_the_page_plots_in_display_units(page: Any) -> None:
+    """Paused, Fig. 17's flight trace ends at (roll, pitch) of the last frame, in degrees."""
+    try:
+        _rest(page.base, "POST", "/api/control", {"action": "pause"})
+        wait_for(lambda: page.evaluate("window.tetherlab.state.running") is False, 5, "pause")
+        state = _rest(page.base, "GET", "/api/state")
+        # The state's time is the next step's; the last frame is one sample before it.
+        t_last = state["t_s"] - state["sample_time_s"]
+        wait_for(lambda: page.evaluate("window.tetherlab.plottedT()['chart-rollpitch']")
+                 >= t_last - 1e-9, 10, "the paused frame to be plotted")
+        got = page.evaluate("""() => {
+            const t = document.getElementById('chart-rollpitch').data.find((d) => d.meta === 'pitch');
+            return [t.x[t.x.length - 1], t.y[t.y.length - 1],
+                    window.tetherlab.latest('roll'), window.tetherlab.latest('pitch')];
+        }""")
+        assert got[0] == pytest.approx(math.degrees(got[2]), rel=1e-12)
+        assert got[1] == pytest.approx(math.degrees(got[3]), rel=1e-12)
+        assert abs(got[2]) + abs(got[3]) > 1e-3  # not a comparison of zeros
+    finally:
+        _rest(page.base, "POST", "/api/control", {"action": "start"})
