@@ -91,6 +91,8 @@ class Client:
         self._refused = 0
         self._refused_last = ""
         self.refused_total = 0
+        #: The client's phase of the fan-out (see :meth:`Hub.set_phases`).
+        self.phase = 0
 
     def __len__(self) -> int:
         return len(self._items)
@@ -199,6 +201,7 @@ class Hub:
         self._limits: dict[str, int] = dict.fromkeys(ROLES, MAX_CLIENTS)
         self._dirty: set[str] = set()
         self._last_sent: dict[str, float] = dict.fromkeys(COALESCED, -math.inf)
+        self._phases = 1
         self.dropped = 0
         self.encodings = 0
         self.subscriber_errors = 0
@@ -224,10 +227,22 @@ class Hub:
         """True when no role has room left."""
         return not any(self.has_room(role) for role in ROLES)
 
+    def set_phases(self, n: int) -> None:
+        """Split the clients into ``n`` phases (as even as can be; new clients join the smallest):
+        a message published to one phase is sent to its clients only, so a stream published to
+        each phase in turn spreads the sends over ``n`` ticks instead of bunching them."""
+        self._phases = max(1, int(n))
+        for i, client in enumerate(self._clients):
+            client.phase = i % self._phases
+
     def connect(self, send: Sender, hello: Callable[[], dict[str, Any]],
                 role: str = "controller") -> Client:
         """Register a client; its queue starts with ``hello()`` (built after it counts)."""
         client = Client(send, self._client_queue, role=role)
+        sizes = [0] * self._phases
+        for other in self._clients:
+            sizes[other.phase] += 1
+        client.phase = sizes.index(min(sizes))
         self._clients.add(client)
         client.offer("hello", encode(hello()))
         self.mark("state")
@@ -272,14 +287,21 @@ class Hub:
                               kind, self.subscriber_errors)
 
     # -- publishing ------------------------------------------------------------------------------
-    def publish(self, kind: str, message: dict[str, Any]) -> None:
-        """Send ``message`` to everyone: encoded once for the clients, as is to subscribers."""
-        if self._clients and kind != "frame":
+    def publish(self, kind: str, message: dict[str, Any], phase: int | None = None) -> None:
+        """Send ``message`` to everyone: encoded once for the clients, as is to subscribers.
+
+        With ``phase``, only to the clients of that phase (and to the subscribers if it is 0: a
+        stream published to each phase in turn reaches them once).
+        """
+        clients = [c for c in self._clients if phase is None or c.phase == phase]
+        if clients and kind != "frame":
             text = encode(message)
             self.encodings += 1
-            for client in self._clients:
+            for client in clients:
                 if client.offer(kind, text):
                     self.dropped += 1
+        if phase:
+            return
         for subscriber in list(self._subscribers):
             self.deliver_to(subscriber, kind, message)
 

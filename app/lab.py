@@ -1,8 +1,11 @@
 """The live lab: one object that wires the pacer, the hub, the history and the control.
 
 The four parts do not know each other. Here the pacer's step advances :attr:`Control.sim` and
-hands the row to the history and to the next ``frames`` message; once per tick the newest frame
-goes to the hub's local subscribers (the 3D view) and, every 40 ms, the batch to every client.
+hands the row to the history and to the next ``frames`` message. Each client gets the rows every
+40 ms (:data:`MESSAGE_PERIOD_S`, two ticks at x1); the clients are split into as many phases
+(:meth:`Hub.set_phases`) and each tick sends to one phase only, so the sends that follow a tick
+are half of them, not all of them every other tick. Once per tick, after those sends, the newest
+frame goes to the hub's local subscribers (the 3D view).
 
 A ``frames`` message carries rows only (values in schema order): the field names travel once, in
 ``hello`` and in a ``schema`` message whenever they change. Each layout of fields has a number,
@@ -65,10 +68,11 @@ class Lab:
                        client_queue=client_queue, on_change=self.pacer.wake)
         self.error: str | None = None
         self._task: asyncio.Task[None] | None = None
-        self._pending: list[list[float]] = []
+        # Rows not yet sent, per phase of the fan-out (see _after_tick).
+        self._pending: list[list[list[float]]] = [[]]
+        self._tick = 0
         self._latest: list[float] | None = None
         self._newest_wall_s = 0.0
-        self._ticks_since_msg = 0
         self._fields: tuple[str, ...] = ()
         #: Number of the current layout of fields (bumped whenever the names change).
         self.schema_id = -1
@@ -191,7 +195,7 @@ class Lab:
 
     def _restarted(self) -> None:
         """After a reset or preset (a new epoch): empty history, schema broadcast if changed."""
-        self._pending = []
+        self._pending = [[] for _ in self._pending]
         self._latest = None
         self.error = None
         old = self.schema_id
@@ -200,7 +204,6 @@ class Lab:
             self.hub.publish("schema", {"type": "schema", "schema": self.schema(),
                                         "schema_id": self.schema_id})
         self.pacer.set_sample_time(self.control.sim.config.sample_time_s)
-        self._ticks_since_msg = 0
         self.hub.mark("state")
 
     # -- websocket clients ----------------------------------------------------------------------
@@ -224,15 +227,25 @@ class Lab:
         row = self.control.sim.step_row()
         self._newest_wall_s = time.time()
         self.history.append(row)
-        self._pending.append(row)
+        for rows in self._pending:
+            rows.append(row)
         self._latest = row
 
     def _after_tick(self, stepped: bool) -> None:
-        self._ticks_since_msg += 1
-        if self._ticks_since_msg >= max(1, round(MESSAGE_PERIOD_S / self.pacer.period_s)):
+        # A client gets a frames message every n ticks (MESSAGE_PERIOD_S); the clients are split
+        # into n phases, one phase's message per tick, so the fan-out that follows a tick (each
+        # client's own send) is 1/n of the clients, not all of them every n-th tick.
+        n = max(1, round(MESSAGE_PERIOD_S / self.pacer.period_s))
+        if n != len(self._pending):
             self._flush_frames()
+            self._pending = [[] for _ in range(n)]
+            self.hub.set_phases(n)
+        self._flush_frames(self._tick % n)
+        self._tick += 1
         if stepped:
-            self._publish_frame()
+            # Called after the clients' pumps were woken, so it runs after their sends: the
+            # 3D view's update never delays the stream.
+            asyncio.get_running_loop().call_soon(self._publish_frame)
         self._housekeeping()
 
     def _idle(self) -> float:
@@ -252,14 +265,15 @@ class Lab:
             self.hub.mark("state")
         self.hub.flush()
 
-    def _flush_frames(self) -> None:
-        self._ticks_since_msg = 0
-        if not self._pending:
-            return
-        rows, self._pending = self._pending, []
-        self.hub.publish("frames", {
-            "type": "frames", "epoch": self.control.epoch, "schema_id": self.schema_id,
-            "rows": rows, "sent_wall_s": self._newest_wall_s})
+    def _flush_frames(self, phase: int | None = None) -> None:
+        """Send the rows not yet sent to the clients of ``phase`` (None: to every client)."""
+        for p in range(len(self._pending)) if phase is None else (phase,):
+            rows = self._pending[p]
+            if rows:
+                self._pending[p] = []
+                self.hub.publish("frames", {
+                    "type": "frames", "epoch": self.control.epoch, "schema_id": self.schema_id,
+                    "rows": rows, "sent_wall_s": self._newest_wall_s}, phase=p)
 
     def _publish_frame(self) -> None:
         if self._latest is not None and self.hub.has_subscribers:

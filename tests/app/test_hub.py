@@ -186,6 +186,27 @@ def test_a_failing_subscriber_never_stops_the_fan_out() -> None:
     assert len(fine.got) == 3 and len(c) == 4 and hub.subscriber_errors == 3
 
 
+def test_a_phase_message_reaches_only_its_clients_and_phases_stay_even() -> None:
+    hub, _ = _hub()
+    hub.set_phases(2)
+    clients = [hub.connect(_never, _hello) for _ in range(5)]
+    assert sorted(c.phase for c in clients) == [0, 0, 0, 1, 1]
+    sub = Recorder()
+    hub.subscribe(sub)
+    hub.publish("frames", {"type": "frames", "i": 0}, phase=0)
+    hub.publish("frames", {"type": "frames", "i": 1}, phase=1)
+    for c in clients:
+        assert [json.loads(t).get("i") for t in c.queued()] == [None, c.phase]
+    assert hub.encodings == 2
+    assert [m["i"] for _, m in sub.got] == [0]  # a subscriber follows phase 0: each row once
+    hub.publish("schema", {"type": "schema"})  # no phase: everyone
+    assert all(json.loads(c.queued()[-1])["type"] == "schema" for c in clients)
+    hub.set_phases(3)
+    assert sorted(c.phase for c in clients) == [0, 0, 1, 1, 2]
+    hub.set_phases(1)
+    assert {c.phase for c in clients} == {0}
+
+
 def test_error_replies_coalesce_into_one_count() -> None:
     hub, _ = _hub()
     c = hub.connect(_never, _hello)

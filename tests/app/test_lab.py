@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import ast
 import asyncio
+import itertools
 import json
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -122,6 +123,45 @@ def test_a_new_layout_is_announced_before_its_first_row(monkeypatch: pytest.Monk
         if m["type"] == "frames":
             names = twin if m["schema_id"] == 0 else solo
             assert all(len(row) == len(names) for row in m["rows"])
+
+
+def test_each_client_gets_every_row_once_and_the_phases_take_turns() -> None:
+    async def scenario() -> list[list[dict[str, Any]]]:
+        lab = Lab(running=True)
+        await lab.start()
+        received: list[list[str]] = [[] for _ in range(4)]
+
+        def sender(texts: list[str]) -> Callable[[str], Awaitable[None]]:
+            async def send(text: str) -> None:
+                texts.append(text)
+            return send
+
+        clients = [lab.connect(sender(texts)) for texts in received]
+        pumps = [asyncio.create_task(c.pump()) for c in clients]
+        try:
+            await asyncio.sleep(0.6)
+            lab.run_control("pause")  # flushes every phase
+            await asyncio.sleep(0.05)
+        finally:
+            for pump in pumps:
+                pump.cancel()
+            await lab.stop()
+        return [[json.loads(t) for t in texts] for texts in received]
+
+    per_client = _run(scenario)
+    names = [f["name"] for f in per_client[0][0]["schema"]]
+    t_s = names.index("t_s")
+    last_times: list[set[float]] = []
+    for messages in per_client:
+        frames = [m for m in messages if m["type"] == "frames"]
+        times = [row[t_s] for m in frames for row in m["rows"]]
+        assert len(times) >= 10
+        steps = [round((b - a) / 0.02) for a, b in itertools.pairwise(times)]
+        assert steps == [1] * len(steps), steps  # every row, once, in order
+        assert all(len(m["rows"]) <= 2 for m in frames)  # x1: a message per 40 ms at most
+        last_times.append({m["rows"][-1][t_s] for m in frames[1:-1]})
+    # Two phases at x1: half of the clients are sent to after one tick, half after the next.
+    assert sum(not (last_times[0] & other) for other in last_times[1:]) == 2
 
 
 def test_changes_are_applied_at_once_and_refusals_change_nothing() -> None:
