@@ -10,11 +10,17 @@ then measures for ``--seconds`` (default 10):
 * step-to-receive latency: receive wall time minus the message's ``sent_wall_s`` (wall time of the
   step of its newest frame), p50 and p99 over every message of every client;
 * the server's tick lateness p99 (``GET /api/state`` ``lateness_p99_ms``, last 500 ticks);
-* the server's CPU % over the window and its RSS at the window's start and end
-  (``/proc/PID/stat``, ``/proc/PID/status``; Linux only).
+* the server's CPU % over the window, its CPU time per frames message received (``us/msg``), and
+  its RSS at the window's start and end (``/proc/PID/stat``, ``/proc/PID/status``; Linux only);
+* the machine's own noise: the tick lateness p99 of an empty 50 Hz loop in a process of its own,
+  run during the same window (on a shared machine the server's lateness can be no better).
 
 Targets (the issue's): 50 clients each >= 48 frames/s, latency p99 <= 20 ms, tick lateness p99 <= 5
 ms, RSS flat with the stalled clients.
+
+Every client is the same coroutine (:func:`client`; the controller is one with the token). The
+clients run on uvloop when it is installed, as the server does, and take the receive time before
+parsing: they share the machine's CPU with the server they measure.
 
 Two more modes (issue 10):
 
@@ -48,32 +54,42 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Coroutine, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, TypeVar
 
 import orjson
-from websockets.asyncio.client import connect
+from websockets.asyncio.client import ClientConnection, connect
 
 from app.server import free_port, spawn, stop, wait_healthy
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+T = TypeVar("T")
 
 
 @dataclass
 class ClientStats:
-    """What one reading client saw inside the measurement window."""
+    """What one client saw inside the measurement window."""
 
     frames: int = 0
     messages: int = 0
     latencies_s: list[float] = field(default_factory=list)
+    #: The controller's change waiting for its ``params`` broadcast: (value, monotonic send time).
+    change: tuple[float, float] | None = None
+    #: Send-to-broadcast delays of the controller's changes.
+    change_delays_s: list[float] = field(default_factory=list)
 
 
 @dataclass
 class Window:
-    """The measurement window, shared by the readers."""
+    """The measurement window, shared by the clients."""
 
     start: float = float("inf")
     end: float = float("inf")
+
+    def __contains__(self, mono: float) -> bool:
+        return self.start <= mono < self.end
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -122,26 +138,62 @@ def open_stalled(host: str, port: int) -> socket.socket:
     return sock
 
 
-async def reader(url: str, stats: ClientStats, window: Window, ready: asyncio.Event,
-                 stop_event: asyncio.Event) -> None:
-    """One reading client: count frames and latencies of messages inside the window."""
-    async with connect(url, max_queue=None, open_timeout=30) as ws:
-        await ws.recv()  # hello
+async def client(url: str, stats: ClientStats, window: Window, ready: asyncio.Event,
+                 stop_event: asyncio.Event, token: str | None = None) -> None:
+    """One websocket client until ``stop_event``: counts the frames and latencies of the
+    messages received inside the window. With ``token`` it is the controller: it also changes
+    ``noise_deg`` every 0.5 s inside the window and times each change until its ``params``
+    broadcast comes back."""
+    headers = {"Authorization": f"Bearer {token}"} if token else None
+    async with connect(url, max_queue=None, open_timeout=30, additional_headers=headers) as ws:
+        hello = orjson.loads(await ws.recv())
+        if token and not hello["access"]["control"]:
+            raise RuntimeError("the controller was not given control")
         ready.set()
-        while not stop_event.is_set():
-            try:
-                text = await asyncio.wait_for(ws.recv(), 1.0)
-            except TimeoutError:
-                continue
-            now = time.time()
-            mono = time.monotonic()
-            if not window.start <= mono < window.end:
-                continue
-            msg = orjson.loads(text)
-            if msg.get("type") == "frames":
+        tasks = [asyncio.create_task(_read(ws, stats, window))]
+        if token:
+            tasks.append(asyncio.create_task(_change(ws, stats, window)))
+        stopped = asyncio.create_task(stop_event.wait())
+        # One wait for the whole run, not one per message: the readers of 200 clients share
+        # this process, and what they cost is latency they would measure.
+        done, _ = await asyncio.wait([*tasks, stopped], return_when=asyncio.FIRST_COMPLETED)
+        for task in (*tasks, stopped):
+            task.cancel()
+        for task in done:
+            if task is not stopped and task.exception() is not None:
+                raise task.exception()  # type: ignore[misc]
+
+
+async def _read(ws: ClientConnection, stats: ClientStats, window: Window) -> None:
+    async for text in ws:
+        now = time.time()  # first: the parse below is the client's time, not the server's
+        if time.monotonic() not in window and stats.change is None:
+            continue
+        msg = orjson.loads(text)
+        kind = msg["type"]
+        if kind == "frames":
+            if time.monotonic() in window:
                 stats.frames += len(msg["rows"])
                 stats.messages += 1
                 stats.latencies_s.append(now - msg["sent_wall_s"])
+        elif kind == "error":
+            raise RuntimeError(f"refused: {msg['error']}")
+        elif kind == "params" and stats.change is not None \
+                and msg["params"]["noise_deg"] == stats.change[0]:
+            stats.change_delays_s.append(time.monotonic() - stats.change[1])
+            stats.change = None
+
+
+async def _change(ws: ClientConnection, stats: ClientStats, window: Window) -> None:
+    k = 0
+    while True:
+        await asyncio.sleep(0.5)
+        if time.monotonic() not in window or stats.change is not None:
+            continue  # outside the window, or the last change is not back yet
+        k += 1
+        value = 0.5 + 0.01 * (k % 50)
+        stats.change = (value, time.monotonic())
+        await ws.send(orjson.dumps({"type": "set", "params": {"noise_deg": value}}).decode())
 
 
 async def sleeper_lateness(seconds: float, period_s: float = 0.02) -> list[float]:
@@ -164,80 +216,76 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, max(0, round(q * len(ordered)) - 1))]
 
 
-async def controller(url: str, token: str, window: Window, ready: asyncio.Event,
-                     stop_event: asyncio.Event, delays: list[float]) -> None:
-    """The token holder: a change every 0.5 s inside the window, timed until it is broadcast."""
-    async with connect(url, max_queue=None, open_timeout=30,
-                       additional_headers={"Authorization": f"Bearer {token}"}) as ws:
-        hello = orjson.loads(await ws.recv())
-        assert hello["access"]["control"], "the controller was not given control"
-        ready.set()
-        k = 0
-        while not stop_event.is_set():
-            await asyncio.sleep(0.5)
-            if not window.start <= time.monotonic() < window.end:
-                continue
-            k += 1
-            value = 0.5 + 0.01 * (k % 50)
-            sent = time.monotonic()
-            await ws.send(orjson.dumps({"type": "set", "params": {"noise_deg": value}}).decode())
-            while True:
-                msg = orjson.loads(await asyncio.wait_for(ws.recv(), 5))
-                if msg["type"] == "error":
-                    raise RuntimeError(f"controller refused: {msg['error']}")
-                if msg["type"] == "params" and msg["params"]["noise_deg"] == value:
-                    delays.append(time.monotonic() - sent)
-                    break
+def start_clients(url: str, n: int, window: Window, stop_event: asyncio.Event,
+                  token: str | None = None) -> tuple[list[ClientStats], list[asyncio.Event],
+                                                     list[asyncio.Task[None]]]:
+    """Start ``n`` clients (plus the controller with ``token``); its stats come last."""
+    stats = [ClientStats() for _ in range(n + (token is not None))]
+    readies = [asyncio.Event() for _ in stats]
+    tokens = [None] * n + ([token] if token is not None else [])
+
+    async def arrive(i: int) -> None:
+        await asyncio.sleep(0.005 * i)  # a classroom arrives over a second, not in one burst
+        await client(url, stats[i], window, readies[i], stop_event, tokens[i])
+
+    return stats, readies, [asyncio.create_task(arrive(i)) for i in range(len(stats))]
+
+
+async def machine_noise(seconds: float) -> list[float]:
+    """Tick lateness of an empty 50 Hz loop in a process of its own, run for ``seconds`` now:
+    what this machine does to any real-time loop meanwhile (the server's lateness can be no
+    better)."""
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, __file__, "--sleeper", str(seconds), stdout=asyncio.subprocess.PIPE)
+    out, _ = await proc.communicate()
+    return orjson.loads(out)
 
 
 async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
                     warmup: float, token: str | None = None) -> dict[str, float]:
     """Measure one load level (the stalled clients are already connected); returns the figures.
 
-    With ``token``, one more client holds it and times its changes (``change_*`` figures).
+    With ``token``, one more client holds it and times its changes (``change_*`` figures). An
+    empty 50 Hz loop in its own process runs during the window (``noise_*``).
     """
-    ws_url = base_url.replace("http://", "ws://") + "/ws"
     window = Window()
     stop_event = asyncio.Event()
-    stats = [ClientStats() for _ in range(n_clients)]
-    readies = [asyncio.Event() for _ in range(n_clients)]
-    tasks = []
-    for s, r in zip(stats, readies, strict=True):
-        tasks.append(asyncio.create_task(reader(ws_url, s, window, r, stop_event)))
-        await asyncio.sleep(0.005)  # a classroom arrives over a second, not in one burst
-    delays: list[float] = []
-    if token is not None:
-        readies.append(asyncio.Event())
-        tasks.append(asyncio.create_task(controller(ws_url, token, window, readies[-1],
-                                                    stop_event, delays)))
+    stats, readies, tasks = start_clients(ws_url(base_url), n_clients, window, stop_event, token)
     try:
         await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
         await asyncio.sleep(warmup)
         state0 = await asyncio.to_thread(get_json, base_url + "/api/state")
         cpu0, rss0, wall0 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
         window.start, window.end = wall0, wall0 + seconds
+        noise_probe = asyncio.create_task(machine_noise(seconds))
         await asyncio.sleep(seconds)
         cpu1, rss1, wall1 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
         state = await asyncio.to_thread(get_json, base_url + "/api/state")
+        noise = await noise_probe
     finally:
         stop_event.set()
         results = await asyncio.gather(*tasks, return_exceptions=True)
     errors = [r for r in results if isinstance(r, BaseException)]
     if errors:
         print(f"  {len(errors)} client(s) failed, first: {errors[0]!r}", flush=True)
-    rates = [s.frames / seconds for s in stats]
-    latencies = [x for s in stats for x in s.latencies_s]
+    viewers, delays = stats[:n_clients], [d for s in stats for d in s.change_delays_s]
+    rates = [s.frames / seconds for s in viewers]
+    latencies = [x for s in viewers for x in s.latencies_s]
     return {
         "clients": n_clients,
         "connected": state["clients"],
         "fps_min": min(rates),
         "fps_median": statistics.median(rates),
-        "msg_per_s_max": max(s.messages for s in stats) / seconds,
+        "msg_per_s_max": max(s.messages for s in viewers) / seconds,
         "latency_p50_ms": 1e3 * percentile(latencies, 0.50),
         "latency_p99_ms": 1e3 * percentile(latencies, 0.99),
         "lateness_p99_ms": state["lateness_p99_ms"],
+        "noise_p99_ms": 1e3 * percentile(noise, 0.99),
         "rtf": state["rtf"],
         "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+        # The server's CPU per frames message a client received: what one more client costs,
+        # much less sensitive than the timings to what else the machine runs.
+        "cpu_us_per_msg": 1e6 * (cpu1 - cpu0) / max(1, sum(s.messages for s in viewers)),
         "rss_start_mb": rss0,
         "rss_end_mb": rss1,
         "dropped": state["dropped"] - state0["dropped"],
@@ -248,10 +296,15 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
     }
 
 
+def ws_url(base_url: str) -> str:
+    """The websocket address of the server at ``base_url``."""
+    return base_url.replace("http://", "ws://") + "/ws"
+
+
 def print_header() -> None:
     """Column titles of :func:`print_row`."""
     print(f"{'N':>3} {'conn':>5} {'fps min':>8} {'fps med':>8} {'msg/s':>6} "
-          f"{'lat p50':>8} {'lat p99':>8} {'late p99':>9} {'CPU %':>6} "
+          f"{'lat p50':>8} {'lat p99':>8} {'late p99':>9} {'noise':>8} {'CPU %':>6} {'us/msg':>6} "
           f"{'RSS0 MB':>8} {'RSS1 MB':>8} {'dropped':>8} {'skipped':>8}")
 
 
@@ -260,111 +313,139 @@ def print_row(n: int, r: dict[str, float]) -> None:
     print(f"{n:>3} {r['connected']:>5} {r['fps_min']:>8.1f} {r['fps_median']:>8.1f} "
           f"{r['msg_per_s_max']:>6.1f} {r['latency_p50_ms']:>6.2f}ms "
           f"{r['latency_p99_ms']:>6.2f}ms {r['lateness_p99_ms']:>7.2f}ms "
-          f"{r['cpu_pct']:>6.1f} {r['rss_start_mb']:>8.1f} {r['rss_end_mb']:>8.1f} "
-          f"{r['dropped']:>8d} {r['skipped_ticks']:>8d}", flush=True)
+          f"{r['noise_p99_ms']:>6.2f}ms {r['cpu_pct']:>6.1f} {r['cpu_us_per_msg']:>6.1f} "
+          f"{r['rss_start_mb']:>8.1f} "
+          f"{r['rss_end_mb']:>8.1f} {r['dropped']:>8d} {r['skipped_ticks']:>8d}", flush=True)
 
 
-def classroom(args: argparse.Namespace) -> int:
-    """200 viewers + 1 controller + the stalled clients, token mode; figures printed."""
+@contextlib.contextmanager
+def served(name: str, env: dict[str, str] | None = None,
+           auth: dict[str, str] | None = None) -> Iterator[tuple[int, str]]:
+    """The real server, started on a free port, at the paper preset and running: (pid, URL)."""
     port = free_port()
     base_url = f"http://127.0.0.1:{port}"
-    log_path = Path(tempfile.gettempdir()) / f"tetherlab-load-bench-{port}.log"
-    env = {"TETHERLAB_TOKEN": CLASSROOM_TOKEN,
-           # the stalled clients are viewers too: room for all of them
-           "TETHERLAB_MAX_VIEWERS": str(args.viewers + args.stalled + 10)}
-    auth = {"Authorization": f"Bearer {CLASSROOM_TOKEN}"}
+    log_path = Path(tempfile.gettempdir()) / f"tetherlab-{name}-{port}.log"
     with log_path.open("wb") as log_file:
         proc = spawn(port, log_file=log_file, env=env)
         try:
             wait_healthy(base_url, proc)
             post_json(base_url + "/api/preset", {"name": "paper"}, auth)
             post_json(base_url + "/api/control", {"action": "start"}, auth)
-            print(f"classroom: server pid {proc.pid} at {base_url} in token mode (log: "
-                  f"{log_path}); {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
-            stalled = [open_stalled("127.0.0.1", port) for _ in range(args.stalled)]
-            print(f"{args.viewers} viewers + 1 controller + {args.stalled} stalled clients, "
-                  f"{args.seconds:g} s window")
-            print_header()
-            r = asyncio.run(run_phase(base_url, proc.pid, args.viewers, args.seconds,
-                                      max(args.warmup, 3.0), token=CLASSROOM_TOKEN))
-            print_row(args.viewers, r)
-            print(f"controller: {r['changes']} changes, applied (broadcast back) after "
-                  f"p50 {r['change_p50_ms']:.1f} ms, max {r['change_max_ms']:.1f} ms")
-            ok = (r["fps_min"] >= 48 and r["latency_p99_ms"] <= 20 and r["lateness_p99_ms"] <= 5
-                  and r["change_max_ms"] <= 100)
-            print(f"targets (fps >= 48, latency p99 <= 20 ms, lateness p99 <= 5 ms, "
-                  f"changes <= 100 ms): {'met' if ok else 'NOT met'}")
-            for sock in stalled:
-                with contextlib.suppress(OSError):
-                    sock.close()
+            print(f"{name}: server pid {proc.pid} at {base_url} (log: {log_path}); "
+                  f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}", flush=True)
+            yield proc.pid, base_url
         finally:
             stop(proc)
+
+
+@contextlib.contextmanager
+def stalled_clients(base_url: str, n: int) -> Iterator[None]:
+    """``n`` stalled websocket clients for the duration of the block."""
+    port = int(base_url.rsplit(":", 1)[1])
+    socks = [open_stalled("127.0.0.1", port) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for sock in socks:
+            with contextlib.suppress(OSError):
+                sock.close()
+
+
+def levels(args: argparse.Namespace) -> int:
+    """N reading clients for each N of ``--clients``, with the stalled ones; figures printed."""
+    with served("load-bench") as (pid, base_url):
+        post_json(base_url + "/api/params", {"_method": "PATCH", "speed": 1})
+        with stalled_clients(base_url, args.stalled):
+            print(f"{args.stalled} stalled clients connected for the whole run (handshake, then "
+                  "never read); 'dropped' and 'skipped' count within each window; 'noise': "
+                  "lateness p99 of an empty 50 Hz loop in its own process meanwhile")
+            print_header()
+            for n in (int(x) for x in args.clients.split(",") if x.strip()):
+                r = run(run_phase(base_url, pid, n, args.seconds, args.warmup))
+                print_row(n, r)
+        health = get_json(base_url + "/api/health")
+        print(f"server still healthy: {health['status'] == 'ok'} "
+              f"(load average now {os.getloadavg()[0]:.2f})")
     return 0
 
 
-async def _soak_clients(url: str, n: int, stop_event: asyncio.Event) -> None:
-    stats = [ClientStats() for _ in range(n)]
-    readies = [asyncio.Event() for _ in range(n)]
-    window = Window(start=0.0, end=float("inf"))
-    tasks = [asyncio.create_task(reader(url, s, window, r, stop_event))
-             for s, r in zip(stats, readies, strict=True)]
-    await asyncio.gather(*tasks, return_exceptions=True)
+def classroom(args: argparse.Namespace) -> int:
+    """200 viewers + 1 controller + the stalled clients, token mode; figures printed."""
+    env = {"TETHERLAB_TOKEN": CLASSROOM_TOKEN,
+           # the stalled clients are viewers too: room for all of them
+           "TETHERLAB_MAX_VIEWERS": str(args.viewers + args.stalled + 10)}
+    auth = {"Authorization": f"Bearer {CLASSROOM_TOKEN}"}
+    with served("classroom", env, auth) as (pid, base_url), \
+            stalled_clients(base_url, args.stalled):
+        print(f"token mode: {args.viewers} viewers + 1 controller + {args.stalled} stalled "
+              f"clients, {args.seconds:g} s window")
+        print_header()
+        r = run(run_phase(base_url, pid, args.viewers, args.seconds, max(args.warmup, 3.0),
+                          token=CLASSROOM_TOKEN))
+        print_row(args.viewers, r)
+        print(f"controller: {r['changes']} changes, applied (broadcast back) after "
+              f"p50 {r['change_p50_ms']:.1f} ms, max {r['change_max_ms']:.1f} ms")
+        ok = (r["fps_min"] >= 48 and r["latency_p99_ms"] <= 20 and r["lateness_p99_ms"] <= 5
+              and r["change_max_ms"] <= 100)
+        print(f"targets (fps >= 48, latency p99 <= 20 ms, lateness p99 <= 5 ms, "
+              f"changes <= 100 ms): {'met' if ok else 'NOT met'}; an empty 50 Hz loop saw "
+              f"lateness p99 {r['noise_p99_ms']:.2f} ms meanwhile")
+    return 0
 
 
 def soak(args: argparse.Namespace) -> int:
     """Speed x10 with 10 clients for ``--soak-seconds``: RSS growth and real-time factor."""
-    port = free_port()
-    base_url = f"http://127.0.0.1:{port}"
-    log_path = Path(tempfile.gettempdir()) / f"tetherlab-soak-{port}.log"
-    with log_path.open("wb") as log_file:
-        proc = spawn(port, log_file=log_file)
-        try:
-            wait_healthy(base_url, proc)
-            post_json(base_url + "/api/preset", {"name": "paper"})
-            post_json(base_url + "/api/params", {"_method": "PATCH", "speed": 10})
-            post_json(base_url + "/api/control", {"action": "start"})
-            print(f"soak: server pid {proc.pid} at {base_url} (log: {log_path}); speed x10, "
-                  f"{args.soak_clients} clients, {args.soak_seconds:g} s; "
-                  f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    with served("soak") as (pid, base_url):
+        post_json(base_url + "/api/params", {"_method": "PATCH", "speed": 10})
+        print(f"speed x10, {args.soak_clients} clients, {args.soak_seconds:g} s")
 
-            async def run() -> list[tuple[float, float, float, int]]:
-                stop_event = asyncio.Event()
-                url = base_url.replace("http://", "ws://") + "/ws"
-                clients = asyncio.create_task(_soak_clients(url, args.soak_clients, stop_event))
-                samples: list[tuple[float, float, float, int]] = []
-                end = time.monotonic() + args.soak_seconds
-                while (now := time.monotonic()) < end:
-                    state = await asyncio.to_thread(get_json, base_url + "/api/state")
-                    samples.append((now, state["t_s"], proc_rss_mb(proc.pid), state["frames"]))
-                    await asyncio.sleep(5.0)
-                stop_event.set()
-                await clients
-                return samples
+        async def sample() -> list[tuple[float, float, float, int]]:
+            stop_event = asyncio.Event()
+            _, _, clients = start_clients(ws_url(base_url), args.soak_clients,
+                                          Window(start=0.0), stop_event)
+            samples: list[tuple[float, float, float, int]] = []
+            end = time.monotonic() + args.soak_seconds
+            while (now := time.monotonic()) < end:
+                state = await asyncio.to_thread(get_json, base_url + "/api/state")
+                samples.append((now, state["t_s"], proc_rss_mb(pid), state["frames"]))
+                await asyncio.sleep(5.0)
+            stop_event.set()
+            await asyncio.gather(*clients, return_exceptions=True)
+            return samples
 
-            samples = asyncio.run(run())
-            full = [s for s in samples if s[3] >= 30_000]
-            w0, t0, _, _ = samples[1] if len(samples) > 1 else samples[0]
-            w1, t1, rss_end, _ = samples[-1]
-            rtf = (t1 - t0) / (w1 - w0)
-            print(f"{'wall s':>7} {'sim s':>8} {'RSS MB':>7} {'frames':>7}")
-            for w, t, rss, frames in samples[:: max(1, len(samples) // 12)]:
-                print(f"{w - samples[0][0]:>7.0f} {t:>8.1f} {rss:>7.1f} {frames:>7d}")
-            if full:
-                growth = rss_end - full[0][2]
-                print(f"history full after {full[0][0] - samples[0][0]:.0f} s; RSS then "
-                      f"{full[0][2]:.1f} MB, at the end {rss_end:.1f} MB: growth {growth:+.1f} MB "
-                      f"(target <= 5 MB)")
-            else:
-                growth = float("nan")
-                print("the history buffer did not fill: run longer")
-            print(f"real-time factor {rtf:.3f} over {w1 - w0:.0f} s (target 10 +- 2 %: "
-                  f"{'met' if abs(rtf - 10) <= 0.2 else 'NOT met'}); RSS growth target "
-                  f"{'met' if growth <= 5 else 'NOT met'}")
-            health = get_json(base_url + "/api/health")
-            print(f"server still healthy: {health['status'] == 'ok'}")
-        finally:
-            stop(proc)
+        samples = run(sample())
+        full = [s for s in samples if s[3] >= 30_000]
+        w0, t0, _, _ = samples[1] if len(samples) > 1 else samples[0]
+        w1, t1, rss_end, _ = samples[-1]
+        rtf = (t1 - t0) / (w1 - w0)
+        print(f"{'wall s':>7} {'sim s':>8} {'RSS MB':>7} {'frames':>7}")
+        for w, t, rss, frames in samples[:: max(1, len(samples) // 12)]:
+            print(f"{w - samples[0][0]:>7.0f} {t:>8.1f} {rss:>7.1f} {frames:>7d}")
+        if full:
+            growth = rss_end - full[0][2]
+            print(f"history full after {full[0][0] - samples[0][0]:.0f} s; RSS then "
+                  f"{full[0][2]:.1f} MB, at the end {rss_end:.1f} MB: growth {growth:+.1f} MB "
+                  f"(target <= 5 MB)")
+        else:
+            growth = float("nan")
+            print("the history buffer did not fill: run longer")
+        print(f"real-time factor {rtf:.3f} over {w1 - w0:.0f} s (target 10 +- 2 %: "
+              f"{'met' if abs(rtf - 10) <= 0.2 else 'NOT met'}); RSS growth target "
+              f"{'met' if growth <= 5 else 'NOT met'}")
+        health = get_json(base_url + "/api/health")
+        print(f"server still healthy: {health['status'] == 'ok'}")
     return 0
+
+
+def run(coro: Coroutine[Any, Any, T]) -> T:
+    """Run ``coro`` on uvloop when it is installed (as the server does): the clients' own loop
+    costs this machine's CPU, which the server under test shares."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(coro)
+    with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+        return runner.run(coro)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -373,8 +454,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clients", default="1,10,50", help="comma-separated N (default 1,10,50)")
     parser.add_argument("--stalled", type=int, default=3, help="stalled clients for the whole run")
     parser.add_argument("--seconds", type=float, default=10.0, help="measurement window, s")
-    parser.add_argument("--baseline", type=float, default=5.0,
-                        help="seconds of an empty 50 Hz sleeper measured first (0: skip)")
     parser.add_argument("--warmup", type=float, default=1.0, help="settling time per level, s")
     parser.add_argument("--classroom", action="store_true",
                         help="token mode: --viewers viewers + 1 controller + the stalled clients")
@@ -382,48 +461,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--soak", action="store_true", help="speed x10 soak (RSS, real-time factor)")
     parser.add_argument("--soak-seconds", type=float, default=300.0, help="soak duration, s")
     parser.add_argument("--soak-clients", type=int, default=10, help="soak clients")
+    parser.add_argument("--sleeper", type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.sleeper:  # the machine-noise probe: lateness samples as JSON on stdout
+        sys.stdout.write(orjson.dumps(run(sleeper_lateness(args.sleeper))).decode())
+        return 0
     if args.classroom:
         return classroom(args)
     if args.soak:
         return soak(args)
-    levels = [int(x) for x in args.clients.split(",") if x.strip()]
-
-    port = free_port()
-    base_url = f"http://127.0.0.1:{port}"
-    log_path = Path(tempfile.gettempdir()) / f"tetherlab-load-bench-{port}.log"
-    with log_path.open("wb") as log_file:
-        proc = spawn(port, log_file=log_file)
-        try:
-            wait_healthy(base_url, proc)
-            post_json(base_url + "/api/params", {"_method": "PATCH", "speed": 1})
-            post_json(base_url + "/api/preset", {"name": "paper"})
-            post_json(base_url + "/api/control", {"action": "start"})
-            print(f"server pid {proc.pid} at {base_url} (log: {log_path}); "
-                  f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
-            if args.baseline > 0:
-                base = asyncio.run(sleeper_lateness(args.baseline))
-                print(f"machine timer noise (empty 50 Hz sleeper in the bench process, "
-                      f"{args.baseline:g} s): lateness p50 {1e3 * percentile(base, 0.5):.2f} ms, "
-                      f"p99 {1e3 * percentile(base, 0.99):.2f} ms, "
-                      f"max {1e3 * max(base):.2f} ms")
-            host = "127.0.0.1"
-            stalled = [open_stalled(host, port) for _ in range(args.stalled)]
-            print(f"{args.stalled} stalled clients connected for the whole run (handshake, then "
-                  "never read); 'dropped' and 'skipped' count within each window")
-            print_header()
-            for n in levels:
-                r = asyncio.run(run_phase(base_url, proc.pid, n, args.seconds, args.warmup))
-                print_row(n, r)
-            for sock in stalled:
-                with contextlib.suppress(OSError):
-                    sock.close()
-            health = get_json(base_url + "/api/health")
-            print(f"server still healthy: {health['status'] == 'ok'} "
-                  f"(load average now {os.getloadavg()[0]:.2f})")
-        finally:
-            stop(proc)
-    return 0
+    return levels(args)
 
 
 if __name__ == "__main__":
