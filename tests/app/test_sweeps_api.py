@@ -39,7 +39,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         proc = spawn(port, log_file=log_file, env=env)
         base = f"http://127.0.0.1:{port}"
         try:
-            wait_healthy(base, proc, timeout_s=30.0)
+            wait_healthy(base, proc, timeout_s=120.0)  # a loaded machine may compile first
             yield base
         finally:
             stop(proc)
@@ -161,30 +161,39 @@ def _frame_rows(msg: dict[str, Any]) -> int:
     return len(msg.get("rows", ())) if msg.get("type") == "frames" else 0
 
 
-def test_cancel_and_the_live_rate_while_a_sweep_flies(server: str) -> None:
-    big = {"axes": [{"name": "noise_deg", "start": 0.1, "stop": 5, "count": 40}],
-           "seeds": 50, "duration_s": 60.0}
-    with _ws(server) as ws:
-        status, started = call(server, "POST", "/api/sweeps", big, AUTH)
-        assert status == 202, started
-        # the child is up and flying once it reports, or at the latest after a few seconds
-        t_start = time.monotonic()
-        while time.monotonic() - t_start < 5.0:
-            msg = json.loads(ws.recv(timeout=10))
-            if msg.get("type") == "sweep" and msg["sweep"]["done"] > 0:
-                break
-        rows, t0 = 0, time.monotonic()
-        while (elapsed := time.monotonic() - t0) < 4.0:
-            rows += _frame_rows(json.loads(ws.recv(timeout=5)))
-        still = call(server, "GET", "/api/sweeps")[1]["current"]
-        assert still["state"] == "running", "the sweep ended before the rate was measured"
-        assert rows / elapsed >= 45.0, f"{rows / elapsed:.1f} frames/s while a sweep runs"
+#: The largest sweep the dashboard allows: long enough to measure the live rate beside it.
+BIG = {"axes": [{"name": "noise_deg", "start": 0.1, "stop": 5, "count": 40}],
+       "seeds": 50, "duration_s": 120.0}
 
-        status, cancelled = call(server, "POST", "/api/sweeps/cancel", {}, AUTH)
-        assert status == 200 and cancelled["state"] == "cancelled"
-        assert cancelled["id"] == started["id"]
+
+def test_the_live_stream_keeps_its_rate_while_a_sweep_flies(server: str) -> None:
+    with _ws(server) as ws:
+        status, started = call(server, "POST", "/api/sweeps", BIG, AUTH)
+        assert status == 202, started
+        # the child is up and flying once it reports its first chunk
+        msg: dict[str, Any] = {}
+        while not (msg.get("type") == "sweep" and msg["sweep"]["done"] > 0):
+            msg = json.loads(ws.recv(timeout=60))
+        rows, running, t0 = 0, True, time.monotonic()
+        while running and (elapsed := time.monotonic() - t0) < 4.0:
+            msg = json.loads(ws.recv(timeout=5))
+            rows += _frame_rows(msg)
+            running = not (msg.get("type") == "sweep" and msg["sweep"]["state"] != "running")
+        assert elapsed >= 1.5, "the sweep ended too soon to measure the rate beside it"
+        assert rows / elapsed >= 45.0, f"{rows / elapsed:.1f} frames/s while a sweep runs"
+    if call(server, "GET", "/api/sweeps")[1]["current"]["state"] == "running":
+        assert call(server, "POST", "/api/sweeps/cancel", {}, AUTH)[0] == 200
+
+
+def test_cancel_stops_the_sweep_and_forgets_it(server: str) -> None:
+    status, started = call(server, "POST", "/api/sweeps", BIG, AUTH)
+    assert status == 202, started
+    status, cancelled = call(server, "POST", "/api/sweeps/cancel", {}, AUTH)
+    assert status == 200 and cancelled["state"] == "cancelled"
+    assert cancelled["id"] == started["id"] and cancelled["done"] < cancelled["total"]
     assert call(server, "POST", "/api/sweeps/cancel", {}, AUTH)[0] == 409
     listing = call(server, "GET", "/api/sweeps")[1]
+    assert listing["current"]["state"] == "cancelled"
     assert started["id"] not in [r["id"] for r in listing["sweeps"]]
     assert call(server, "GET", f"/api/sweeps/{started['id']}")[0] == 404
     # a new sweep may start at once

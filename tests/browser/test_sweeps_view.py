@@ -40,7 +40,7 @@ def base_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         proc = spawn(port, log_file=log_file, env=env)
         base = f"http://127.0.0.1:{port}"
         try:
-            wait_healthy(base, proc, timeout_s=30.0)
+            wait_healthy(base, proc, timeout_s=120.0)  # a loaded machine may compile first
             yield base
         finally:
             stop(proc)
