@@ -438,22 +438,22 @@ class View3D:
     def _follow(self, quad_world_m: np.ndarray) -> None:
         """Aim every following client's camera at the quad, at most once per FOLLOW_PERIOD_S.
 
-        The followed point is the quad's position low-passed in wall-clock time, so the camera
-        glides; each client's camera keeps its own direction and frames the tether
+        The camera looks at the quad's newest position: a low-pass on it would lag the paper
+        flight's fast swings by metres (at 7 m/s, 1.4 m for a 0.2 s time constant). Each client's
+        camera keeps its own direction, and its distance, which frames the tether, glides
         (:class:`app.view_camera.ChaseCamera`).
         """
         now = self._clock()
         dt = now - self._follow_wall_s
         if self._follow_at is not None and dt < FOLLOW_PERIOD_S:
             return
-        gain = 1.0 if self._follow_at is None else low_pass_gain(dt)
-        self._follow_at = quad_world_m if self._follow_at is None else (
-            self._follow_at + gain * (quad_world_m - self._follow_at))
+        self._follow_at = quad_world_m
         self._follow_wall_s = now
+        gain = low_pass_gain(dt)
         with self._lock:
             panels = [panel for panel in self._panels.values() if panel.follow]
             for panel in panels:
-                self._aim(panel, self._follow_at, gain)
+                self._aim(panel, quad_world_m, gain)
 
     def _aim(self, panel: _Panel, target: np.ndarray, gain: float) -> None:
         """One client's camera onto ``target`` (called with the lock held)."""

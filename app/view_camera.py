@@ -22,9 +22,10 @@ import numpy as np
 
 FOLLOW_PERIOD_S = 1.0 / 12.0
 """Wall-clock seconds between two camera updates of one client (at most 12 a second)."""
-FOLLOW_TAU_S = 0.2
-"""Time constant (wall-clock seconds) of the low-pass on the followed point and the distance: the
-camera glides instead of jumping at every update."""
+FOLLOW_TAU_S = 1.0
+"""Time constant (wall-clock seconds) with which the camera closes in when the tether needs less
+room: the view zooms in smoothly instead of pumping with each swing (it backs off at once, so the
+anchor never leaves the view)."""
 MIN_DISTANCE_M = 6.0
 """Closest approach: the airframe (drawn three times its size) fills a good part of the view."""
 MAX_DISTANCE_M = 150.0
@@ -123,14 +124,15 @@ class ChaseCamera:
             position_world_m: np.ndarray, look_at_world_m: np.ndarray, fov_rad: float,
             aspect: float, gain: float) -> np.ndarray:
         """The camera position for this update (the client's camera now at ``position`` looking at
-        ``look_at``); the distance moves ``gain`` of the way to :func:`chase_distance`."""
+        ``look_at``): the distance backs off to :func:`chase_distance` at once, and closes in on it
+        by ``gain`` of the way."""
         if self.direction is None:
             self.direction = chase_direction(np.asarray(position_world_m, dtype=float)
                                              - np.asarray(look_at_world_m, dtype=float))
             # Until our first command lands, the client keeps reporting where it was.
             self.sent.append(np.array(position_world_m, dtype=float))
         want = chase_distance(target_world_m, anchor_world_m, self.direction, fov_rad, aspect)
-        if not math.isfinite(self.distance_m):
+        if not (math.isfinite(self.distance_m) and want < self.distance_m):
             self.distance_m = want
         else:
             self.distance_m += gain * (want - self.distance_m)

@@ -17,7 +17,7 @@ from viser_client import SUBPROTOCOL, ViserTestClient, wait_gui
 from websockets.sync.client import connect
 from ws_helpers import ws_until
 
-from app.view3d import CONTROL_LABELS
+from app.view3d import CONTROL_LABELS, FOLLOW_LABEL
 from sim_core.params import SPEC
 
 DENSITY = CONTROL_LABELS["tether_density_kg_per_m"]
@@ -87,6 +87,54 @@ def test_scene_is_live(live_server: str, reset_live: Callable[[], Any]) -> None:
         # A REST change shows in the scene: wind makes the arrow appear.
         patch(live_server, {"wind_speed_mps": 4.0})
         assert client.wait_for(lambda c: c.nodes["/wind"].visible is True)
+
+
+def quad_position(client: ViserTestClient) -> np.ndarray | None:
+    with client._cond:
+        quad = client.nodes.get("/quad")
+        return None if quad is None or quad.position is None else np.array(quad.position)
+
+
+def distance_to_path(point: np.ndarray, path: np.ndarray) -> float:
+    """Distance from ``point`` to the polyline through ``path`` (n x 3)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    length2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
+    s = np.clip(((point - a) * ab).sum(axis=1) / length2, 0.0, 1.0)
+    return float(np.linalg.norm(a + s[:, None] * ab - point, axis=1).min())
+
+
+def test_camera_follows_the_flight(live_server: str, reset_live: Callable[[], Any]) -> None:
+    with viser_client(live_server) as client:
+        follow = wait_gui(client, FOLLOW_LABEL)
+        assert follow.value is True  # by default
+        # The paper flight climbs to 10 m: wait until it is well off the ground.
+        assert client.wait_for(lambda c: (p := quad_position(c)) is not None and p[2] > 2.0,
+                               timeout=30), quad_position(client)
+        for _ in range(3):  # a browser reports the poses it is given; none of them is a drag
+            client.echo_camera()
+            time.sleep(0.3)
+        with client._cond:
+            quad = quad_position(client)
+            look_at = client.camera["look_at"].copy()
+            recent = np.array(client.nodes["/quad"].positions[-25:])  # its last 0.5 s
+        # The camera aims at the quad as it was at the last camera update (12 a second): on its
+        # recent path (viser sends only the newest pose of each message window, so the path's
+        # points are sparse: the distance is to its segments).
+        miss = distance_to_path(look_at, recent)
+        assert miss < 0.05, (look_at, recent[-1], miss)
+        assert client.sees(quad, margin=0.2)
+        assert client.sees((0.0, 0.0, 0.0), margin=0.9)  # the anchor, so the tether, in view
+        assert client.gui[follow.uuid].value is True
+        # Unticked, the camera stays where it is while the quad flies on.
+        client.set_gui_value(follow.uuid, False)
+        time.sleep(0.5)
+        with client._cond:
+            moves, position = len(client.camera_moves), client.camera["position"].copy()
+        time.sleep(1.5)
+        assert len(client.camera_moves) == moves
+        assert np.array_equal(client.camera["position"], position)
+        assert np.linalg.norm(quad_position(client) - quad) > 0.1  # the quad did move
 
 
 def test_gui_slider_changes_the_simulation(live_server: str,
