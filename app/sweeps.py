@@ -14,6 +14,7 @@ are listed, mapped and downloaded by id.
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
 import json
 import logging
@@ -96,14 +97,23 @@ class SweepManager:
                  max_flights: int = MAX_FLIGHTS) -> None:
         self._publish = publish
         configured = root or (Path(os.environ[ROOT_ENV]) if os.environ.get(ROOT_ENV) else None)
-        self.root = configured or Path(tempfile.mkdtemp(prefix="tetherlab-sweeps-"))
-        self.root.mkdir(parents=True, exist_ok=True)
+        self._root = configured
         self.max_flights = max_flights
         self._current: dict[str, Any] | None = None
         self._process: multiprocessing.process.BaseProcess | None = None
         self._conn: Connection | None = None
         self._task: asyncio.Task[None] | None = None
         self._serial = 0
+
+    @property
+    def root(self) -> Path:
+        """The directory of finished sweeps (a temporary one, made on the first sweep and removed
+        when the server exits, unless configured)."""
+        if self._root is None:
+            self._root = Path(tempfile.mkdtemp(prefix="tetherlab-sweeps-"))
+            atexit.register(shutil.rmtree, self._root, True)
+        self._root.mkdir(parents=True, exist_ok=True)
+        return self._root
 
     # -- starting and stopping ----------------------------------------------------------------
     def check(self, spec: sweeps_core.SweepSpec) -> sweeps_core.SweepSpec:
@@ -248,9 +258,9 @@ class SweepManager:
         return {**current, "max_flights": self.max_flights}
 
     def _dir(self, sweep_id: str) -> Path:
-        if not ID_PATTERN.fullmatch(sweep_id):
+        if self._root is None or not ID_PATTERN.fullmatch(sweep_id):
             raise SweepNotFoundError("id: no such sweep")
-        path = self.root / sweep_id
+        path = self._root / sweep_id
         if not (path / "results.parquet").is_file() or not (path / "sweep.json").is_file():
             raise SweepNotFoundError("id: no such sweep")
         return path
@@ -268,8 +278,10 @@ class SweepManager:
 
     def finished(self) -> list[dict[str, Any]]:
         """Every finished sweep, newest first."""
-        out = []
-        for path in sorted(self.root.iterdir(), reverse=True):
+        out: list[dict[str, Any]] = []
+        if self._root is None or not self._root.is_dir():
+            return out
+        for path in sorted(self._root.iterdir(), reverse=True):
             with contextlib.suppress(SweepNotFoundError, OSError, ValueError, KeyError):
                 out.append(self.record(path.name))
         return out
