@@ -189,16 +189,17 @@ def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: n
 
 
 @njit(cache=True, nogil=True)
-def _dynamics(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float, wd: float,
-              out: np.ndarray) -> bool:
-    """:func:`sim_core.quadrotor.quad_dynamics` into ``out``; False where Python would raise."""
-    phi, theta, psi = x[6], x[7], x[8]
+def _dynamics(src: np.ndarray, so: int, w: np.ndarray, sp: np.ndarray, wn: float, we: float,
+              wd: float, out: np.ndarray, oo: int) -> bool:
+    """:func:`sim_core.quadrotor.quad_dynamics` of the state ``src[so:so + 12]`` into
+    ``out[oo:oo + 12]``; False where Python would raise."""
+    phi, theta, psi = src[so + 6], src[so + 7], src[so + 8]
     if math.isinf(phi) or math.isinf(theta) or math.isinf(psi):
         return False  # math.cos(inf) raises ValueError in Python
     m0, g, b, d, L = sp[0], sp[1], sp[2], sp[3], sp[4]
     Ixx, Iyy, Izz, Ir, rho = sp[5], sp[6], sp[7], sp[8], sp[9]
     anchor_n, anchor_e, half_rho_cda = sp[10], sp[11], sp[12]
-    pr, qr, rr = x[9], x[10], x[11]
+    pr, qr, rr = src[so + 9], src[so + 10], src[so + 11]
     w1, w2, w3, w4 = w[0], w[1], w[2], w[3]
     s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
     U1 = b * (s1 + s2 + s3 + s4)
@@ -211,7 +212,7 @@ def _dynamics(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float
     cp, sp_ = math.cos(psi), math.sin(psi)
     if ct == 0.0:
         return False  # ZeroDivisionError in Python
-    dx, dy, dz = x[0] - anchor_n, x[1] - anchor_e, x[2]
+    dx, dy, dz = src[so] - anchor_n, src[so + 1] - anchor_e, src[so + 2]
     length = math.sqrt(dx * dx + dy * dy + dz * dz)
     mass = m0 + rho * length
     if length > 1e-9:
@@ -219,21 +220,21 @@ def _dynamics(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float
         ftn, fte, ftd = pull * dx, pull * dy, pull * dz
     else:
         ftn = fte = ftd = 0.0
-    vn, ve, vd = x[3], x[4], x[5]
+    vn, ve, vd = src[so + 3], src[so + 4], src[so + 5]
     rvn, rve, rvd = wn - vn, we - ve, wd - vd
     drag = half_rho_cda * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
     inv_m = 1.0 / mass
-    out[0], out[1], out[2] = vn, ve, vd
-    out[3] = (-U1 * (cf * st * cp + sf * sp_) + ftn + drag * rvn) * inv_m
-    out[4] = (-U1 * (cf * st * sp_ - sf * cp) + fte + drag * rve) * inv_m
-    out[5] = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
+    out[oo], out[oo + 1], out[oo + 2] = vn, ve, vd
+    out[oo + 3] = (-U1 * (cf * st * cp + sf * sp_) + ftn + drag * rvn) * inv_m
+    out[oo + 4] = (-U1 * (cf * st * sp_ - sf * cp) + fte + drag * rve) * inv_m
+    out[oo + 5] = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
     sq_cr = sf * qr + cf * rr
-    out[6] = pr + st / ct * sq_cr
-    out[7] = cf * qr - sf * rr
-    out[8] = sq_cr / ct
-    out[9] = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx
-    out[10] = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
-    out[11] = ((Ixx - Iyy) * pr * qr + U4) / Izz
+    out[oo + 6] = pr + st / ct * sq_cr
+    out[oo + 7] = cf * qr - sf * rr
+    out[oo + 8] = sq_cr / ct
+    out[oo + 9] = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx
+    out[oo + 10] = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
+    out[oo + 11] = ((Ixx - Iyy) * pr * qr + U4) / Izz
     return True
 
 
@@ -242,28 +243,30 @@ def _rk4(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float, wd:
          h: float, n_sub: int, ws: np.ndarray) -> bool:
     """:func:`sim_core.integrators.integrate` of the dynamics, in place; False on a raise.
 
-    ``ws`` is scratch space of 60 floats.
+    ``ws`` is scratch space of 60 floats: the stages k1..k4 at 0, 12, 24, 36, the stage state
+    at 48.
     """
-    k1, k2, k3, k4, xs = ws[0:12], ws[12:24], ws[24:36], ws[36:48], ws[48:60]
     for _ in range(n_sub):
-        if not _dynamics(x, w, sp, wn, we, wd, k1):
+        if not _dynamics(x, 0, w, sp, wn, we, wd, ws, 0):
             return False
         for i in range(12):
-            xs[i] = x[i] + 0.5 * h * k1[i]
-        if not _dynamics(xs, w, sp, wn, we, wd, k2):
+            ws[48 + i] = x[i] + 0.5 * h * ws[i]
+        if not _dynamics(ws, 48, w, sp, wn, we, wd, ws, 12):
             return False
         for i in range(12):
-            xs[i] = x[i] + 0.5 * h * k2[i]
-        if not _dynamics(xs, w, sp, wn, we, wd, k3):
+            ws[48 + i] = x[i] + 0.5 * h * ws[12 + i]
+        if not _dynamics(ws, 48, w, sp, wn, we, wd, ws, 24):
             return False
         for i in range(12):
-            xs[i] = x[i] + h * k3[i]
-        if not _dynamics(xs, w, sp, wn, we, wd, k4):
+            ws[48 + i] = x[i] + h * ws[24 + i]
+        if not _dynamics(ws, 48, w, sp, wn, we, wd, ws, 36):
             return False
         for i in range(12):
-            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            x[i] = x[i] + h / 6.0 * (ws[i] + 2.0 * ws[12 + i] + 2.0 * ws[24 + i] + ws[36 + i])
     return True
 
+
+ATT, BASE, SCALE, V = 0, 4, 8, 12  # the mixer's scratch layout
 
 # Rows of sim_core.quadrotor.MIX: rotor speed deviation per unit (roll, pitch, yaw, alt) input.
 MIX = np.array([[0.0, 0.5, 0.25, 0.25], [-0.5, 0.0, -0.25, 0.25], [0.0, -0.5, 0.25, 0.25],
@@ -276,7 +279,8 @@ def _mix(trim: float, u: np.ndarray, lo: float, hi: float, omega: np.ndarray,
     """:func:`sim_core.quadrotor.mix_with_priority`; returns whether ``u`` had to give.
 
     Writes the rotor speeds to ``omega`` and the realised inputs to ``applied``; ``ws`` is
-    scratch space of 16 floats.
+    scratch space of 16 floats (the attitude parts, base speeds, scales and the group's
+    rotor deviations at ATT, BASE, SCALE and V).
     """
     r, p, y, a = u[0], u[1], u[2], u[3]
     w1 = trim + 0.5 * p + 0.25 * y + 0.25 * a
@@ -290,50 +294,50 @@ def _mix(trim: float, u: np.ndarray, lo: float, hi: float, omega: np.ndarray,
         for c in range(4):
             applied[c] = u[c]
         return False
-    att, base, scale, v = ws[0:4], ws[4:8], ws[8:12], ws[12:16]
     for i in range(4):
-        att[i] = MIX[i, 0] * r + MIX[i, 1] * p
-    amin = pymin(pymin(pymin(att[0], att[1]), att[2]), att[3])
-    amax = pymax(pymax(pymax(att[0], att[1]), att[2]), att[3])
+        ws[ATT + i] = MIX[i, 0] * r + MIX[i, 1] * p
+    amin = pymin(pymin(pymin(ws[ATT], ws[ATT + 1]), ws[ATT + 2]), ws[ATT + 3])
+    amax = pymax(pymax(pymax(ws[ATT], ws[ATT + 1]), ws[ATT + 2]), ws[ATT + 3])
     lo_b, hi_b = lo - amin, hi - amax
     collective = pymin(pymax(trim, lo_b), hi_b) if lo_b <= hi_b else 0.5 * (lo + hi)
     for i in range(4):
-        base[i] = collective
-        scale[i] = 1.0
+        ws[BASE + i] = collective
+        ws[SCALE + i] = 1.0
     for group in range(3):
         # Priority: roll and pitch first, then altitude, then yaw.
         for i in range(4):
             if group == 0:
-                v[i] = 0 + MIX[i, 0] * u[0] + MIX[i, 1] * u[1]
+                ws[V + i] = 0 + MIX[i, 0] * u[0] + MIX[i, 1] * u[1]
             elif group == 1:
-                v[i] = 0 + MIX[i, 3] * u[3]
+                ws[V + i] = 0 + MIX[i, 3] * u[3]
             else:
-                v[i] = 0 + MIX[i, 2] * u[2]
+                ws[V + i] = 0 + MIX[i, 2] * u[2]
         g = 1.0
         for i in range(4):
-            if v[i] > 0.0:
-                g = pymin(g, (hi - base[i]) / v[i])
-            elif v[i] < 0.0:
-                g = pymin(g, (lo - base[i]) / v[i])
+            if ws[V + i] > 0.0:
+                g = pymin(g, (hi - ws[BASE + i]) / ws[V + i])
+            elif ws[V + i] < 0.0:
+                g = pymin(g, (lo - ws[BASE + i]) / ws[V + i])
         g = pymax(g, 0.0)
         if group == 0:
-            scale[0] = g
-            scale[1] = g
+            ws[SCALE] = g
+            ws[SCALE + 1] = g
         elif group == 1:
-            scale[3] = g
+            ws[SCALE + 3] = g
         else:
-            scale[2] = g
+            ws[SCALE + 2] = g
         for i in range(4):
-            base[i] = pymin(pymax(base[i] + g * v[i], lo), hi)
+            ws[BASE + i] = pymin(pymax(ws[BASE + i] + g * ws[V + i], lo), hi)
     for i in range(4):
-        omega[i] = base[i]
-    if (scale[0] == 1.0 and scale[1] == 1.0 and scale[2] == 1.0 and scale[3] == 1.0
+        omega[i] = ws[BASE + i]
+    if (ws[SCALE] == 1.0 and ws[SCALE + 1] == 1.0 and ws[SCALE + 2] == 1.0
+            and ws[SCALE + 3] == 1.0
             and collective == trim):
         for c in range(4):
             applied[c] = u[c]
         return False
     for c in range(4):
-        applied[c] = u[c] * scale[c]
+        applied[c] = u[c] * ws[SCALE + c]
     applied[3] += 4.0 * (collective - trim)
     return True
 
@@ -426,6 +430,8 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
     else:
         row_kind = ROW_RLS
     ws = np.empty(60)  # RK4 stages, or the mixer's scratch
+    kq = fp[FP_KQ:FP_KQ + 4]
+    prior = sf[SF_PRIOR:SF_PRIOR + 16].reshape((4, 4))
     sp = fp[FP_STATIC:FP_STATIC + 13]
     pf = fp[FP_PF:FP_PF + 5]
     for j in range(n_steps):
@@ -513,23 +519,17 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                     xn[0] = sf[base + 2] * b0c
                     xn[1] = sf[base + 3] * b0c
                     yn = y_id[c] - 2.0 * sf[base] + sf[base + 1]
-                th = theta[c, :npar]
-                Pc = P[c, :npar, :npar]
-                xc = xn[:npar]
-                kc = gain[:npar]
                 if kind == K_WINDOW:
-                    L = ip[IP_WINDOW]
-                    res, pos = window_row(th, Pc, xc, yn, active[c], bx[c, :L, :npar],
-                                          by[c, :L], si[SI_POS + c],
-                                          sf[SF_PRIOR + 4 * c:SF_PRIOR + 4 * c + npar],
-                                          fp[FP_P0], kc, work)
+                    res, pos = window_row(theta, P, c, npar, xn, yn, active[c], bx, by,
+                                          ip[IP_WINDOW], si[SI_POS + c], prior[c], fp[FP_P0],
+                                          gain, work)
                     si[SI_POS + c] = pos
                 else:
-                    res = update_row(row_kind, th, Pc, xc, yn, active[c], row_par,
-                                     fp[FP_KQ:FP_KQ + npar], fp[FP_KR + c], kc, work)
+                    res = update_row(row_kind, theta, P, c, npar, xn, yn, active[c], row_par,
+                                     kq, fp[FP_KR + c], gain, work)
                 sf[SF_RES + c] = res
             if kind in (K_RLS, K_FORGET, K_KALMAN):
-                bound_trace_rows(P[:, :npar, :npar], tmax, fp[FP_TMIN], work)
+                bound_trace_rows(P, npar, tmax, fp[FP_TMIN], work)
         for c in range(4):
             base = SF_XREG + 4 * c
             sf[base + 1] = sf[base]
@@ -611,7 +611,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
 
         # Mixer and motor limits.
         if linear:
-            trim = math.sqrt(mass * g / four_b)
+            trim = omega_h  # the hover speed of the true mass, computed above
         else:
             tilt = pymax(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5) if finite else 1.0
             m_est = m0 + rho * pymax(y_meas[3] if finite else 0.0, 0.0)

@@ -8,10 +8,12 @@ functions call them over their leading axis, :class:`sim_core.estimator.Plackett
 same functions for every channel of every flight, so a channel gives the same bits wherever it is
 updated. The loops fix the order of every sum. numba compiles them once (cached on disk).
 
-Each row function updates ``theta`` (n,) and ``P`` (n, n) in place when the row is ``active``
-and every new value is finite (else both are left as they were), writes the gain to ``K`` (n,)
-and returns the a-priori residual Y(k) - X_k^T theta_{k-1}. ``work`` is scratch space of at
-least :func:`work_size` (n) floats, passed in so that the hot loop allocates nothing.
+Each row function updates row ``r`` of ``theta`` (rows, >= n) and ``P`` (rows, >= n, >= n), its
+first ``n`` parameters, in place when the row is ``active`` and every new value is finite (else
+both are left as they were), writes the gain to ``K`` (>= n) and returns the a-priori residual
+Y(k) - X_k^T theta_{k-1}. Rows are addressed by index, not by slicing, and ``work`` is scratch
+space of at least :func:`work_size` (n) floats passed in: the hot loop of the batch kernel then
+creates no array at all.
 """
 
 from __future__ import annotations
@@ -19,125 +21,119 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# Offsets into ``work`` for n parameters: Px (n), theta_new (n), then four n x n matrices.
+# Layout of ``work`` for n parameters: three vectors of n, then matrices of n x n at
+# 3 n + i n^2 (element (a, b) of matrix i at 3 n + i n^2 + a n + b).
 
 
 @njit(cache=True, nogil=True)
 def work_size(n: int) -> int:
     """Scratch floats a row update of ``n`` parameters needs."""
-    return 2 * n + 4 * n * n
+    return 3 * n + 4 * n * n
 
 
-@njit(cache=True, nogil=True)
-def _mat(work: np.ndarray, n: int, i: int) -> np.ndarray:
-    """The i-th n x n scratch matrix of ``work``."""
-    start = 2 * n + i * n * n
-    return work[start:start + n * n].reshape((n, n))
-
-
-@njit(cache=True, nogil=True)
-def _residual(theta: np.ndarray, x: np.ndarray, y: float) -> float:
-    """Y(k) - X_k^T theta_{k-1}."""
+@njit(cache=True, nogil=True, inline="always")
+def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> float:
+    """Y(k) - X_k^T theta_{k-1} of row r."""
     acc = 0.0
-    for i in range(theta.shape[0]):
-        acc += x[i] * theta[i]
+    for i in range(n):
+        acc += x[i] * theta[r, i]
     return y - acc
 
 
-@njit(cache=True, nogil=True)
-def _p_times_x(P: np.ndarray, x: np.ndarray, Px: np.ndarray) -> float:
-    """Px = P x; returns x^T P x."""
-    n = x.shape[0]
+@njit(cache=True, nogil=True, inline="always")
+def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -> float:
+    """P x of row r into work[0:n]; returns x^T P x."""
     xPx = 0.0
     for i in range(n):
         acc = 0.0
         for j in range(n):
-            acc += P[i, j] * x[j]
-        Px[i] = acc
+            acc += P[r, i, j] * x[j]
+        work[i] = acc
         xPx += x[i] * acc
     return xPx
 
 
-@njit(cache=True, nogil=True)
-def _joseph_into(P: np.ndarray, x: np.ndarray, K: np.ndarray, A: np.ndarray, AP: np.ndarray,
-                 out: np.ndarray) -> None:
-    """out = (I - K x^T) P (I - K x^T)^T, formed as the products.
+@njit(cache=True, nogil=True, inline="always")
+def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
+            work: np.ndarray) -> None:
+    """(I - K x^T) P (I - K x^T)^T of row r into matrix 0 of ``work``, upper triangle (j >= i)
+    only: the result is symmetric (P x must be in work[0:n]).
 
-    The same matrix written as rank-one corrections, P - K (P X)^T - ..., is algebraically equal
-    but its rounding error grows by 1/lambda per step and it loses definiteness.
+    The two products are evaluated as rank-one corrections of the factors, not expanded into
+    P - K x'P - P x K' + ...: (I - K x^T) P = P - K (P x)^T exactly for a symmetric P, then
+    M (I - K x^T)^T = M - (M x) K^T. Each equals its product for any K, which is what makes the
+    Joseph form insensitive to rounding in K (the expanded sum of four terms is not: its error
+    grows by 1/lambda per step and it loses definiteness).
     """
-    n = x.shape[0]
+    J, Mx = 3 * n, n
     for i in range(n):
+        # Row i of M = (I - K x^T) P, and (M x)_i.
+        Ki = K[i]
+        acc = 0.0
         for j in range(n):
-            A[i, j] = (1.0 if i == j else 0.0) - K[i] * x[j]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += A[i, k] * P[k, j]
-            AP[i, j] = acc
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += AP[i, k] * A[j, k]
-            out[i, j] = acc
+            m = P[r, i, j] - Ki * work[j]
+            work[J + i * n + j] = m
+            acc += m * x[j]
+        work[Mx + i] = acc
+    for i in range(n):  # M (I - K x^T)^T = M - (M x) K^T, upper triangle
+        Mxi = work[Mx + i]
+        for j in range(i, n):
+            work[J + i * n + j] -= Mxi * K[j]
 
 
-@njit(cache=True, nogil=True)
-def _accept(theta: np.ndarray, P: np.ndarray, theta_new: np.ndarray, P_new: np.ndarray,
-            active: bool) -> bool:
-    """Copy the new estimate in when the row is active and every value is finite."""
+@njit(cache=True, nogil=True, inline="always")
+def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, t_off: int,
+            p_off: int, active: bool) -> bool:
+    """Copy the new estimate (work[t_off:], and the upper triangle of work[p_off:] as n x n,
+    mirrored) into row r when the row is active and every value is finite."""
     if not active:
         return False
-    n = theta.shape[0]
     for i in range(n):
-        if not np.isfinite(theta_new[i]):
+        if not np.isfinite(work[t_off + i]):
             return False
-        for j in range(n):
-            if not np.isfinite(P_new[i, j]):
+        for j in range(i, n):
+            if not np.isfinite(work[p_off + i * n + j]):
                 return False
     for i in range(n):
-        theta[i] = theta_new[i]
-        for j in range(n):
-            P[i, j] = P_new[i, j]
+        theta[r, i] = work[t_off + i]
+        for j in range(i, n):
+            v = work[p_off + i * n + j]
+            P[r, i, j] = v
+            P[r, j, i] = v
     return True
 
 
-@njit(cache=True, nogil=True)
-def _rls(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active: bool,
-         forgetting: float, trace_max: float, K: np.ndarray,
+@njit(cache=True, nogil=True, inline="always")
+def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
+         active: bool, forgetting: float, trace_max: float, K: np.ndarray,
          work: np.ndarray) -> tuple[float, bool]:
     """RLS (eqs. 18-19); returns the residual and whether the update was applied."""
-    n = theta.shape[0]
-    Px, theta_new = work[:n], work[n:2 * n]
-    A, AP, J, P_new = _mat(work, n, 0), _mat(work, n, 1), _mat(work, n, 2), _mat(work, n, 3)
-    residual = _residual(theta, x, y)
-    denom = forgetting + _p_times_x(P, x, Px)  # lambda + X^T P X
+    T, J = 2 * n, 3 * n
+    residual = _residual(theta, r, n, x, y)
+    inv = 1.0 / (forgetting + _p_times_x(P, r, n, x, work))  # 1 / (lambda + X^T P X)
     for i in range(n):
-        K[i] = Px[i] / denom  # eq. 19's gain
-        theta_new[i] = theta[i] + K[i] * residual  # eq. 19
-    _joseph_into(P, x, K, A, AP, J)
+        K[i] = work[i] * inv  # eq. 19's gain
+        work[T + i] = theta[r, i] + K[i] * residual  # eq. 19
+    _joseph(P, r, n, x, K, work)
+    inv_lam = 1.0 / forgetting
     trace = 0.0
     for i in range(n):
-        for j in range(n):
-            # eq. 18, symmetric to the last bit (rounding in the two products is not).
-            P_new[i, j] = 0.5 * ((J[i, j] / forgetting + K[i] * K[j])
-                                 + (J[j, i] / forgetting + K[j] * K[i]))
-        trace += P_new[i, i]
+        for j in range(i, n):  # eq. 18, in place of the Joseph product (upper triangle)
+            work[J + i * n + j] = work[J + i * n + j] * inv_lam + K[i] * K[j]
+        trace += work[J + i * n + i]
     if trace > trace_max:
         scale = trace_max / max(trace, 1e-300)  # the windup bound under poor excitation
-        for i in range(n):
-            for j in range(n):
-                P_new[i, j] *= scale
-    return residual, _accept(theta, P, theta_new, P_new, active)
+        for i in range(n * n):
+            work[J + i] *= scale
+    return residual, _accept(theta, P, r, n, work, T, J, active)
 
 
-@njit(cache=True, nogil=True)
-def rls_row(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active: bool,
-            forgetting: float, trace_max: float, K: np.ndarray, work: np.ndarray) -> float:
+@njit(cache=True, nogil=True, inline="always")
+def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
+            active: bool, forgetting: float, trace_max: float, K: np.ndarray,
+            work: np.ndarray) -> float:
     """Plackett's RLS with forgetting lambda, true Joseph form and the bound trace(P) <= max."""
-    return _rls(theta, P, x, y, active, forgetting, trace_max, K, work)[0]
+    return _rls(theta, P, r, n, x, y, active, forgetting, trace_max, K, work)[0]
 
 
 @njit(cache=True, nogil=True)
@@ -148,83 +144,78 @@ def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float
     Returns the a-priori residual and whether the update was applied (a non-finite result is
     rejected, leaving ``theta`` and ``P`` untouched). The update behind PlackettRLS.
     """
-    work = np.empty(work_size(theta.shape[0]))
-    return _rls(theta, P, x, y, True, forgetting, trace_max, K, work)
-
-
-@njit(cache=True, nogil=True)
-def kalman_row(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active: bool,
-               Q: np.ndarray, R: float, K: np.ndarray, work: np.ndarray) -> float:
-    """Kalman filter for random-walk parameters: Joseph measurement update, then P + Q."""
     n = theta.shape[0]
-    Px, theta_new = work[:n], work[n:2 * n]
-    A, AP, J, P_new = _mat(work, n, 0), _mat(work, n, 1), _mat(work, n, 2), _mat(work, n, 3)
-    residual = _residual(theta, x, y)  # innovation
-    denom = R + _p_times_x(P, x, Px)  # S = R + X^T P X
+    return _rls(theta.reshape((1, n)), P.reshape((1, n, n)), 0, n, x, y, True, forgetting,
+                trace_max, K, np.empty(work_size(n)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
+               active: bool, Q: np.ndarray, R: float, K: np.ndarray, work: np.ndarray) -> float:
+    """Kalman filter for random-walk parameters: Joseph measurement update, then P + Q (n,)."""
+    T, J = 2 * n, 3 * n
+    residual = _residual(theta, r, n, x, y)  # innovation
+    inv = 1.0 / (R + _p_times_x(P, r, n, x, work))  # 1 / S, S = R + X^T P X
     for i in range(n):
-        K[i] = Px[i] / denom
-        theta_new[i] = theta[i] + K[i] * residual
-    _joseph_into(P, x, K, A, AP, J)
+        K[i] = work[i] * inv
+        work[T + i] = theta[r, i] + K[i] * residual
+    _joseph(P, r, n, x, K, work)
     for i in range(n):
-        for j in range(n):
-            P_new[i, j] = 0.5 * ((J[i, j] + R * (K[i] * K[j])) + (J[j, i] + R * (K[j] * K[i])))
-        P_new[i, i] += Q[i]  # time update: + Q
-    _accept(theta, P, theta_new, P_new, active)
+        for j in range(i, n):  # Joseph form with R (upper triangle)
+            work[J + i * n + j] += R * (K[i] * K[j])
+        work[J + i * n + i] += Q[i]  # time update: + Q
+    _accept(theta, P, r, n, work, T, J, active)
     return residual
 
 
-@njit(cache=True, nogil=True)
-def efra_row(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active: bool,
-             forgetting: float, alpha: float, beta: float, delta: float, K: np.ndarray,
-             work: np.ndarray) -> float:
+@njit(cache=True, nogil=True, inline="always")
+def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
+             active: bool, forgetting: float, alpha: float, beta: float, delta: float,
+             K: np.ndarray, work: np.ndarray) -> float:
     """EFRA: P/lambda - alpha P X X^T P / (1 + X^T P X) + beta I - delta P^2."""
-    n = theta.shape[0]
-    Px, theta_new = work[:n], work[n:2 * n]
-    raw, P_new = _mat(work, n, 0), _mat(work, n, 1)
-    residual = _residual(theta, x, y)
-    denom = 1.0 + _p_times_x(P, x, Px)
+    T, raw, Pn = 2 * n, 3 * n, 3 * n + n * n
+    residual = _residual(theta, r, n, x, y)
+    denom = 1.0 + _p_times_x(P, r, n, x, work)
     for i in range(n):
-        K[i] = alpha * Px[i] / denom
-        theta_new[i] = theta[i] + K[i] * residual
+        K[i] = alpha * work[i] / denom
+        work[T + i] = theta[r, i] + K[i] * residual
     for i in range(n):
         for j in range(n):
             PP = 0.0
             for k in range(n):
-                PP += P[i, k] * P[k, j]
-            raw[i, j] = ((P[i, j] / forgetting - K[i] * Px[j])
-                         + (beta if i == j else 0.0)) - delta * PP
+                PP += P[r, i, k] * P[r, k, j]
+            work[raw + i * n + j] = ((P[r, i, j] / forgetting - K[i] * work[j])
+                                     + (beta if i == j else 0.0)) - delta * PP
     for i in range(n):
         for j in range(n):
-            P_new[i, j] = 0.5 * (raw[i, j] + raw[j, i])
-    _accept(theta, P, theta_new, P_new, active)
+            work[Pn + i * n + j] = 0.5 * (work[raw + i * n + j] + work[raw + j * n + i])
+    _accept(theta, P, r, n, work, T, Pn, active)
     return residual
 
 
-@njit(cache=True, nogil=True)
-def nlms_row(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active: bool,
-             mu: float, eps: float, K: np.ndarray, work: np.ndarray) -> float:
+@njit(cache=True, nogil=True, inline="always")
+def nlms_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
+             active: bool, mu: float, eps: float, K: np.ndarray, work: np.ndarray) -> float:
     """Normalised gradient: theta += mu X e / (eps + X^T X); P is the step matrix."""
-    n = theta.shape[0]
-    theta_new = work[n:2 * n]
-    P_new = _mat(work, n, 0)
-    residual = _residual(theta, x, y)
+    T, Pn = 2 * n, 3 * n
+    residual = _residual(theta, r, n, x, y)
     xx = 0.0
     for i in range(n):
         xx += x[i] * x[i]
     step = mu / (eps + xx)
     for i in range(n):
         K[i] = step * x[i]
-        theta_new[i] = theta[i] + K[i] * residual
+        work[T + i] = theta[r, i] + K[i] * residual
         for j in range(n):
-            P_new[i, j] = step if i == j else 0.0
-    _accept(theta, P, theta_new, P_new, active)
+            work[Pn + i * n + j] = step if i == j else 0.0
+    _accept(theta, P, r, n, work, T, Pn, active)
     return residual
 
 
 @njit(cache=True, nogil=True)
-def _cholesky(A: np.ndarray, L: np.ndarray) -> bool:
-    """Lower Cholesky factor of a symmetric A into L; False when A is not positive definite."""
-    n = A.shape[0]
+def _cholesky(A: np.ndarray, L: np.ndarray, n: int) -> bool:
+    """Lower Cholesky factor of the symmetric n x n A into L; False when A is not positive
+    definite."""
     for j in range(n):
         d = A[j, j]
         for k in range(j):
@@ -243,37 +234,60 @@ def _cholesky(A: np.ndarray, L: np.ndarray) -> bool:
 
 
 @njit(cache=True, nogil=True)
-def window_row(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active: bool,
-               bx: np.ndarray, by: np.ndarray, pos: int, theta_prior: np.ndarray, p0: float,
-               K: np.ndarray, work: np.ndarray) -> tuple[float, int]:
-    """Sliding-window least squares over the stored samples ``bx`` (N, n), ``by`` (N,).
+def _positive_definite(P: np.ndarray, r: int, n: int, work: np.ndarray) -> bool:
+    """Whether row r of P is positive definite: the pivots of its LDL^T factorisation are > 0
+    (the test a Cholesky factorisation makes, without its square roots)."""
+    for j in range(n):
+        d = P[r, j, j]
+        for k in range(j):
+            d -= work[j * n + k] * work[j * n + k] * work[n * n + k]
+        if not d > 0.0:  # also catches NaN
+            return False
+        work[n * n + j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, n):
+            s = P[r, i, j]
+            for k in range(j):
+                s -= work[i * n + k] * work[j * n + k] * work[n * n + k]
+            work[i * n + j] = s * inv
+    return True
+
+
+@njit(cache=True, nogil=True)
+def window_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
+               active: bool, bx: np.ndarray, by: np.ndarray, N: int, pos: int,
+               theta_prior: np.ndarray, p0: float, K: np.ndarray,
+               work: np.ndarray) -> tuple[float, int]:
+    """Sliding-window least squares over the first N stored samples of row r, ``bx`` (rows,
+    >= N, >= n) and ``by`` (rows, >= N); ``theta_prior`` (n,).
 
     theta = (sum X X^T + I/p0)^-1 (sum X y + theta_prior/p0), solved by Cholesky from the
     stored samples every step (no downdating, so no rounding accumulates); P is the inverse.
     Returns the residual and the next write slot.
     """
-    n = theta.shape[0]
-    N = by.shape[0]
-    rhs, theta_new = work[:n], work[n:2 * n]
-    info, L, Li, P_new = _mat(work, n, 0), _mat(work, n, 1), _mat(work, n, 2), _mat(work, n, 3)
-    residual = _residual(theta, x, y)
+    rhs, T = 0, 2 * n
+    info = work[3 * n:3 * n + n * n].reshape((n, n))
+    L = work[3 * n + n * n:3 * n + 2 * n * n].reshape((n, n))
+    Li = work[3 * n + 2 * n * n:3 * n + 3 * n * n].reshape((n, n))
+    Pn = 3 * n + 3 * n * n
+    residual = _residual(theta, r, n, x, y)
     if active:
         for i in range(n):
-            bx[pos, i] = x[i]  # the newest sample overwrites the oldest
-        by[pos] = y
+            bx[r, pos, i] = x[i]  # the newest sample overwrites the oldest
+        by[r, pos] = y
         pos = (pos + 1) % N
     for i in range(n):
         for j in range(i, n):
             acc = 0.0
             for s in range(N):
-                acc += bx[s, i] * bx[s, j]
+                acc += bx[r, s, i] * bx[r, s, j]
             info[i, j] = acc + (1.0 / p0 if i == j else 0.0)
             info[j, i] = info[i, j]
         acc = 0.0
         for s in range(N):
-            acc += bx[s, i] * by[s]
-        rhs[i] = acc + theta_prior[i] / p0
-    if _cholesky(info, L):
+            acc += bx[r, s, i] * by[r, s]
+        work[rhs + i] = acc + theta_prior[i] / p0
+    if _cholesky(info, L, n):
         # P = info^-1 = L^-T L^-1: invert L (lower triangular), then multiply.
         for j in range(n):
             for i in range(j):
@@ -289,76 +303,69 @@ def window_row(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float, active
                 acc = 0.0
                 for k in range(j, n):
                     acc += Li[k, i] * Li[k, j]
-                P_new[i, j] = acc
-                P_new[j, i] = acc
+                work[Pn + i * n + j] = acc
+                work[Pn + j * n + i] = acc
         for i in range(n):
             acc = 0.0
             for j in range(n):
-                acc += P_new[i, j] * rhs[j]
-            theta_new[i] = acc
+                acc += work[Pn + i * n + j] * work[rhs + j]
+            work[T + i] = acc
     else:
         for i in range(n):
-            theta_new[i] = np.nan
+            work[T + i] = np.nan
             for j in range(n):
-                P_new[i, j] = np.nan
+                work[Pn + i * n + j] = np.nan
     for i in range(n):
         acc = 0.0
         for j in range(n):
-            acc += P_new[i, j] * x[j]
+            acc += work[Pn + i * n + j] * x[j]
         K[i] = acc
-    _accept(theta, P, theta_new, P_new, active)
+    _accept(theta, P, r, n, work, T, Pn, active)
     return residual, pos
 
 
 @njit(cache=True, nogil=True)
-def bound_trace_rows(P: np.ndarray, trace_max: float, p_min: float, work: np.ndarray) -> None:
-    """The windup bound of exponential forgetting over the leading axis of ``P``, in place.
+def _over(P: np.ndarray, r: int, n: int, trace_max: float, p_min: float) -> bool:
+    """Whether row r's trace passes the bound or its smallest diagonal entry the floor."""
+    trace = 0.0
+    low = P[r, 0, 0]
+    for i in range(n):
+        v = P[r, i, i]
+        trace += v
+        if np.isnan(v) or v < low:  # the smallest diagonal entry; NaN wins, as in numpy
+            low = v
+    return trace > trace_max or (p_min > 0.0 and low < p_min * n)
+
+
+@njit(cache=True, nogil=True)
+def bound_trace_rows(P: np.ndarray, n: int, trace_max: float, p_min: float,
+                     work: np.ndarray) -> None:
+    """The windup bound of exponential forgetting over the rows of ``P`` (first n x n), in place.
 
     See :func:`sim_core.estimator.bound_trace`: rows whose trace passes ``trace_max`` (or whose
     diagonal falls below ``p_min`` n) have every eigenvalue above trace_max / (2 n) put back to
-    it and every one below ``p_min`` raised to it; a row that is not positive definite (a
-    Cholesky factorisation fails) sends every row through the same repair.
+    it and every one below ``p_min`` raised to it; a row that is not positive definite sends
+    every row through the same repair.
     """
-    c, n = P.shape[0], P.shape[1]
-    level = trace_max / (2 * n)
+    c = P.shape[0]
     n_over = 0
-    first_over = -1
     for r in range(c):
-        trace = 0.0
-        low = P[r, 0, 0]
-        for i in range(n):
-            v = P[r, i, i]
-            trace += v
-            if np.isnan(v) or v < low:  # the smallest diagonal entry; NaN wins, as in numpy
-                low = v
-        if trace > trace_max or (p_min > 0.0 and low < p_min * n):
-            n_over += 1
-            if first_over < 0:
-                first_over = r
+        n_over += _over(P, r, n, trace_max, p_min)
     every = False
     if p_min > 0.0 and n_over < c:
         # Rounding at a condition number near 1/eps can leave a tiny negative eigenvalue that
-        # no diagonal shows; a Cholesky factorisation is the cheap test of definiteness.
-        L = _mat(work, n, 0)
+        # no diagonal shows; a factorisation is the cheap test of definiteness.
         for r in range(c):
-            if not _cholesky(P[r], L):
+            if not _positive_definite(P, r, n, work):
                 every = True
                 break
     if n_over == 0 and not every:
         return
-    row = _mat(work, n, 1)
+    level = trace_max / (2 * n)
     for r in range(c):
-        if not every:
-            trace = 0.0
-            low = P[r, 0, 0]
-            for i in range(n):
-                v = P[r, i, i]
-                trace += v
-                if np.isnan(v) or v < low:
-                    low = v
-            if not (trace > trace_max or (p_min > 0.0 and low < p_min * n)):
-                continue
-        w, V = np.linalg.eigh(np.ascontiguousarray(P[r]))
+        if not every and not _over(P, r, n, trace_max, p_min):
+            continue
+        w, V = np.linalg.eigh(np.ascontiguousarray(P[r, :n, :n]))
         for k in range(n):
             w[k] = level if w[k] > level else max(w[k], p_min)
         for i in range(n):
@@ -366,10 +373,10 @@ def bound_trace_rows(P: np.ndarray, trace_max: float, p_min: float, work: np.nda
                 acc = 0.0
                 for k in range(n):
                     acc += V[i, k] * w[k] * V[j, k]
-                row[i, j] = acc
+                work[i * n + j] = acc
         for i in range(n):
             for j in range(n):
-                P[r, i, j] = 0.5 * (row[i, j] + row[j, i])  # symmetric to the last bit
+                P[r, i, j] = 0.5 * (work[i * n + j] + work[j * n + i])  # symmetric to the bit
 
 
 # One entry for the recursive estimators, so that callers pick the method by a code: ``par``
@@ -379,18 +386,33 @@ ROW_RLS, ROW_KALMAN, ROW_EFRA, ROW_NLMS = 0, 1, 2, 3
 N_ROW_PAR = 7
 
 
-@njit(cache=True, nogil=True)
-def update_row(kind: int, theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float,
-               active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
-               work: np.ndarray) -> float:
-    """The row update of method ``kind`` (one of the ``ROW_*`` codes); returns the residual."""
+@njit(cache=True, nogil=True, inline="always")
+def _update(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
+            y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
+            work: np.ndarray) -> float:
     if kind == ROW_RLS:
-        return rls_row(theta, P, x, y, active, par[0], par[1], K, work)
+        return rls_row(theta, P, r, n, x, y, active, par[0], par[1], K, work)
     if kind == ROW_KALMAN:
-        return kalman_row(theta, P, x, y, active, Q, R, K, work)
+        return kalman_row(theta, P, r, n, x, y, active, Q, R, K, work)
     if kind == ROW_EFRA:
-        return efra_row(theta, P, x, y, active, par[0], par[2], par[3], par[4], K, work)
-    return nlms_row(theta, P, x, y, active, par[5], par[6], K, work)
+        return efra_row(theta, P, r, n, x, y, active, par[0], par[2], par[3], par[4], K, work)
+    return nlms_row(theta, P, r, n, x, y, active, par[5], par[6], K, work)
+
+
+@njit(cache=True, nogil=True)
+def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
+               y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
+               work: np.ndarray) -> float:
+    """The row update of method ``kind`` (one of the ``ROW_*`` codes); returns the residual.
+
+    The two structures of the lab (n = 4 and n = 2) get copies compiled for their size, whose
+    loops the compiler unrolls; the operations and their order are the same for every n.
+    """
+    if n == 4:
+        return _update(kind, theta, P, r, 4, x, y, active, par, Q, R, K, work)
+    if n == 2:
+        return _update(kind, theta, P, r, 2, x, y, active, par, Q, R, K, work)
+    return _update(kind, theta, P, r, n, x, y, active, par, Q, R, K, work)
 
 
 @njit(cache=True, nogil=True)
@@ -399,9 +421,10 @@ def update_rows(kind: int, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: n
                 K: np.ndarray, residual: np.ndarray) -> None:
     """:func:`update_row` over the leading axis: theta (c, n), P (c, n, n), X (c, n), y (c,),
     active (c,), Q (c, n), R (c,); K (c, n) and residual (c,) are written."""
-    work = np.empty(work_size(theta.shape[1]))
+    n = theta.shape[1]
+    work = np.empty(work_size(n))
     for r in range(theta.shape[0]):
-        residual[r] = update_row(kind, theta[r], P[r], X[r], y[r], active[r], par, Q[r], R[r],
+        residual[r] = update_row(kind, theta, P, r, n, X[r], y[r], active[r], par, Q[r], R[r],
                                  K[r], work)
 
 
@@ -411,13 +434,15 @@ def window_rows(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                 theta_prior: np.ndarray, p0: float, K: np.ndarray, residual: np.ndarray) -> None:
     """:func:`window_row` over the leading axis; ``bx`` (c, N, n), ``by`` (c, N) and ``pos`` (c,)
     are updated in place."""
-    work = np.empty(work_size(theta.shape[1]))
+    n = theta.shape[1]
+    work = np.empty(work_size(n))
     for r in range(theta.shape[0]):
-        residual[r], pos[r] = window_row(theta[r], P[r], X[r], y[r], active[r], bx[r], by[r],
-                                         pos[r], theta_prior[r], p0, K[r], work)
+        residual[r], pos[r] = window_row(theta, P, r, n, X[r], y[r], active[r], bx, by,
+                                         by.shape[1], pos[r], theta_prior[r], p0, K[r], work)
 
 
 @njit(cache=True, nogil=True)
 def bound_trace_batch(P: np.ndarray, trace_max: float, p_min: float) -> None:
-    """:func:`bound_trace_rows` with its own scratch space."""
-    bound_trace_rows(P, trace_max, p_min, np.empty(work_size(P.shape[1])))
+    """:func:`bound_trace_rows` over a whole (c, n, n) stack, with its own scratch space."""
+    n = P.shape[1]
+    bound_trace_rows(P, n, trace_max, p_min, np.empty(work_size(n)))
