@@ -657,7 +657,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         paths = sweep.write_outputs(out, spec, results, wall_s=wall, executor=executor,
                                     extra={"command": command})
         paths["report"] = out / "report.html"
-        write_sweep_report(results.table(), spec, paths["report"], title=command)
+        write_sweep_report(results.table(), spec, paths["report"], title=command,
+                           traces=results.kept_traces())
     except OSError as exc:
         _fail(f"--out: cannot write to {out}: {exc.strerror or exc}", status=1)
     flight_s = spec.n_flights * spec.duration_s

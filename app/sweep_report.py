@@ -168,6 +168,35 @@ def _spread_figure(table: Mapping[str, np.ndarray], spec: SweepSpec) -> dict[str
     return {"data": data, "layout": layout}
 
 
+def _traces_figure(traces: np.ndarray, spec: SweepSpec) -> dict[str, Any]:
+    """The kept flights' tracking errors against time, adaptive and fixed, channel by channel."""
+    from sim_core.batch import TRACE_SIGNALS
+
+    index = {name: i + 1 for i, name in enumerate(TRACE_SIGNALS)}  # row 0 is t_s
+    data: list[dict[str, Any]] = []
+    for ch in CHANNELS:
+        for m, flight in enumerate(traces):
+            combo, seed = spec.member(m)
+            label = ", ".join(f"{k}={v}" for k, v in zip(
+                spec.grid_names, _labels(list(spec.combination(combo).values())), strict=True))
+            for c, (control, dash) in enumerate((("adaptive", "solid"), ("fixed", "dot"))):
+                t, y, ref = flight[c, 0], flight[c, index[ch]], flight[c, index[f"{ch}_ref"]]
+                data.append({"type": "scatter", "mode": "lines", "x": t.tolist(),
+                             "y": (y - ref).tolist(), "line": {"dash": dash},
+                             "name": f"{control}: {label or 'flight'}, seed {seed}",
+                             "visible": ch == CHANNELS[0]})
+    per_channel = len(data) // len(CHANNELS)
+    buttons = [{"label": f"{ch} [{_unit_of(ch)}]", "method": "restyle",
+                "args": [{"visible": [i // per_channel == k for i in range(len(data))]}]}
+               for k, ch in enumerate(CHANNELS)]
+    layout = {"height": 420, "margin": {"t": 60, "b": 50, "l": 70, "r": 20},
+              "xaxis": {"title": {"text": "t [s]"}},
+              "yaxis": {"title": {"text": "tracking error (channel - reference)"}},
+              "updatemenus": [{"buttons": buttons, "x": 0.0, "y": 1.2, "xanchor": "left",
+                               "yanchor": "top"}]}
+    return {"data": data, "layout": layout}
+
+
 def _spec_html(spec: SweepSpec) -> str:
     rows = [("scenario", spec.scenario), ("duration", f"{spec.duration_s:g} s"),
             ("seeds", f"0..{spec.seeds - 1}"), ("flights", f"{spec.n_flights} "
@@ -180,7 +209,7 @@ def _spec_html(spec: SweepSpec) -> str:
 
 
 def render_sweep_html(table: Mapping[str, np.ndarray], spec: SweepSpec, *,
-                      title: str) -> str:
+                      title: str, traces: np.ndarray | None = None) -> str:
     """The sweep report as one self-contained HTML document.
 
     Parameters
@@ -191,6 +220,8 @@ def render_sweep_html(table: Mapping[str, np.ndarray], spec: SweepSpec, *,
         The sweep.
     title : str
         Page title and heading.
+    traces : numpy.ndarray, optional
+        Kept flights (:meth:`sim_core.sweep.Results.kept_traces`), drawn last.
     """
     names = list(spec.grid_names)
     pairs: list[tuple[str | None, str | None]]
@@ -205,6 +236,10 @@ def render_sweep_html(table: Mapping[str, np.ndarray], spec: SweepSpec, *,
                 _map_figure(table, spec, x, y)) for i, (x, y) in enumerate(pairs)]
     figures.append(("spread", "Spread over seeds of every combination's RMS error "
                     "(box: quartiles; whiskers: min and max).", _spread_figure(table, spec)))
+    if traces is not None and len(traces):
+        figures.append(("traces", f"The first {len(traces)} flight(s) kept (--keep-traces): "
+                        "tracking error, adaptive (solid) and fixed gain (dotted).",
+                        _traces_figure(traces, spec)))
     parts = []
     for anchor, caption, fig in figures:
         payload = json.dumps(_clean(fig), allow_nan=False)
@@ -227,8 +262,8 @@ def render_sweep_html(table: Mapping[str, np.ndarray], spec: SweepSpec, *,
 
 
 def write_sweep_report(table: Mapping[str, np.ndarray], spec: SweepSpec, path: str | Path, *,
-                       title: str) -> None:
+                       title: str, traces: np.ndarray | None = None) -> None:
     """Write :func:`render_sweep_html` to ``path``."""
-    text = render_sweep_html(table, spec, title=title)
+    text = render_sweep_html(table, spec, title=title, traces=traces)
     Path(path).write_text(text, encoding="utf-8")
     log.info("wrote sweep report %s (%.1f MB)", path, len(text.encode("utf-8")) / 1e6)

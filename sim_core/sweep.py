@@ -473,6 +473,13 @@ class Results:
         self.filled[index] = True
         return True
 
+    def kept_traces(self) -> np.ndarray | None:
+        """The kept flights' traces in member order, shape (flight, control, signal, sample)
+        (see :func:`sim_core.batch.fly_metrics`); None if none were kept."""
+        if not self.traces:
+            return None
+        return np.concatenate([self.traces[i] for i in sorted(self.traces)])
+
     @property
     def complete(self) -> bool:
         """True once every chunk is in."""
@@ -670,11 +677,10 @@ def write_outputs(out: Path, spec: SweepSpec, results: Results, *, wall_s: float
     record = summary_record(spec, wall_s=wall_s, executor=executor, extra=extra)
     paths["sweep"].write_text(json.dumps(record, indent=2, allow_nan=False) + "\n",
                               encoding="utf-8")
-    if results.traces:
+    traces = results.kept_traces()
+    if traces is not None:
         from .batch import TRACE_SIGNALS
 
-        # (flight, control, signal, sample): the first keep_traces members, in member order.
-        traces = np.concatenate([results.traces[i] for i in sorted(results.traces)])
         paths["traces"] = out / "traces.npz"
         np.savez_compressed(paths["traces"], traces=traces, signals=np.array(
             ["t_s", *TRACE_SIGNALS]), controls=np.array(CONTROLS))

@@ -92,6 +92,18 @@ class SweepsView {
     this.mapBox = $("#sweep-map");
     this.metric = $("#sweep-metric");
     this.channel = $("#sweep-channel");
+    // What the running (or shown) sweep holds fixed: the live settings that differ from its preset.
+    this.fixed = document.createElement("p");
+    this.fixed.id = "sweep-fixed";
+    this.fixed.className = "eq";
+    this.status.parentElement.after(this.fixed);
+  }
+
+  showFixed(spec) {
+    if (!spec) return;
+    const sets = Object.entries(spec.sets || {}).map(([k, v]) => `${k} = ${fmt(v)}`);
+    this.fixed.textContent = `Preset ${spec.scenario}, ${spec.duration_s} s flights, ` +
+      `${spec.seeds} seed(s); fixed: ${sets.length ? sets.join(", ") : "the preset's values"}.`;
   }
 
   async init() {
@@ -168,6 +180,7 @@ class SweepsView {
   // A status from the server (POST answer, GET /api/sweeps or a websocket message).
   onProgress(s, fetchWhenDone = true) {
     if (!s) return;
+    this.showFixed(s.spec);
     const running = s.state === "running";
     this.form.dataset.state = s.state;
     $("#sweep-start").disabled = running;
@@ -222,6 +235,7 @@ class SweepsView {
     try {
       this.map = await api("GET", `/api/sweeps/${record.id}/map?${q}`);
       this.record = record;
+      this.showFixed(record.spec);
       $("#sweep-map-controls").hidden = false;
       this.draw();
     } catch (err) {

@@ -79,6 +79,7 @@ def test_report_opens_offline_with_the_maps(sweep_dir: Path) -> None:
                  "fixed gain diverged", "Spread over seeds"):
         assert what in rest
     assert "Robustness map over tether_density_kg_per_m and wind_speed_mps" in rest
+    assert "The first 1 flight(s) kept (--keep-traces)" in rest
 
 
 @pytest.mark.parametrize(("extra", "message"), [
