@@ -190,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="timed repeats; the best is reported (default: 3)")
     bench.add_argument("--calls", type=_int_in(1, 10**7), default=20000, metavar="N",
                        help="updates per timed estimator loop (default: 20000)")
+    bench.add_argument("--batch", action="store_true",
+                       help="measure the batch engine instead: flight-s per second at N = 1, "
+                            "100, 1000, 10000 and the peak memory of a 10,000-flight batch")
     bench.set_defaults(handler=cmd_bench)
 
     add_sweep_parser(sub)
@@ -513,6 +516,11 @@ def time_estimators(n_calls: int = 5000, repeats: int = 3) -> dict[str, float]:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """The ``bench`` command: real-time factors of two scenarios and the RLS update cost."""
+    if args.batch:
+        from .bench_batch import run as run_batch_bench
+
+        run_batch_bench(lambda line: print(line, flush=True))
+        return 0
     if not any(os.environ.get(v) == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")):
         print("note: BLAS may be multi-threaded; for comparable numbers run with "
               "OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1", file=sys.stderr)
