@@ -50,8 +50,8 @@ RUN python3 -m venv /opt/venv \
 # Path(app.__file__).parent.parent / "static", which holds only while the packages are imported
 # from the source tree (a regular install would put app/ in site-packages without static/).
 # The tree stays root-owned and read-only for the server; its bytecode, and numba's compiled
-# PlackettRLS update (NUMBA_CACHE_DIR), are built here because the server's user cannot write
-# there.
+# PlackettRLS update, estimator rows and batch kernel (NUMBA_CACHE_DIR), are built here because
+# the server's user cannot write there.
 COPY pyproject.toml README.md /opt/tetherlab/
 COPY sim_core/ /opt/tetherlab/sim_core/
 COPY app/ /opt/tetherlab/app/
@@ -59,6 +59,7 @@ COPY static/ /opt/tetherlab/static/
 RUN pip install --no-cache-dir --no-deps --editable /opt/tetherlab \
     && python -m compileall -q /opt/tetherlab/sim_core /opt/tetherlab/app \
     && python -c "import numpy as np; from sim_core import PlackettRLS; PlackettRLS(4).update(np.ones(4), 1.0)" \
+    && python -c "from sim_core import Simulation, scenarios; from sim_core.params import apply_changes; from sim_core.batch import fly_metrics; [Simulation(apply_changes(scenarios.get('paper'), {'estimator': e})).run(3) for e in ('forgetting', 'window')]; fly_metrics([scenarios.get('paper')], [0], 0.1)" \
     && python -c "import pathlib, app; s = pathlib.Path(app.__file__).resolve().parent.parent / 'static'; assert (s / 'index.html').is_file(), s" \
     && tetherlab --help > /dev/null
 
