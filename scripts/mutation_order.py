@@ -16,7 +16,11 @@ A plain ``pytest`` run never loads this module.
 from __future__ import annotations
 
 import gc
+import logging
+import os
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 #: Fixtures that start a real server in a subprocess.
 OUT_OF_PROCESS_FIXTURES = frozenset({"live_server", "secured_server", "classroom"})
@@ -56,6 +60,10 @@ OUT_OF_SCOPE_MODULES = frozenset({"test_sweep.py", "test_sweep_cli.py", "test_sw
                                   "test_view3d.py", "test_view_feed.py", "test_view_live.py",
                                   "test_hub.py", "test_pacer.py", "test_history.py",
                                   "test_cli_report.py"})
+#: Property tests of the API (hypothesis, 150-200 examples each, each building an app and
+#: flying it): a minute per mutant under the trampolines; ``test_kills_schemas.py`` and
+#: ``test_kills_control.py`` check the same refusals case by case.
+TOO_LONG_MODULES = TOO_LONG_MODULES | {"test_fuzz.py"}
 #: Test modules whose every test runs the code in a server process of its own.
 OUT_OF_PROCESS_MODULES = frozenset({"test_serve_signal.py", "test_sweeps_api.py",
                                     "test_live_server.py"})
@@ -86,6 +94,44 @@ def _out_of_process(item: Any) -> bool:
     return name in OUT_OF_PROCESS_TESTS or bool(fixtures & OUT_OF_PROCESS_FIXTURES)
 
 
+#: Values of ``MUTANT_UNDER_TEST`` that are mutmut's own phases, not a mutant.
+_PHASES = frozenset({"", "stats", "fail", "list_all_tests", "mutant_generation"})
+
+
+def _mutant() -> str | None:
+    """The mutant this session judges (mutmut sets ``MUTANT_UNDER_TEST`` before each), or None."""
+    name = os.environ.get("MUTANT_UNDER_TEST", "")
+    return None if name in _PHASES else name
+
+
+def _warm_up_engine() -> None:
+    """Fly every estimator, model structure and plant for a few steps.
+
+    The estimators are numba functions compiled on first call (or read from numba's cache): a
+    few seconds, which every mutant's process would pay again. Run in the fork server's
+    collection, the compiled code is inherited by every mutant's process instead.
+    """
+    from sim_core import PlackettRLS, SimConfig, Simulation
+    from sim_core.params import CHOICES, apply_changes
+
+    for estimator in CHOICES["estimator"]:
+        for structure in CHOICES["model_structure"]:
+            for plant in CHOICES["plant"]:
+                cfg = apply_changes(SimConfig(), {"estimator": estimator, "plant": plant,
+                                                  "model_structure": structure})
+                Simulation(cfg, seed=0).run(3)
+    rls = PlackettRLS(4)
+    rls.update([1.0, 0.5, 0.25, 0.125], 1.0)
+
+
+def pytest_collection_finish(session: Any) -> None:
+    if session.config.option.collectonly and os.environ.get("MUTANT_UNDER_TEST", "") == "":
+        try:
+            _warm_up_engine()
+        except Exception:  # a warm-up that fails only costs time; the tests will say what broke
+            log.exception("engine warm-up failed")
+
+
 def pytest_configure(config: Any) -> None:
     """Move everything imported so far out of the garbage collector's reach.
 
@@ -97,10 +143,19 @@ def pytest_configure(config: Any) -> None:
     gc.freeze()
 
 
+def _outside_the_mutants_suite(item: Any) -> bool:
+    """An engine mutant (``sim_core.*``) is judged by the engine's tests only."""
+    mutant = _mutant()
+    return (mutant is not None and mutant.startswith("sim_core.")
+            and "tests/sim_core/" not in item.nodeid)
+
+
 def pytest_collection_modifyitems(session: Any, config: Any, items: list[Any]) -> None:
-    dropped = [item for item in items if _out_of_process(item)]
+    dropped = [item for item in items
+               if _out_of_process(item) or _outside_the_mutants_suite(item)]
     if dropped:
         config.hook.pytest_deselected(items=dropped)
-    kept = [item for item in items if not _out_of_process(item)]
+    gone = set(map(id, dropped))
+    kept = [item for item in items if id(item) not in gone]
     # sorted() is stable: within a group, pytest's order (and its fixture scoping) is kept.
     items[:] = sorted(kept, key=lambda item: _rank(item.nodeid))
