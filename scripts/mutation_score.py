@@ -12,7 +12,16 @@ The equivalent mutants are listed in ``tests/mutation_equivalents.txt``, one per
     sim_core.wind.x_gust_1cos__mutmut_3    # reason it cannot change behaviour
 
 A listed mutant that no longer survives (killed, or renamed after a code change) is reported as
-stale and not subtracted. The score is (killed + timeouts) / (checked - equivalents).
+stale and not subtracted.
+
+"No tests" mutants are of two kinds. Functions that run only while a module is imported (the
+declaration tables: :data:`IMPORT_TIME`) cannot be judged by mutmut at all: it maps mutants to
+tests by the calls made *during* a test, and at import the original code always runs. They are
+excluded, counted and listed with the reason. Any other "no tests" mutant is code no fast test
+reaches: it counts as not killed.
+
+The score is (killed + timeouts) / (killed + timeouts + survived + other no-tests), equivalents
+and import-time declarations excluded.
 """
 
 from __future__ import annotations
@@ -30,6 +39,29 @@ ROOT = Path(__file__).resolve().parent.parent
 EQUIVALENTS = ROOT / "tests" / "mutation_equivalents.txt"
 MUTMUT = Path(sys.executable).with_name("mutmut")
 LINE = re.compile(r"^\s*(\S+): (.+?)\s*$")
+SCOPE = ("sim_core/ (but rls_kernel, batch, batch_kernel, sweep), app/routes/deps.py, "
+         "app/settings.py, app/schemas.py, app/models.py, app/control.py")
+
+#: Functions called only at import, by mutmut function name -> where and what checks the result.
+IMPORT_TIME: dict[str, str] = {
+    "sim_core.telemetry.x__flight_fields":
+        "builds FLIGHT_FIELDS at import; names and units are read by every frame test",
+    "sim_core.params.x_param":
+        "the dataclass field declarations, evaluated when the class body runs; the served-spec "
+        "and range-edge tests check every declared range, choice, unit and default",
+    "sim_core.params.x__build_spec":
+        "builds SPEC at import from those declarations; checked by the same tests",
+    "app.models.x__annotation": "builds the generated models at import; test_api_models and "
+                                "the range-edge tests check them against the validator",
+    "app.models.x__description": "as app.models._annotation",
+    "app.models.x__field": "as app.models._annotation",
+    "app.models.x__alias_field": "as app.models._annotation",
+    "app.models.x__speed_field": "as app.models._annotation",
+    "app.models.x__fields": "as app.models._annotation",
+    "app.schemas.x_error_responses":
+        "the routes' OpenAPI `responses`, built when the route decorators run; checked by the "
+        "served-OpenAPI test",
+}
 
 
 def read_equivalents(path: Path = EQUIVALENTS) -> dict[str, str]:
@@ -58,21 +90,41 @@ def results() -> dict[str, str]:
     return out
 
 
+def _function(mutant: str) -> str:
+    return mutant.partition("__mutmut_")[0]
+
+
 def score(statuses: dict[str, str], equivalents: dict[str, str]) -> dict[str, object]:
+    """The figures of one run: counts by status, and the score (see the module docstring)."""
     counts = Counter(statuses.values())
     equivalent = sorted(n for n, s in statuses.items() if s == "survived" and n in equivalents)
     stale = sorted(n for n in equivalents if statuses.get(n) != "survived")
+    import_time = sorted(n for n, s in statuses.items()
+                         if s == "no tests" and _function(n) in IMPORT_TIME)
     killed = counts["killed"] + counts["caught by type check"]
-    timeouts = counts["timeout"]
+    # SIGKILL (-9, which mutmut files under "segfault") is what ends a mutant past its CPU limit.
+    timeouts = counts["timeout"] + counts["segfault"]
     survived = counts["survived"] - len(equivalent)
-    checked = killed + timeouts + survived
+    no_tests_other = counts["no tests"] - len(import_time)
+    checked = killed + timeouts + survived + no_tests_other + counts["suspicious"]
     return {
         "killed": killed, "survived": survived, "timeouts": timeouts,
-        "equivalent": len(equivalent), "no tests": counts["no tests"],
-        "suspicious": counts["suspicious"], "segfault": counts["segfault"],
+        "sigkill": counts["segfault"],
+        "equivalent": len(equivalent), "no tests": no_tests_other,
+        "import-time": len(import_time), "suspicious": counts["suspicious"],
         "not checked": counts["not checked"], "stale equivalents": stale,
+        "import-time by function": Counter(_function(n) for n in import_time),
         "score": (killed + timeouts) / checked if checked else float("nan"),
     }
+
+
+def _git_head() -> str:
+    proc = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                          text=True)
+    dirty = subprocess.run(["git", "status", "--porcelain", "--", "sim_core", "app"], cwd=ROOT,
+                           capture_output=True, text=True).stdout.strip()
+    return proc.stdout.strip() + (" (with uncommitted changes under sim_core/ or app/)"
+                                  if dirty else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list-survivors", action="store_true")
     parser.add_argument("patterns", nargs="*")
     args = parser.parse_args(argv)
+    head = _git_head()  # before the run: the code the copies are made from
     elapsed = None
     if args.run:
         start = time.monotonic()
@@ -102,27 +155,43 @@ def main(argv: list[str] | None = None) -> int:
     equivalents = read_equivalents()
     s = score(statuses, equivalents)
     print()
-    print("mutation score (sim_core/, app/routes/deps.py, app/settings.py, app/schemas.py)")
-    for key in ("killed", "survived", "timeouts", "equivalent", "no tests", "suspicious",
-                "segfault", "not checked"):
-        print(f"  {key:<12} {s[key]}")
-    print(f"  score        {100 * s['score']:.1f} %  (killed + timeouts) / (checked - equivalent)")
+    print(f"mutation score of {SCOPE}")
+    print(f"  code         {head}")
+    print(f"  mutants      {len(statuses)}")
+    labels = {"killed": "killed", "timeouts": "timeouts", "survived": "survived",
+              "no tests": "no tests (reached by no fast test: counted as not killed)",
+              "suspicious": "suspicious (counted as not killed)",
+              "equivalent": "equivalent (excluded, listed below with the reason)",
+              "import-time": "import-time declarations (excluded, listed below)",
+              "not checked": "not checked"}
+    labels["timeouts"] = f"timeouts ({s['sigkill']} of them ended by SIGKILL past the CPU limit)"
+    for key, label in labels.items():
+        print(f"  {s[key]:>6}  {label}")
+    print(f"  score        {100 * s['score']:.1f} %  (killed + timeouts) / (killed + timeouts + "
+          "survived + no tests + suspicious)")
     if elapsed is not None:
-        print(f"  run time     {elapsed / 60:.1f} min")
+        print(f"  run time     {elapsed / 60:.1f} min (mutmut run --max-children "
+              f"{args.max_children})")
     if s["stale equivalents"]:
         print("  stale entries in tests/mutation_equivalents.txt (no longer surviving):")
         for name in s["stale equivalents"]:
             print(f"    {name}")
+    if s["import-time by function"]:
+        print("  import-time declarations (mutmut runs the original at import; see IMPORT_TIME):")
+        for function, n in sorted(s["import-time by function"].items()):
+            print(f"    {n:4d}  {function}: {IMPORT_TIME[function]}")
     listed = sorted(n for n, st in statuses.items() if st == "survived" and n in equivalents)
     if listed:
         print("  equivalent mutants:")
         for name in listed:
             print(f"    {name}  # {equivalents[name]}")
     if args.list_survivors:
-        print("  survivors:")
+        print("  survivors and untested mutants:")
         for name in sorted(n for n, st in statuses.items()
-                           if st == "survived" and n not in equivalents):
-            print(f"    {name}")
+                           if (st == "survived" and n not in equivalents)
+                           or (st == "no tests" and _function(n) not in IMPORT_TIME)
+                           or st == "suspicious"):
+            print(f"    {name}: {statuses[name]}")
     return 0
 
 
