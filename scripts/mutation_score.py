@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import subprocess
 import sys
 import time
@@ -170,8 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  score        {100 * s['score']:.1f} %  (killed + timeouts) / (killed + timeouts + "
           "survived + no tests + suspicious)")
     if elapsed is not None:
+        used = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu_min = (used.ru_utime + used.ru_stime) / 60
         print(f"  run time     {elapsed / 60:.1f} min (mutmut run --max-children "
-              f"{args.max_children})")
+              f"{args.max_children}), {cpu_min:.1f} CPU-min: {cpu_min / 2:.1f} min on 2 free cores")
     if s["stale equivalents"]:
         print("  stale entries in tests/mutation_equivalents.txt (no longer surviving):")
         for name in s["stale equivalents"]:
