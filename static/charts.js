@@ -31,8 +31,8 @@ const AXIS = {
   ticklabeloverflow: "allow", // skips plotly's per-redraw label overflow pass
 };
 
-// The time axis moves on in steps of about STEP_S of wall-clock time, so that its ticks (and the
-// chart's full redraw) change a few times a second at most across all charts.
+// The time axis moves on in steps of STEP_WALL_S seconds of wall-clock time (times the speed), so
+// that its ticks, and with them the chart's full redraw, change rarely.
 const STEP_WALL_S = 2;
 // A value axis is narrowed once its data use less than this share of it.
 const SHRINK_BELOW = 0.5;
@@ -107,6 +107,11 @@ function baseLayout(fig) {
 }
 
 const DEFAULT_LABELS = { twin: "twin", flight: "flight" };
+const PLOT_CONFIG = {
+  responsive: true,
+  displaylogo: false,
+  modeBarButtonsToRemove: ["select2d", "lasso2d"],
+};
 
 // Down-sampling to the chart's pixel width: a time trace keeps, per bucket of PX_PER_BUCKET
 // pixels, its smallest and largest sample (in time order), so peaks and noise bands stay exactly
@@ -237,7 +242,8 @@ function legendHtml(fig, labels = DEFAULT_LABELS) {
   const items = [];
   for (const p of fig.panels) {
     for (const t of p.traces) {
-      items.push({ name: t.label, color: t.colour, dash: t.dash, field: t.field, width: t.width_px });
+      const { label: name, colour: color, dash, field, width_px: width } = t;
+      items.push({ name, color, dash, field, width });
     }
     for (const ml of p.model_lines) items.push({ name: ml.label, color: ml.colour, dash: "dash" });
   }
@@ -281,7 +287,7 @@ export class ChartSet {
     this.Plotly = Plotly;
     this.figures = figures;
     this.charts = [];
-    this.simRate = 1; // sim seconds per wall second, smoothed: sets the time axis's step
+    this.speed = 1; // sim seconds per wall second: sets the time axis's step
     figures.forEach((fig) => {
       const host = containers[fig.group];
       if (!host) return;
@@ -306,6 +312,8 @@ export class ChartSet {
         ranges: null, // axis name -> [lo, hi] as last drawn (null: plotly autoranges)
         userZoom: false,
         uirevision: 0,
+        plotted: false, // drawn by Plotly.react at least once (the first draw creates the plot)
+        fullAt: -Infinity,
         drawnVersion: -1,
         drawnT: NaN,
         drawnAt: -Infinity,
@@ -323,31 +331,22 @@ export class ChartSet {
     this._observe();
   }
 
-  // One Plotly.newPlot per chart, empty; data arrive through draw().
-  init() {
-    for (const c of this.charts) {
-      const data = c.templates.map((tp) => ({ ...tp.plotly, x: [], y: [] }));
-      this.Plotly.newPlot(c.div, data, c.layout, {
-        responsive: true,
-        displaylogo: false,
-        modeBarButtonsToRemove: ["select2d", "lasso2d"],
-      });
-      // A zoom or pan by the user: keep the user's ranges; a double-click (autorange): ours again.
-      c.div.on?.("plotly_relayout", (ev) => {
-        const keys = Object.keys(ev || {});
-        if (keys.some((k) => /autorange/.test(k))) {
-          c.userZoom = false;
-          // A new uirevision: plotly forgets the user's autorange, so ranges are ours again.
-          c.layout = { ...c.layout, uirevision: `tetherlab-${++c.uirevision}` };
-        } else if (keys.some((k) => /axis\d*\.range/.test(k))) {
-          c.userZoom = true;
-        } else {
-          return;
-        }
-        c.ranges = null;
-        c.layoutDirty = true;
-      });
-    }
+  // A zoom or pan by the user: keep the user's ranges; a double-click (autorange): ours again.
+  _listen(c) {
+    c.div.on?.("plotly_relayout", (ev) => {
+      const keys = Object.keys(ev || {});
+      if (keys.some((k) => /autorange/.test(k))) {
+        c.userZoom = false;
+        // A new uirevision: plotly forgets the user's autorange, so ranges are ours again.
+        c.layout = { ...c.layout, uirevision: `tetherlab-${++c.uirevision}` };
+      } else if (keys.some((k) => /axis\d*\.range/.test(k))) {
+        c.userZoom = true;
+      } else {
+        return;
+      }
+      c.ranges = null;
+      c.layoutDirty = true;
+    });
   }
 
   _observe() {
@@ -429,15 +428,15 @@ export class ChartSet {
     }
   }
 
-  // Redraw charts whose data or decorations changed, stalest first, until `budgetMs` of work is
-  // done (at least one chart per call). Most redraws only set the lines' paths and cost a fraction
-  // of a millisecond, so every visible chart is normally redrawn on every call; the full ones
-  // (a range or a label changed) take turns on a slow machine instead of stalling the page.
-  // Charts scrolled out of view are refreshed at most every `hiddenEveryMs`, when nothing visible
-  // is due; one left behind for five times that queues with the visible ones, so a busy page
-  // never starves it. Returns the charts drawn.
+  // Redraw charts whose data or decorations changed. Every due chart on screen whose ranges hold
+  // has its lines moved (a fraction of a millisecond each); then the charts that need a full
+  // Plotly.react (a range, a label or a decoration changed) get one, stalest first, until
+  // `budgetMs` of work is done (at least one per call). A chart whose full redraw must wait keeps
+  // moving on its old ranges meanwhile (data beyond them are clipped for a frame or two), so a
+  // slow machine never freezes a chart. Charts scrolled out of view are refreshed at most every
+  // `hiddenEveryMs`, when nothing on screen is due; one left behind for five times that queues
+  // with the visible ones, so a busy page never starves it. Returns the charts drawn.
   draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000 } = {}) {
-    this._trackRate(store, now);
     const due = [];
     for (const c of this.charts) {
       if (c.drawnVersion === store.version && !c.layoutDirty) continue;
@@ -455,37 +454,51 @@ export class ChartSet {
     due.sort((a, b) => (a.rank - b.rank) || (a.c.drawnAt - b.c.drawnAt) || 0);
     const t0 = performance.now();
     let drawn = 0;
-    for (const { c, boosted, rank } of due) {
-      if (drawn > 0 && !boosted && performance.now() - t0 >= budgetMs) break;
-      if (drawn > 0 && rank === 3) break; // out of view: only when nothing else was due
-      const c0 = performance.now();
-      const data = this._data(c, store);
-      const ranges = c.userZoom ? c.ranges : this._ranges(c, store, data);
-      if (c.layoutDirty || !this._sameRanges(c.ranges, ranges) || !this._setPaths(c, data)) {
-        this.Plotly.react(c.div, data, this._layout(c, ranges));
-        c.ranges = ranges;
-        c.fullDraws++;
-      }
+    const full = [];
+    const done = (c, c0) => {
       this.onChartDrawn?.(c.fig.id, performance.now() - c0);
       c.drawnVersion = store.version;
       c.hasData = store.count > 0;
       c.drawnT = store.count ? store.lastT : NaN;
       c.drawnAt = now;
       c.draws++;
-      c.layoutDirty = false;
       drawn++;
+    };
+    for (const item of due) {
+      if (item.rank === 3 && (drawn > 0 || full.length)) break; // out of view: when nothing else is
+      const c = item.c;
+      const c0 = performance.now();
+      item.data = this._data(c, store);
+      item.ranges = c.userZoom ? c.ranges : this._ranges(c, store, item.data);
+      const holds = !c.layoutDirty && c.plotted && this._sameRanges(c.ranges, item.ranges);
+      if (holds && this._setPaths(c, item.data)) done(c, c0);
+      else full.push(item);
+    }
+    full.sort((a, b) => (b.boosted - a.boosted) || (a.rank - b.rank) || (a.c.fullAt - b.c.fullAt));
+    let fulls = 0;
+    for (const { c, boosted, data, ranges } of full) {
+      const c0 = performance.now();
+      if (fulls > 0 && !boosted && c0 - t0 >= budgetMs) {
+        if (c.plotted && this._setPaths(c, data)) done(c, c0); // the full redraw waits its turn
+        continue;
+      }
+      // The first one creates the plot (with data, when there are any already).
+      this.Plotly.react(c.div, data, this._layout(c, ranges), PLOT_CONFIG);
+      if (!c.plotted) this._listen(c);
+      c.plotted = true;
+      c.ranges = ranges;
+      c.layoutDirty = false;
+      c.fullDraws++;
+      c.fullAt = now;
+      fulls++;
+      done(c, c0);
     }
     return drawn;
   }
 
-  // Sim seconds per wall second (the speed setting, as the data show it).
-  _trackRate(store, now) {
-    const last = this._rateAt;
-    this._rateAt = { t: store.lastT, now };
-    if (!last || !Number.isFinite(last.t) || !Number.isFinite(store.lastT)) return;
-    const dWall = (now - last.now) / 1000;
-    const dSim = store.lastT - last.t;
-    if (dWall > 0 && dSim > 0) this.simRate += 0.2 * (dSim / dWall - this.simRate);
+  // The speed setting (sim seconds per wall second): the time axis steps in proportion.
+  setSpeed(speed) {
+    if (typeof speed === "number" && speed > 0) this.speed = speed;
   }
 
   // The chart's traces with their (down-sampled) data, in display units.
@@ -514,13 +527,15 @@ export class ChartSet {
       if (r) out.xaxis = r;
     } else if (store.count) {
       const t = store.series("t_s");
-      const step = niceStep(STEP_WALL_S * Math.max(1, this.simRate));
+      const step = niceStep(STEP_WALL_S * Math.max(1, this.speed));
       const shift = c.phase * step;
       const t1 = Math.ceil((store.lastT + shift) / step) * step - shift;
-      const span = (store.capacity - 1) * (t.length > 1 ? (t[t.length - 1] - t[0]) / (t.length - 1)
-        : 0.02);
-      const full = store.count >= store.capacity;
-      const t0 = full ? t1 - niceStep(span) - step : Math.floor((t[0] + shift) / step) * step - shift;
+      // The window the store holds (capacity samples), once it is full: then the axis moves.
+      const dt = t.length > 1 ? (t[t.length - 1] - t[0]) / (t.length - 1) : 0.02;
+      const span = niceStep((store.capacity - 1) * dt) + step;
+      const t0 = store.count >= store.capacity
+        ? t1 - span
+        : Math.floor((t[0] + shift) / step) * step - shift;
       out.xaxis = [t0, Math.max(t1, t0 + step)];
     }
     c.fig.panels.forEach((p, i) => {

@@ -127,8 +127,7 @@ function main() {
   const buildCharts = (figures) => {
     if (!Plotly || !Array.isArray(figures)) return;
     tl.figures = figures;
-    charts = new ChartSet(Plotly, groups, figures);
-    charts.init();
+    charts = new ChartSet(Plotly, groups, figures); // each plot is created by its first draw
     tl.pointCounts = () => charts.pointCounts();
     tl.drawCounts = (full) => charts.drawCounts(full);
     tl.plottedT = () => charts.plottedT();
@@ -138,6 +137,7 @@ function main() {
     if (tl.schema) charts.setSchema(tl.schema.map((f) => f.name));
     if (tl.labels) charts.setLabels(tl.labels);
     if (tl.lastParams) charts.setParams(tl.lastParams);
+    if (tl.state) charts.setSpeed(tl.state.speed);
   };
   fetch("/api/figures", { cache: "no-store" })
     .then((r) => (r.ok ? r.json() : Promise.reject(new Error(`HTTP ${r.status}`))))
@@ -229,7 +229,10 @@ function main() {
     if (!s) return;
     state = { ...state, ...s };
     tl.state = state;
-    if (typeof s.speed === "number") controls.apply({ speed: s.speed });
+    if (typeof s.speed === "number") {
+      controls.apply({ speed: s.speed });
+      charts?.setSpeed(s.speed);
+    }
     if (typeof s.preset === "string" && document.activeElement !== preset) {
       if ([...preset.options].some((o) => o.value === s.preset)) preset.value = s.preset;
     }
