@@ -1,9 +1,11 @@
-"""tetherlab's engine: the tethered, mass-varying quad-rotor of the paper, pure numpy.
+"""tetherlab's engine: the tethered, mass-varying quad-rotor of the paper (numpy; the estimator
+rows and the batch kernel compiled with numba on first use).
 
 Import this package for the simulation; it never imports a web framework.
 """
 
 from . import scenarios
+from .batch import fly_metrics
 from .controller import PIDA, adaptive_gain, closed_loop_polynomial
 from .estimator import PlackettRLS, rls_update
 from .linear_plant import double_integrator_zoh
@@ -43,6 +45,7 @@ __all__ = [
     "double_integrator_zoh",
     "field_names",
     "flat_params",
+    "fly_metrics",
     "hover_speed_radps",
     "linear_gains",
     "quad_dynamics",

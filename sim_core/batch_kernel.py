@@ -117,11 +117,11 @@ def _pymin(a: float, b: float) -> float:
     return b if b < a else a
 
 
-pymax = njit(cache=True, nogil=True, inline="always")(_pymax)
-pymin = njit(cache=True, nogil=True, inline="always")(_pymin)
+pymax = njit(cache=True, nogil=True, inline="always", error_model="numpy")(_pymax)
+pymin = njit(cache=True, nogil=True, inline="always", error_model="numpy")(_pymin)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarray,
                       normals: np.ndarray, dither: np.ndarray, refs_out: np.ndarray,
                       wind_out: np.ndarray) -> None:
@@ -188,7 +188,7 @@ def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: n
         me[m, ME_BUCKET] = bucket
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _dynamics(src: np.ndarray, so: int, w: np.ndarray, sp: np.ndarray, wn: float, we: float,
               wd: float, out: np.ndarray, oo: int) -> bool:
     """:func:`sim_core.quadrotor.quad_dynamics` of the state ``src[so:so + 12]`` into
@@ -238,7 +238,7 @@ def _dynamics(src: np.ndarray, so: int, w: np.ndarray, sp: np.ndarray, wn: float
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _rk4(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float, wd: float,
          h: float, n_sub: int, ws: np.ndarray) -> bool:
     """:func:`sim_core.integrators.integrate` of the dynamics, in place; False on a raise.
@@ -273,7 +273,7 @@ MIX = np.array([[0.0, 0.5, 0.25, 0.25], [-0.5, 0.0, -0.25, 0.25], [0.0, -0.5, 0.
                 [0.5, 0.0, -0.25, 0.25]])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mix(trim: float, u: np.ndarray, lo: float, hi: float, omega: np.ndarray,
          applied: np.ndarray, ws: np.ndarray) -> bool:
     """:func:`sim_core.quadrotor.mix_with_priority`; returns whether ``u`` had to give.
@@ -342,7 +342,7 @@ def _mix(trim: float, u: np.ndarray, lo: float, hi: float, omega: np.ndarray,
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _sign(v: float) -> float:
     """numpy's sign: -1, 0, 1, NaN for NaN."""
     if v > 0.0:
@@ -352,7 +352,7 @@ def _sign(v: float) -> float:
     return v  # 0.0 or NaN
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray,
                   si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray,
                   by: np.ndarray, refs: np.ndarray, noise: np.ndarray, wind: np.ndarray,
@@ -380,7 +380,7 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
              hist[f], transient_s, rec[f] if f < n_rec else rec[0], rec_every if f < n_rec else 0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray,
          si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray,
          refs_m: np.ndarray, noise_m: np.ndarray, wind_m: np.ndarray, ac: np.ndarray,
@@ -431,6 +431,21 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
         row_kind = ROW_RLS
     ws = np.empty(60)  # RK4 stages, or the mixer's scratch
     kq = fp[FP_KQ:FP_KQ + 4]
+    # Constants as locals: the compiler cannot keep them in registers while it must assume that
+    # the state arrays written every step alias the parameter array.
+    anchor_x, anchor_y, two = fp[FP_ANCHOR_X], fp[FP_ANCHOR_Y], fp[FP_TWO]
+    gc0, gc1, gc2, gc3 = fp[FP_GAIN_COEF], fp[FP_GAIN_COEF + 1], fp[FP_GAIN_COEF + 2], \
+        fp[FP_GAIN_COEF + 3]
+    f00, f01, f10, f11 = fp[FP_PID], fp[FP_PID + 1], fp[FP_PID + 2], fp[FP_PID + 3]
+    g0, g1, w2, zw2 = fp[FP_PID + 4], fp[FP_PID + 5], fp[FP_PID + 6], fp[FP_PID + 7]
+    lim, Kp, Ki, Kd, Ka = fp[FP_ILIM], fp[FP_KP], fp[FP_KI], fp[FP_KD], fp[FP_KA]
+    adapt_after, slew = fp[FP_ADAPT_AFTER], fp[FP_SLEW] * T
+    tmin, drag_c = fp[FP_TMIN], fp[FP_DRAG]
+    b0v = np.empty(4)
+    M_nom_v = np.empty(4)
+    for c in range(4):
+        b0v[c] = fp[FP_B0 + c]
+        M_nom_v[c] = fp[FP_M_NOM + c]
     prior = sf[SF_PRIOR:SF_PRIOR + 16].reshape((4, 4))
     sp = fp[FP_STATIC:FP_STATIC + 13]
     pf = fp[FP_PF:FP_PF + 5]
@@ -445,15 +460,14 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
         else:
             y_true[0], y_true[1], y_true[2], y_true[3] = x[6], x[7], x[8], -x[2]
             px, py, pz, vx, vy, vz = x[0], -x[1], -x[2], x[3], -x[4], -x[5]
-        dx, dy = px - fp[FP_ANCHOR_X], py - fp[FP_ANCHOR_Y]
+        dx, dy = px - anchor_x, py - anchor_y
         # Python's h ** 2 is libm's pow(h, 2.0), which may differ from h * h in the last bit:
         # the exponent comes from a parameter so that LLVM calls pow instead of squaring.
-        length = math.sqrt(dx * dx + dy * dy + math.pow(pymax(pz, 0.0), fp[FP_TWO]))
+        length = math.sqrt(dx * dx + dy * dy + math.pow(pymax(pz, 0.0), two))
         mass = m0 + rho * pymax(pz if linear else length, 0.0)
         omega_h = math.sqrt(mass * g / four_b)
-        for c in range(3):
-            K[c] = fp[FP_GAIN_COEF + c] * omega_h
-        K[3] = fp[FP_GAIN_COEF + 3] * omega_h / mass
+        K[0], K[1], K[2] = gc0 * omega_h, gc1 * omega_h, gc2 * omega_h
+        K[3] = gc3 * omega_h / mass
         for c in range(4):
             y_meas[c] = y_true[c] + noise_m[j, c]
         total = 0.0
@@ -508,7 +522,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
         if any_active and identify:
             for c in range(4):
                 base = SF_XREG + 4 * c
-                b0c = fp[FP_B0 + c]
+                b0c = b0v[c]
                 if npar == 4:
                     xn[0] = sf[base] * 1.0
                     xn[1] = sf[base + 1] * 1.0
@@ -529,14 +543,14 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                                      kq, fp[FP_KR + c], gain, work)
                 sf[SF_RES + c] = res
             if kind in (K_RLS, K_FORGET, K_KALMAN):
-                bound_trace_rows(P, npar, tmax, fp[FP_TMIN], work)
+                bound_trace_rows(P, npar, tmax, tmin, work)
         for c in range(4):
             base = SF_XREG + 4 * c
             sf[base + 1] = sf[base]
             sf[base] = y_id[c]
         # Physical (-a1, -a2, b1, b2) from the normalised estimate.
         for c in range(4):
-            b0c = fp[FP_B0 + c]
+            b0c = b0v[c]
             if npar == 4:
                 th_phys[c, 0] = theta[c, 0] * 1.0
                 th_phys[c, 1] = theta[c, 1] * 1.0
@@ -550,13 +564,12 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
 
         # Adaptive gain M, the band as the last resort.
         any_band = False
-        if adaptive and k * T >= fp[FP_ADAPT_AFTER]:
-            slew = fp[FP_SLEW] * T
+        if adaptive and k * T >= adapt_after:
             for c in range(4):
                 b_hat = (th_phys[c, 2] if ip[IP_GAIN_SRC] == 0
                          else 0.5 * (th_phys[c, 2] + th_phys[c, 3]))
                 M_prev = sf[SF_M + c]
-                M_nom = fp[FP_M_NOM + c]
+                M_nom = M_nom_v[c]
                 Mc = half_T2 / b_hat if 0.0 < b_hat < np.inf else M_prev
                 if not math.isfinite(Mc):
                     Mc = M_prev
@@ -571,7 +584,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                 any_band = any_band or band_hit[c]
         else:
             for c in range(4):
-                sf[SF_M + c] = fp[FP_M_NOM + c]
+                sf[SF_M + c] = M_nom_v[c]
                 band_hit[c] = False
 
         # PID-A, eq. 23, u = Gc M, with the anti-windup hold.
@@ -584,9 +597,6 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                 sf[SF_EF + c] = error[c]
                 sf[SF_EPREV + c] = error[c]
             si[SI_PID_STARTED] = 1
-        f00, f01, f10, f11 = fp[FP_PID], fp[FP_PID + 1], fp[FP_PID + 2], fp[FP_PID + 3]
-        g0, g1, w2, zw2 = fp[FP_PID + 4], fp[FP_PID + 5], fp[FP_PID + 6], fp[FP_PID + 7]
-        lim = fp[FP_ILIM]
         total = 0.0
         for c in range(4):
             hold = any_clipped and si[SI_CLIPPED + c] != 0 and (
@@ -602,7 +612,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
             sf[SF_EF + c], sf[SF_EDOT + c], sf[SF_EDDOT + c] = ef, ed, edd
             sf[SF_INT + c] = integral
             sf[SF_EPREV + c] = ei
-            gc = fp[FP_KP] * ei + fp[FP_KI] * integral + fp[FP_KD] * ed + fp[FP_KA] * edd
+            gc = Kp * ei + Ki * integral + Kd * ed + Ka * edd
             u_cmd[c] = gc * sf[SF_M + c]
             total += u_cmd[c]
         if not math.isfinite(total):
@@ -636,7 +646,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
         wx, wy, wz = wind_m[j, 0], wind_m[j, 1], wind_m[j, 2]
         if linear:
             rx, ry, rz = wx - vx, wy - vy, wz - vz
-            drag = fp[FP_DRAG] * math.sqrt(rx * rx + ry * ry + rz * rz) / mass
+            drag = drag_c * math.sqrt(rx * rx + ry * ry + rz * rz) / mass
             for c in range(4):
                 acc = K[c] * u[c]
                 if c == 3:
@@ -731,7 +741,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                 r[b + 14] = 0.0 if active[c] else 1.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def medians(hist: np.ndarray, n_steps: int, out: np.ndarray) -> None:
     """Median over the finite entries of ``hist[f, :n_steps, c]`` into ``out[f, c]`` (NaN if none)."""
     buf = np.empty(n_steps)

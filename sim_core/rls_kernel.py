@@ -25,13 +25,13 @@ from numba import njit
 # 3 n + i n^2 (element (a, b) of matrix i at 3 n + i n^2 + a n + b).
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def work_size(n: int) -> int:
     """Scratch floats a row update of ``n`` parameters needs."""
     return 3 * n + 4 * n * n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> float:
     """Y(k) - X_k^T theta_{k-1} of row r."""
     acc = 0.0
@@ -40,7 +40,7 @@ def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> flo
     return y - acc
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -> float:
     """P x of row r into work[0:n]; returns x^T P x."""
     xPx = 0.0
@@ -53,7 +53,7 @@ def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -
     return xPx
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
             work: np.ndarray) -> None:
     """(I - K x^T) P (I - K x^T)^T of row r into matrix 0 of ``work``, upper triangle (j >= i)
@@ -81,7 +81,7 @@ def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
             work[J + i * n + j] -= Mxi * K[j]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, t_off: int,
             p_off: int, active: bool) -> bool:
     """Copy the new estimate (work[t_off:], and the upper triangle of work[p_off:] as n x n,
@@ -103,7 +103,7 @@ def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, 
     return True
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
          active: bool, forgetting: float, trace_max: float, K: np.ndarray,
          work: np.ndarray) -> tuple[float, bool]:
@@ -128,7 +128,7 @@ def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: flo
     return residual, _accept(theta, P, r, n, work, T, J, active)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
             active: bool, forgetting: float, trace_max: float, K: np.ndarray,
             work: np.ndarray) -> float:
@@ -136,7 +136,7 @@ def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: 
     return _rls(theta, P, r, n, x, y, active, forgetting, trace_max, K, work)[0]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float,
                        forgetting: float, trace_max: float, K: np.ndarray) -> tuple[float, bool]:
     """One RLS update of ``theta`` (n,) and ``P`` (n, n) in place; the gain goes to ``K`` (n,).
@@ -149,7 +149,7 @@ def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float
                 trace_max, K, np.empty(work_size(n)))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
                active: bool, Q: np.ndarray, R: float, K: np.ndarray, work: np.ndarray) -> float:
     """Kalman filter for random-walk parameters: Joseph measurement update, then P + Q (n,)."""
@@ -168,7 +168,7 @@ def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, 
     return residual
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
              active: bool, forgetting: float, alpha: float, beta: float, delta: float,
              K: np.ndarray, work: np.ndarray) -> float:
@@ -193,7 +193,7 @@ def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y:
     return residual
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def nlms_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
              active: bool, mu: float, eps: float, K: np.ndarray, work: np.ndarray) -> float:
     """Normalised gradient: theta += mu X e / (eps + X^T X); P is the step matrix."""
@@ -212,7 +212,7 @@ def nlms_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y:
     return residual
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _cholesky(A: np.ndarray, L: np.ndarray, n: int) -> bool:
     """Lower Cholesky factor of the symmetric n x n A into L; False when A is not positive
     definite."""
@@ -233,7 +233,7 @@ def _cholesky(A: np.ndarray, L: np.ndarray, n: int) -> bool:
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _positive_definite(P: np.ndarray, r: int, n: int, work: np.ndarray) -> bool:
     """Whether row r of P is positive definite: the pivots of its LDL^T factorisation are > 0
     (the test a Cholesky factorisation makes, without its square roots)."""
@@ -253,7 +253,7 @@ def _positive_definite(P: np.ndarray, r: int, n: int, work: np.ndarray) -> bool:
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def window_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
                active: bool, bx: np.ndarray, by: np.ndarray, N: int, pos: int,
                theta_prior: np.ndarray, p0: float, K: np.ndarray,
@@ -324,7 +324,7 @@ def window_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, 
     return residual, pos
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _over(P: np.ndarray, r: int, n: int, trace_max: float, p_min: float) -> bool:
     """Whether row r's trace passes the bound or its smallest diagonal entry the floor."""
     trace = 0.0
@@ -337,7 +337,7 @@ def _over(P: np.ndarray, r: int, n: int, trace_max: float, p_min: float) -> bool
     return trace > trace_max or (p_min > 0.0 and low < p_min * n)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def bound_trace_rows(P: np.ndarray, n: int, trace_max: float, p_min: float,
                      work: np.ndarray) -> None:
     """The windup bound of exponential forgetting over the rows of ``P`` (first n x n), in place.
@@ -386,7 +386,7 @@ ROW_RLS, ROW_KALMAN, ROW_EFRA, ROW_NLMS = 0, 1, 2, 3
 N_ROW_PAR = 7
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _update(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
             y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
             work: np.ndarray) -> float:
@@ -399,7 +399,7 @@ def _update(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.n
     return nlms_row(theta, P, r, n, x, y, active, par[5], par[6], K, work)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
                y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
                work: np.ndarray) -> float:
@@ -415,7 +415,7 @@ def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: n
     return _update(kind, theta, P, r, n, x, y, active, par, Q, R, K, work)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def update_rows(kind: int, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                 active: np.ndarray, par: np.ndarray, Q: np.ndarray, R: np.ndarray,
                 K: np.ndarray, residual: np.ndarray) -> None:
@@ -428,7 +428,7 @@ def update_rows(kind: int, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: n
                                  K[r], work)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def window_rows(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                 active: np.ndarray, bx: np.ndarray, by: np.ndarray, pos: np.ndarray,
                 theta_prior: np.ndarray, p0: float, K: np.ndarray, residual: np.ndarray) -> None:
@@ -441,7 +441,7 @@ def window_rows(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                                          by.shape[1], pos[r], theta_prior[r], p0, K[r], work)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def bound_trace_batch(P: np.ndarray, trace_max: float, p_min: float) -> None:
     """:func:`bound_trace_rows` over a whole (c, n, n) stack, with its own scratch space."""
     n = P.shape[1]
