@@ -1,14 +1,25 @@
 """pytest plugin for mutation runs (``-p scripts.mutation_order``, set in ``[tool.mutmut]``).
 
+What a mutant costs is what decides whether a full run fits the CI limit (90 min on 2 cores): a
+surviving mutant runs every test mutmut chose for it, a killed one runs until the first failure.
+
 * Deselects the tests that exercise the code in another process (the session's real servers
-  ``live_server`` / ``secured_server``, and the few tests that spawn a server or an interpreter):
-  mutmut maps mutants to tests by the calls it records *in the test process*, so those tests are
-  never chosen for a mutant; they would only lengthen the stats and clean runs, and make them flaky
-  on a loaded machine (a server that takes more than its 30 s to answer). Their in-process
+  ``live_server`` / ``secured_server`` / ``classroom``, the modules that start their own, and the
+  few tests that spawn a server or an interpreter): mutmut maps mutants to tests by the calls it
+  records *in the test process*, so those tests are never chosen for a mutant; they would only
+  lengthen the stats and clean runs, and make them flaky on a loaded machine. Their in-process
   counterparts (``tests/app/test_api.py``, ``tests/app/test_kills_access.py``) stay.
+* Deselects the slow tests (``TOO_LONG_*``, and any marked ``slow``) and the modules of code
+  outside the scope (``OUT_OF_SCOPE_MODULES``); ``make test`` still runs them all.
+* An engine mutant (``sim_core.*``) is judged by the engine's tests (``tests/sim_core``) only:
+  the app's tests fly the same engine more slowly and would only lengthen every survivor.
 * Orders the rest so a killed mutant costs little: mutmut stops at the first failure (``-x``), so
   the targeted ``test_kills_*`` files run first, then the engine's tests, then the app's, each group
-  in its usual order.
+  in mutmut's order (fastest first).
+* In the fork server's collection (mutmut's warm-up) it flies every estimator once, so numba's
+  compiled code is inherited by each mutant's process instead of compiled (or read from the
+  cache, seconds) again in each; and every session freezes the imported heap
+  (:func:`gc.freeze`) so the collector does not walk it.
 
 A plain ``pytest`` run never loads this module.
 """
