@@ -42,7 +42,13 @@ from typing import Any, Literal
 import numpy as np
 import viser
 
-from app.view_camera import FOLLOW_PERIOD_S, UP_WORLD, ChaseCamera, low_pass_gain
+from app.view_camera import (
+    FOLLOW_PERIOD_S,
+    UP_WORLD,
+    ChaseCamera,
+    chase_direction,
+    low_pass_gain,
+)
 from app.viser_proxy import CONTROL_HEADER, RENDER_HEADER
 from sim_core import scenarios
 from sim_core.params import CHANNELS, SPEC, ParamSpec, QuadParams, SimConfig, flat_params
@@ -60,6 +66,11 @@ FOLLOW_LABEL = "Camera follows quad"
 FOLLOW_DEFAULT = True
 """Each client's camera follows the quad (see :mod:`app.view_camera`) until the user moves the
 camera or unticks the box."""
+# Close enough that the quad reads at dashboard size; the paper flight swings over +-10 m in x, so
+# the view still holds most of it. Followed, the camera keeps this direction to start with (the
+# browser's first camera reports are start-up defaults, not a choice).
+INITIAL_CAMERA_M = (11.0, -11.0, 8.0)
+INITIAL_LOOK_AT_M = (0.0, 0.0, 3.0)
 WIND_ARROW_M_PER_MPS = 0.25
 WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
 """The wind arrow starts this far from the quad (world frame) so it does not hide the airframe."""
@@ -338,10 +349,8 @@ class View3D:
     def _build_scene(self, server: viser.ViserServer) -> None:
         scene = server.scene
         scene.set_up_direction("+z")
-        # Close enough that the quad reads at dashboard size; the paper flight swings over
-        # +-10 m in x, so the view still holds most of it.
-        server.initial_camera.position = (11.0, -11.0, 8.0)
-        server.initial_camera.look_at = (0.0, 0.0, 3.0)
+        server.initial_camera.position = INITIAL_CAMERA_M
+        server.initial_camera.look_at = INITIAL_LOOK_AT_M
         scene.add_grid("/ground", width=60.0, height=60.0, plane="xy", cell_size=1.0,
                        section_size=5.0)
         ax, ay, az = (float(v) for v in self._anchor)
@@ -481,9 +490,7 @@ class View3D:
         camera, so that client stops following (its box is unticked)."""
         with self._lock:
             panel = self._panels.get(client_id)
-            if panel is None or not panel.follow or not panel.chase.sent:
-                return
-            if panel.chase.is_echo(position_world_m):
+            if panel is None or not panel.follow or not panel.chase.user_moved(position_world_m):
                 return
             logger.info("view3d: client %s moved its camera: following stops", client_id)
             self._set_follow(panel, False)
@@ -661,7 +668,9 @@ class View3D:
         with self._lock:
             if self._server is None or client.client_id in self._panels:
                 return
-            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id))
+            panel = _Panel(client=client, allowed=self._client_allowed(client.client_id),
+                           chase=ChaseCamera(chase_direction(np.subtract(INITIAL_CAMERA_M,
+                                                                         INITIAL_LOOK_AT_M))))
             if self.viewer_client(client.client_id).software_rendering:
                 # Three cascaded shadow maps, each a pass over the scene per frame, on the CPU
                 # that also draws the page's charts: this client's view goes without shadows.

@@ -8,9 +8,11 @@ tether's anchor inside :data:`FRAME_SHARE` of the view frustum (the quad is at i
 the frustum is convex, so the whole straight tether is then in view too).
 
 Who moved a camera? Viser reports every camera pose the browser takes, ours included, some time
-after we sent it. :class:`ChaseCamera` remembers the positions it commanded: a reported position
-that matches none of them is the user's own (orbit, zoom and pan all move the camera), and
-following then stops, so a drag never fights the follow.
+after we sent it. :class:`ChaseCamera` remembers the positions it commanded: once the browser has
+reported one of them (it has caught up with our commands), a reported position that matches none
+of them is the user's own (orbit, zoom and pan all move the camera), and following then stops, so
+a drag never fights the follow. Before that, the browser's reports are its start-up churn (a real
+browser reports a default pose, then another, then the initial camera) and are not the user's.
 """
 
 from __future__ import annotations
@@ -109,16 +111,21 @@ def low_pass_gain(dt_s: float, tau_s: float = FOLLOW_TAU_S) -> float:
 class ChaseCamera:
     """One client's follow state: its chase direction, smoothed distance, commanded positions."""
 
-    def __init__(self) -> None:
-        self.direction: np.ndarray | None = None
+    def __init__(self, direction: np.ndarray | None = None) -> None:
+        #: Unit vector from the quad to the camera; None: taken from the client's camera.
+        self.direction = direction
         self.distance_m = math.nan
         self.sent: deque[np.ndarray] = deque(maxlen=ECHO_KEEP)
+        #: True once the client reported a position we commanded.
+        self.caught_up = False
 
     def restart(self) -> None:
-        """Forget the direction, distance and commands (following switched on, or stopped)."""
+        """Forget the direction, distance and commands (following switched on, or stopped): the
+        next :meth:`aim` starts from the client's camera as it is then."""
         self.direction = None
         self.distance_m = math.nan
         self.sent.clear()
+        self.caught_up = False
 
     def aim(self, target_world_m: np.ndarray, anchor_world_m: np.ndarray,
             position_world_m: np.ndarray, look_at_world_m: np.ndarray, fov_rad: float,
@@ -129,8 +136,6 @@ class ChaseCamera:
         if self.direction is None:
             self.direction = chase_direction(np.asarray(position_world_m, dtype=float)
                                              - np.asarray(look_at_world_m, dtype=float))
-            # Until our first command lands, the client keeps reporting where it was.
-            self.sent.append(np.array(position_world_m, dtype=float))
         want = chase_distance(target_world_m, anchor_world_m, self.direction, fov_rad, aspect)
         if not (math.isfinite(self.distance_m) and want < self.distance_m):
             self.distance_m = want
@@ -143,6 +148,14 @@ class ChaseCamera:
         self.sent.append(np.array(position_world_m, dtype=float))
 
     def is_echo(self, position_world_m: np.ndarray) -> bool:
-        """True if a reported position is one we commanded (or the client's pose before them)."""
+        """True if a reported position is one we commanded."""
         p = np.asarray(position_world_m, dtype=float)
         return any(float(np.max(np.abs(p - s))) <= ECHO_TOLERANCE_M for s in self.sent)
+
+    def user_moved(self, position_world_m: np.ndarray) -> bool:
+        """Whether a reported position is the user's own move: not one we commanded, reported
+        after the client had caught up with our commands."""
+        if self.is_echo(position_world_m):
+            self.caught_up = True
+            return False
+        return self.caught_up

@@ -295,6 +295,8 @@ def test_camera_follows_the_quad_by_default(clocked: tuple[View3D, FakeClock, in
     path = climb(frames)
     with following(clocked) as (client, follow):
         assert follow.value is True and FOLLOW_DEFAULT is True
+        # A browser's start-up poses (before it applied any camera move of ours): not a drag.
+        client.send_camera((3.0, 3.0, 3.0), (0.0, 0.0, 0.0))
         sent = spy_camera_messages(view)
         fly(view, clock, path[:100])  # 2 s
         n = sent.count("SetCameraPositionMessage")

@@ -92,9 +92,13 @@ def test_chase_backs_off_at_once_and_closes_in_smoothly() -> None:
     u = chase.direction
     d_high = chase_distance(high, anchor, u, 1.0, 4 / 3)
     assert np.allclose(p, high + u * d_high)
-    assert chase.is_echo(start)  # the pose before our first command
     chase.commanded(p)
     assert chase.is_echo(p + ECHO_TOLERANCE_M / 2) and not chase.is_echo(p + 3 * ECHO_TOLERANCE_M)
+    # A browser's start-up poses come before it applied our command: not the user's.
+    assert not chase.user_moved(np.array((3.0, 3.0, 3.0))) and not chase.caught_up
+    assert not chase.user_moved(p)  # our command came back: it has caught up
+    assert chase.caught_up
+    assert chase.user_moved(p + np.array((1.0, 0.0, 0.0)))  # now an unknown pose is a drag
     # Lower quad: less room needed; the distance moves a tenth of the way.
     d_low = chase_distance(low, anchor, u, 1.0, 4 / 3)
     p = chase.aim(low, anchor, p, high, 1.0, 4 / 3, gain=0.1)
@@ -105,3 +109,7 @@ def test_chase_backs_off_at_once_and_closes_in_smoothly() -> None:
     assert np.allclose(chase.direction, u)  # the direction is kept while following
     chase.restart()
     assert chase.direction is None and not chase.sent and math.isnan(chase.distance_m)
+    assert not chase.caught_up
+    given = ChaseCamera(direction=u)  # a fixed start direction, whatever the client reports
+    given.aim(high, anchor, np.array((0.0, -5.0, 0.0)), np.zeros(3), 1.0, 4 / 3, gain=0.1)
+    assert np.array_equal(given.direction, u)

@@ -1,19 +1,32 @@
 """The 3D view embedded in the dashboard, rendered for real (WebGL through SwiftShader).
 
 Opens the dashboard from the ``live_server`` fixture in Debian's chromium with SwiftShader's
-WebGL, waits for viser's canvas inside the ``#view3d`` iframe to render, and takes two screenshots
-of the iframe about a second apart (``test-artifacts/view3d_1.png`` and ``view3d_2.png``). The paper
-flight rolls as sin(2t), so the two must differ, and only where the quad-rotor (its tether, trail
-and reference ghost) is drawn: a small region of the picture, not all of it. No request may leave
-the loopback interface.
+WebGL, waits for viser's canvas inside the ``#view3d`` iframe to render, and
+
+* reads the 3D view's websocket both ways: the camera the browser reports (after applying the
+  server's camera moves) looks at the quad, which is in the middle of its view with the tether's
+  anchor inside it, and the "Camera follows quad" box stays ticked (the browser's own reports of
+  the poses it was given do not count as the user moving the camera);
+* with following switched off, takes two screenshots of the iframe about a second apart
+  (``test-artifacts/view3d_1.png`` and ``view3d_2.png``). The paper flight rolls as sin(2t), so
+  the two must differ, and only where the quad-rotor (its tether, trail and reference ghost) is
+  drawn: a small region of the picture, not all of it.
+
+Under SwiftShader the page fixes the view's pixel ratio (``?fixedDpr=``) and says so to the server
+(no shadows). No request may leave the loopback interface.
 """
 
 from __future__ import annotations
 
+import math
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 from browser_support import (
@@ -24,6 +37,10 @@ from browser_support import (
     decode_png,
     wait_for,
 )
+
+# The protocol-level viser client of the app tests decodes the server's frames.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
+from viser_client import decode_frame
 
 pytestmark = pytest.mark.browser
 
@@ -52,25 +69,56 @@ CANVAS_JS = """() => {
 }"""
 
 
-#: The 3D panel's "Follow the quad" checkbox: "on", "off", or null while it is not there.
+#: The 3D panel's "Camera follows quad" checkbox: "on", "off", or null while it is not there.
 FOLLOW_JS = """() => {
   const box = [...document.querySelectorAll('input[type=checkbox]')].find((el) =>
     (el.closest('label, .mantine-Checkbox-root, div')?.textContent || '').includes(
-      'Follow the quad') || (el.id && document.querySelector(`label[for="${el.id}"]`)
-      ?.textContent.includes('Follow the quad')));
+      'Camera follows quad') || (el.id && document.querySelector(`label[for="${el.id}"]`)
+      ?.textContent.includes('Camera follows quad')));
   return box ? (box.checked ? 'on' : 'off') : null;
 }"""
 UNFOLLOW_JS = FOLLOW_JS.replace("return box ?", "if (box && box.checked) box.click(); return box ?")
 
 
+class Wire:
+    """What went over the 3D view's websocket: the browser's camera reports, the quad's poses."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.cameras: list[dict[str, Any]] = []  # ViewerCameraMessage, newest last
+        self.quad: list[tuple[float, ...]] = []  # /quad positions, newest last
+
+    def attach(self, ws: Any) -> None:
+        if "/viser" not in ws.url:
+            return
+        ws.on("framesent", self._sent)
+        ws.on("framereceived", self._received)
+
+    def _sent(self, payload: Any) -> None:
+        if isinstance(payload, (bytes, bytearray)):
+            with self.lock:
+                m = msgspec.msgpack.decode(payload)
+                if isinstance(m, dict) and m.get("type") == "ViewerCameraMessage":
+                    self.cameras.append(m)
+
+    def _received(self, payload: Any) -> None:
+        if isinstance(payload, (bytes, bytearray)):
+            poses = [tuple(m["position"]) for m in decode_frame(bytes(payload))
+                     if m.get("type") == "SetPositionMessage" and m.get("name") == "/quad"]
+            with self.lock:
+                self.quad += poses
+
+
 class Scene:
     """The open page, its 3D frame and what was seen on the way."""
 
-    def __init__(self, page: Any, frame: Any, blocked: list[str], errors: list[str]) -> None:
+    def __init__(self, page: Any, frame: Any, blocked: list[str], errors: list[str],
+                 wire: Wire) -> None:
         self.page = page
         self.frame = frame
         self.blocked = blocked
         self.errors = errors
+        self.wire = wire
 
     def canvas(self) -> dict[str, Any] | None:
         return self.frame.evaluate(CANVAS_JS)
@@ -111,6 +159,8 @@ def scene(live_server: str, reset_paper: Callable[[], Any], pw: Any) -> Iterator
         errors: list[str] = []
         block_external(context, blocked)
         page = context.new_page()
+        wire = Wire()
+        page.on("websocket", wire.attach)
         page.on("console", lambda m: errors.append(f"console: {m.text}")
                 if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
@@ -127,7 +177,7 @@ def scene(live_server: str, reset_paper: Callable[[], Any], pw: Any) -> Iterator
         frame = page.locator("#view3d").element_handle().content_frame()
         assert frame is not None, "the #view3d iframe has no frame"
         frame.wait_for_function(CANVAS_JS, timeout=RENDER_TIMEOUT_MS, polling=250)
-        yield Scene(page, frame, blocked, errors)
+        yield Scene(page, frame, blocked, errors, wire)
     finally:
         browser.close()
 
@@ -164,6 +214,45 @@ def bbox_share(mask: np.ndarray) -> tuple[float, tuple[int, int, int, int]]:
     top, bottom, left, right = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
     area = (bottom - top + 1) * (right - left + 1)
     return area / mask.size, (left, top, right, bottom)
+
+
+def sees(camera: dict[str, Any], point: Any, margin: float) -> bool:
+    """Whether ``point`` is inside ``margin`` of the reported camera's view frustum."""
+    position, look_at = np.array(camera["position"]), np.array(camera["look_at"])
+    forward = (look_at - position) / np.linalg.norm(look_at - position)
+    right = np.cross(forward, camera["up_direction"])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.asarray(point, dtype=float) - position
+    depth = rel @ forward
+    tan_v = math.tan(camera["fov"] / 2) * margin
+    tan_h = tan_v * camera["image_width"] / camera["image_height"]
+    return depth > 0 and abs(rel @ up) <= depth * tan_v and abs(rel @ right) <= depth * tan_h
+
+
+def test_view3d_camera_follows_the_quad(scene: Scene) -> None:
+    assert wait_for(lambda: scene.frame.evaluate(FOLLOW_JS), 30, "the follow toggle", 0.25) == "on"
+    assert "fixedDpr=0.5" in scene.frame.url  # SwiftShader: the pixel ratio is fixed
+
+    def aimed() -> tuple[dict[str, Any], np.ndarray] | None:
+        """The browser's newest camera, if it looks at a point on the quad's recent path."""
+        scene.page.wait_for_timeout(200)  # Playwright delivers websocket events while it waits
+        with scene.wire.lock:
+            if not scene.wire.cameras or len(scene.wire.quad) < 2:
+                return None
+            camera, path = scene.wire.cameras[-1], np.array(scene.wire.quad[-100:])
+        look_at = np.array(camera["look_at"])
+        a, ab = path[:-1], np.diff(path, axis=0)
+        s = np.clip(((look_at - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+        miss = np.linalg.norm(a + s[:, None] * ab - look_at, axis=1).min()
+        return (camera, path) if miss < 0.05 and path[-1][2] > 2.0 else None
+
+    camera, path = wait_for(aimed, 60, "the browser's camera to look at the flying quad", 0.25)
+    quad = path[-1]
+    assert sees(camera, quad, margin=0.3), (camera, quad)  # in the middle of the view
+    assert sees(camera, (0.0, 0.0, 0.0), margin=1.0), camera  # with the anchor and the tether
+    scene.page.wait_for_timeout(1000)
+    assert scene.frame.evaluate(FOLLOW_JS) == "on"  # its own reports did not free the camera
 
 
 def test_view3d_renders_and_moves(scene: Scene) -> None:
