@@ -293,8 +293,9 @@ class Hub:
         With ``phase``, only to the clients of that phase (and to the subscribers if it is 0: a
         stream published to each phase in turn reaches them once).
         """
-        clients = [c for c in self._clients if phase is None or c.phase == phase]
-        if clients and kind != "frame":
+        clients = () if kind == "frame" else \
+            self._clients if phase is None else [c for c in self._clients if c.phase == phase]
+        if clients:
             text = encode(message)
             self.encodings += 1
             for client in clients:

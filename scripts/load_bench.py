@@ -328,7 +328,7 @@ def served(name: str, env: dict[str, str] | None = None,
     with log_path.open("wb") as log_file:
         proc = spawn(port, log_file=log_file, env=env)
         try:
-            wait_healthy(base_url, proc)
+            wait_healthy(base_url, proc, timeout_s=120.0)  # a busy machine starts slowly
             post_json(base_url + "/api/preset", {"name": "paper"}, auth)
             post_json(base_url + "/api/control", {"action": "start"}, auth)
             print(f"{name}: server pid {proc.pid} at {base_url} (log: {log_path}); "
