@@ -139,7 +139,11 @@ def test_each_client_gets_every_row_once_and_the_phases_take_turns() -> None:
         clients = [lab.connect(sender(texts)) for texts in received]
         pumps = [asyncio.create_task(c.pump()) for c in clients]
         try:
-            await asyncio.sleep(0.6)
+            # Steps, not seconds: a loaded machine (or a first, compiling step) runs slower.
+            for _ in range(400):
+                if len(lab.history) >= 15:
+                    break
+                await asyncio.sleep(0.05)
             lab.run_control("pause")  # flushes every phase
             await asyncio.sleep(0.05)
         finally:
