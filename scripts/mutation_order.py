@@ -68,6 +68,7 @@ TOO_LONG_MODULES = frozenset({"test_long_session.py", "test_lessons.py"})
 #: and the 3D view. They also fly Simulation, which the engine's own tests cover in a fraction of
 #: the time.
 OUT_OF_SCOPE_MODULES = frozenset({"test_sweep.py", "test_sweep_cli.py", "test_sweep_dask.py",
+                                  "test_batch.py", "test_bench_batch.py", "test_view_camera.py",
                                   "test_view3d.py", "test_view_feed.py", "test_view_live.py",
                                   "test_hub.py", "test_pacer.py", "test_history.py",
                                   "test_cli_report.py"})
