@@ -18,6 +18,7 @@ import atexit
 import contextlib
 import json
 import logging
+import math
 import multiprocessing
 import os
 import re
@@ -25,12 +26,16 @@ import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from sim_core import scenarios
 from sim_core import sweep as sweeps_core
+from sim_core.params import SPEC, SimConfig, flat_params
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +82,73 @@ def _child(spec_dict: dict[str, Any], out: str, conn: Connection) -> None:
         conn.send(("failed", f"{type(exc).__name__}: {exc}"[:300]))
     finally:
         conn.close()
+
+
+def api_message(text: str) -> str:
+    """A sweep error (named as on the command line) named as in this API's body."""
+    for option, field in (("--grid/--set ", "axes."), ("--grid ", "axes."), ("--set ", "sets."),
+                          ("axes ", "axes."), ("sets ", "sets."), ("--seeds", "seeds"),
+                          ("--duration", "duration_s")):
+        if text.startswith(option):
+            return field + text[len(option):]
+    return text
+
+
+def _axis_values(axis: Mapping[str, Any]) -> tuple[Any, ...]:
+    """An axis's values: listed, or ``count`` evenly from ``start`` to ``stop``."""
+    name = axis["name"]
+    ranged = [axis.get(k) for k in ("start", "stop", "count")]
+    if axis.get("values") is not None:
+        if any(v is not None for v in ranged):
+            raise ValueError(f"axes.{name}: give values or start, stop and count")
+        return tuple(axis["values"])
+    start, stop, count = ranged
+    if start is None or stop is None or count is None:
+        raise ValueError(f"axes.{name}: give values or start, stop and count")
+    if not (math.isfinite(start) and math.isfinite(stop)):
+        raise ValueError(f"axes.{name}: must be finite")
+    values = tuple(float(v) for v in np.linspace(start, stop, count))
+    if name in SPEC and SPEC[name].kind == "integer":
+        return tuple(round(v) for v in values)
+    return values
+
+
+def spec_from_live(config: SimConfig, preset: str, *, axes: Sequence[Mapping[str, Any]],
+                   seeds: int, duration_s: float,
+                   sets: Mapping[str, Any] | None = None) -> tuple[sweeps_core.SweepSpec,
+                                                                 dict[str, Any]]:
+    """The sweep the dashboard asks for, from the live flight.
+
+    Its base is the live preset, plus every live parameter that differs from it, plus ``sets``;
+    the axes (``{"name", "values"}`` or ``{"name", "start", "stop", "count"}``) go on top.
+
+    Returns
+    -------
+    spec : SweepSpec
+        Not yet validated (:meth:`SweepManager.start` does it).
+    live : dict
+        The live flat parameters (to load a cell's flight later).
+
+    Raises
+    ------
+    ValueError
+        ``"axes.<name>: ..."`` or ``"sets.<name>: ..."``, never echoing a value.
+    """
+    live = flat_params(config)
+    scenario = flat_params(scenarios.get(preset))
+    names = [sweeps_core.check_name("axes", axis["name"]) for axis in axes]
+    if len(set(names)) != len(names):
+        raise ValueError("axes: the two axes must differ")
+    fixed = {name: value for name, value in live.items()
+             if name in SPEC and value != scenario[name] and name not in names}
+    for name, value in (sets or {}).items():
+        sweeps_core.check_value("sets", sweeps_core.check_name("sets", name), value)
+        fixed[name] = value
+    spec = sweeps_core.SweepSpec(
+        scenario=preset, duration_s=duration_s,
+        grids=tuple((axis["name"], _axis_values(axis)) for axis in axes),
+        sets=tuple((k, v) for k, v in fixed.items() if k not in names), seeds=seeds)
+    return spec, live
 
 
 class SweepManager:

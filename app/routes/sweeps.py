@@ -7,18 +7,15 @@ change the lab's work, so they need the token, like every control route; reading
 
 from __future__ import annotations
 
-import math
 import re
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from sim_core import scenarios
-from sim_core.params import CHANNELS, SPEC, flat_params
-from sim_core.sweep import SweepError, SweepSpec, check_name, check_value
+from sim_core.params import CHANNELS, SPEC
+from sim_core.sweep import SweepError
 
 from ..schemas import (
     ErrorResponse,
@@ -27,7 +24,14 @@ from ..schemas import (
     format_errors,
     value_error_detail,
 )
-from ..sweeps import MAX_DURATION_S, SweepBusyError, SweepManager, SweepNotFoundError
+from ..sweeps import (
+    MAX_DURATION_S,
+    SweepBusyError,
+    SweepManager,
+    SweepNotFoundError,
+    api_message,
+    spec_from_live,
+)
 from .deps import LabDep, read_json_object, require_token
 
 router = APIRouter(tags=["sweeps"])
@@ -109,63 +113,13 @@ def get_sweeps(request: Request, lab: LabDep) -> SweepManager:
 SweepsDep = Annotated[SweepManager, Depends(get_sweeps)]
 
 
-def _api_message(text: str) -> str:
-    """A sweep error (named as on the command line) named as in this API's body."""
-    for option, field in (("--grid/--set ", "axes."), ("--grid ", "axes."), ("--set ", "sets."),
-                          ("axes ", "axes."), ("sets ", "sets."), ("--seeds", "seeds"),
-                          ("--duration", "duration_s")):
-        if text.startswith(option):
-            return field + text[len(option):]
-    return text
-
-
-def _axis_values(axis: SweepAxis) -> tuple[Scalar, ...]:
-    if axis.values is not None:
-        if axis.start is not None or axis.stop is not None or axis.count is not None:
-            raise ValueError(f"axes.{axis.name}: give values or start, stop and count")
-        return tuple(axis.values)
-    if axis.start is None or axis.stop is None or axis.count is None:
-        raise ValueError(f"axes.{axis.name}: give values or start, stop and count")
-    if not (math.isfinite(axis.start) and math.isfinite(axis.stop)):
-        raise ValueError(f"axes.{axis.name}: must be finite")
-    values = tuple(float(v) for v in np.linspace(axis.start, axis.stop, axis.count))
-    if SPEC.get(axis.name) is not None and SPEC[axis.name].kind == "integer":
-        return tuple(round(v) for v in values)
-    return values
-
-
-def build_spec(body: SweepRequest, lab_config: Any, preset: str) -> tuple[SweepSpec, dict]:
-    """The sweep of ``body`` from the live flight: its preset, plus every live parameter that
-    differs from it, plus ``sets``; the axes on top. Returns the spec and the live params."""
-    live = flat_params(lab_config)
-    scenario = flat_params(scenarios.get(preset))
-    axis_names = []
-    for axis in body.axes:
-        check_name("axes", axis.name)
-        axis_names.append(axis.name)
-    if len(set(axis_names)) != len(axis_names):
-        raise ValueError("axes: the two axes must differ")
-    for name in body.sets:
-        check_name("sets", name)
-    sets = {name: value for name, value in live.items()
-            if name in SPEC and value != scenario[name] and name not in axis_names}
-    for name, value in body.sets.items():
-        check_value("sets", name, value)
-        sets[name] = value
-    grids = tuple((axis.name, _axis_values(axis)) for axis in body.axes)
-    spec = SweepSpec(scenario=preset, duration_s=body.duration_s, grids=grids,
-                     sets=tuple((k, v) for k, v in sets.items() if k not in axis_names),
-                     seeds=body.seeds)
-    return spec, live
-
-
 def _refusal(exc: Exception) -> OrjsonResponse:
     if isinstance(exc, ValidationError):
         errors = [{**e, "loc": ("body", *e.get("loc", ()))} for e in exc.errors()]
         return OrjsonResponse({"detail": format_errors(errors)}, status_code=422)
     if isinstance(exc, SweepBusyError | SweepNotFoundError):
         return OrjsonResponse({"detail": value_error_detail(str(exc))}, status_code=409)
-    return OrjsonResponse({"detail": value_error_detail(_api_message(str(exc)))},
+    return OrjsonResponse({"detail": value_error_detail(api_message(str(exc)))},
                           status_code=422)
 
 
@@ -192,7 +146,10 @@ async def start_sweep(request: Request, lab: LabDep, sweeps: SweepsDep) -> Any:
     """
     try:
         body = SweepRequest.model_validate(await read_json_object(request))
-        spec, live = build_spec(body, lab.control.sim.config, lab.control.preset_name)
+        spec, live = spec_from_live(
+            lab.control.sim.config, lab.control.preset_name,
+            axes=[a.model_dump(exclude_none=True) for a in body.axes], seeds=body.seeds,
+            duration_s=body.duration_s, sets=body.sets)
         return sweeps.start(spec, live=live)
     except (ValidationError, SweepBusyError, ValueError) as exc:
         return _refusal(exc)

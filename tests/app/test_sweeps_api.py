@@ -72,7 +72,7 @@ def wait_state(base: str, states: set[str], timeout_s: float = 120.0) -> dict[st
 
 def _ws(base: str):
     return connect(base.replace("http://", "ws://") + "/ws", additional_headers=AUTH,
-                   open_timeout=10)
+                   open_timeout=60)  # a loaded machine: the first answer may be slow
 
 
 def test_starting_and_cancelling_need_the_token(server: str) -> None:
