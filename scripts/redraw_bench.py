@@ -4,7 +4,9 @@ Starts the lab server on a free loopback port (or uses ``--url``), opens the pag
 each mode and viewport:
 
 - the telemetry message and row rates the page received;
-- redraw passes per second (animation frames that redrew at least one chart);
+- animation frames per second (how often the browser let the page paint: slow compositing, as
+  under software WebGL, starves them) and redraw passes per second (frames that redrew at least
+  one chart);
 - per chart: redraws per second (of which full ``Plotly.react`` redraws; the others set only the
   lines' paths), and its lag: how far the newest sample it plots is behind the simulation (the
   server's ``t_s``, read over HTTP at the same moment), median and max over the window, sampled
@@ -65,6 +67,7 @@ SNAPSHOT_JS = """() => {
   return {
     now: performance.now(),
     redraws: t.redraws,
+    frames: t.frames || 0,
     messages: t.frameMessages,
     rows: t.rows,
     draws: t.drawCounts ? t.drawCounts() : {},
@@ -109,7 +112,7 @@ def server(app: str) -> Iterator[str]:
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env)
     try:
         base = f"http://127.0.0.1:{port}"
-        wait_healthy(base, proc)
+        wait_healthy(base, proc, timeout_s=120)  # a busy machine starts it slowly
         yield base
     finally:
         stop(proc)
@@ -179,6 +182,7 @@ def measure(browser, base: str, viewport: tuple[int, int], warmup_s: float, seco
         "msg_rate": (b["messages"] - a["messages"]) / dt,
         "row_rate": (b["rows"] - a["rows"]) / dt,
         "redraw_rate": (b["redraws"] - a["redraws"]) / dt,
+        "frame_rate": (b["frames"] - a["frames"]) / dt,
         "per_chart": per_chart,
         "per_chart_full": per_chart_full,
         "load": os.getloadavg()[0],
@@ -202,6 +206,8 @@ def report(name: str, viewport: tuple[int, int], r: dict) -> dict:
     print(f"\n== {name} ({viewport[0]}x{viewport[1]}, {len(vis)}/{len(pc)} charts on screen, "
           f"3D view {r['view3d']}, {r['seconds']:.1f} s, load average {r['load']:.1f}) ==")
     print(f"telemetry messages : {r['msg_rate']:6.1f} /s  ({r['row_rate']:.0f} rows/s)")
+    print(f"animation frames   : {r['frame_rate']:6.1f} /s  (how often the browser let the page "
+          "paint)")
     print(f"redraw passes      : {r['redraw_rate']:6.1f} /s")
     if rates:
         print(f"visible charts     : redraws/s min {rates[0]:.1f}, median "

@@ -339,12 +339,13 @@ export class ChartSet {
         c.userZoom = false;
         // A new uirevision: plotly forgets the user's autorange, so ranges are ours again.
         c.layout = { ...c.layout, uirevision: `tetherlab-${++c.uirevision}` };
+        c.ranges = null;
       } else if (keys.some((k) => /axis\d*\.range/.test(k))) {
+        // Our ranges stay in the layout as they were: plotly (uirevision) then keeps the user's.
         c.userZoom = true;
       } else {
         return;
       }
-      c.ranges = null;
       c.layoutDirty = true;
     });
   }
@@ -359,7 +360,9 @@ export class ChartSet {
           if (c) c.visible = e.isIntersecting;
         }
       },
-      { rootMargin: "150px" },
+      // Only charts actually on screen draw at the full rate: under software rendering every
+      // repainted chart costs the compositor, and one scrolled into view is drawn the next frame.
+      { rootMargin: "0px" },
     );
     for (const c of this.charts) this.observer.observe(c.div);
     if ("ResizeObserver" in window) {
@@ -561,9 +564,11 @@ export class ChartSet {
     return ka.every((k) => b[k] && a[k][0] === b[k][0] && a[k][1] === b[k][1]);
   }
 
-  // The layout with `ranges` (the user's zoomed ranges are plotly's own, kept by uirevision).
+  // The layout with `ranges`. While the user's zoom holds, these are the ranges as they were when
+  // the user zoomed: plotly keeps a user's change (uirevision) as long as the layout's own value
+  // stays the same.
   _layout(c, ranges) {
-    if (c.userZoom || !ranges) return c.layout;
+    if (!ranges) return c.layout;
     const out = { ...c.layout };
     for (const k of Object.keys(c.layout)) {
       if (!/^[xy]axis\d*$/.test(k) || out[k].matches) continue;

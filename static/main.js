@@ -72,6 +72,7 @@ function fmt(v, digits) {
 const tl = {
   connected: false,
   redraws: 0,
+  frames: 0, // animation frames: how often the browser lets the page paint
   messages: 0,
   frameMessages: 0,
   rows: 0,
@@ -508,6 +509,7 @@ function main() {
   let lastDraw = -Infinity;
   const loop = (now) => {
     requestAnimationFrame(loop);
+    tl.frames++;
     if (charts && now - lastDraw >= MIN_REDRAW_INTERVAL_MS) {
       const t0 = performance.now();
       const n = charts.draw(store, { now, budgetMs: REDRAW_BUDGET_MS });
