@@ -46,8 +46,9 @@ MAX_FLIGHTS: int = 2000
 MAX_DURATION_S: float = 120.0
 #: How often the server looks at the child's pipe.
 POLL_S: float = 0.1
-#: Niceness added to the child: the live loop goes first on a busy machine.
-CHILD_NICE: int = 10
+#: Niceness added to the child: the live loop goes first on a busy machine (on an idle one the
+#: child still has a core to itself).
+CHILD_NICE: int = 19
 #: What a sweep id looks like (ids come back in URLs).
 ID_PATTERN = re.compile(r"[0-9]{8}T[0-9]{6}-[0-9]{3}")
 #: Environment variable naming the directory of finished sweeps.

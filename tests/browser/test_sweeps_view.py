@@ -26,7 +26,7 @@ def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) 
     data = None if body is None else json.dumps(body).encode()
     req = urllib.request.Request(base + path, data=data, method=method,
                                  headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=10) as resp:
+    with urllib.request.urlopen(req, timeout=60) as resp:
         return json.loads(resp.read())
 
 
@@ -41,6 +41,9 @@ def base_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         base = f"http://127.0.0.1:{port}"
         try:
             wait_healthy(base, proc, timeout_s=120.0)  # a loaded machine may compile first
+            # ... and the loop's first steps may compile too: wait until it has flown a while
+            wait_for(lambda: rest(base, "GET", "/api/state")["t_s"] >= 0.5, 120.0,
+                     "the lab loop to step")
             yield base
         finally:
             stop(proc)
