@@ -241,3 +241,20 @@ def test_robustness_map_on_one_axis_and_on_none() -> None:
                           ({"x": "tether_density_kg_per_m", "channel": "up"}, "channel")):
         with pytest.raises(SweepError, match=f"^{field}:"):
             robustness_map(table, spec, **kwargs)
+
+
+def test_choices_and_booleans_fly_as_grids_and_write_to_parquet(tmp_path) -> None:
+    from sim_core.sweep import read_parquet, write_outputs
+
+    spec = _spec(grids=(("turbulence", ("none", "light")), ("estimator", ("rls", "kalman")),
+                        ("dither_alt_m", (0.0, 0.05))), sets=(("adaptive", True),), seeds=1)
+    results = run_local(spec, workers=1)
+    paths = write_outputs(tmp_path, spec, results, wall_s=1.0, executor="test")
+    table = read_parquet(paths["results"])
+    assert list(table["turbulence"]) == ["none"] * 8 + ["light"] * 8
+    assert list(table["estimator"][:8]) == ["rls"] * 4 + ["kalman"] * 4
+    assert table["dither_alt_m"].dtype == np.float64
+    # a member's two flights climb the same tether: their final masses nearly agree
+    assert np.isfinite(table["rms_error_roll"]).all()
+    np.testing.assert_allclose(table["final_mass_kg"][0::2], table["final_mass_kg"][1::2],
+                               rtol=1e-3)
