@@ -282,6 +282,20 @@ def test_dumps_never_fails_on_surrogates_or_huge_integers() -> None:
     assert node is None and depth == 64
 
 
+def test_dumps_keeps_long_text_whole_and_cuts_deep_objects_at_64() -> None:
+    long_text = "\ud800" + "x" * 500
+    out = json.loads(dumps({long_text: long_text, "n": 2**70}))
+    assert out == {"\ufffd" + "x" * 500: "\ufffd" + "x" * 500, "n": None}
+    deep: Any = {"leaf": 2**70}
+    for _ in range(80):
+        deep = {"k": deep}
+    node = json.loads(dumps({"s": "\ud800", "deep": deep}))["deep"]
+    depth = 1
+    while isinstance(node, dict):
+        node, depth = node.get("k", node.get("leaf")), depth + 1
+    assert node is None and depth == 65
+
+
 # -- what the API serves about presets and parameters -------------------------------------------
 def test_presets_info_gives_every_lesson_its_description_and_what_to_watch() -> None:
     info = presets_info()
