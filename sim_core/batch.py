@@ -76,7 +76,10 @@ def _check(configs: Sequence[SimConfig], seeds: Sequence[int], duration_s: float
     steps = {round(duration_s / c.sample_time_s) for c in configs}
     if len(steps) > 1:
         raise ValueError("configs: all members must share one sample time")
-    return steps.pop() if steps else 0
+    n_steps = steps.pop() if steps else 1
+    if n_steps < 1:
+        raise ValueError("duration_s: must be at least one sample time")
+    return n_steps
 
 
 def _empty_columns(n_rows: int) -> dict[str, np.ndarray]:
@@ -402,6 +405,7 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
         me[:, bk.ME_ALT_REF] = np.nan  # forces the first coefficient computation
         draws = [_MemberDraws(c, s) for c, s in zip(cfgs, seeds[a:b], strict=True)]
         ac = np.zeros((F, bk.N_AC))
+        ac[:, bk.AC_MASS] = np.nan  # until a frame says otherwise
         hist = np.empty((F, n_steps, 4))
         n_rec = max(0, min(record - a, M)) * 2
         rec = np.full((max(n_rec, 1), n_rec_steps if n_rec else 1, bk.N_REC), np.nan)

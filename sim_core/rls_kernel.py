@@ -14,6 +14,11 @@ both are left as they were), writes the gain to ``K`` (>= n) and returns the a-p
 Y(k) - X_k^T theta_{k-1}. Rows are addressed by index, not by slicing, and ``work`` is scratch
 space of at least :func:`work_size` (n) floats passed in: the hot loop of the batch kernel then
 creates no array at all.
+
+numba's cache tracks a function's own file only: the batch kernel's cached machine code holds
+these rows compiled in, so after an edit here remove ``sim_core/__pycache__/batch_kernel.*.nb?``
+(tests/sim_core/test_batch.py fails on a stale kernel: it compares it with Simulation, which
+calls the rows afresh).
 """
 
 from __future__ import annotations

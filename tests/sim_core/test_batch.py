@@ -151,12 +151,19 @@ def test_kept_traces_are_the_reference_traces() -> None:
     ({"seeds": [0, -1]}, "seeds"),
     ({"duration_s": -1.0}, "duration_s"),
     ({"duration_s": float("nan")}, "duration_s"),
+    ({"duration_s": 0.001}, "duration_s"),  # not one sample time
     ({"keep_traces": -2}, "keep_traces"),
 ])
 def test_bad_arguments_are_refused_naming_the_argument(kwargs: dict, field: str) -> None:
     args = {"configs": [scenarios.get("paper")] * 2, "seeds": [0, 1], "duration_s": 1.0} | kwargs
     with pytest.raises(ValueError, match=f"^{field}:"):
         fly_metrics(**args)
+
+
+def test_an_empty_batch_has_empty_columns() -> None:
+    out = fly_metrics([], [], 1.0, keep_traces=3)
+    assert all(len(v) == 0 for k, v in out.items() if k != "traces")
+    assert out["traces"].shape[0] == 0
 
 
 def test_members_with_different_sample_times_are_refused() -> None:
