@@ -10,6 +10,17 @@ Threads
   thread-safely to its own event-loop thread.
 * GUI callbacks run on viser's thread pool. They never touch the simulation: they only call
   ``submit_params`` / ``submit_control`` (the lead's thread-safe entry points).
+* Camera reports run on viser's event loop (an async callback); they and the camera moves made
+  in ``update`` share the view's lock.
+
+Camera
+------
+Each client's camera follows the quad by default ("Camera follows quad" in its panel): at most
+:data:`app.view_camera.FOLLOW_PERIOD_S` apart it looks at the quad from a fixed direction, at the
+distance that keeps the tether's anchor in view (:mod:`app.view_camera`). Moving the camera in the
+browser (orbit, zoom, pan) frees it and unticks the box; ticking it again follows from where the
+user left the camera. A new flight is known by its epoch (``update(frame, epoch)``, or the
+``epoch`` of ``apply_state``), never by time going backwards: it starts a new trail at once.
 
 Control panel and access
 ------------------------

@@ -107,7 +107,11 @@ export class View3D {
     this.capped = 0; // the frame rate cap in force (0: none)
     this._software = softwareWebGL(); // null: no WebGL at all
     let dpr = pixelRatio;
-    if (dpr === null || dpr === undefined || Number.isNaN(dpr)) {
+    if (dpr === null || dpr === undefined) {
+      const query = new URLSearchParams(window.location.search).get("view3d_dpr");
+      dpr = query === null ? null : Number(query);
+    }
+    if (dpr === null || Number.isNaN(dpr)) {
       dpr = this._software ? SOFTWARE_DPR : 0;
     }
     this.pixelRatio = dpr > 0 ? dpr : 0; // the fixed pixel ratio asked of viser (0: its own)

@@ -87,6 +87,7 @@ class Wire:
         self.lock = threading.Lock()
         self.cameras: list[dict[str, Any]] = []  # ViewerCameraMessage, newest last
         self.quad: list[tuple[float, ...]] = []  # /quad positions, newest last
+        self.shadows: list[bool] = []  # what EnableLightsMessages said of shadows
 
     def attach(self, ws: Any) -> None:
         if "/viser" not in ws.url:
@@ -103,10 +104,13 @@ class Wire:
 
     def _received(self, payload: Any) -> None:
         if isinstance(payload, (bytes, bytearray)):
-            poses = [tuple(m["position"]) for m in decode_frame(bytes(payload))
+            messages = decode_frame(bytes(payload))
+            poses = [tuple(m["position"]) for m in messages
                      if m.get("type") == "SetPositionMessage" and m.get("name") == "/quad"]
             with self.lock:
                 self.quad += poses
+                self.shadows += [m["cast_shadow"] for m in messages
+                                 if m.get("type") == "EnableLightsMessage"]
 
 
 class Scene:
@@ -232,7 +236,10 @@ def sees(camera: dict[str, Any], point: Any, margin: float) -> bool:
 
 def test_view3d_camera_follows_the_quad(scene: Scene) -> None:
     assert wait_for(lambda: scene.frame.evaluate(FOLLOW_JS), 30, "the follow toggle", 0.25) == "on"
-    assert "fixedDpr=0.5" in scene.frame.url  # SwiftShader: the pixel ratio is fixed
+    # SwiftShader: the pixel ratio is fixed, and the server was told to leave shadows out.
+    assert "fixedDpr=0.5" in scene.frame.url
+    with scene.wire.lock:
+        assert scene.wire.shadows == [False], scene.wire.shadows
 
     def aimed() -> tuple[dict[str, Any], np.ndarray] | None:
         """The browser's newest camera, if it looks at a point on the quad's recent path."""
@@ -244,12 +251,15 @@ def test_view3d_camera_follows_the_quad(scene: Scene) -> None:
         look_at = np.array(camera["look_at"])
         a, ab = path[:-1], np.diff(path, axis=0)
         s = np.clip(((look_at - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
-        miss = np.linalg.norm(a + s[:, None] * ab - look_at, axis=1).min()
-        return (camera, path) if miss < 0.05 and path[-1][2] > 2.0 else None
+        nearest = a + s[:, None] * ab
+        i = int(np.linalg.norm(nearest - look_at, axis=1).argmin())
+        if np.linalg.norm(nearest[i] - look_at) < 0.05 and path[-1][2] > 2.0:
+            return camera, nearest[i], path[-1]
+        return None
 
-    camera, path = wait_for(aimed, 60, "the browser's camera to look at the flying quad", 0.25)
-    quad = path[-1]
-    assert sees(camera, quad, margin=0.3), (camera, quad)  # in the middle of the view
+    camera, aimed_at, newest = wait_for(aimed, 60, "the browser's camera to look at the quad", 0.25)
+    assert sees(camera, aimed_at, margin=0.05), (camera, aimed_at)  # the quad in the middle
+    assert sees(camera, newest, margin=1.0), (camera, newest)  # and since, still in view
     assert sees(camera, (0.0, 0.0, 0.0), margin=1.0), camera  # with the anchor and the tether
     scene.page.wait_for_timeout(1000)
     assert scene.frame.evaluate(FOLLOW_JS) == "on"  # its own reports did not free the camera
