@@ -224,7 +224,7 @@ def _gain(pair: tuple[str, str], number: int) -> Figure:
     panels = []
     for ch in pair:
         colour = CHANNEL_COLOURS[ch]
-        panels.append(panel(f"M {CHANNEL_TITLES[ch]}", [
+        panels.append(panel("M", [  # the legend names the channel: a short title fits
             trace(f"M_{ch}", f"M {ch}", colour),
             trace(f"M_ideal_{ch}", f"M* {ch} (ideal, 1/K)", colour, dash="dash", width_px=1.2),
             trace(f"{TWIN_PREFIX}M_{ch}", f"M {ch}, {{twin}}", colour, dash="dot", width_px=1.2),

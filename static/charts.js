@@ -434,11 +434,14 @@ export class ChartSet {
   // Redraw charts whose data or decorations changed. Every due chart on screen whose ranges hold
   // has its lines moved (a fraction of a millisecond each); then the charts that need a full
   // Plotly.react (a range, a label or a decoration changed) get one, stalest first, until
-  // `budgetMs` of work is done (at least one per call). A chart whose full redraw must wait keeps
-  // moving on its old ranges meanwhile (data beyond them are clipped for a frame or two), so a
-  // slow machine never freezes a chart. Charts scrolled out of view are refreshed at most every
-  // `hiddenEveryMs`, when nothing on screen is due; one left behind for five times that queues
-  // with the visible ones, so a busy page never starves it. Returns the charts drawn.
+  // `budgetMs` of work is done (at least one per call; charts still empty and the ones the user
+  // is changing are never held back). Where frames come slowly the budget grows to 40 % of the
+  // time since the last call (at most 100 ms): the work has that long anyway. A chart whose full
+  // redraw must wait keeps moving on its old ranges meanwhile (its newest samples may fall beyond
+  // the time axis for a frame or two, and its plotted time says so). Charts scrolled out of view
+  // are refreshed at most every `hiddenEveryMs`, when nothing on screen is due; one left behind
+  // for five times that queues with the visible ones, so a busy page never starves it. Returns the
+  // charts drawn.
   draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000 } = {}) {
     const due = [];
     for (const c of this.charts) {
@@ -456,13 +459,16 @@ export class ChartSet {
     if (!due.length) return 0;
     due.sort((a, b) => (a.rank - b.rank) || (a.c.drawnAt - b.c.drawnAt) || 0);
     const t0 = performance.now();
+    const since = now - (this.lastDrawAt ?? now);
+    this.lastDrawAt = now;
+    const budget = Math.max(budgetMs, Math.min(0.4 * since, 100));
     let drawn = 0;
     const full = [];
-    const done = (c, c0) => {
+    const done = (c, c0, upTo = Infinity) => {
       this.onChartDrawn?.(c.fig.id, performance.now() - c0);
       c.drawnVersion = store.version;
       c.hasData = store.count > 0;
-      c.drawnT = store.count ? store.lastT : NaN;
+      c.drawnT = store.count ? Math.min(store.lastT, upTo) : NaN;
       c.drawnAt = now;
       c.draws++;
       drawn++;
@@ -479,10 +485,14 @@ export class ChartSet {
     }
     full.sort((a, b) => (b.boosted - a.boosted) || (a.rank - b.rank) || (a.c.fullAt - b.c.fullAt));
     let fulls = 0;
-    for (const { c, boosted, data, ranges } of full) {
+    for (const { c, boosted, rank, data, ranges } of full) {
       const c0 = performance.now();
-      if (fulls > 0 && !boosted && c0 - t0 >= budgetMs) {
-        if (c.plotted && this._setPaths(c, data)) done(c, c0); // the full redraw waits its turn
+      // Charts still empty are all drawn at once: waiting a frame each would leave the last of
+      // them empty for seconds where frames are slow.
+      if (fulls > 0 && !boosted && rank !== 1 && c0 - t0 >= budget) {
+        // The full redraw waits its turn; the lines move on the ranges shown.
+        const shown = !c.xy && c.ranges && c.ranges.xaxis ? c.ranges.xaxis[1] : Infinity;
+        if (c.plotted && this._setPaths(c, data)) done(c, c0, shown);
         continue;
       }
       // The first one creates the plot (with data, when there are any already).
