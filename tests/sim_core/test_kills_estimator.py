@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_core.estimator import PlackettRLS, Prefilter
+from sim_core.estimator import PlackettRLS, Prefilter, rls_update
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -101,3 +101,42 @@ def test_a_zero_cutoff_passes_the_data_through() -> None:
     v = np.array([1.0, -2.0, 3.0])
     assert f(v) is v and not f.enabled and not f.started
     assert np.array_equal(f.z1, np.zeros(3)) and np.array_equal(f.z2, np.zeros(3))
+
+
+def test_rls_update_defaults_to_the_papers_algorithm_for_any_number_of_parameters() -> None:
+    """No forgetting and no bound by default; nine parameters as well as four: batch least
+    squares (plus the prior) after enough samples."""
+    rng = np.random.default_rng(12)
+    n = 9
+    X = rng.standard_normal((60, n))
+    y = X @ np.arange(1.0, n + 1.0) + 0.01 * rng.standard_normal(60)
+    theta, P = np.zeros(n), 1e6 * np.eye(n)
+    for x, yk in zip(X, y, strict=True):
+        theta, P, _, _, accepted = rls_update(theta, P, x, float(yk))
+        assert accepted
+    ref_theta, ref_P = np.zeros(n), 1e6 * np.eye(n)
+    for x, yk in zip(X, y, strict=True):
+        ref_theta, ref_P, _, _, _ = rls_update(ref_theta, ref_P, x, float(yk), forgetting=1.0,
+                                               trace_max=math.inf)
+    assert np.array_equal(theta, ref_theta) and np.array_equal(P, ref_P)
+    theta_ls, *_ = np.linalg.lstsq(X, y, rcond=None)
+    np.testing.assert_allclose(theta, theta_ls, rtol=1e-6, atol=1e-6)
+
+
+def test_rls_update_refuses_a_non_finite_result_and_keeps_the_old_estimate() -> None:
+    theta, P = np.array([1.0, 2.0]), 10.0 * np.eye(2)
+    x = np.array([1.0, 1.0])
+    # An infinite measurement: theta would be infinite, P stays finite.
+    new_theta, new_P, gain, residual, accepted = rls_update(theta, P, x, math.inf)
+    assert accepted is False and new_theta is theta and new_P is P
+    assert residual == math.inf and np.all(np.isfinite(gain)) and gain.shape == (2,)
+    ok = rls_update(theta, P, x, 4.0)
+    assert ok[4] is True and ok[3] == 1.0
+
+
+def test_rls_update_bounds_a_small_trace_too() -> None:
+    """The windup bound applies whatever the size of P: a trace of 0.4 bounded to 0.01."""
+    theta, P = np.zeros(4), 0.1 * np.eye(4)
+    x = np.array([1.0, 0.0, 0.0, 0.0])
+    _, new_P, _, _, accepted = rls_update(theta, P, x, 1.0, forgetting=0.9, trace_max=0.01)
+    assert accepted and np.trace(new_P) == pytest.approx(0.01, rel=1e-12)

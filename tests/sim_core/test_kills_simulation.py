@@ -6,12 +6,13 @@ ceiling; parameter changes reach the wind and the twin."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from sim_core import SimConfig, Simulation
+from sim_core import SimConfig, Simulation, scenarios
 from sim_core.params import CHANNELS, apply_changes, climb_limit_m
 from sim_core.references import reference_values
 from sim_core.simulation import NOISE_BLOCK
@@ -108,3 +109,17 @@ def test_changes_reach_the_wind_and_the_twin() -> None:
     assert sim.twin is None and "twin_roll" not in sim.step()
     sim.set_params(twin=True)
     assert sim.twin is not None and "twin_roll" in sim.step()
+
+
+@pytest.mark.parametrize("first", ["linear", "nonlinear"])
+def test_a_plant_switch_after_flying_on_the_other_plant_is_continuous(first: str) -> None:
+    """Each switch carries the state of the plant that flew last, in both directions."""
+    other = "nonlinear" if first == "linear" else "linear"
+    sim = Simulation(dataclasses.replace(scenarios.get("nonlinear-climb"), plant=first), seed=0)
+    sim.run(150)
+    for plant in (other, first, other):
+        sim.run(100)  # on the plant in use: the state moves on
+        before = sim.flight.outputs().copy()
+        sim.set_params(plant=plant)
+        np.testing.assert_allclose(sim.flight.outputs(), before, rtol=1e-9, atol=1e-12)
+    assert np.all(np.isfinite(sim.run(50)))

@@ -30,9 +30,10 @@ def test_every_served_declaration_has_the_documented_keys_and_the_running_defaul
         assert d["display_scale"] > 0.0
 
 
-@pytest.mark.parametrize("d", spec_dicts(), ids=lambda d: d["name"])
-def test_a_served_declaration_is_what_the_validator_accepts(d: dict) -> None:
-    name, cfg = d["name"], SimConfig()
+@pytest.mark.parametrize("name", list(params.SPEC))
+def test_a_served_declaration_is_what_the_validator_accepts(name: str) -> None:
+    (d,) = [d for d in spec_dicts() if d["name"] == name]  # served now, not at collection
+    cfg = SimConfig()
     if d["kind"] == "choice":
         assert d["min"] is None and d["max"] is None
         assert d["choices"] == list(params.CHOICES[name]) and d["default"] in d["choices"]
