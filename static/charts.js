@@ -442,11 +442,13 @@ export class ChartSet {
   // are refreshed at most every `hiddenEveryMs`, when nothing on screen is due; one left behind
   // for five times that queues with the visible ones, so a busy page never starves it. Returns the
   // charts drawn.
-  draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000 } = {}) {
+  draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000, minIntervalMs = 0 }
+    = {}) {
     const due = [];
     for (const c of this.charts) {
       if (c.drawnVersion === store.version && !c.layoutDirty) continue;
       const boosted = c.boostUntil > now;
+      if (!boosted && c.hasData && now - c.drawnAt < minIntervalMs) continue;
       const empty = c.draws === 0 || !c.hasData;
       if (!c.visible && !boosted && !empty && now - c.drawnAt < hiddenEveryMs) continue;
       // Priority: what the user is changing, then charts with nothing drawn yet (none stays

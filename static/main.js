@@ -19,6 +19,9 @@ const MIN_REDRAW_INTERVAL_MS = 1000 / MAX_REDRAWS_PER_S - 4;
 // Plotting work per redraw: charts due beyond it wait for the next frame (stalest go first).
 // `?budget=<ms>` on the page's address overrides it (for scripts/redraw_bench.py).
 const REDRAW_BUDGET_MS = Number(new URLSearchParams(window.location.search).get("budget")) || 16;
+// `?chart_fps=<n>`: redraw each chart at most n times a second (for scripts/redraw_bench.py).
+const CHART_MIN_INTERVAL_MS =
+  1000 / (Number(new URLSearchParams(window.location.search).get("chart_fps")) || Infinity);
 const STATUS_EVERY_MS = 200;
 const ERROR_SHOW_MS = 8000;
 const TIMING_KEEP = 4000;
@@ -512,7 +515,9 @@ function main() {
     tl.frames++;
     if (charts && now - lastDraw >= MIN_REDRAW_INTERVAL_MS) {
       const t0 = performance.now();
-      const n = charts.draw(store, { now, budgetMs: REDRAW_BUDGET_MS });
+      const n = charts.draw(store, {
+        now, budgetMs: REDRAW_BUDGET_MS, minIntervalMs: CHART_MIN_INTERVAL_MS,
+      });
       if (n > 0) {
         pushBounded(tl.redrawMs, performance.now() - t0);
         tl.redraws++;
