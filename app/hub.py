@@ -78,7 +78,9 @@ class Client:
                  maxbytes: int = CLIENT_QUEUE_MAX_BYTES, role: str = "controller") -> None:
         self._send = send
         self._items: deque[tuple[str, str]] = deque()
-        self._ready = asyncio.Event()
+        # What the pump awaits while the queue is empty (a bare future: an Event per client
+        # costs a waiter list, a flag and a clear per message, for 200 clients 25 times a second).
+        self._waiter: asyncio.Future[None] | None = None
         self.maxsize = maxsize
         self.maxbytes = maxbytes
         self.queued_bytes = 0
@@ -110,7 +112,9 @@ class Client:
             dropped = True
         self._items.append((kind, text))
         self.queued_bytes += len(text)
-        self._ready.set()
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
         return dropped
 
     def refuse(self, message: Mapping[str, Any]) -> None:
@@ -161,10 +165,11 @@ class Client:
 
     async def pump(self) -> None:
         """Send queued messages in order, forever (cancel to stop; send errors propagate)."""
+        loop = asyncio.get_running_loop()
         while True:
             while not self._items:
-                self._ready.clear()
-                await self._ready.wait()
+                self._waiter = loop.create_future()
+                await self._waiter
             kind, text = self._items.popleft()
             self.queued_bytes -= len(text)
             await self._send(text)
