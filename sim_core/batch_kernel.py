@@ -117,8 +117,8 @@ def _pymin(a: float, b: float) -> float:
     return b if b < a else a
 
 
-pymax = njit(cache=True, nogil=True, inline="always", error_model="numpy")(_pymax)
-pymin = njit(cache=True, nogil=True, inline="always", error_model="numpy")(_pymin)
+pymax = njit(cache=True, nogil=True, error_model="numpy")(_pymax)
+pymin = njit(cache=True, nogil=True, error_model="numpy")(_pymin)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -36,7 +36,7 @@ def work_size(n: int) -> int:
     return 3 * n + 4 * n * n
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> float:
     """Y(k) - X_k^T theta_{k-1} of row r."""
     acc = 0.0
@@ -45,7 +45,7 @@ def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> flo
     return y - acc
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -> float:
     """P x of row r into work[0:n]; returns x^T P x."""
     xPx = 0.0
@@ -58,7 +58,7 @@ def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -
     return xPx
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
             work: np.ndarray) -> None:
     """(I - K x^T) P (I - K x^T)^T of row r into matrix 0 of ``work``, upper triangle (j >= i)
@@ -86,7 +86,7 @@ def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
             work[J + i * n + j] -= Mxi * K[j]
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, t_off: int,
             p_off: int, active: bool) -> bool:
     """Copy the new estimate (work[t_off:], and the upper triangle of work[p_off:] as n x n,
@@ -108,7 +108,7 @@ def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, 
     return True
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
          active: bool, forgetting: float, trace_max: float, K: np.ndarray,
          work: np.ndarray) -> tuple[float, bool]:
@@ -133,7 +133,7 @@ def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: flo
     return residual, _accept(theta, P, r, n, work, T, J, active)
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
             active: bool, forgetting: float, trace_max: float, K: np.ndarray,
             work: np.ndarray) -> float:
@@ -154,7 +154,7 @@ def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float
                 trace_max, K, np.empty(work_size(n)))
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
                active: bool, Q: np.ndarray, R: float, K: np.ndarray, work: np.ndarray) -> float:
     """Kalman filter for random-walk parameters: Joseph measurement update, then P + Q (n,)."""
@@ -173,7 +173,7 @@ def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, 
     return residual
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
              active: bool, forgetting: float, alpha: float, beta: float, delta: float,
              K: np.ndarray, work: np.ndarray) -> float:
@@ -198,7 +198,7 @@ def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y:
     return residual
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def nlms_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
              active: bool, mu: float, eps: float, K: np.ndarray, work: np.ndarray) -> float:
     """Normalised gradient: theta += mu X e / (eps + X^T X); P is the step matrix."""
@@ -391,10 +391,15 @@ ROW_RLS, ROW_KALMAN, ROW_EFRA, ROW_NLMS = 0, 1, 2, 3
 N_ROW_PAR = 7
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _update(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
-            y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
-            work: np.ndarray) -> float:
+@njit(cache=True, nogil=True, error_model="numpy")
+def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
+               y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
+               work: np.ndarray) -> float:
+    """The row update of method ``kind`` (one of the ``ROW_*`` codes); returns the residual.
+
+    (Copies compiled for n = 4 and n = 2 with unrolled loops ran about 1.7 times faster in the
+    batch kernel but more than doubled its compile time, past the 30 s a first start may take.)
+    """
     if kind == ROW_RLS:
         return rls_row(theta, P, r, n, x, y, active, par[0], par[1], K, work)
     if kind == ROW_KALMAN:
@@ -402,22 +407,6 @@ def _update(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.n
     if kind == ROW_EFRA:
         return efra_row(theta, P, r, n, x, y, active, par[0], par[2], par[3], par[4], K, work)
     return nlms_row(theta, P, r, n, x, y, active, par[5], par[6], K, work)
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
-               y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
-               work: np.ndarray) -> float:
-    """The row update of method ``kind`` (one of the ``ROW_*`` codes); returns the residual.
-
-    The two structures of the lab (n = 4 and n = 2) get copies compiled for their size, whose
-    loops the compiler unrolls; the operations and their order are the same for every n.
-    """
-    if n == 4:
-        return _update(kind, theta, P, r, 4, x, y, active, par, Q, R, K, work)
-    if n == 2:
-        return _update(kind, theta, P, r, 2, x, y, active, par, Q, R, K, work)
-    return _update(kind, theta, P, r, n, x, y, active, par, Q, R, K, work)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
