@@ -265,6 +265,12 @@ def test_dumps_writes_numpy_and_turns_non_finite_numbers_into_null() -> None:
     assert out == {"a": [1.0, None], "b": 2.5, "c": None}
 
 
+def test_dumps_leaves_ordinary_text_beside_numpy_as_it_is() -> None:
+    """Only a payload orjson refuses takes the cleaning path: a tab next to an array stays."""
+    out = json.loads(dumps({"a": np.array([1.0]), "s": "tab\there\x00"}))
+    assert out == {"a": [1.0], "s": "tab\there\x00"}
+
+
 def test_dumps_never_fails_on_surrogates_or_huge_integers() -> None:
     data = {"text\ud800": ["ok\ud800", 2**64, -(2**63), 2**64 - 1, -(2**63) - 1, True, None, 1.5],
             "nested": ({"x": 2**70},), "n": np.int64(3)}
