@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_core.estimator import PlackettRLS, Prefilter, rls_update
+from sim_core.estimator import PlackettRLS, Prefilter, efra_steady_p, rls_update
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -140,3 +140,15 @@ def test_rls_update_bounds_a_small_trace_too() -> None:
     x = np.array([1.0, 0.0, 0.0, 0.0])
     _, new_P, _, _, accepted = rls_update(theta, P, x, 1.0, forgetting=0.9, trace_max=0.01)
     assert accepted and np.trace(new_P) == pytest.approx(0.01, rel=1e-12)
+
+
+@pytest.mark.parametrize(("forgetting", "beta", "delta"), [
+    (0.9, 1e-6, 1e-4), (0.99, 1e-3, 1e-2), (1.0, 1e-6, 1e-4), (0.5, 0.0, 1.0)])
+def test_efras_level_without_excitation_is_the_positive_root(forgetting: float, beta: float,
+                                                             delta: float) -> None:
+    """delta p^2 - eta p - beta = 0 with eta = 1/lambda - 1; no delta, no level."""
+    p = efra_steady_p(forgetting, beta, delta)
+    eta = 1.0 / forgetting - 1.0
+    assert p >= 0.0
+    assert delta * p * p - eta * p - beta == pytest.approx(0.0, abs=1e-12 * max(1.0, p * p))
+    assert efra_steady_p(forgetting, beta, 0.0) == math.inf
