@@ -99,7 +99,8 @@ def score(statuses: dict[str, str], equivalents: dict[str, str]) -> dict[str, ob
     """The figures of one run: counts by status, and the score (see the module docstring)."""
     counts = Counter(statuses.values())
     equivalent = sorted(n for n, s in statuses.items() if s == "survived" and n in equivalents)
-    stale = sorted(n for n in equivalents if statuses.get(n) != "survived")
+    # Stale: renamed away, or checked and not surviving (one not yet checked is not stale).
+    stale = sorted(n for n in equivalents if statuses.get(n) not in ("survived", "not checked"))
     import_time = sorted(n for n, s in statuses.items()
                          if s == "no tests" and _function(n) in IMPORT_TIME)
     killed = counts["killed"] + counts["caught by type check"]
@@ -136,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list-survivors", action="store_true")
     parser.add_argument("patterns", nargs="*")
     args = parser.parse_args(argv)
-    head = _git_head()  # before the run: the code the copies are made from
+    # With --run: the code the copies are made from. Without: the tree now (the last run may
+    # have been of an earlier commit).
+    head = _git_head() if args.run else _git_head() + ", now (the run may predate it)"
     elapsed = None
     if args.run:
         start = time.monotonic()
