@@ -54,6 +54,25 @@ def test_a_frozen_sample_is_measured_but_not_learned() -> None:
     assert rls.theta[0] == 0.5
 
 
+def test_counts_accumulate_per_kind_of_sample() -> None:
+    rls = PlackettRLS(2, p0=1e3)
+    rls.update([1.0, 0.0], 1.0, frozen=True)
+    rls.update([1.0, 0.0], 1.0, frozen=True)
+    rls.update([math.nan, 0.0], 1.0)
+    rls.update([1.0, 0.0], 1.0)
+    rls.update([0.0, 1.0], 1.0)
+    assert (rls.n_frozen, rls.n_rejected, rls.n_updates) == (2, 1, 2)
+
+
+def test_any_numeric_input_is_updated_in_double_precision() -> None:
+    as_given, as_double = PlackettRLS(2, p0=1e3), PlackettRLS(2, p0=1e3)
+    for x, y in (([1, 3], 2), (np.array([0.1, 1.0], dtype=np.float32), 3.0)):
+        as_given.update(x, y)
+        as_double.update(np.asarray(x, dtype=np.float64), float(y))
+    assert np.array_equal(as_given.theta, as_double.theta)
+    assert np.array_equal(as_given.P, as_double.P)
+
+
 def test_updates_count_and_return_copies_whatever_the_input_type() -> None:
     rls = PlackettRLS(2, p0=1e3)
     for x, y in (([1, 0], 2), (np.array([0, 1]), 3), (np.array([1.0, 1.0], dtype=np.float32), 5)):
