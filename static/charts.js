@@ -37,6 +37,7 @@ const STEP_WALL_S = 2;
 // A value axis is narrowed once its data use less than this share of it.
 const SHRINK_BELOW = 0.5;
 const PAD = 0.08; // share of the data's span added on each side of a new value range
+const GROW = 0.25; // the same, on a side the data have just crossed
 
 // Panel i draws on x{i+1}/y{i+1} ("x"/"y" for the first); these are the suffixes.
 function panelAxes(n) {
@@ -184,7 +185,8 @@ function extent(arrays, extra, log) {
 }
 
 // A value axis's range (log10 units on a log axis, as plotly's), kept while the data fit in it
-// and use at least SHRINK_BELOW of it; otherwise the data's span padded by PAD on both sides.
+// and use at least SHRINK_BELOW of it; otherwise the data's span padded by PAD (GROW on a side
+// the data crossed).
 function valueRange(current, ext, log) {
   if (!ext) return current;
   const [lo, hi] = log ? [Math.log10(ext[0]), Math.log10(ext[1])] : ext;
@@ -193,7 +195,11 @@ function valueRange(current, ext, log) {
     if (lo >= c0 && hi <= c1 && hi - lo >= SHRINK_BELOW * (c1 - c0)) return current;
   }
   const span = hi - lo || Math.max(Math.abs(hi) * 0.1, log ? 0.5 : 1e-9);
-  return [lo - PAD * span, hi + PAD * span];
+  // A side the data just crossed gets more room: a signal that keeps growing (the climb, the
+  // mass) then crosses it again less often.
+  const below = current && lo < current[0] ? GROW : PAD;
+  const above = current && hi > current[1] ? GROW : PAD;
+  return [lo - below * span, hi + above * span];
 }
 
 // A step of sim time ("nice": 1, 2 or 5 times a power of ten) of at least `s` seconds.
