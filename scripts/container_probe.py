@@ -173,6 +173,7 @@ class Probe:
 
         ws_url = "ws" + self.url("/ws", token=self.token)[len("http"):]
         seen: list[str] = []
+        fields: list[str] = []
         started = False
         with connect(ws_url, open_timeout=10, close_timeout=2, max_size=None) as ws:
             deadline = time.monotonic() + timeout_s
@@ -190,8 +191,10 @@ class Probe:
                     msg = json.loads(raw)
                     kind = msg.get("type", "?")
                     seen.append(kind)
-                    if kind == "frames" and msg.get("rows"):
+                    if kind in ("hello", "schema"):
+                        # Names travel once, in hello and schema; frames carry rows only.
                         fields = msg.get("fields") or []
+                    if kind == "frames" and msg.get("rows"):
                         return True, (f"'frames' after {seen[:-1] or 'nothing'}: "
                                       f"{len(msg['rows'])} rows x {len(fields)} fields")
                 if not started and time.monotonic() >= nudge_at:
