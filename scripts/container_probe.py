@@ -193,7 +193,7 @@ class Probe:
                     seen.append(kind)
                     if kind in ("hello", "schema"):
                         # Names travel once, in hello and schema; frames carry rows only.
-                        fields = msg.get("fields") or []
+                        fields = [f.get("name", "?") for f in msg.get("schema") or []]
                     if kind == "frames" and msg.get("rows"):
                         return True, (f"'frames' after {seen[:-1] or 'nothing'}: "
                                       f"{len(msg['rows'])} rows x {len(fields)} fields")
