@@ -33,7 +33,7 @@ const AXIS = {
 
 // The time axis moves on in steps of STEP_WALL_S seconds of wall-clock time (times the speed), so
 // that its ticks, and with them the chart's full redraw, change rarely.
-const STEP_WALL_S = 2;
+const STEP_WALL_S = 3;
 // A value axis is narrowed once its data use less than this share of it.
 const SHRINK_BELOW = 0.5;
 const PAD = 0.08; // share of the data's span added on each side of a new value range
@@ -548,7 +548,7 @@ export class ChartSet {
       if (r) out.xaxis = r;
     } else if (store.count) {
       const t = store.series("t_s");
-      const step = niceStep(STEP_WALL_S * Math.max(1, this.speed));
+      const step = STEP_WALL_S * Math.max(1, this.speed);
       const shift = c.phase * step;
       const t1 = Math.ceil((store.lastT + shift) / step) * step - shift;
       // The window the store holds (capacity samples), once it is full: then the axis moves.

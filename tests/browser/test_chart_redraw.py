@@ -91,7 +91,7 @@ def test_a_zoom_survives_the_stream_until_autoscale(page: Any) -> None:
     draws = page.evaluate("window.tetherlab.drawCounts()['chart-roll']")
     wait_for(lambda: page.evaluate("window.tetherlab.drawCounts()['chart-roll']") > draws + 10,
              10, "redraws after the zoom")
-    time.sleep(2.5)  # past the time axis's next step
+    time.sleep(3.5)  # past the time axis's next step (3 s of wall-clock time)
     assert page.evaluate(LAST_POINT_JS)["xrange"] == pytest.approx(zoom)
     # A double-click autoscales: the chart's own ranges return and follow the newest sample.
     page.mouse.dblclick(box["x"] + 0.5 * box["width"], y)
