@@ -22,6 +22,11 @@
 //   pixels to shade. `pixelRatio` (`?view3d_dpr=R`, 0: viser's own) overrides it;
 // - the cookie `tetherlab_render=software` (path /viser) goes with the view's websocket, and the
 //   server then leaves the shadow passes out of that client's scene (app/view3d.py).
+// Whatever the renderer, the frame is its own compositing layer with its paint contained
+// (`will-change: transform; contain: strict`). Without that, under SwiftShader the mere presence
+// of the view's WebGL canvas and panel stalled the whole page: with the simulation paused and the
+// view drawing once in 4 s, the page got 0.25-0.5 animation frames a second, against 30-40 with
+// the frame promoted (and 35 without the view).
 //
 // The viser client connects its own websocket to /viser (it drops the page's query string); the
 // server puts the access token in a cookie when the dashboard is opened with a valid ?token=, so
@@ -120,6 +125,8 @@ export class View3D {
       ? `${RENDER_COOKIE}=software; path=/viser; SameSite=Strict`
       : `${RENDER_COOKIE}=; path=/viser; max-age=0; SameSite=Strict`;
     this.src = this.pixelRatio ? `${SRC}?fixedDpr=${this.pixelRatio}` : SRC;
+    frame.style.willChange = "transform";
+    frame.style.contain = "strict";
     this.onScreen = true;
     if ("IntersectionObserver" in window) {
       new IntersectionObserver((entries) => {
