@@ -11,7 +11,14 @@ import math
 import numpy as np
 import pytest
 
-from sim_core.estimator import PlackettRLS, Prefilter, efra_steady_p, rls_update
+from sim_core.estimator import (
+    PlackettRLS,
+    Prefilter,
+    efra_steady_p,
+    rls_update,
+    window_buffer,
+    window_step,
+)
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -171,3 +178,13 @@ def test_efras_level_without_excitation_is_the_positive_root(forgetting: float, 
     assert p >= 0.0
     assert delta * p * p - eta * p - beta == pytest.approx(0.0, abs=1e-12 * max(1.0, p * p))
     assert efra_steady_p(forgetting, beta, 0.0) == math.inf
+
+
+def test_the_window_estimator_reports_the_a_priori_residual() -> None:
+    theta, P = np.array([[1.0, 2.0]]), 100.0 * np.eye(2)[None]
+    buf = window_buffer(1, 2, 5)
+    X, y = np.array([[1.0, 1.0]]), np.array([5.0])
+    step, buf = window_step(theta, P, X, y, np.array([True]), buf, np.zeros(2), 100.0)
+    assert step.residual.shape == (1,) and step.residual[0] == 5.0 - 3.0
+    step, _ = window_step(step.theta, step.P, X, y, np.array([True]), buf, np.zeros(2), 100.0)
+    assert step.residual[0] == pytest.approx(5.0 - float(X[0] @ step.theta[0]), abs=0.5)

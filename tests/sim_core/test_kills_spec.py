@@ -102,3 +102,18 @@ def test_the_climb_ceiling_at_its_edges() -> None:
     spare_kg = _liftable_kg(cfg) - cfg.quad.mass0_kg
     assert climb_limit_m(_with_tether(cfg, 0.5)) == pytest.approx(spare_kg / 0.5, rel=1e-12)
     assert climb_limit_m(_with_tether(cfg, 1.0)) == pytest.approx(spare_kg, rel=1e-12)
+
+
+def test_the_twin_flies_the_main_config_with_its_own_control() -> None:
+    cfg = apply_changes(SimConfig(), {"twin": True, "forgetting": 0.97, "estimator": "efra"})
+    fixed = cfg.twin_config()
+    assert fixed.estimator == dataclasses.replace(cfg.estimator, adaptive=False)
+    assert dataclasses.replace(fixed, estimator=cfg.estimator) == cfg
+    adaptive_cfg = apply_changes(cfg, {"twin_control": "adaptive", "twin_estimator": "kalman",
+                                       "twin_model_structure": "known-a",
+                                       "twin_forgetting": 0.95})
+    twin = adaptive_cfg.twin_config()
+    assert twin.estimator == dataclasses.replace(
+        adaptive_cfg.estimator, estimator="kalman", model_structure="known-a", forgetting=0.95,
+        adaptive=True)
+    assert dataclasses.replace(twin, estimator=adaptive_cfg.estimator) == adaptive_cfg
