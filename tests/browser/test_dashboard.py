@@ -136,7 +136,8 @@ def test_every_control_has_a_label(dash: Dashboard) -> None:
                   "access", "view3d", "view3d-fallback"):
         assert dash.page.locator(f"#{el_id}").count() == 1, f"#{el_id} missing"
     assert dash.page.get_attribute("#download-csv", "href") == "/api/telemetry.csv"
-    assert dash.page.get_attribute("#view3d", "src") == "/viser/"
+    # /viser/, with ?fixedDpr= under software WebGL (static/view3d.js)
+    assert dash.page.get_attribute("#view3d", "src").split("?")[0] == "/viser/"
     assert dash.page.get_attribute("#view3d", "title") == "3D view"
 
 
