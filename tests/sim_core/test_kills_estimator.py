@@ -37,6 +37,7 @@ def test_bad_arguments_are_refused_by_name(kwargs: dict, message: str) -> None:
 
 
 def test_the_starting_state() -> None:
+    assert np.array_equal(PlackettRLS(3).P, 1e6 * np.eye(3))  # the paper's "large" P0
     one = PlackettRLS(1, forgetting=1e-3)
     assert one.theta.shape == (1,) and one.forgetting == 1e-3
     rls = PlackettRLS(4, p0=50.0)

@@ -117,6 +117,10 @@ def test_the_twin_flies_the_main_config_with_its_own_control() -> None:
         adaptive_cfg.estimator, estimator="kalman", model_structure="known-a", forgetting=0.95,
         adaptive=True)
     assert dataclasses.replace(twin, estimator=adaptive_cfg.estimator) == adaptive_cfg
+    # An adaptive twin adapts even beside a main flight that does not.
+    fixed_main = dataclasses.replace(adaptive_cfg, estimator=dataclasses.replace(
+        adaptive_cfg.estimator, adaptive=False))
+    assert fixed_main.twin_config().estimator.adaptive is True
 
 
 def test_the_degree_alias_of_the_wind_direction_has_the_same_edges() -> None:
@@ -124,6 +128,8 @@ def test_the_degree_alias_of_the_wind_direction_has_the_same_edges() -> None:
     for deg in (-180.0, 0.0, 90.0, 180.0):
         got = apply_changes(cfg, {"wind_dir_deg": deg}).wind.dir_rad
         assert got == pytest.approx(math.radians(deg), abs=1e-12)
+        assert flat_params(apply_changes(cfg, {"wind_dir_deg": deg}))["wind_dir_deg"] == (
+            pytest.approx(deg, abs=1e-9))
     for deg in (math.nextafter(-180.0, -math.inf), 180.001, 360.0):
         with pytest.raises(ValueError) as info:
             apply_changes(cfg, {"wind_dir_deg": deg})
