@@ -64,7 +64,9 @@ def _fuzz(base_url: str, headers: dict[str, str] | None = None) -> dict[str, int
     seen: dict[str, int] = {}
     for op in _operations(base_url):
         modes = [GenerationMode.POSITIVE]
-        if op.method.upper() in ("PATCH", "POST"):
+        # Negative cases need something to break: an operation without a body or parameters
+        # (e.g. POST /api/sweeps/cancel) has none, and hypothesis would find it unsatisfiable.
+        if op.method.upper() in ("PATCH", "POST") and (len(op.body) or any(op.iter_parameters())):
             modes.append(GenerationMode.NEGATIVE)
         label = f"{op.method.upper()} {op.path}"
         for mode in modes:
@@ -97,6 +99,8 @@ def test_schemathesis_open_mode(live_server: str, reset_live: Callable[[], Any])
     try:
         seen = _fuzz(live_server)
     finally:
+        # A generated sweep request may have started a sweep: stop it before the next test.
+        httpx.post(live_server + "/api/sweeps/cancel", timeout=15)
         reset_live()
     assert not any(key.endswith(" 500") for key in seen), seen
     assert httpx.get(live_server + "/api/health").json()["status"] == "ok"
