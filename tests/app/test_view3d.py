@@ -358,10 +358,16 @@ def test_unticked_box_keeps_the_camera(clocked: tuple[View3D, FakeClock, int],
     view, clock, _ = clocked
     with following(clocked) as (client, follow):
         client.set_gui_value(follow.uuid, False)
+        # The box's change reaches the server asynchronously: wait until it has taken effect.
+        deadline = time.monotonic() + 10.0
+        while any(p.follow for p in view._panels.values()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not any(p.follow for p in view._panels.values())
         time.sleep(0.3)
+        before = camera_moves(client)  # a pose sent when the client connected may arrive late
         fly(view, clock, climb(frames))
         time.sleep(0.3)
-        assert camera_moves(client) == 0
+        assert camera_moves(client) == before
         server_cam = next(iter(view.server.get_clients().values())).camera
         assert np.allclose(server_cam.position, (10.0, -10.0, 8.0))
 
