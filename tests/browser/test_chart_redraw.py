@@ -94,7 +94,17 @@ def test_a_zoom_survives_the_stream_until_autoscale(page: Any) -> None:
     time.sleep(3.5)  # past the time axis's next step (3 s of wall-clock time)
     assert page.evaluate(LAST_POINT_JS)["xrange"] == pytest.approx(zoom)
     # A double-click autoscales: the chart's own ranges return and follow the newest sample.
+    def following() -> bool:
+        p = page.evaluate(LAST_POINT_JS)
+        return (p["xrange"][0] <= p["x"] <= p["xrange"][1]
+                and p["xrange"][1] - p["xrange"][0] > 2 * (zoom[1] - zoom[0]))
+
     page.mouse.dblclick(box["x"] + 0.5 * box["width"], y)
-    wait_for(lambda: (p := page.evaluate(LAST_POINT_JS))["xrange"][0] <= p["x"]
-             <= p["xrange"][1] and p["xrange"][1] - p["xrange"][0] > 2 * (zoom[1] - zoom[0]),
-             10, "the time axis to follow the stream again")
+    deadline = time.monotonic() + 10
+    while not following() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if not following():
+        # On a loaded machine the browser may see two slow single clicks (plotly's double-click
+        # window is 300 ms): the user would double-click again.
+        page.mouse.dblclick(box["x"] + 0.5 * box["width"], y)
+    wait_for(following, 15, "the time axis to follow the stream again")

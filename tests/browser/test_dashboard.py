@@ -367,7 +367,10 @@ def test_band_warning_appears(dash: Dashboard) -> None:
                  "the band warning")
         kinds = dash.js("window.tetherlab.health.map((i) => i.kind)")
         assert "band" in kinds, kinds
-        assert "M held by the band" in dash.page.inner_text("#status-fault")
+        # The status shows the newest frame's faults: M touches the band's edge in most frames,
+        # not necessarily in the one on screen at this instant.
+        wait_for(lambda: "M held by the band" in dash.page.inner_text("#status-fault"), 10,
+                 "the band fault in the status line")
     finally:
         restore_paper(dash.base)
     wait_for(lambda: "safety band" not in dash.page.inner_text("#health-warning")
