@@ -434,8 +434,9 @@ server_uid=$(awk '/^Uid:/ { print $2 }' "/proc/$SERVER_PID/status")
 info "server process runs as uid $server_uid, listening on 0.0.0.0:$PORT"
 
 probe_rc=0
-"$VENV/bin/python" "$ROOT/scripts/container_probe.py" "http://127.0.0.1:$PORT" "$TOKEN" \
-    --pid "$SERVER_PID" --wait 30 2>&1 | sed 's/^/    /' || probe_rc=${PIPESTATUS[0]}
+# "--" ends the options: a token may start with "-" (token_urlsafe draws from A-Z a-z 0-9 - _).
+"$VENV/bin/python" "$ROOT/scripts/container_probe.py" --pid "$SERVER_PID" --wait 30 \
+    -- "http://127.0.0.1:$PORT" "$TOKEN" 2>&1 | sed 's/^/    /' || probe_rc=${PIPESTATUS[0]}
 [ "$probe_rc" -eq 0 ] || show_log "$LOGS/server.log" 25
 
 # ---------------------------------------------------------------------------------------------

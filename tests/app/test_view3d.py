@@ -286,7 +286,23 @@ def climb(frames: list[dict[str, float]]) -> list[dict[str, float]]:
 def following(clocked: tuple[View3D, FakeClock, int]) -> Iterator[tuple[ViserTestClient, Gui]]:
     """A connected client and its follow box."""
     with connected(clocked[2]) as client:
-        yield client, wait_gui(client, FOLLOW_LABEL)
+        follow = wait_gui(client, FOLLOW_LABEL)
+        # The panel can exist before viser has applied the client's first camera message; until
+        # then the server cannot aim that camera. Wait for it, as a browser's later frames would.
+        deadline = time.monotonic() + 10.0
+        while not server_knows_camera(clocked[0]) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert server_knows_camera(clocked[0]), "the server never took the client's camera"
+        yield client, follow
+
+
+def server_knows_camera(view: View3D) -> bool:
+    """Whether viser has a camera pose from every connected client."""
+    clients = list(view.server.get_clients().values())
+    try:
+        return bool(clients) and all(c.camera.position is not None for c in clients)
+    except AssertionError:  # viser's "no camera message yet"
+        return False
 
 
 def test_camera_follows_the_quad_by_default(clocked: tuple[View3D, FakeClock, int],
