@@ -12,9 +12,13 @@ start.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
+import time
 import urllib.request
 from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager as ContextManager
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,9 +46,14 @@ def _request(base_url: str, method: str, path: str, body: dict[str, Any] | None 
         return json.loads(resp.read())
 
 
-def _serve(tmp_path_factory: pytest.TempPathFactory, name: str,
-           env: dict[str, str]) -> Iterator[str]:
-    """Start the real server, yield its base URL, stop it."""
+def _serve(tmp_path_factory: pytest.TempPathFactory, name: str, env: dict[str, str], *,
+           startup_s: float = 30.0, flying: bool = False) -> Iterator[str]:
+    """Start the real server, yield its base URL, stop it.
+
+    ``startup_s`` bounds the wait for ``/api/health`` (a loaded machine may compile the engine
+    first); with ``flying`` it also waits, as long, until the loop has flown 0.5 s (its first steps
+    may compile too).
+    """
     log_path = tmp_path_factory.mktemp(name) / f"{name}.log"
     last_error: Exception | None = None
     with log_path.open("wb") as log_file:
@@ -53,17 +62,28 @@ def _serve(tmp_path_factory: pytest.TempPathFactory, name: str,
             base_url = f"http://127.0.0.1:{port}"
             proc = spawn(port, log_file=log_file, env={**BASE_ENV, **env})
             try:
-                wait_healthy(base_url, proc, timeout_s=30.0)
+                wait_healthy(base_url, proc, timeout_s=startup_s)
             except RuntimeError as exc:
                 last_error = exc
                 stop(proc)
                 continue
             try:
+                deadline = time.monotonic() + startup_s
+                while flying and _request(base_url, "GET", "/api/state")["t_s"] < 0.5:
+                    assert time.monotonic() < deadline, f"{name}: the lab loop does not step"
+                    time.sleep(0.2)
                 yield base_url
             finally:
                 stop(proc)
             return
     pytest.fail(f"{name} did not start: {last_error}\n{log_path.read_text(errors='replace')}")
+
+
+@pytest.fixture(scope="session")
+def serve(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., ContextManager[str]]:
+    """A real server of a module's own: ``with serve(name, env, startup_s=..., flying=True) as
+    base_url:`` (``env`` on top of :data:`BASE_ENV`; arguments as :func:`_serve`)."""
+    return functools.partial(contextlib.contextmanager(_serve), tmp_path_factory)
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,8 @@ import json
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager as ContextManager
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,6 @@ import pyarrow.parquet as pq
 import pytest
 from websockets.sync.client import connect
 
-from app.server import free_port, spawn, stop, wait_healthy
 from app.sweeps import MAX_FLIGHTS
 from sim_core.sweep import SweepSpec, run_local
 
@@ -30,24 +30,12 @@ SMALL = {"axes": [{"name": "tether_density_kg_per_m", "values": [0.2, 2.0]}],
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    root = tmp_path_factory.mktemp("sweeps")
-    env = {"TETHERLAB_TOKEN": TOKEN, "TETHERLAB_ALLOWED_ORIGINS": "", "TETHERLAB_VISER": "0",
-           "TETHERLAB_SWEEP_DIR": str(root / "store")}
-    with (root / "server.log").open("wb") as log_file:
-        port = free_port()
-        proc = spawn(port, log_file=log_file, env=env)
-        base = f"http://127.0.0.1:{port}"
-        try:
-            wait_healthy(base, proc, timeout_s=120.0)  # a loaded machine may compile first
-            # ... and the loop's first steps may compile too: wait until it has flown a while
-            deadline = time.monotonic() + 120.0
-            while call(base, "GET", "/api/state")[1]["t_s"] < 0.5:
-                assert time.monotonic() < deadline, "the lab loop does not step"
-                time.sleep(0.2)
-            yield base
-        finally:
-            stop(proc)
+def server(serve: Callable[..., ContextManager[str]],
+           tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    env = {"TETHERLAB_TOKEN": TOKEN, "TETHERLAB_VISER": "0",
+           "TETHERLAB_SWEEP_DIR": str(tmp_path_factory.mktemp("sweeps") / "store")}
+    with serve("sweeps_api", env, startup_s=120.0, flying=True) as base:
+        yield base
 
 
 def call(base: str, method: str, path: str, body: Any = None,

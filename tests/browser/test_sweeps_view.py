@@ -10,14 +10,12 @@ from __future__ import annotations
 import contextlib
 import json
 import urllib.request
-from collections.abc import Iterator
-from pathlib import Path
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager as ContextManager
 from typing import Any
 
 import pytest
 from browser_support import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, block_external, wait_for
-
-from app.server import free_port, spawn, stop, wait_healthy
 
 pytestmark = pytest.mark.browser
 
@@ -31,22 +29,12 @@ def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) 
 
 
 @pytest.fixture(scope="module")
-def base_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    root: Path = tmp_path_factory.mktemp("sweeps_view")
-    env = {"TETHERLAB_TOKEN": "", "TETHERLAB_ALLOWED_ORIGINS": "", "TETHERLAB_VISER": "0",
-           "TETHERLAB_SWEEP_DIR": str(root / "store")}
-    with (root / "server.log").open("wb") as log_file:
-        port = free_port()
-        proc = spawn(port, log_file=log_file, env=env)
-        base = f"http://127.0.0.1:{port}"
-        try:
-            wait_healthy(base, proc, timeout_s=120.0)  # a loaded machine may compile first
-            # ... and the loop's first steps may compile too: wait until it has flown a while
-            wait_for(lambda: rest(base, "GET", "/api/state")["t_s"] >= 0.5, 120.0,
-                     "the lab loop to step")
-            yield base
-        finally:
-            stop(proc)
+def base_url(serve: Callable[..., ContextManager[str]],
+             tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    env = {"TETHERLAB_VISER": "0",
+           "TETHERLAB_SWEEP_DIR": str(tmp_path_factory.mktemp("sweeps_view") / "store")}
+    with serve("sweeps_view", env, startup_s=120.0, flying=True) as base:
+        yield base
 
 
 def test_a_sweep_from_the_page_draws_its_map_and_a_cell_flies_live(base_url: str,
