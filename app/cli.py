@@ -461,45 +461,32 @@ def time_estimators(n_calls: int = 5000, repeats: int = 3) -> dict[str, float]:
     Each is the function the simulation calls (with its settings from the default parameters),
     fed a noisy double-integrator ARX sample per channel.
     """
-    from sim_core.estimator import (
-        bound_trace,
-        efra_step,
-        kalman_step,
-        nlms_step,
-        rls_step,
-        window_buffer,
-        window_step,
-    )
-    from sim_core.params import EstimatorParams
+    from dataclasses import replace
 
-    est = EstimatorParams()
+    from sim_core.estimator import estimator_update, window_buffer
+    from sim_core.params import ESTIMATORS, EstimatorParams
+
     rng = np.random.default_rng(0)
     X = rng.normal(size=(n_calls, 4, 4))
     Y = (X @ np.array([2.0, -1.0, 1.0, 1.0])) + 1e-3 * rng.normal(size=(n_calls, 4))
     active = np.ones(4, dtype=bool)
-    tmax = est.covariance_trace_max
+    kalman_Q, kalman_R, prior = np.full(4, 1e-6), np.full(4, 1e-4), np.zeros((4, 4))
 
-    def forgetting(th, P, x, y, a):
-        out = rls_step(th, P, x, y, a, 0.995)
-        return out._replace(P=bound_trace(out.P, tmax, tmax * 1e-14))
+    def method(kind: str) -> Callable[..., Any]:
+        est = replace(EstimatorParams(), estimator=kind)
+        state = {"window": window_buffer(4, 4, est.window_length)}
 
-    window_state = {"buf": window_buffer(4, 4, est.window_length)}
+        def update(th: np.ndarray, P: np.ndarray, x: np.ndarray, y: np.ndarray,
+                   a: np.ndarray) -> Any:
+            step, window = estimator_update(est, th, P, x, y, a, kalman_Q=kalman_Q,
+                                            kalman_R=kalman_R, window=state["window"],
+                                            theta_prior=prior)
+            state["window"] = window
+            return step
 
-    def window(th, P, x, y, a):
-        out, window_state["buf"] = window_step(th, P, x, y, a, window_state["buf"],
-                                               np.zeros((4, 4)), est.p0)
-        return out
+        return update
 
-    methods = {
-        "rls": lambda th, P, x, y, a: rls_step(th, P, x, y, a),
-        "forgetting": forgetting,
-        "efra": lambda th, P, x, y, a: efra_step(th, P, x, y, a, 0.995, est.efra_alpha,
-                                                 est.efra_beta, est.efra_delta),
-        "kalman": lambda th, P, x, y, a: kalman_step(th, P, x, y, a, np.full(4, 1e-6),
-                                                     np.full(4, 1e-4)),
-        "window": window,
-        "nlms": lambda th, P, x, y, a: nlms_step(th, P, x, y, a, est.nlms_step),
-    }
+    methods = {kind: method(kind) for kind in ESTIMATORS}
     out: dict[str, float] = {}
     for name, step in methods.items():
         best = math.inf

@@ -20,6 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .params import ESTIMATORS
 from .rls_kernel import (
     N_ROW_PAR,
     ROW_EFRA,
@@ -55,8 +56,9 @@ N_FP = 73
 IP_PLANT, IP_KIND, IP_N, IP_GAIN_SRC, IP_ADAPTIVE, IP_PREFILTER = 0, 1, 2, 3, 4, 5
 IP_HOLD, IP_NSUB, IP_WINDOW, IP_MEMBER, IP_IDENTIFY = 6, 7, 8, 9, 10
 N_IP = 11
-KINDS: tuple[str, ...] = ("rls", "forgetting", "efra", "kalman", "window", "nlms")
-K_RLS, K_FORGET, K_EFRA, K_KALMAN, K_WINDOW, K_NLMS = range(6)
+KINDS: tuple[str, ...] = ESTIMATORS  # IP_KIND is the index of the estimator in this tuple
+K_RLS, K_FORGET, K_EFRA, K_KALMAN, K_WINDOW, K_NLMS = (
+    KINDS.index(k) for k in ("rls", "forgetting", "efra", "kalman", "window", "nlms"))
 
 # --- per-flight float state (sf) -------------------------------------------------------------
 SF_Y, SF_YDOT, SF_HORIZ = 0, 4, 8  # 4 each: linear plant

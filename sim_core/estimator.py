@@ -22,7 +22,7 @@ EFRA bounds P from both sides by construction; the Kalman filter's P is bounded 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -244,6 +244,57 @@ def window_step(
     prior = np.ascontiguousarray(np.broadcast_to(np.asarray(theta_prior, dtype=float), th.shape))
     _rows().window_rows(th, Pn, X, y, act, bx, by, pos, prior, float(p0), K, res)
     return Step(th, Pn, K, res), WindowBuffer(bx, by, pos)
+
+
+#: The members whose covariance gets the trace bound of :func:`bound_trace` after each update.
+TRACE_BOUNDED: frozenset[str] = frozenset({"rls", "forgetting", "kalman"})
+
+
+def estimator_update(
+    est: Any,
+    theta: np.ndarray,
+    P: np.ndarray,
+    X: np.ndarray,
+    y: np.ndarray,
+    active: np.ndarray,
+    *,
+    kalman_Q: np.ndarray | None = None,
+    kalman_R: np.ndarray | None = None,
+    window: WindowBuffer | None = None,
+    theta_prior: np.ndarray | None = None,
+) -> tuple[Step, WindowBuffer | None]:
+    """One update of the family member ``est.estimator``, with ``est``'s settings.
+
+    ``est`` is an :class:`~sim_core.params.EstimatorParams` (or anything with its fields). The
+    Kalman filter needs ``kalman_Q`` (n,) and ``kalman_R`` (c,); the window needs its ``window``
+    buffer and ``theta_prior`` (c, n). Returns the step and the window buffer after it (``None``
+    for the others). Shapes as the ``*_step`` functions.
+    """
+    kind = est.estimator
+    if kind == "rls":
+        step = rls_step(theta, P, X, y, active)
+    elif kind == "forgetting":
+        step = rls_step(theta, P, X, y, active, est.forgetting)
+    elif kind == "efra":
+        step = efra_step(theta, P, X, y, active, est.forgetting, est.efra_alpha, est.efra_beta,
+                         est.efra_delta)
+    elif kind == "kalman":
+        assert kalman_Q is not None and kalman_R is not None, "kalman needs Q and R"
+        step = kalman_step(theta, P, X, y, active, kalman_Q, kalman_R)
+    elif kind == "nlms":
+        step = nlms_step(theta, P, X, y, active, est.nlms_step)
+    elif kind == "window":
+        assert window is not None and theta_prior is not None, "window needs its buffer and prior"
+        step, window = window_step(theta, P, X, y, active, window, theta_prior, est.p0)
+    else:
+        raise ValueError(f"estimator: unknown kind {kind!r}")
+    if kind in TRACE_BOUNDED:
+        # The windup bound on unexcited directions (it binds under forgetting and for the Kalman
+        # filter's random walk), and a floor far below any variance the data can produce, which
+        # keeps P positive definite against rounding.
+        tmax = est.covariance_trace_max
+        step = step._replace(P=bound_trace(step.P, tmax, tmax * 1e-14))
+    return step, window if kind == "window" else None
 
 
 # ------------------------------------------------------------------------------------------------

@@ -18,14 +18,9 @@ from .controller import PIDA, adaptive_gain
 from .estimator import (
     Prefilter,
     WindowBuffer,
-    bound_trace,
     efra_steady_p,
-    efra_step,
-    kalman_step,
-    nlms_step,
-    rls_step,
+    estimator_update,
     window_buffer,
-    window_step,
 )
 from .integrators import integrate
 from .linear_plant import horizontal_accel_ned, model_b1, step_channels
@@ -218,29 +213,11 @@ class Flight:
             # known-a: y(k) - 2 y(k-1) + y(k-2) = b1 u(k-1) + b2 u(k-2).
             Xn = X[:, 2:] * self._scale2
             yn = y_id - 2.0 * X[:, 0] + X[:, 1]
-        kind = est.estimator
-        th, P = self.theta_n, self.P
-        tmax = est.covariance_trace_max
-        if kind == "rls":
-            step = rls_step(th, P, Xn, yn, active)
-        elif kind == "forgetting":
-            step = rls_step(th, P, Xn, yn, active, est.forgetting)
-        elif kind == "efra":
-            step = efra_step(th, P, Xn, yn, active, est.forgetting, est.efra_alpha,
-                             est.efra_beta, est.efra_delta)
-        elif kind == "kalman":
-            step = kalman_step(th, P, Xn, yn, active, self._kalman_Q, self._kalman_R)
-        elif kind == "nlms":
-            step = nlms_step(th, P, Xn, yn, active, est.nlms_step)
-        else:
-            assert self.window is not None
-            step, self.window = window_step(th, P, Xn, yn, active, self.window,
-                                            self._theta_prior, est.p0)
-        if kind in ("rls", "forgetting", "kalman"):
-            # The windup bound on unexcited directions (it binds under forgetting and for the
-            # Kalman filter's random walk), and a floor far below any variance the data can
-            # produce, which keeps P positive definite against rounding.
-            step = step._replace(P=bound_trace(step.P, tmax, tmax * 1e-14))
+        step, window = estimator_update(est, self.theta_n, self.P, Xn, yn, active,
+                                        kalman_Q=self._kalman_Q, kalman_R=self._kalman_R,
+                                        window=self.window, theta_prior=self._theta_prior)
+        if window is not None:
+            self.window = window
         self.theta_n, self.P, self.residual = step.theta, step.P, step.residual
         self._theta_from_normalised()
 
