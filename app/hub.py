@@ -8,6 +8,9 @@
   a stalled client costs bounded memory and never delays anyone.
 * ``state`` and ``params`` are coalesced: :meth:`Hub.mark` asks for one, :meth:`Hub.flush` sends
   at most one per :data:`MIN_BROADCAST_INTERVAL_S`, built by the builder given at construction.
+  ``flush(spread=n)`` queues such a broadcast to about 1/n of the clients per call (controllers
+  first) and the rest on the next calls: called once per tick, the sends of a broadcast to every
+  client are spread over n ticks instead of all following one tick on top of its frames.
 * Clients are capped per role (``viewer``, ``controller``).
 * A local subscriber (:class:`Subscriber`, e.g. :class:`app.view_bridge.ViewSubscriber`) also gets
   the ``frame`` kind: the newest frame once per tick, which websocket clients never see. Its errors
@@ -46,6 +49,15 @@ COALESCED: tuple[str, ...] = ("params", "state")
 KEPT: tuple[str, ...] = ("hello", "schema")
 
 Sender = Callable[[str], Awaitable[None]]
+
+
+class _Rollout:
+    """A coalesced broadcast on its way: its text, and the clients still to be given it."""
+
+    def __init__(self, text: str, clients: list[Client], spread: int) -> None:
+        self.text = text
+        self.waiting = deque(clients)
+        self.chunk = max(1, math.ceil(len(clients) / max(1, spread)))
 
 
 def encode(obj: Any) -> str:
@@ -206,6 +218,7 @@ class Hub:
         self._limits: dict[str, int] = dict.fromkeys(ROLES, MAX_CLIENTS)
         self._dirty: set[str] = set()
         self._last_sent: dict[str, float] = dict.fromkeys(COALESCED, -math.inf)
+        self._rollouts: dict[str, _Rollout] = {}
         self._phases = 1
         self.dropped = 0
         self.encodings = 0
@@ -317,19 +330,41 @@ class Hub:
         self._on_change()
 
     def pending(self) -> bool:
-        """True while a coalesced broadcast waits."""
-        return bool(self._dirty)
+        """True while a coalesced broadcast waits (to be built, or to reach every client)."""
+        return bool(self._dirty or self._rollouts)
 
-    def flush(self) -> None:
-        """Send each waiting coalesced broadcast whose interval has passed."""
-        if not self._dirty:
-            return
-        now = self._clock()
-        for kind in COALESCED:
-            if kind in self._dirty and now - self._last_sent[kind] >= MIN_BROADCAST_INTERVAL_S:
-                self._dirty.discard(kind)
-                self._last_sent[kind] = now
-                self.publish(kind, self._builders[kind]())
+    def flush(self, spread: int = 1) -> None:
+        """Send each waiting coalesced broadcast whose interval has passed.
+
+        With ``spread`` > 1 a broadcast is queued to ``ceil(clients / spread)`` clients per call,
+        controllers first, the rest on the next calls (local subscribers get it at once); a newer
+        broadcast of the same kind takes the place of one still on its way. ``spread=1`` queues
+        everything still waiting now.
+        """
+        if self._dirty:
+            now = self._clock()
+            for kind in COALESCED:
+                if kind in self._dirty and now - self._last_sent[kind] >= MIN_BROADCAST_INTERVAL_S:
+                    self._dirty.discard(kind)
+                    self._last_sent[kind] = now
+                    self._start_rollout(kind, self._builders[kind](), spread)
+        for kind, rollout in list(self._rollouts.items()):
+            n = len(rollout.waiting) if spread <= 1 else rollout.chunk
+            for _ in range(min(n, len(rollout.waiting))):
+                client = rollout.waiting.popleft()
+                if client in self._clients and client.offer(kind, rollout.text):
+                    self.dropped += 1
+            if not rollout.waiting:
+                del self._rollouts[kind]
+
+    def _start_rollout(self, kind: str, message: dict[str, Any], spread: int) -> None:
+        self._rollouts.pop(kind, None)
+        if self._clients:
+            clients = sorted(self._clients, key=lambda c: c.role != "controller")
+            self._rollouts[kind] = _Rollout(encode(message), clients, spread)
+            self.encodings += 1
+        for subscriber in list(self._subscribers):
+            self.deliver_to(subscriber, kind, message)
 
     def last_sent(self, kind: str) -> float:
         """Clock time of the last coalesced ``kind`` broadcast (-inf if none)."""

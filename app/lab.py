@@ -11,7 +11,9 @@ A ``frames`` message carries rows only (values in schema order): the field names
 ``hello`` and in a ``schema`` message whenever they change. Each layout of fields has a number,
 :attr:`Lab.schema_id`, sent with the names and with every ``frames`` message, so a client maps a
 row to names only with the layout the row was written in.
-Changes from the API go straight to :class:`~app.control.Control`, between two steps; a restart
+Changes from the API go straight to :class:`~app.control.Control`, between two steps; their
+``params`` (and the ``state``) broadcasts reach the clients over the next ticks, a share of the
+clients per tick (:meth:`Hub.flush`). A restart
 (reset or preset) is known by :attr:`Control.epoch` and handled in :meth:`Lab._restarted` only.
 """
 
@@ -260,10 +262,15 @@ class Lab:
             self._flush_frames()
 
     def _housekeeping(self) -> None:
-        if self.pacer.running and \
-                time.monotonic() - self.hub.last_sent("state") >= STATE_PERIOD_S:
+        running = self.pacer.running
+        if running and time.monotonic() - self.hub.last_sent("state") >= STATE_PERIOD_S:
             self.hub.mark("state")
-        self.hub.flush()
+        # Running, a state or params broadcast reaches the clients over the ticks of one
+        # broadcast interval (at x1, a fifth of them per tick, controllers first): sent to all at
+        # once, 200 clients cost one tick's worth of sends on top of its frames, and the next
+        # tick starts late. Paused, nothing is paced: everything goes at once.
+        self.hub.flush(max(1, math.floor(MIN_BROADCAST_INTERVAL_S / self.pacer.period_s + 1e-9))
+                       if running else 1)
 
     def _flush_frames(self, phase: int | None = None) -> None:
         """Send the rows not yet sent to the clients of ``phase`` (None: to every client)."""

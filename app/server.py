@@ -110,7 +110,7 @@ def uvicorn_config(app: object, host: str, port: int, **kwargs: object) -> uvico
         host=host,
         port=port,
         http=GuardedHttpToolsProtocol,
-        ws="websockets",
+        ws="websockets-sansio",
         ws_max_size=WS_MAX_SIZE,
         # Compressing per client would undo "encode once, send the same text to all".
         ws_per_message_deflate=False,

@@ -42,6 +42,7 @@ connections before they reach viser (defence in depth, see :mod:`app.viser_proxy
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -204,6 +205,14 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+def _value(frame: Mapping[str, Any], name: str) -> float:
+    """``frame[name]`` as a float; NaN when missing or not a number."""
+    try:
+        return float(frame.get(name, math.nan))
+    except (TypeError, ValueError):
+        return math.nan
+
+
 class _Airframe:
     """Handles of one drawn quad (body, four arms, four rotors) under a root frame."""
 
@@ -224,6 +233,9 @@ class _Airframe:
                     f"{root}/rotor_{i}", radius=0.27, height=0.02, color=rotor_color(0.0, 1.0),
                     opacity=opacity, position=(dx * L, dy * L, 0.06),
                     cast_shadow=opacity is None))
+        # The colours viser was last given: its setter casts a colour to an array before it
+        # compares, tens of microseconds per rotor per frame even when nothing changed.
+        self._colors: list[tuple[int, int, int] | None] = [None] * len(self.rotors)
 
     def set_pose(self, x: float, y: float, z: float, roll: float, pitch: float,
                  yaw: float) -> bool:
@@ -237,8 +249,11 @@ class _Airframe:
         return True
 
     def set_rotor_speeds(self, omegas: list[float], omega_max: float) -> None:
-        for handle, omega in zip(self.rotors, omegas, strict=False):
-            handle.color = rotor_color(omega, omega_max)
+        for i, (handle, omega) in enumerate(zip(self.rotors, omegas, strict=False)):
+            color = rotor_color(omega, omega_max)
+            if color != self._colors[i]:
+                handle.color = color
+                self._colors[i] = color
 
 
 @dataclass
@@ -322,7 +337,10 @@ class View3D:
         self._follow_wall_s = -math.inf
         self._trail = np.zeros((TRAIL_POINTS, 3), dtype=np.float32)
         self._trail_started = False
+        self._trail_dirty = False
         self._last_trail_t = -math.inf
+        #: The newest frame given to :meth:`update` (drawn for a client that arrives).
+        self._newest: Mapping[str, float] | None = None
 
     # -- lifecycle ------------------------------------------------------------------------------
     @property
@@ -392,19 +410,32 @@ class View3D:
         ``epoch`` is the flight's number (the lab's, incremented by every reset and preset): a new
         one starts a new trail and snaps the cameras to the new flight. Without it the frame is
         taken as part of the current flight; time going backwards means nothing here.
+
+        While no client is connected, only the trail is kept and the frame noted: the first
+        client to arrive gets the scene drawn from the newest frame (:meth:`_on_client_connect`).
+        A lab nobody watches in 3D thus skips viser's per-property work, a few milliseconds
+        per frame, 50 times a second, on the loop that also paces the simulation.
         """
         server = self._server
         if server is None:
             return
         self.new_flight(epoch)
+        x, y, z = _value(frame, "x_m"), _value(frame, "y_m"), _value(frame, "z_m")
+        with self._lock:
+            self._newest = frame
+            if _finite(x, y, z, _value(frame, "roll"), _value(frame, "pitch"),
+                       _value(frame, "yaw")):
+                self._record_trail(np.array((x, y, z), dtype=np.float32), _value(frame, "t_s"))
+            if not self._panels:
+                return
+            ok = self._draw(server, frame)
+        if ok:
+            self._follow(np.array((x, y, z), dtype=float))
 
-        def g(name: str) -> float:
-            try:
-                return float(frame.get(name, math.nan))
-            except (TypeError, ValueError):
-                return math.nan
-
-        t = g("t_s")
+    def _draw(self, server: viser.ViserServer, frame: Mapping[str, float]) -> bool:
+        """Set the scene's properties from ``frame`` (with the lock held); True if the quad's
+        pose is finite."""
+        g = functools.partial(_value, frame)
         x, y, z = g("x_m"), g("y_m"), g("z_m")
         with server.atomic():
             ok = self._quad.set_pose(x, y, z, g("roll"), g("pitch"), g("yaw"))
@@ -413,7 +444,10 @@ class View3D:
             if ok:
                 self._tether.points = np.array([[self._anchor, (x, y, z)]], dtype=np.float32)
                 self._tether.visible = True
-                self._update_trail(np.array((x, y, z), dtype=np.float32), t)
+                if self._trail_dirty:
+                    self._trail_h.points = np.stack((self._trail[:-1], self._trail[1:]), axis=1)
+                    self._trail_h.visible = True
+                    self._trail_dirty = False
             else:
                 self._tether.visible = False
             self._update_wind(x, y, z, g("wind_x_mps"), g("wind_y_mps"), g("wind_z_mps"))
@@ -427,16 +461,21 @@ class View3D:
                 self._twin_tether.points = np.array([[self._anchor, (fx, fy, fz)]],
                                                     dtype=np.float32)
             self._twin_tether.visible = twin_ok
-        if ok:
-            self._follow(np.array((x, y, z), dtype=float))
         flags = {n: g(n) > 0.5 for n in HEALTH_FIELDS}
         if flags != self._flags:
             self._flags = flags
             text = self._health_markdown()
-            with self._lock:
-                for panel in self._panels.values():
-                    if panel.health is not None:
-                        panel.health.content = text
+            for panel in self._panels.values():
+                if panel.health is not None:
+                    panel.health.content = text
+        return ok
+
+    def _draw_newest(self) -> None:
+        """Draw the newest frame (for a client that arrived while nobody watched)."""
+        with self._lock:
+            server, frame = self._server, self._newest
+            if server is not None and frame is not None:
+                self._draw(server, frame)
 
     def new_flight(self, epoch: int | None) -> None:
         """Note the flight's number; a new one (reset, preset, seed) drops the old trail at once,
@@ -519,19 +558,18 @@ class View3D:
             panel.follow = on
             panel.chase.restart()
 
-    def _update_trail(self, p: np.ndarray, t: float) -> None:
+    def _record_trail(self, p: np.ndarray, t: float) -> None:
+        """Add ``p`` to the trail if a trail interval has passed (drawn by :meth:`_draw`)."""
         if not self._trail_started:
             self._trail[:] = p
             self._trail_started = True
-            self._last_trail_t = t
-            self._trail_h.visible = True
-        elif not math.isfinite(t) or t - self._last_trail_t >= TRAIL_DT_S - 1e-9:
+        elif math.isfinite(t) and t - self._last_trail_t < TRAIL_DT_S - 1e-9:
+            return
+        else:
             self._trail[:-1] = self._trail[1:]
             self._trail[-1] = p
-            self._last_trail_t = t
-        else:
-            return
-        self._trail_h.points = np.stack((self._trail[:-1], self._trail[1:]), axis=1)
+        self._last_trail_t = t
+        self._trail_dirty = True
 
     def _update_wind(self, x: float, y: float, z: float, wx: float, wy: float, wz: float) -> None:
         speed = math.sqrt(wx * wx + wy * wy + wz * wz) if _finite(wx, wy, wz) else math.nan
@@ -664,6 +702,7 @@ class View3D:
     # never overtake the connect that builds the panel (sync callbacks go to a thread pool).
     async def _on_client_connect(self, client: viser.ClientHandle) -> None:
         self._build_panel(client)
+        self._draw_newest()  # the scene is not drawn while nobody watches (see update)
 
         # Async, so viser runs it on its loop right after it stored the reported pose.
         async def camera_moved(camera: viser.CameraHandle) -> None:

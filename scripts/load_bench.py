@@ -10,6 +10,7 @@ then measures for ``--seconds`` (default 10):
 * step-to-receive latency: receive wall time minus the message's ``sent_wall_s`` (wall time of the
   step of its newest frame), p50 and p99 over every message of every client;
 * the server's tick lateness p99 (``GET /api/state`` ``lateness_p99_ms``, last 500 ticks);
+* (classroom) the time the server's threads waited for a CPU (``/proc/PID/task/*/schedstat``);
 * the server's CPU % over the window, its CPU time per frames message received (``us/msg``), and
   its RSS at the window's start and end (``/proc/PID/stat``, ``/proc/PID/status``; Linux only);
 * the machine's own noise: the tick lateness p99 of an empty 50 Hz loop in a process of its own,
@@ -28,6 +29,11 @@ Two more modes (issue 10):
   one controller (with the token) that changes ``noise_deg`` over its websocket every 0.5 s and
   times how long until the ``params`` broadcast shows the change. Targets: every viewer >= 48
   frames/s, latency p99 <= 20 ms, tick lateness p99 <= 5 ms, each change applied within 100 ms.
+* ``--classroom --pin``: the same, measured a second time with every thread of the server on the
+  last CPU and this process (the clients) on the others (``os.sched_setaffinity``, see
+  :func:`pin`; the noise probe then runs on the server's CPU), printed beside the co-located
+  figures. Co-located, the 200 clients' CPU competes with the server's, which a real classroom
+  (each viewer on its own machine) never does; pinned is closer to that, though not a network.
 * ``--soak``: speed x10 with 10 clients for ``--soak-seconds`` (default 300: 50 simulated
   minutes); RSS is sampled every 5 s and compared from the moment the 10-minute history buffer is
   full (30,000 frames, one simulated minute per 6 s at x10) to the end; the real-time factor is
@@ -36,7 +42,7 @@ Two more modes (issue 10):
 Usage::
 
     .venv/bin/python scripts/load_bench.py [--clients 1,10,50] [--stalled 3] [--seconds 10]
-    .venv/bin/python scripts/load_bench.py --classroom [--viewers 200] [--seconds 10]
+    .venv/bin/python scripts/load_bench.py --classroom [--viewers 200] [--seconds 10] [--pin]
     .venv/bin/python scripts/load_bench.py --soak [--soak-seconds 300]
 """
 
@@ -97,6 +103,17 @@ def proc_cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
         fields = fh.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def proc_runqueue_s(pid: int) -> float:
+    """Seconds the threads of ``pid`` have waited on a run queue so far, ready but not given a
+    CPU (``/proc/PID/task/*/schedstat``): how much the rest of the machine held the server up."""
+    total = 0
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(FileNotFoundError), \
+                open(f"/proc/{pid}/task/{tid}/schedstat", encoding="ascii") as fh:
+            total += int(fh.read().split()[1])
+    return total / 1e9
 
 
 def proc_rss_mb(pid: int) -> float:
@@ -231,22 +248,26 @@ def start_clients(url: str, n: int, window: Window, stop_event: asyncio.Event,
     return stats, readies, [asyncio.create_task(arrive(i)) for i in range(len(stats))]
 
 
-async def machine_noise(seconds: float) -> list[float]:
-    """Tick lateness of an empty 50 Hz loop in a process of its own, run for ``seconds`` now:
-    what this machine does to any real-time loop meanwhile (the server's lateness can be no
-    better)."""
+async def machine_noise(seconds: float, cpu: int | None = None) -> list[float]:
+    """Tick lateness of an empty 50 Hz loop in a process of its own (on ``cpu`` if given), run
+    for ``seconds`` now: what this machine does to any real-time loop meanwhile (the server's
+    lateness can be no better)."""
+    where = [] if cpu is None else ["--sleeper-cpu", str(cpu)]
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, __file__, "--sleeper", str(seconds), stdout=asyncio.subprocess.PIPE)
+        sys.executable, __file__, "--sleeper", str(seconds), *where,
+        stdout=asyncio.subprocess.PIPE)
     out, _ = await proc.communicate()
     return orjson.loads(out)
 
 
 async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
-                    warmup: float, token: str | None = None) -> dict[str, float]:
+                    warmup: float, token: str | None = None,
+                    noise_cpu: int | None = None) -> dict[str, float]:
     """Measure one load level (the stalled clients are already connected); returns the figures.
 
     With ``token``, one more client holds it and times its changes (``change_*`` figures). An
-    empty 50 Hz loop in its own process runs during the window (``noise_*``).
+    empty 50 Hz loop in its own process runs during the window (``noise_*``), on ``noise_cpu``
+    if given.
     """
     window = Window()
     stop_event = asyncio.Event()
@@ -256,10 +277,12 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
         await asyncio.sleep(warmup)
         state0 = await asyncio.to_thread(get_json, base_url + "/api/state")
         cpu0, rss0, wall0 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
+        waited0 = proc_runqueue_s(pid)
         window.start, window.end = wall0, wall0 + seconds
-        noise_probe = asyncio.create_task(machine_noise(seconds))
+        noise_probe = asyncio.create_task(machine_noise(seconds, noise_cpu))
         await asyncio.sleep(seconds)
         cpu1, rss1, wall1 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
+        waited1 = proc_runqueue_s(pid)
         state = await asyncio.to_thread(get_json, base_url + "/api/state")
         noise = await noise_probe
     finally:
@@ -283,6 +306,8 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
         "noise_p99_ms": 1e3 * percentile(noise, 0.99),
         "rtf": state["rtf"],
         "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+        # Time the server's threads were ready to run but waited for a CPU (summed over them).
+        "runqueue_pct": 100.0 * (waited1 - waited0) / (wall1 - wall0),
         # The server's CPU per frames message a client received: what one more client costs,
         # much less sensitive than the timings to what else the machine runs.
         "cpu_us_per_msg": 1e6 * (cpu1 - cpu0) / max(1, sum(s.messages for s in viewers)),
@@ -338,6 +363,20 @@ def served(name: str, env: dict[str, str] | None = None,
             stop(proc)
 
 
+def pin(server_pid: int) -> tuple[int, set[int]]:
+    """Put every thread of the server on the last CPU and every thread of this process (the
+    clients) on the others; returns (server CPU, client CPUs). Threads started later inherit."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        raise SystemExit("--pin needs at least 2 CPUs")
+    server_cpu, client_cpus = cpus[-1], set(cpus[:-1])
+    for pid, where in ((server_pid, {server_cpu}), (os.getpid(), client_cpus)):
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(int(tid), where)
+    return server_cpu, client_cpus
+
+
 @contextlib.contextmanager
 def stalled_clients(base_url: str, n: int) -> Iterator[None]:
     """``n`` stalled websocket clients for the duration of the block."""
@@ -383,14 +422,29 @@ def classroom(args: argparse.Namespace) -> int:
         r = run(run_phase(base_url, pid, args.viewers, args.seconds, max(args.warmup, 3.0),
                           token=CLASSROOM_TOKEN))
         print_row(args.viewers, r)
-        print(f"controller: {r['changes']} changes, applied (broadcast back) after "
-              f"p50 {r['change_p50_ms']:.1f} ms, max {r['change_max_ms']:.1f} ms")
-        ok = (r["fps_min"] >= 48 and r["latency_p99_ms"] <= 20 and r["lateness_p99_ms"] <= 5
-              and r["change_max_ms"] <= 100)
-        print(f"targets (fps >= 48, latency p99 <= 20 ms, lateness p99 <= 5 ms, "
-              f"changes <= 100 ms): {'met' if ok else 'NOT met'}; an empty 50 Hz loop saw "
-              f"lateness p99 {r['noise_p99_ms']:.2f} ms meanwhile")
+        report_classroom("co-located (clients and server share the CPUs)", r)
+        if args.pin:
+            server_cpu, client_cpus = pin(pid)
+            print(f"pinned: the server on CPU {server_cpu}, the clients on CPU "
+                  f"{','.join(map(str, sorted(client_cpus)))}, the noise probe on the server's")
+            print_header()
+            r = run(run_phase(base_url, pid, args.viewers, args.seconds, max(args.warmup, 3.0),
+                              token=CLASSROOM_TOKEN, noise_cpu=server_cpu))
+            print_row(args.viewers, r)
+            report_classroom("pinned (the server on a core of its own)", r)
     return 0
+
+
+def report_classroom(label: str, r: dict[str, float]) -> None:
+    """The controller's figures of a classroom run and whether the targets were met."""
+    print(f"{label}: controller: {r['changes']} changes, applied (broadcast back) after "
+          f"p50 {r['change_p50_ms']:.1f} ms, max {r['change_max_ms']:.1f} ms")
+    ok = (r["fps_min"] >= 48 and r["latency_p99_ms"] <= 20 and r["lateness_p99_ms"] <= 5
+          and r["change_max_ms"] <= 100)
+    print(f"targets (fps >= 48, latency p99 <= 20 ms, lateness p99 <= 5 ms, "
+          f"changes <= 100 ms): {'met' if ok else 'NOT met'}; an empty 50 Hz loop saw "
+          f"lateness p99 {r['noise_p99_ms']:.2f} ms meanwhile; the server's threads waited "
+          f"for a CPU {r['runqueue_pct']:.0f} % of the window")
 
 
 def soak(args: argparse.Namespace) -> int:
@@ -458,12 +512,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--classroom", action="store_true",
                         help="token mode: --viewers viewers + 1 controller + the stalled clients")
     parser.add_argument("--viewers", type=int, default=200, help="viewers of --classroom")
+    parser.add_argument("--pin", action="store_true",
+                        help="--classroom: measure again with the server on a CPU of its own")
     parser.add_argument("--soak", action="store_true", help="speed x10 soak (RSS, real-time factor)")
     parser.add_argument("--soak-seconds", type=float, default=300.0, help="soak duration, s")
     parser.add_argument("--soak-clients", type=int, default=10, help="soak clients")
     parser.add_argument("--sleeper", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--sleeper-cpu", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.sleeper:  # the machine-noise probe: lateness samples as JSON on stdout
+        if args.sleeper_cpu is not None:
+            os.sched_setaffinity(0, {args.sleeper_cpu})
         sys.stdout.write(orjson.dumps(run(sleeper_lateness(args.sleeper))).decode())
         return 0
     if args.classroom:
