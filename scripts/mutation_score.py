@@ -4,6 +4,15 @@ Usage::
 
     python scripts/mutation_score.py --run [PATTERN ...]   # mutmut run, then the score
     python scripts/mutation_score.py                       # the score of the last run
+    python scripts/mutation_score.py --run --sample 150    # judge a random sample of the rest
+
+With ``--sample N`` the run judges N mutants drawn at random (``--seed``, one
+:class:`numpy.random.Generator`) from those not yet checked, and the score is printed twice: over
+the mutants judged so far, and projected over the whole scope with the sample's kill rate standing
+for the mutants still unchecked (with its 95 % interval). A mutant of the engine runs every
+engine test that calls its function (about 16 s of scenarios under mutmut's trampolines), so a
+whole run of ``sim_core.simulation`` alone is hours on 2 cores; sampling mutants (Wong & Mathur,
+1995) bounds the cost and keeps the estimate unbiased.
 
 PATTERNs are mutmut name globs (e.g. ``'sim_core.controller.*'``); without them every mutant in
 ``[tool.mutmut]`` scope is run (results of unchanged functions are reused from ``build/mutants``).
@@ -27,6 +36,7 @@ and import-time declarations excluded.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import resource
@@ -120,6 +130,49 @@ def score(statuses: dict[str, str], equivalents: dict[str, str]) -> dict[str, ob
     }
 
 
+def draw_sample(statuses: dict[str, str], n: int, seed: int,
+                patterns: list[str]) -> list[str]:
+    """``n`` mutants drawn without replacement from the not-checked ones (matching ``patterns``,
+    if any), in a stable order."""
+    import fnmatch
+
+    import numpy as np
+
+    pool = sorted(m for m, st in statuses.items() if st == "not checked"
+                  and (not patterns or any(fnmatch.fnmatch(m, p) for p in patterns)))
+    rng = np.random.default_rng(seed)
+    picked = rng.choice(len(pool), size=min(n, len(pool)), replace=False) if pool else []
+    return sorted(pool[i] for i in picked)
+
+
+def print_projection(statuses: dict[str, str], s: dict[str, object], sampled: list[str],
+                     equivalents: dict[str, str]) -> None:
+    """The sample's kill rate, and the score projected over the mutants still unchecked."""
+    judged = [m for m in sampled if statuses.get(m) not in (None, "not checked")]
+    if not judged:
+        return
+    killed = sum(statuses[m] in ("killed", "caught by type check", "timeout", "segfault")
+                 for m in judged)
+    excluded = sum(statuses[m] == "survived" and m in equivalents for m in judged)
+    n = len(judged) - excluded
+    rate = killed / n if n else float("nan")
+    half = 1.96 * math.sqrt(rate * (1 - rate) / n) if n else float("nan")
+    remaining = int(s["not checked"])  # type: ignore[call-overload]
+    checked = (int(s["killed"]) + int(s["timeouts"]) + int(s["survived"])  # type: ignore
+               + int(s["no tests"]) + int(s["suspicious"]))  # type: ignore[call-overload]
+    done = int(s["killed"]) + int(s["timeouts"])  # type: ignore[call-overload]
+
+    def projected(r: float) -> float:
+        return (done + r * remaining) / (checked + remaining)
+
+    print(f"  sample       {len(judged)} of {len(sampled)} drawn judged: {killed} killed, "
+          f"{n - killed} not, {excluded} equivalent; kill rate {100 * rate:.1f} % "
+          f"+- {100 * half:.1f} (95 %)")
+    print(f"  projected    {100 * projected(rate):.1f} % over the whole scope "
+          f"({100 * projected(max(0.0, rate - half)):.1f}-{100 * projected(min(1.0, rate + half)):.1f}"
+          f" %), the sample's rate standing for the {remaining} mutants still unchecked")
+
+
 def _git_head() -> str:
     proc = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True)
@@ -135,15 +188,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-children", type=int,
                         default=int(os.environ.get("MUTATION_JOBS", "2")))
     parser.add_argument("--list-survivors", action="store_true")
+    parser.add_argument("--sample", type=int, default=0,
+                        help="with --run: judge this many random not-yet-checked mutants")
+    parser.add_argument("--seed", type=int, default=20261221, help="seed of --sample")
     parser.add_argument("patterns", nargs="*")
     args = parser.parse_args(argv)
     # With --run: the code the copies are made from. Without: the tree now (the last run may
     # have been of an earlier commit).
     head = _git_head() if args.run else _git_head() + ", now (the run may predate it)"
     elapsed = None
+    sampled: list[str] = []
+    if args.run and args.sample:
+        sampled = draw_sample(results(), args.sample, args.seed, args.patterns)
+        print(f"sample: {len(sampled)} not-checked mutants (seed {args.seed})", flush=True)
     if args.run:
         start = time.monotonic()
-        cmd = [str(MUTMUT), "run", "--max-children", str(args.max_children), *args.patterns]
+        cmd = [str(MUTMUT), "run", "--max-children", str(args.max_children),
+               *(sampled or args.patterns)]
         print("$", " ".join(cmd), flush=True)
         proc = subprocess.run(cmd, cwd=ROOT)
         elapsed = time.monotonic() - start
@@ -173,6 +234,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {s[key]:>6}  {label}")
     print(f"  score        {100 * s['score']:.1f} %  (killed + timeouts) / (killed + timeouts + "
           "survived + no tests + suspicious)")
+    if sampled:
+        print_projection(statuses, s, sampled, equivalents)
     if elapsed is not None:
         used = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu_min = (used.ru_utime + used.ru_stime) / 60
