@@ -99,9 +99,32 @@ def test_the_trace_bound_binds_on_collinear_data_under_forgetting() -> None:
 def test_missing_inputs_and_unknown_kinds_are_refused() -> None:
     th, P = np.zeros((3, 4)), np.stack([np.eye(4)] * 3)
     x, y, a = np.ones((3, 4)), np.ones(3), np.ones(3, dtype=bool)
-    with pytest.raises(AssertionError, match="kalman needs Q and R"):
-        estimator_update(replace(EstimatorParams(), estimator="kalman"), th, P, x, y, a)
-    with pytest.raises(AssertionError, match="window needs"):
-        estimator_update(replace(EstimatorParams(), estimator="window"), th, P, x, y, a)
+    kalman = replace(EstimatorParams(), estimator="kalman")
+    window = replace(EstimatorParams(), estimator="window")
+    buffer = window_buffer(3, 4, window.window_length)
+    for inputs in ({}, {"kalman_Q": Q}, {"kalman_R": R}):
+        with pytest.raises(AssertionError) as err:
+            estimator_update(kalman, th, P, x, y, a, **inputs)
+        assert str(err.value) == "kalman needs Q and R"
+    for inputs in ({}, {"window": buffer}, {"theta_prior": np.zeros((3, 4))}):
+        with pytest.raises(AssertionError) as err:
+            estimator_update(window, th, P, x, y, a, **inputs)
+        assert str(err.value) == "window needs its buffer and prior"
     with pytest.raises(ValueError, match="unknown kind 'lms'"):
         estimator_update(replace(EstimatorParams(), estimator="lms"), th, P, x, y, a)
+
+
+@pytest.mark.parametrize("kind", sorted(TRACE_BOUNDED))
+def test_the_covariance_is_floored_far_below_the_data(kind: str) -> None:
+    """Regressors of 1e4 drive P's eigenvalues toward 1 / sum(x^2) ~ 1e-11; the floor
+    (trace_max x 1e-14 = 1e-8 here) keeps them there, so P stays positive definite."""
+    est = replace(EstimatorParams(), estimator=kind, covariance_trace_max=1e6)
+    rng = np.random.default_rng(3)
+    th, P = np.zeros((3, 4)), np.stack([np.eye(4)] * 3)
+    active = np.ones(3, dtype=bool)
+    for _ in range(300):
+        x = 1e4 * rng.normal(size=(3, 4))
+        th, P = estimator_update(est, th, P, x, x @ np.ones(4), active, kalman_Q=np.zeros(4),
+                                 kalman_R=R)[0][:2]
+    lowest = np.linalg.eigvalsh(P).min()
+    assert 1e-8 * (1 - 1e-9) <= lowest <= 1e-8 * (1 + 1e-6), lowest
