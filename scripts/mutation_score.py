@@ -48,6 +48,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 EQUIVALENTS = ROOT / "tests" / "mutation_equivalents.txt"
+#: The mutants of the last ``--sample`` draw (the projection is computed from their results).
+SAMPLE = ROOT / "build" / "mutation-sample.txt"
 MUTMUT = Path(sys.executable).with_name("mutmut")
 LINE = re.compile(r"^\s*(\S+): (.+?)\s*$")
 SCOPE = ("sim_core/ (but rls_kernel, batch, batch_kernel, sweep), app/routes/deps.py, "
@@ -130,16 +132,11 @@ def score(statuses: dict[str, str], equivalents: dict[str, str]) -> dict[str, ob
     }
 
 
-def draw_sample(statuses: dict[str, str], n: int, seed: int,
-                patterns: list[str]) -> list[str]:
-    """``n`` mutants drawn without replacement from the not-checked ones (matching ``patterns``,
-    if any), in a stable order."""
-    import fnmatch
-
+def draw_sample(statuses: dict[str, str], n: int, seed: int) -> list[str]:
+    """``n`` mutants drawn without replacement from the not-checked ones, in a stable order."""
     import numpy as np
 
-    pool = sorted(m for m, st in statuses.items() if st == "not checked"
-                  and (not patterns or any(fnmatch.fnmatch(m, p) for p in patterns)))
+    pool = sorted(m for m, st in statuses.items() if st == "not checked")
     rng = np.random.default_rng(seed)
     picked = rng.choice(len(pool), size=min(n, len(pool)), replace=False) if pool else []
     return sorted(pool[i] for i in picked)
@@ -199,12 +196,18 @@ def main(argv: list[str] | None = None) -> int:
     elapsed = None
     sampled: list[str] = []
     if args.run and args.sample:
-        sampled = draw_sample(results(), args.sample, args.seed, args.patterns)
-        print(f"sample: {len(sampled)} not-checked mutants (seed {args.seed})", flush=True)
+        sampled = draw_sample(results(), args.sample, args.seed)
+        SAMPLE.parent.mkdir(parents=True, exist_ok=True)
+        SAMPLE.write_text("".join(f"{m}\n" for m in sampled), encoding="utf-8")
+        print(f"sample: {len(sampled)} not-checked mutants (seed {args.seed}), listed in "
+              f"{SAMPLE.relative_to(ROOT)}", flush=True)
+    elif SAMPLE.exists():
+        sampled = SAMPLE.read_text(encoding="utf-8").split()
     if args.run:
         start = time.monotonic()
-        cmd = [str(MUTMUT), "run", "--max-children", str(args.max_children),
-               *(sampled or args.patterns)]
+        # With --sample, PATTERNs are run in full besides it (e.g. survivors to judge again).
+        cmd = [str(MUTMUT), "run", "--max-children", str(args.max_children), *args.patterns,
+               *sampled]
         print("$", " ".join(cmd), flush=True)
         proc = subprocess.run(cmd, cwd=ROOT)
         elapsed = time.monotonic() - start
@@ -234,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {s[key]:>6}  {label}")
     print(f"  score        {100 * s['score']:.1f} %  (killed + timeouts) / (killed + timeouts + "
           "survived + no tests + suspicious)")
-    if sampled:
+    if sampled and not args.patterns:
         print_projection(statuses, s, sampled, equivalents)
     if elapsed is not None:
         used = resource.getrusage(resource.RUSAGE_CHILDREN)
