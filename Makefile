@@ -40,9 +40,10 @@ container-check: $(STAMP)
 
 # Mutation testing (mutmut, [tool.mutmut] in pyproject.toml) of sim_core/ and the access and
 # validation modules against the fast tests; prints killed / survived / timeouts / equivalent.
-# MUTANTS='sim_core.controller.*' limits the run; MUTATION_JOBS sets the parallelism (default 2).
+# MUTANTS='sim_core.controller.*' limits the run; MUTATION_JOBS sets the parallelism (default 2);
+# MUTATION_SAMPLE=150 judges that many random not-yet-checked mutants and projects the score.
 mutation: $(STAMP)
-	set -f; $(PY) scripts/mutation_score.py --run $(MUTANTS)
+	set -f; $(PY) scripts/mutation_score.py --run $(if $(MUTATION_SAMPLE),--sample $(MUTATION_SAMPLE)) $(MUTANTS)
 
 clean:
 	rm -rf $(VENV) runs test-artifacts .pytest_cache .ruff_cache
