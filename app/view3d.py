@@ -725,6 +725,10 @@ class View3D:
                 # Three cascaded shadow maps, each a pass over the scene per frame, on the CPU
                 # that also draws the page's charts: this client's view goes without shadows.
                 client.scene.configure_default_lights(enabled=True, cast_shadow=False)
+                # Nor an environment map: its prefiltering passes and the per-pixel lookups of
+                # every lit surface kept SwiftShader busy for seconds, during which the page's
+                # frames (its charts) stalled: paused, 0-1 frames a second with it, 13-25 without.
+                client.scene.configure_environment_map(hdri=None)
             gui = client.gui
             panel.status = gui.add_markdown(self._status_markdown())
             panel.lesson = gui.add_markdown(self._lesson_markdown())

@@ -25,6 +25,7 @@ scrolled out of view need not draw (their rates are shown in brackets).
 
 Usage: python scripts/redraw_bench.py [--seconds 8] [--url http://127.0.0.1:8000]
                                       [--mode no-3d|3d|both] [--viewport NAME|both]
+                                      [--query lines=svg]  (plotly's own SVG lines, for A/B)
 """
 
 from __future__ import annotations

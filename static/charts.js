@@ -9,8 +9,8 @@
 // redrawn ten times a second. Charts therefore own their axis ranges: the time axis moves on in
 // steps (a few seconds of sim time, staggered between charts) and the value axes only widen when
 // the data leave them or narrow when the data use half of them. While a chart's ranges stay put its
-// lines are redrawn by setting their SVG paths directly through plotly's own axis mappings (well
-// under a millisecond), and the chart's `data` is updated to match; a full Plotly.react happens
+// lines are redrawn on the chart's line canvas (see strokeTrace) through plotly's own axis
+// mappings (well under a millisecond), and the chart's `data` is updated to match; a full Plotly.react happens
 // only when a range, a label or a decoration changes. A user's zoom or pan turns the range keeping
 // off for that chart (it then keeps the user's ranges) until a double-click autoscales it again.
 //
@@ -269,9 +269,22 @@ function legendHtml(fig, labels = DEFAULT_LABELS) {
     .join("");
 }
 
-// The SVG path of a line through (x, y) in the axes' pixels, broken at gaps, as plotly draws it.
-function linePath(xa, ya, x, y) {
-  let d = "";
+// The lines are drawn on a canvas of the chart's own, between plotly's plot and its hover layer,
+// and plotly's SVG lines are hidden. Under GPU rasterisation without a GPU (SwiftShader: the
+// WebGL of the 3D view brings it) the antialiased SVG strokes were the page's dearest work: a
+// redraw of two charts cost the GPU process ~150 ms per frame, of which ~140 ms went on the lines
+// (hidden, ~15 ms). A canvas read back often (`willReadFrequently`) is drawn by the CPU instead,
+// in well under a millisecond, and only handed over as a picture.
+// `?lines=svg` on the page's address keeps plotly's SVG lines (for scripts/redraw_bench.py).
+const SVG_LINES = new URLSearchParams(window.location.search).get("lines") === "svg";
+const HIDE_SVG_LINES = ".chart .scatterlayer .js-line { visibility: hidden; }";
+
+// plotly's dash patterns (Drawing.dashStyle), in multiples of the line width (at least 3 px).
+const DASHES = { solid: [], dot: [1, 1], dash: [3, 3], longdash: [5, 5], dashdot: [3, 1, 1, 1] };
+
+// A line's points in the axes' pixels: move(px, py) where a stretch starts (the first point, and
+// after a gap: a non-finite value), line(px, py) along it.
+function eachPoint(xa, ya, x, y, move, line) {
   let pen = false;
   for (let i = 0; i < y.length; i++) {
     const px = xa.c2p(x[i]);
@@ -280,10 +293,31 @@ function linePath(xa, ya, x, y) {
       pen = false;
       continue;
     }
-    d += `${pen ? "L" : "M"}${px.toFixed(2)},${py.toFixed(2)}`;
+    (pen ? line : move)(px, py);
     pen = true;
   }
-  return d;
+}
+
+// Stroke one trace through plotly's axis mappings (the subplot's pixels, offset in the chart),
+// clipped to its subplot and broken at gaps, as plotly draws it.
+function strokeTrace(ctx, xa, ya, d) {
+  const { x, y } = d;
+  const ox = xa._offset;
+  const oy = ya._offset;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(ox, oy, xa._length, ya._length);
+  ctx.clip();
+  ctx.beginPath();
+  eachPoint(xa, ya, x, y, (px, py) => ctx.moveTo(ox + px, oy + py),
+    (px, py) => ctx.lineTo(ox + px, oy + py));
+  const width = d.line.width;
+  const unit = Math.max(width, 3);
+  ctx.setLineDash((DASHES[d.line.dash] || []).map((k) => k * unit));
+  ctx.lineWidth = width;
+  ctx.strokeStyle = d.line.color;
+  ctx.stroke();
+  ctx.restore();
 }
 
 export class ChartSet {
@@ -294,6 +328,12 @@ export class ChartSet {
     this.figures = figures;
     this.charts = [];
     this.speed = 1; // sim seconds per wall second: sets the time axis's step
+    if (!SVG_LINES && !document.getElementById("chart-lines-style")) {
+      const style = document.createElement("style");
+      style.id = "chart-lines-style";
+      style.textContent = HIDE_SVG_LINES;
+      document.head.appendChild(style);
+    }
     figures.forEach((fig) => {
       const host = containers[fig.group];
       if (!host) return;
@@ -505,6 +545,7 @@ export class ChartSet {
       }
       // The first one creates the plot (with data, when there are any already).
       this.Plotly.react(c.div, data, this._layout(c, ranges), PLOT_CONFIG);
+      if (!SVG_LINES) this._strokeLines(c, data, this._axes(c, data) || []);
       if (!c.plotted) this._listen(c);
       c.plotted = true;
       c.ranges = ranges;
@@ -597,13 +638,77 @@ export class ChartSet {
     return out;
   }
 
-  // The fast redraw: the lines' SVG paths set from the data through plotly's axis mappings, and
-  // the chart's `data` made to match. False when it cannot be done (a trace with data that plotly
-  // has not drawn yet, or a layout plotly has not laid out): then the chart needs Plotly.react.
+  // The fast redraw: the lines drawn from the data through plotly's axis mappings, and the chart's
+  // `data` made to match. False when it cannot be done (a layout plotly has not laid out, or one
+  // with other traces): then the chart needs Plotly.react.
   _setPaths(c, data) {
     const gd = c.div;
-    const fl = gd._fullLayout;
-    if (!fl || !gd.data || gd.data.length !== data.length) return false;
+    const axes = this._axes(c, data);
+    if (!axes || !gd.data || gd.data.length !== data.length) return false;
+    if (!(SVG_LINES ? this._setSvgPaths(gd, data, axes) : this._strokeLines(c, data, axes))) {
+      return false;
+    }
+    // Fresh arrays: the next Plotly.react must see new data (it compares arrays by identity).
+    data.forEach((d, i) => {
+      gd.data[i].x = d.x.slice();
+      gd.data[i].y = d.y.slice();
+    });
+    return true;
+  }
+
+  // Each trace's [x axis, y axis] as plotly laid them out, or null before it has.
+  _axes(c, data) {
+    const fl = c.div._fullLayout;
+    if (!fl) return null;
+    const axes = [];
+    for (const d of data) {
+      const xa = fl[`xaxis${d.xaxis.slice(1)}`];
+      const ya = fl[`yaxis${d.yaxis.slice(1)}`];
+      if (!xa || !ya || typeof xa.c2p !== "function" || typeof ya.c2p !== "function") return null;
+      axes.push([xa, ya]);
+    }
+    return axes;
+  }
+
+  // All of the chart's lines drawn afresh on its canvas.
+  _strokeLines(c, data, axes) {
+    const fl = c.div._fullLayout;
+    const ctx = this._lineCanvas(c, fl);
+    if (!ctx) return false;
+    ctx.clearRect(0, 0, fl.width, fl.height);
+    data.forEach((d, i) => strokeTrace(ctx, axes[i][0], axes[i][1], d));
+    return true;
+  }
+
+  // The chart's line canvas, sized to the chart (made, or made again, when plotly has rebuilt its
+  // frame): its 2D context, or null before plotly has laid the chart out.
+  _lineCanvas(c, fl) {
+    const host = c.div.querySelector(".gl-container"); // plotly keeps it between its two SVGs
+    if (!host || !(fl.width > 0 && fl.height > 0)) return null;
+    if (!c.canvas || c.canvas.parentNode !== host) {
+      c.canvas = document.createElement("canvas");
+      c.canvas.className = "chart-lines";
+      Object.assign(c.canvas.style, { position: "absolute", left: "0", top: "0",
+        pointerEvents: "none" });
+      host.appendChild(c.canvas);
+      c.ctx = c.canvas.getContext("2d", { willReadFrequently: true });
+      c.canvasSize = "";
+    }
+    const dpr = window.devicePixelRatio || 1;
+    const size = `${fl.width}x${fl.height}@${dpr}`;
+    if (c.canvasSize !== size) {
+      c.canvas.width = Math.round(fl.width * dpr);
+      c.canvas.height = Math.round(fl.height * dpr);
+      c.canvas.style.width = `${fl.width}px`;
+      c.canvas.style.height = `${fl.height}px`;
+      c.canvasSize = size;
+    }
+    c.ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    return c.ctx;
+  }
+
+  // plotly's own SVG paths set directly (`?lines=svg`).
+  _setSvgPaths(gd, data, axes) {
     const paths = new Map();
     for (const g of gd.querySelectorAll("g.trace.scatter")) {
       const cd = g.__data__;
@@ -612,23 +717,19 @@ export class ChartSet {
     }
     const todo = [];
     for (let i = 0; i < data.length; i++) {
-      const d = data[i];
-      const xa = fl[`xaxis${d.xaxis.slice(1)}`];
-      const ya = fl[`yaxis${d.yaxis.slice(1)}`];
-      if (!xa || !ya || typeof xa.c2p !== "function" || typeof ya.c2p !== "function") return false;
       const path = paths.get(i);
-      const hasData = d.y.some((v) => Number.isFinite(v));
-      if (hasData && !path) return false;
-      todo.push({ path, xa, ya, d });
+      if (!path && data[i].y.some((v) => Number.isFinite(v))) return false;
+      if (path) todo.push([path, i]);
     }
-    for (const { path, xa, ya, d } of todo) {
-      if (path) path.setAttribute("d", linePath(xa, ya, d.x, d.y));
+    for (const [path, i] of todo) {
+      const [xa, ya] = axes[i];
+      let d = "";
+      const to = (cmd) => (px, py) => {
+        d += `${cmd}${px.toFixed(2)},${py.toFixed(2)}`;
+      };
+      eachPoint(xa, ya, data[i].x, data[i].y, to("M"), to("L"));
+      path.setAttribute("d", d);
     }
-    // Fresh arrays: the next Plotly.react must see new data (it compares arrays by identity).
-    data.forEach((d, i) => {
-      gd.data[i].x = d.x.slice();
-      gd.data[i].y = d.y.slice();
-    });
     return true;
   }
 

@@ -1,7 +1,7 @@
 """How the live charts redraw (static/charts.js), in headless Chromium against the real server.
 
-- Between full redraws a chart's lines are set directly: the drawn SVG path of a trace goes
-  through the chart's data at plotly's own pixel mapping, and the data are the newest.
+- A chart's lines are drawn on its own canvas, between full redraws too: they go through the
+  chart's newest data at plotly's own pixel mapping, and end there.
 - The charts keep their axis ranges: the newest sample is inside the time axis, every plotted
   value inside its value axis, and most redraws are not full ones.
 - A user's zoom survives the stream; an autoscale (double-click) hands the ranges back.
@@ -18,22 +18,34 @@ from browser_support import CHROMIUM, CHROMIUM_ARGS, wait_for
 
 pytestmark = pytest.mark.browser
 
-# The last drawn point of the roll chart's flight trace, in pixels, from the SVG path and from the
-# data through plotly's axis mapping; and the plotted time against the x range.
+# The roll chart's flight trace at its last plotted point, through plotly's axis mapping: the ink
+# on the chart's line canvas there (pixels with any alpha, within 1.5 px) and in a band of the plot
+# a few pixels to its right (no trace reaches past its newest sample: the band starts beyond the
+# last down-sampling bucket and half the widest line); and the plotted time against the x range.
 LAST_POINT_JS = """() => {
   const gd = document.getElementById('chart-roll');
   const i = gd.data.findIndex((t) => t.meta === 'roll');
-  const g = [...gd.querySelectorAll('g.trace.scatter')].find((e) => e.__data__[0].trace.index === i);
-  const d = g.querySelector('path.js-line').getAttribute('d');
-  const pts = d.split(/[ML]/).filter(Boolean).map((p) => p.split(',').map(Number));
   const t = gd.data[i];
   let k = t.y.length - 1;
   while (k >= 0 && !Number.isFinite(t.y[k])) k--;
-  const xa = gd._fullLayout.xaxis, ya = gd._fullLayout.yaxis;
+  const fl = gd._fullLayout, xa = fl.xaxis, ya = fl.yaxis;
+  const cv = gd.querySelector('canvas.chart-lines');
+  const ctx = cv.getContext('2d', {willReadFrequently: true});
+  const s = cv.width / fl.width;
+  const ink = (x0, y0, w, h) => {
+    const d = ctx.getImageData(Math.round(x0 * s), Math.round(y0 * s), Math.max(1, Math.round(w * s)),
+                               Math.max(1, Math.round(h * s))).data;
+    let n = 0;
+    for (let j = 3; j < d.length; j += 4) n += d[j] > 0;
+    return n;
+  };
+  const px = xa._offset + xa.c2p(t.x[k]), py = ya._offset + ya.c2p(t.y[k]);
+  const right = xa._offset + xa._length;
   const finite = Array.from(t.y).filter(Number.isFinite);
-  return {path: pts[pts.length - 1], data: [xa.c2p(t.x[k]), ya.c2p(t.y[k])], x: t.x[k],
-          ymin: Math.min(...finite), ymax: Math.max(...finite), xrange: xa.range.slice(),
-          yrange: ya.range.slice()};
+  return {at: ink(px - 1.5, py - 1.5, 3, 3),
+          beyond: px + 12 < right ? ink(px + 7, ya._offset, 5, ya._length) : 0,
+          x: t.x[k], ymin: Math.min(...finite), ymax: Math.max(...finite),
+          xrange: xa.range.slice(), yrange: ya.range.slice()};
 }"""
 
 
@@ -55,7 +67,8 @@ def page(live_server: str, pw: Any) -> Iterator[Any]:
 def test_lines_are_drawn_through_the_newest_data(page: Any) -> None:
     for _ in range(5):  # at several moments, full redraws or not
         p = page.evaluate(LAST_POINT_JS)
-        assert p["path"] == pytest.approx(p["data"], abs=0.01)
+        assert p["at"] > 0, p
+        assert p["beyond"] == 0, p
         assert p["xrange"][0] <= p["x"] <= p["xrange"][1]
         assert p["yrange"][0] <= p["ymin"] <= p["ymax"] <= p["yrange"][1]
         time.sleep(0.3)
