@@ -55,11 +55,15 @@ MODES = {
     "no-3d": {"args": ["--disable-gpu", *_COMMON], "query": "view3d=0"},
     "3d": {"args": ["--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                     "--ignore-gpu-blocklist", *_COMMON], "query": ""},
+    # As Chromium runs on a machine without a GPU: the page rasterised and composited by Skia on
+    # the CPU, WebGL through SwiftShader. "3d" above forces SwiftShader for the compositor too (the
+    # GPU process then draws every page pixel through software GL): the harsher case.
+    "3d-no-gpu": {"args": ["--enable-unsafe-swiftshader", *_COMMON], "query": ""},
 }
 VIEWPORTS = {"all-charts-visible": (1500, 3000), "laptop": (1440, 900)}
 EMPTY_CHECK_S = 5.0
 #: The targets: redraws per second of every on-screen chart, per mode, and the largest lag.
-TARGET_RATE = {"no-3d": 10.0, "3d": 5.0}
+TARGET_RATE = {"no-3d": 10.0, "3d": 5.0, "3d-no-gpu": 5.0}
 MAX_LAG_S = 1.0
 SAMPLE_EVERY_S = 0.25
 
@@ -259,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--app", default="app.main:create_app", help="uvicorn factory to start")
     ap.add_argument("--viewport", choices=[*VIEWPORTS, "both"], default="both")
     ap.add_argument("--mode", choices=[*MODES, "both"], default="both",
-                    help="no-3d: ?view3d=0; 3d: the embedded 3D view under SwiftShader WebGL")
+                    help="no-3d: ?view3d=0; 3d: the embedded 3D view, WebGL and compositor on "
+                         "SwiftShader; 3d-no-gpu: WebGL on SwiftShader, the page on Skia")
     ap.add_argument("--query", default="", help="extra page query, e.g. 'budget=24'")
     ap.add_argument("--chromium-arg", action="append", default=[],
                     help="one more chromium flag (repeatable), e.g. --disable-gpu-compositing")
