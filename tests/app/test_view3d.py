@@ -344,7 +344,12 @@ def test_moving_the_camera_frees_it(clocked: tuple[View3D, FakeClock, int],
     view, clock, _ = clocked
     path = climb(frames)
     with following(clocked) as (client, follow):
-        fly(view, clock, path[:50])
+        # viser drops a queued camera move that a newer one supersedes before it is sent, so
+        # frames flown all at once may reach the client as one move: fly at a pace it can see.
+        for k in range(0, 200, 5):
+            fly(view, clock, path[k:k + 5])
+            if client.wait_for(lambda c: camera_moves(c) >= 3, timeout=0.1):
+                break
         assert client.wait_for(lambda c: camera_moves(c) >= 3)
         client.echo_camera()
         user_pose = (np.array((-20.0, 5.0, 3.0)), np.array((0.0, 0.0, 2.0)))
@@ -352,7 +357,7 @@ def test_moving_the_camera_frees_it(clocked: tuple[View3D, FakeClock, int],
         assert client.wait_for(lambda c: c.gui[follow.uuid].value is False), "follow not freed"
         time.sleep(0.2)
         before = camera_moves(client)
-        fly(view, clock, path[50:250])
+        fly(view, clock, path[200:250])
         time.sleep(0.3)
         assert camera_moves(client) == before  # the camera stays where the user put it
         server_cam = next(iter(view.server.get_clients().values())).camera

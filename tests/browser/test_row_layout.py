@@ -28,6 +28,11 @@ def _post(base: str, path: str, body: dict[str, Any]) -> None:
         pass
 
 
+def _get(base: str, path: str) -> Any:
+    with urllib.request.urlopen(base + path, timeout=10) as resp:
+        return json.loads(resp.read())
+
+
 @pytest.fixture(scope="module")
 def page(live_server: str, pw: Any) -> Iterator[Any]:
     browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -78,9 +83,12 @@ def test_rows_are_named_only_by_their_own_layout(page: Any) -> None:
 
 def test_the_paused_page_shows_the_last_csv_row(page: Any, live_server: str,
                                                 reset_live: Callable[[], Any]) -> None:
+    # Just reset: wait for the loop's first rows before pausing, or the CSV is its header only.
+    wait_for(lambda: _get(live_server, "/api/state")["t_s"] >= 0.1, 10, "the loop to step")
     _post(live_server, "/api/control", {"action": "pause"})
     with urllib.request.urlopen(live_server + "/api/telemetry.csv", timeout=10) as resp:
         table = list(csv.reader(io.StringIO(resp.read().decode())))
+    assert len(table) > 1, "the paused lab has no rows"
     names, last = table[0], [float(v) for v in table[-1]]
     wait_for(lambda: page.evaluate("window.tetherlab.latest('t_s')") == last[0], 10,
              "the page to show the paused flight's last frame")
