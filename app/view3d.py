@@ -426,10 +426,12 @@ class View3D:
             if _finite(x, y, z, _value(frame, "roll"), _value(frame, "pitch"),
                        _value(frame, "yaw")):
                 self._record_trail(np.array((x, y, z), dtype=np.float32), _value(frame, "t_s"))
-            if not self._panels:
-                return
-            ok = self._draw(server, frame)
+            watched = bool(self._panels)
+            ok = self._draw(server, frame) if watched else _finite(x, y, z)
         if ok:
+            # Paced even while nobody watches (it then aims no one): a client that arrives is
+            # first aimed at the pace's next slot, not at once, amid its browser's start-up
+            # camera reports, which would otherwise read as the user's own move.
             self._follow(np.array((x, y, z), dtype=float))
 
     def _draw(self, server: viser.ViserServer, frame: Mapping[str, float]) -> bool:
