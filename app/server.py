@@ -111,6 +111,11 @@ def uvicorn_config(app: object, host: str, port: int, **kwargs: object) -> uvico
         port=port,
         http=GuardedHttpToolsProtocol,
         ws="websockets-sansio",
+        # asyncio's own loop, not uvloop: with 200 websocket clients uvloop ran the 50 Hz
+        # loop's timer 10-13 ms late at the 99th percentile (the timer callback itself fired
+        # late while the thread had CPU to spare), the asyncio loop 2-3 ms, for about 10 % more
+        # CPU per message (scripts/load_bench.py --classroom).
+        loop="asyncio",
         ws_max_size=WS_MAX_SIZE,
         # Compressing per client would undo "encode once, send the same text to all".
         ws_per_message_deflate=False,

@@ -20,8 +20,9 @@ Targets (the issue's): 50 clients each >= 48 frames/s, latency p99 <= 20 ms, tic
 ms, RSS flat with the stalled clients.
 
 Every client is the same coroutine (:func:`client`; the controller is one with the token). The
-clients run on uvloop when it is installed, as the server does, and take the receive time before
-parsing: they share the machine's CPU with the server they measure.
+clients run on uvloop when it is installed (the cheapest loop for a load generator, whose CPU is
+taken from the server it measures) and take the receive time before parsing. The server runs on
+asyncio's own loop (see ``app.server.uvicorn_config``); so does the noise probe.
 
 Two more modes (issue 10):
 
@@ -213,9 +214,11 @@ async def _change(ws: ClientConnection, stats: ClientStats, window: Window) -> N
         await ws.send(orjson.dumps({"type": "set", "params": {"noise_deg": value}}).decode())
 
 
-async def sleeper_lateness(seconds: float, period_s: float = 0.02) -> list[float]:
-    """Lateness of an empty absolute-deadline sleeper in this process: the machine's timer noise."""
-    t0 = time.monotonic()
+async def sleeper_lateness(seconds: float, delay_s: float = 0.0,
+                           period_s: float = 0.02) -> list[float]:
+    """Lateness of an empty absolute-deadline sleeper in this process, from ``delay_s`` after
+    now for ``seconds``: the machine's timer noise."""
+    t0 = time.monotonic() + delay_s
     out: list[float] = []
     for k in range(1, round(seconds / period_s) + 1):
         deadline = t0 + k * period_s
@@ -248,14 +251,20 @@ def start_clients(url: str, n: int, window: Window, stop_event: asyncio.Event,
     return stats, readies, [asyncio.create_task(arrive(i)) for i in range(len(stats))]
 
 
-async def machine_noise(seconds: float, cpu: int | None = None) -> list[float]:
+async def machine_noise(seconds: float, delay_s: float,
+                        cpu: int | None = None) -> list[float]:
     """Tick lateness of an empty 50 Hz loop in a process of its own (on ``cpu`` if given), run
-    for ``seconds`` now: what this machine does to any real-time loop meanwhile (the server's
-    lateness can be no better)."""
+    for ``seconds`` from ``delay_s`` after now: what this machine does to any real-time loop
+    meanwhile (the server's lateness can be no better).
+
+    The process is started ``delay_s`` before it measures because starting it (a fork of this
+    process and a Python start-up) stalled the 200 clients' reading by up to 100 ms, which they
+    measured as latency of the server.
+    """
     where = [] if cpu is None else ["--sleeper-cpu", str(cpu)]
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, __file__, "--sleeper", str(seconds), *where,
-        stdout=asyncio.subprocess.PIPE)
+        sys.executable, __file__, "--sleeper", str(seconds), "--sleeper-delay", str(delay_s),
+        *where, stdout=asyncio.subprocess.PIPE)
     out, _ = await proc.communicate()
     return orjson.loads(out)
 
@@ -274,12 +283,13 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
     stats, readies, tasks = start_clients(ws_url(base_url), n_clients, window, stop_event, token)
     try:
         await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
+        # The noise probe starts within the warm-up and measures from the window's start.
+        noise_probe = asyncio.create_task(machine_noise(seconds, warmup, noise_cpu))
         await asyncio.sleep(warmup)
         state0 = await asyncio.to_thread(get_json, base_url + "/api/state")
         cpu0, rss0, wall0 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
         waited0 = proc_runqueue_s(pid)
         window.start, window.end = wall0, wall0 + seconds
-        noise_probe = asyncio.create_task(machine_noise(seconds, noise_cpu))
         await asyncio.sleep(seconds)
         cpu1, rss1, wall1 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
         waited1 = proc_runqueue_s(pid)
@@ -492,8 +502,8 @@ def soak(args: argparse.Namespace) -> int:
 
 
 def run(coro: Coroutine[Any, Any, T]) -> T:
-    """Run ``coro`` on uvloop when it is installed (as the server does): the clients' own loop
-    costs this machine's CPU, which the server under test shares."""
+    """Run ``coro`` on uvloop when it is installed: the clients' own loop costs this machine's
+    CPU, which the server under test shares."""
     try:
         import uvloop
     except ImportError:
@@ -519,11 +529,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--soak-clients", type=int, default=10, help="soak clients")
     parser.add_argument("--sleeper", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--sleeper-cpu", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--sleeper-delay", type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.sleeper:  # the machine-noise probe: lateness samples as JSON on stdout
         if args.sleeper_cpu is not None:
             os.sched_setaffinity(0, {args.sleeper_cpu})
-        sys.stdout.write(orjson.dumps(run(sleeper_lateness(args.sleeper))).decode())
+        # On asyncio's loop, as the server's runs.
+        sys.stdout.write(orjson.dumps(asyncio.run(
+            sleeper_lateness(args.sleeper, args.sleeper_delay))).decode())
         return 0
     if args.classroom:
         return classroom(args)
