@@ -260,8 +260,8 @@ def _flight_rows(config: SimConfig) -> tuple[np.ndarray, ...]:
     fp[bk.FP_TWO] = 2.0
     fp[bk.FP_ALPHA], fp[bk.FP_BETA], fp[bk.FP_DELTA] = est.efra_alpha, est.efra_beta, est.efra_delta
     fp[bk.FP_MU], fp[bk.FP_P0] = est.nlms_step, est.p0
-    fp[bk.FP_KQ:bk.FP_KQ + len(fl._kalman_Q)] = fl._kalman_Q
-    fp[bk.FP_KR:bk.FP_KR + 4] = fl._kalman_R
+    fp[bk.FP_KQ:bk.FP_KQ + len(fl.kalman_Q)] = fl.kalman_Q
+    fp[bk.FP_KR:bk.FP_KR + 4] = fl.kalman_R
     fp[bk.FP_BAND], fp[bk.FP_ADAPT_AFTER] = est.M_band, est.adapt_after_s
     fp[bk.FP_SLEW] = est.M_slew_per_s
     fp[bk.FP_PID:bk.FP_PID + 8] = fl.ctrl._coef

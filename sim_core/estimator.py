@@ -22,9 +22,11 @@ EFRA bounds P from both sides by construction; the Kalman filter's P is bounded 
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
+
+from .params import EstimatorParams
 
 
 class Step(NamedTuple):
@@ -251,7 +253,7 @@ TRACE_BOUNDED: frozenset[str] = frozenset({"rls", "forgetting", "kalman"})
 
 
 def estimator_update(
-    est: Any,
+    est: EstimatorParams,
     theta: np.ndarray,
     P: np.ndarray,
     X: np.ndarray,
@@ -265,7 +267,7 @@ def estimator_update(
 ) -> tuple[Step, WindowBuffer | None]:
     """One update of the family member ``est.estimator``, with ``est``'s settings.
 
-    ``est`` is an :class:`~sim_core.params.EstimatorParams` (or anything with its fields). The
+    ``est``: the :class:`~sim_core.params.EstimatorParams` of the flight. The
     Kalman filter needs ``kalman_Q`` (n,) and ``kalman_R`` (c,); the window needs its ``window``
     buffer and ``theta_prior`` (c, n). Returns the step and the window buffer after it (``None``
     for the others). Shapes as the ``*_step`` functions.

@@ -113,18 +113,19 @@ class Flight:
         self._scale2 = np.stack([self._b0, self._b0], axis=1)
         est = config.estimator
         noise = np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
-        # Equation-error variance of the Kalman estimator: kalman_r times the (uniform) sensor
-        # noise variance, floored so a noiseless run does not divide by zero.
-        self._kalman_R = est.kalman_r * np.maximum(noise, 1e-5) ** 2 / 3.0
+        # The Kalman estimator's covariances, public as filterpy's R and Q (the batch engine
+        # reads them). R, the equation-error variance (c,): kalman_r times the (uniform) sensor
+        # noise variance, floored so a noiseless run does not divide by zero. Q (n,): the
+        # parameters' random walk per step, in normalised units.
+        self.kalman_R = est.kalman_r * np.maximum(noise, 1e-5) ** 2 / 3.0
         q = np.array([est.kalman_q_a] * 2 + [est.kalman_q_b] * 2) ** 2 * self.T
-        self._kalman_Q = q if est.model_structure == "arx4" else q[2:]
+        self.kalman_Q = q if est.model_structure == "arx4" else q[2:]
 
     @property
     def adaptive(self) -> bool:
         return self.adaptive_override and self.config.estimator.adaptive
 
     def reset(self) -> None:
-        cfg = self.config
         # Linear plant: outputs (roll, pitch, yaw, alt) and rates; horizontal NED position/velocity.
         self.y = np.zeros(4)
         self.ydot = np.zeros(4)
@@ -144,7 +145,6 @@ class Flight:
         self.k = 0
         self.ctrl.reset()
         self.u_last = np.zeros(4)
-        self.omega = np.full(4, hover_speed_radps(cfg.quad.mass0_kg, cfg.quad))
 
     def _init_prefilter(self) -> None:
         wc = self.config.estimator.prefilter_radps
@@ -214,7 +214,7 @@ class Flight:
             Xn = X[:, 2:] * self._scale2
             yn = y_id - 2.0 * X[:, 0] + X[:, 1]
         step, window = estimator_update(est, self.theta_n, self.P, Xn, yn, active,
-                                        kalman_Q=self._kalman_Q, kalman_R=self._kalman_R,
+                                        kalman_Q=self.kalman_Q, kalman_R=self.kalman_R,
                                         window=self.window, theta_prior=self._theta_prior)
         if window is not None:
             self.window = window
@@ -399,7 +399,6 @@ class Flight:
             self.freeze_left[3] = self.hold_steps
         self.clipped_prev = clipped
         self.u_last = u
-        self.omega = omega
         self.k += 1
 
         # The frame is filled by field name; the order is telemetry.FLIGHT_FIELDS' alone.

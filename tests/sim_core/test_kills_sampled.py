@@ -66,7 +66,7 @@ def test_kalman_q_of_any_real_type_is_read_as_a_double() -> None:
 def test_kalman_r_is_kalman_r_times_the_uniform_noise_variance() -> None:
     sim = Simulation(_cfg(estimator="kalman", kalman_r=3.0, noise_deg=2.0, noise_alt_m=0.05))
     a = np.array([math.radians(2.0)] * 3 + [0.05])
-    np.testing.assert_allclose(sim.flight._kalman_R, 3.0 * a**2 / 3.0, rtol=1e-12)
+    np.testing.assert_allclose(sim.flight.kalman_R, 3.0 * a**2 / 3.0, rtol=1e-12)
 
 
 def test_rebuilt_estimator_keeps_finite_channels_and_restarts_only_the_rest() -> None:
