@@ -6,11 +6,13 @@
   :data:`CLIENT_QUEUE_MAX_BYTES`; when full it drops its oldest ``frames`` (or, if it holds none,
   its oldest message but ``hello`` and ``schema``, which name the fields of the rows to come), so
   a stalled client costs bounded memory and never delays anyone.
+* The clients are split into phases (:meth:`Hub.set_phases`); a stream published to each phase
+  in turn, one per tick, spreads its sends over the ticks instead of bunching them after one.
 * ``state`` and ``params`` are coalesced: :meth:`Hub.mark` asks for one, :meth:`Hub.flush` sends
   at most one per :data:`MIN_BROADCAST_INTERVAL_S`, built by the builder given at construction.
-  ``flush(spread=n)`` queues such a broadcast to about 1/n of the clients per call (controllers
-  first) and the rest on the next calls: called once per tick, the sends of a broadcast to every
-  client are spread over n ticks instead of all following one tick on top of its frames.
+  It goes to the controllers (and the local subscribers) at once and to the viewers phase by
+  phase: ``flush(phases)`` gives the waiting broadcasts to those phases' viewers, so called with
+  each tick's phase the viewers get it beside their own frames.
 * Clients are capped per role (``viewer``, ``controller``).
 * A local subscriber (:class:`Subscriber`, e.g. :class:`app.view_bridge.ViewSubscriber`) also gets
   the ``frame`` kind: the newest frame once per tick, which websocket clients never see. Its errors
@@ -24,7 +26,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Iterable, Mapping
 from typing import Any, Protocol
 
 from .schemas import dumps
@@ -49,15 +51,6 @@ COALESCED: tuple[str, ...] = ("params", "state")
 KEPT: tuple[str, ...] = ("hello", "schema")
 
 Sender = Callable[[str], Awaitable[None]]
-
-
-class _Rollout:
-    """A coalesced broadcast on its way: its text, and the clients still to be given it."""
-
-    def __init__(self, text: str, clients: list[Client], spread: int) -> None:
-        self.text = text
-        self.waiting = deque(clients)
-        self.chunk = max(1, math.ceil(len(clients) / max(1, spread)))
 
 
 def encode(obj: Any) -> str:
@@ -218,7 +211,8 @@ class Hub:
         self._limits: dict[str, int] = dict.fromkeys(ROLES, MAX_CLIENTS)
         self._dirty: set[str] = set()
         self._last_sent: dict[str, float] = dict.fromkeys(COALESCED, -math.inf)
-        self._rollouts: dict[str, _Rollout] = {}
+        # Coalesced broadcasts on their way: kind -> (text, phases whose viewers still wait).
+        self._waiting: dict[str, tuple[str, set[int]]] = {}
         self._phases = 1
         self.dropped = 0
         self.encodings = 0
@@ -249,6 +243,7 @@ class Hub:
         """Split the clients into ``n`` phases (as even as can be; new clients join the smallest):
         a message published to one phase is sent to its clients only, so a stream published to
         each phase in turn spreads the sends over ``n`` ticks instead of bunching them."""
+        self.flush(None)  # what waits for the old phases goes now
         self._phases = max(1, int(n))
         for i, client in enumerate(self._clients):
             client.phase = i % self._phases
@@ -330,16 +325,15 @@ class Hub:
         self._on_change()
 
     def pending(self) -> bool:
-        """True while a coalesced broadcast waits (to be built, or to reach every client)."""
-        return bool(self._dirty or self._rollouts)
+        """True while a coalesced broadcast waits (to be built, or to reach every viewer)."""
+        return bool(self._dirty or self._waiting)
 
-    def flush(self, spread: int = 1) -> None:
-        """Send each waiting coalesced broadcast whose interval has passed.
+    def flush(self, phases: Iterable[int] | None = None) -> None:
+        """Build each wanted coalesced broadcast whose interval has passed, and send what waits.
 
-        With ``spread`` > 1 a broadcast is queued to ``ceil(clients / spread)`` clients per call,
-        controllers first, the rest on the next calls (local subscribers get it at once); a newer
-        broadcast of the same kind takes the place of one still on its way. ``spread=1`` queues
-        everything still waiting now.
+        A new broadcast goes at once to the controllers and the local subscribers, and waits for
+        the viewers: they are given it here, those of ``phases`` only (None: every phase). A newer
+        broadcast of the same kind takes the place of one still on its way.
         """
         if self._dirty:
             now = self._clock()
@@ -347,22 +341,31 @@ class Hub:
                 if kind in self._dirty and now - self._last_sent[kind] >= MIN_BROADCAST_INTERVAL_S:
                     self._dirty.discard(kind)
                     self._last_sent[kind] = now
-                    self._start_rollout(kind, self._builders[kind](), spread)
-        for kind, rollout in list(self._rollouts.items()):
-            n = len(rollout.waiting) if spread <= 1 else rollout.chunk
-            for _ in range(min(n, len(rollout.waiting))):
-                client = rollout.waiting.popleft()
-                if client in self._clients and client.offer(kind, rollout.text):
+                    self._start(kind, self._builders[kind]())
+        if not self._waiting:
+            return
+        due = set(range(self._phases)) if phases is None else set(phases)
+        for kind, (text, left) in list(self._waiting.items()):
+            now_due = left & due
+            if not now_due:
+                continue
+            for client in self._clients:
+                if client.phase in now_due and client.role != "controller" \
+                        and client.offer(kind, text):
                     self.dropped += 1
-            if not rollout.waiting:
-                del self._rollouts[kind]
+            left -= now_due
+            if not left:
+                del self._waiting[kind]
 
-    def _start_rollout(self, kind: str, message: dict[str, Any], spread: int) -> None:
-        self._rollouts.pop(kind, None)
+    def _start(self, kind: str, message: dict[str, Any]) -> None:
+        self._waiting.pop(kind, None)
         if self._clients:
-            clients = sorted(self._clients, key=lambda c: c.role != "controller")
-            self._rollouts[kind] = _Rollout(encode(message), clients, spread)
+            text = encode(message)
             self.encodings += 1
+            for client in self._clients:
+                if client.role == "controller" and client.offer(kind, text):
+                    self.dropped += 1
+            self._waiting[kind] = (text, set(range(self._phases)))
         for subscriber in list(self._subscribers):
             self.deliver_to(subscriber, kind, message)
 

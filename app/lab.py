@@ -5,15 +5,16 @@ hands the row to the history and to the next ``frames`` message. Each client get
 40 ms (:data:`MESSAGE_PERIOD_S`, two ticks at x1); the clients are split into as many phases
 (:meth:`Hub.set_phases`) and each tick sends to one phase only, so the sends that follow a tick
 are half of them, not all of them every other tick. Once per tick, after those sends, the newest
-frame goes to the hub's local subscribers (the 3D view).
+frame goes to the hub's local subscribers (the 3D view), and a waiting ``state`` or ``params``
+broadcast to the viewers of the tick's phase.
 
 A ``frames`` message carries rows only (values in schema order): the field names travel once, in
 ``hello`` and in a ``schema`` message whenever they change. Each layout of fields has a number,
 :attr:`Lab.schema_id`, sent with the names and with every ``frames`` message, so a client maps a
 row to names only with the layout the row was written in.
 Changes from the API go straight to :class:`~app.control.Control`, between two steps; their
-``params`` (and the ``state``) broadcasts reach the clients over the next ticks, a share of the
-clients per tick (:meth:`Hub.flush`). A restart
+``params`` (and the ``state``) broadcasts reach the controllers at once and each phase of viewers
+with its next ``frames`` message (:meth:`Hub.flush`). A restart
 (reset or preset) is known by :attr:`Control.epoch` and handled in :meth:`Lab._restarted` only.
 """
 
@@ -242,13 +243,17 @@ class Lab:
             self._flush_frames()
             self._pending = [[] for _ in range(n)]
             self.hub.set_phases(n)
-        self._flush_frames(self._tick % n)
+        phase = self._tick % n
+        self._flush_frames(phase)
         self._tick += 1
+        # Called after the clients' pumps were woken, so these run after their sends: the 3D
+        # view's update and a state or params broadcast to this phase's viewers never delay the
+        # frames (queued at once, a broadcast would go out between one viewer's frames and the
+        # next's).
+        loop = asyncio.get_running_loop()
         if stepped:
-            # Called after the clients' pumps were woken, so it runs after their sends: the
-            # 3D view's update never delays the stream.
-            asyncio.get_running_loop().call_soon(self._publish_frame)
-        self._housekeeping()
+            loop.call_soon(self._publish_frame)
+        loop.call_soon(self._housekeeping, phase)
 
     def _idle(self) -> float:
         self._housekeeping()
@@ -261,16 +266,21 @@ class Lab:
         with contextlib.suppress(Exception):
             self._flush_frames()
 
-    def _housekeeping(self) -> None:
+    def _housekeeping(self, phase: int | None = None) -> None:
+        """Ask for the periodic ``state``; send the coalesced broadcasts that are due.
+
+        Running, the viewers of the tick's ``phase`` get them after their frames (none between
+        ticks: a change from the API reaches the controllers at once and the viewers with their
+        next frames); sent to 200 viewers at once, they cost a tick's worth of sends on top of its
+        frames, and the next tick starts late. Paused, everything goes at once.
+        """
         running = self.pacer.running
         if running and time.monotonic() - self.hub.last_sent("state") >= STATE_PERIOD_S:
             self.hub.mark("state")
-        # Running, a state or params broadcast reaches the clients over the ticks of one
-        # broadcast interval (at x1, a fifth of them per tick, controllers first): sent to all at
-        # once, 200 clients cost one tick's worth of sends on top of its frames, and the next
-        # tick starts late. Paused, nothing is paced: everything goes at once.
-        self.hub.flush(max(1, math.floor(MIN_BROADCAST_INTERVAL_S / self.pacer.period_s + 1e-9))
-                       if running else 1)
+        if not running:
+            self.hub.flush()
+        else:
+            self.hub.flush(() if phase is None else (phase,))
 
     def _flush_frames(self, phase: int | None = None) -> None:
         """Send the rows not yet sent to the clients of ``phase`` (None: to every client)."""

@@ -1,17 +1,17 @@
-"""Coalesced broadcasts spread over ticks: ``Hub.flush(spread=n)`` gives a ``state`` or ``params``
-broadcast to ceil(N / n) clients per call, controllers first, every client exactly once, encoded
-once; a newer broadcast replaces one on its way; ``spread=1`` finishes at once. And the lab: a
-change made while running reaches every client over the ticks of one broadcast interval."""
+"""Coalesced broadcasts phase by phase: a ``state`` or ``params`` broadcast goes to the
+controllers (and local subscribers) when it is built and to the viewers of each phase when
+``Hub.flush`` is given that phase, every client exactly once, encoded once; a newer broadcast
+replaces one on its way; ``flush()`` finishes at once, as does a change of phases. And the lab: a
+change made while running reaches the controller at once and every viewer with its next frames."""
 
 from __future__ import annotations
 
 import asyncio
 import json
-import math
 from typing import Any
 
 from app.hub import MIN_BROADCAST_INTERVAL_S, Client, Hub
-from app.lab import Lab
+from app.lab import MESSAGE_PERIOD_S, Lab
 
 
 async def _unpumped(text: str) -> None:  # these clients' queues are read, never sent
@@ -19,13 +19,15 @@ async def _unpumped(text: str) -> None:  # these clients' queues are read, never
 
 
 class Setup:
-    """A hub on a hand-moved clock, whose ``n``-th state or params broadcast says ``n``."""
+    """A hub of ``phases`` phases on a hand-moved clock, whose ``n``-th state or params broadcast
+    says ``n``."""
 
-    def __init__(self) -> None:
+    def __init__(self, phases: int) -> None:
         self.now = 10.0
         self.built = {"state": 0, "params": 0}
         self.hub = Hub({"state": lambda: self._build("state"),
                         "params": lambda: self._build("params")}, clock=lambda: self.now)
+        self.hub.set_phases(phases)
 
     def _build(self, kind: str) -> dict[str, Any]:
         self.built[kind] += 1
@@ -35,11 +37,11 @@ class Setup:
         return [self.hub.connect(_unpumped, lambda: {"type": "hello"}, role=role)
                 for _ in range(n)]
 
-    def params_due(self, spread: int) -> None:
-        """Ask for a params broadcast once its interval has passed, and flush."""
+    def params_due(self, phases: tuple[int, ...]) -> None:
+        """Ask for a params broadcast once its interval has passed, and flush ``phases``."""
         self.hub.mark("params")
         self.now += 2 * MIN_BROADCAST_INTERVAL_S
-        self.hub.flush(spread)
+        self.hub.flush(phases)
 
 
 def _got(client: Client, kind: str) -> list[int]:
@@ -47,62 +49,85 @@ def _got(client: Client, kind: str) -> list[int]:
     return [m[kind]["n"] for m in map(json.loads, client.queued()) if m["type"] == kind]
 
 
-def test_a_broadcast_reaches_a_share_of_the_clients_per_flush_controllers_first() -> None:
-    setup = Setup()
+def test_a_broadcast_reaches_the_controllers_at_once_and_each_phase_with_its_flush() -> None:
+    setup = Setup(phases=3)
     hub, built = setup.hub, setup.built
     viewers = setup.clients(9)
     controller, = setup.clients(1, role="controller")
-    everyone = [*viewers, controller]
+    assert sorted(c.phase for c in viewers) == [0, 0, 0, 1, 1, 1, 2, 2, 2]
     hub.mark("params")
     encodings = hub.encodings
-    spread = 4
-    chunk = math.ceil(len(everyone) / spread)
-    reached = []
-    for _ in range(spread):
-        hub.flush(spread)
-        reached.append(sum(bool(_got(c, "params")) for c in everyone))
-    assert _got(controller, "params") == [1]  # the controller is in the first share
-    assert reached == [min(len(everyone), chunk * (i + 1)) for i in range(spread)]
-    assert all(_got(c, "params") == [1] for c in everyone)  # each exactly once
+    hub.flush(())
+    assert _got(controller, "params") == [1]
+    assert not any(_got(c, "params") for c in viewers)
+    served: set[int] = set()
+    for phase in (2, 0, 1):
+        hub.flush((phase,))
+        served.add(phase)
+        assert [bool(_got(c, "params")) for c in viewers] == [c.phase in served for c in viewers]
+    assert all(_got(c, "params") == [1] for c in [*viewers, controller])  # each exactly once
     assert built["params"] == 1 and hub.encodings == encodings + 2  # params and state, once each
     assert not hub.pending()
 
 
-def test_a_newer_broadcast_replaces_one_on_its_way_and_spread_one_finishes_it() -> None:
-    setup = Setup()
+def test_only_the_phases_flushed_are_given_it() -> None:
+    setup = Setup(phases=3)
     hub = setup.hub
-    clients = setup.clients(6)
-    hub.flush(3)
-    setup.params_due(3)  # params 1 to two clients
-    setup.params_due(3)  # params 2 takes over: two more clients, params 1 is no longer sent
+    viewers = setup.clients(6)
+    hub.flush()
+    setup.params_due((1,))
+    assert [bool(_got(c, "params")) for c in viewers] == [c.phase == 1 for c in viewers]
     assert hub.pending()
-    hub.flush(1)
+    hub.flush((1,))  # already given: nothing more
+    assert all(len(_got(c, "params")) == (c.phase == 1) for c in viewers)
+    hub.flush((0, 2))
+    assert all(_got(c, "params") == [1] for c in viewers) and not hub.pending()
+
+
+def test_a_newer_broadcast_replaces_one_on_its_way_and_flush_all_finishes_it() -> None:
+    setup = Setup(phases=2)
+    hub = setup.hub
+    viewers = setup.clients(6)
+    hub.flush()
+    setup.params_due((0,))  # params 1 to phase 0
+    setup.params_due((1,))  # params 2 takes over: phase 1 never gets params 1
+    assert hub.pending()
+    hub.flush()
     assert not hub.pending()
-    got = [_got(c, "params") for c in clients]
-    assert all(g[-1] == 2 for g in got), got  # everyone ends with the newest
-    assert sum(g == [1, 2] for g in got) <= 2 and sum(g == [2] for g in got) >= 4, got
+    for c in viewers:
+        assert _got(c, "params") == ([1, 2] if c.phase == 0 else [2])
+
+
+def test_a_change_of_phases_first_sends_what_waits() -> None:
+    setup = Setup(phases=2)
+    hub = setup.hub
+    viewers = setup.clients(4)
+    hub.flush()
+    setup.params_due(())
+    hub.set_phases(1)
+    assert all(_got(c, "params") == [1] for c in viewers) and not hub.pending()
 
 
 def test_a_client_gone_before_its_turn_is_skipped() -> None:
-    setup = Setup()
+    setup = Setup(phases=2)
     hub = setup.hub
-    clients = setup.clients(4)
-    hub.flush(1)
-    setup.params_due(4)
-    late = next(c for c in clients if not _got(c, "params"))
+    viewers = setup.clients(4)
+    hub.flush()
+    setup.params_due((0,))
+    late = next(c for c in viewers if c.phase == 1)
     hub.disconnect(late)
     before = late.queued()
-    hub.flush(1)
+    hub.flush()
     assert late.queued() == before
-    assert all(_got(c, "params") == [1] for c in clients if c is not late)
+    assert all(_got(c, "params") == [1] for c in viewers if c is not late)
 
 
-def test_a_change_while_running_reaches_every_client_within_one_broadcast_interval() -> None:
+def test_a_change_while_running_reaches_every_viewer_with_its_next_frames() -> None:
     async def scenario() -> None:
         lab = Lab(running=True)
         await lab.start()
         try:
-            clients = [lab.connect(_unpumped, role="viewer") for _ in range(20)]
+            viewers = [lab.connect(_unpumped, role="viewer") for _ in range(20)]
             controller = lab.connect(_unpumped, role="controller")
             await asyncio.sleep(0.3)  # the connections' state broadcasts are out
             lab.update_params({"tether_density_kg_per_m": 0.4})
@@ -111,12 +136,16 @@ def test_a_change_while_running_reaches_every_client_within_one_broadcast_interv
                 return any(m["type"] == "params" and m["params"]["tether_density_kg_per_m"] == 0.4
                            for m in map(json.loads, c.queued()))
 
-            assert shown(controller)  # its share goes out with the change itself
-            ticks = math.floor(MIN_BROADCAST_INTERVAL_S / lab.pacer.period_s + 1e-9)
+            assert shown(controller)  # with the change itself
+            assert not any(shown(c) for c in viewers)  # the viewers' go with their frames
+            ticks = round(MESSAGE_PERIOD_S / lab.pacer.period_s)  # one tick per phase
             start = lab.pacer.steps_total
-            while not all(shown(c) for c in clients):
-                await asyncio.sleep(lab.pacer.period_s)
-                assert lab.pacer.steps_total - start <= ticks + 1, "not out within the interval"
+            while not all(shown(c) for c in viewers):
+                await asyncio.sleep(lab.pacer.period_s / 4)
+                assert lab.pacer.steps_total - start <= ticks, "not out with the next frames"
+            for c in viewers:  # after the frames queued on the same tick
+                kinds = [json.loads(t)["type"] for t in c.queued()]
+                assert kinds[kinds.index("params") - 1] == "frames"
         finally:
             await lab.stop()
 
