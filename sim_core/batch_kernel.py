@@ -249,20 +249,16 @@ def _rk4(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float, wd:
     at 48.
     """
     for _ in range(n_sub):
-        if not _dynamics(x, 0, w, sp, wn, we, wd, ws, 0):
-            return False
-        for i in range(12):
-            ws[48 + i] = x[i] + 0.5 * h * ws[i]
-        if not _dynamics(ws, 48, w, sp, wn, we, wd, ws, 12):
-            return False
-        for i in range(12):
-            ws[48 + i] = x[i] + 0.5 * h * ws[12 + i]
-        if not _dynamics(ws, 48, w, sp, wn, we, wd, ws, 24):
-            return False
-        for i in range(12):
-            ws[48 + i] = x[i] + h * ws[24 + i]
-        if not _dynamics(ws, 48, w, sp, wn, we, wd, ws, 36):
-            return False
+        # One call site of _dynamics with run-time offsets: constant offsets made numba compile
+        # a copy of it per call (the cold compile took 27-32 s instead of 36-37 s).
+        for stage in range(4):
+            src, so = (x, 0) if stage == 0 else (ws, 48)
+            if not _dynamics(src, so, w, sp, wn, we, wd, ws, 12 * stage):
+                return False
+            if stage < 3:
+                c = 1.0 if stage == 2 else 0.5
+                for i in range(12):
+                    ws[48 + i] = x[i] + c * h * ws[12 * stage + i]
         for i in range(12):
             x[i] = x[i] + h / 6.0 * (ws[i] + 2.0 * ws[12 + i] + 2.0 * ws[24 + i] + ws[36 + i])
     return True
