@@ -28,7 +28,7 @@ import numpy as np
 import plotly.offline
 
 from sim_core.params import CHANNELS
-from sim_core.sweep import SweepSpec, metric_cube, robustness_map
+from sim_core.sweep import SweepSpec, metric_cube, nanpercentile, robustness_map
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +147,7 @@ def _spread_figure(table: Mapping[str, np.ndarray], spec: SweepSpec) -> dict[str
             cube = cube[:n]
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: every flight diverged
-                q = {name: np.nanpercentile(cube, p, axis=1)
+                q = {name: nanpercentile(cube, p, axis=1)
                      for name, p in (("min", 0), ("q25", 25), ("med", 50), ("q75", 75),
                                      ("max", 100))}
             data.append({

@@ -726,6 +726,22 @@ def _cells(cube: np.ndarray, axes: Sequence[int]) -> np.ndarray:
     return moved.reshape(*moved.shape[:len(keep)], -1)
 
 
+def nanpercentile(values: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
+    """``numpy.nanpercentile(values, q, axis=axis)`` (same values), for ``values`` of 2 or more
+    dimensions.
+
+    numpy's goes one row at a time (a spread over 100 combinations took 0.75 s of a 1000-flight
+    sweep); here the rows without a NaN go through ``numpy.percentile`` at once, which gives
+    the same numbers for them, and only the rest row by row.
+    """
+    values = np.moveaxis(np.asarray(values, dtype=float), axis, -1)
+    out = np.percentile(values, q, axis=-1)
+    gaps = np.isnan(values).any(axis=-1)
+    if gaps.any():
+        out[gaps] = np.nanpercentile(values[gaps], q, axis=-1)
+    return out
+
+
 def _nan_stat(func: Callable[..., np.ndarray], values: np.ndarray, *args: Any) -> np.ndarray:
     # An all-NaN cell (every flight diverged) is NaN on the map, not a warning in the log.
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -781,8 +797,8 @@ def robustness_map(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | No
 
     def spread(values: np.ndarray) -> dict[str, Any]:
         return {name: _nan_stat(func, values, *args).tolist() for name, func, args in (
-            ("min", np.nanmin, ()), ("q25", np.nanpercentile, (25,)),
-            ("q75", np.nanpercentile, (75,)), ("max", np.nanmax, ()))}
+            ("min", np.nanmin, ()), ("q25", nanpercentile, (25,)),
+            ("q75", nanpercentile, (75,)), ("max", np.nanmax, ()))}
 
     fraction = cells["d"].mean(axis=-1)
     member_info = [[{"member": int(m), "seed": spec.member(int(m))[1],

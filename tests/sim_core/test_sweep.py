@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from sim_core.sweep import (
     SweepSpec,
     auto_chunk_flights,
     metric_cube,
+    nanpercentile,
     parse_grid,
     parse_set,
     robustness_map,
@@ -258,3 +261,19 @@ def test_choices_and_booleans_fly_as_grids_and_write_to_parquet(tmp_path) -> Non
     assert np.isfinite(table["rms_error_roll"]).all()
     np.testing.assert_allclose(table["final_mass_kg"][0::2], table["final_mass_kg"][1::2],
                                rtol=1e-3)
+
+
+@pytest.mark.parametrize("axis", [-1, 0, 1])
+def test_nanpercentile_equals_numpys_bit_for_bit(axis: int) -> None:
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(40, 9, 7)) * 10.0
+    values[rng.random(values.shape) < 0.2] = np.nan
+    values[0] = np.nan  # a block of all-NaN rows
+    values[1, 2, 3] = np.inf
+    values[2, :, :] = 1.0  # ties
+    for q in (0, 25, 50, 75, 100, 33.3):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # numpy's all-NaN warning
+            expected = np.nanpercentile(values, q, axis=axis)
+            got = nanpercentile(values, q, axis=axis)
+        np.testing.assert_array_equal(got, expected)
