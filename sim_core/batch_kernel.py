@@ -740,8 +740,40 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _select(a: np.ndarray, n: int, k: int) -> float:
+    """The ``k``-th smallest of the finite ``a[:n]`` (0-based), by Hoare's quickselect.
+
+    ``a[:n]`` is reordered in place so that ``a[:k] <= a[k] <= a[k + 1:n]``.
+    """
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def medians(hist: np.ndarray, n_steps: int, out: np.ndarray) -> None:
-    """Median over the finite entries of ``hist[f, :n_steps, c]`` into ``out[f, c]`` (NaN if none)."""
+    """Median over the finite entries of ``hist[f, :n_steps, c]`` into ``out[f, c]`` (NaN if none).
+
+    numpy's median, to the bit: the middle value, or the mean ``(a + b) / 2`` of the two. (Its
+    numba implementation took 2.6 s of the cold compile.)
+    """
     buf = np.empty(n_steps)
     for f in range(hist.shape[0]):
         for c in range(hist.shape[2]):
@@ -751,4 +783,14 @@ def medians(hist: np.ndarray, n_steps: int, out: np.ndarray) -> None:
                 if math.isfinite(v):
                     buf[m] = v
                     m += 1
-            out[f, c] = np.median(buf[:m]) if m > 0 else np.nan
+            if m == 0:
+                out[f, c] = np.nan
+                continue
+            upper = _select(buf, m, m // 2)
+            if m % 2 == 1:
+                out[f, c] = upper
+                continue
+            lower = buf[0]  # the largest of the m // 2 values below the upper middle
+            for k in range(1, m // 2):
+                lower = max(lower, buf[k])
+            out[f, c] = (lower + upper) / 2.0

@@ -170,3 +170,24 @@ def test_members_with_different_sample_times_are_refused() -> None:
     paper = scenarios.get("paper")
     with pytest.raises(ValueError, match=r"^configs:"):
         fly_metrics([paper, replace(paper, sample_time_s=0.01)], [0, 1], 1.0)
+
+
+def test_the_kernels_median_is_numpys_over_the_finite_entries() -> None:
+    from sim_core import batch_kernel as bk
+
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n = int(rng.integers(1, 40))
+        hist = rng.normal(size=(2, n, 4))
+        if trial % 3 == 0:
+            hist = np.round(hist, 1)  # ties
+        hist[rng.random(hist.shape) < 0.2] = np.nan
+        hist[rng.random(hist.shape) < 0.05] = np.inf
+        hist[1, :, 3] = np.nan  # nothing finite: NaN
+        out = np.empty((2, 4))
+        bk.medians(hist, n, out)
+        for f in range(2):
+            for c in range(4):
+                finite = hist[f, :, c][np.isfinite(hist[f, :, c])]
+                expected = np.median(finite) if finite.size else np.nan
+                np.testing.assert_array_equal(out[f, c], expected)
