@@ -100,6 +100,8 @@ class Client:
         self.refused_total = 0
         #: The client's phase of the fan-out (see :meth:`Hub.set_phases`).
         self.phase = 0
+        #: Coalesced broadcasts built before the client connected (its hello is newer).
+        self.joined_after = 0
 
     def __len__(self) -> int:
         return len(self._items)
@@ -211,8 +213,10 @@ class Hub:
         self._limits: dict[str, int] = dict.fromkeys(ROLES, MAX_CLIENTS)
         self._dirty: set[str] = set()
         self._last_sent: dict[str, float] = dict.fromkeys(COALESCED, -math.inf)
-        # Coalesced broadcasts on their way: kind -> (text, phases whose viewers still wait).
-        self._waiting: dict[str, tuple[str, set[int]]] = {}
+        # Coalesced broadcasts on their way: kind -> (text, its number, phases whose viewers
+        # still wait); broadcasts are numbered from 1 as they are built.
+        self._waiting: dict[str, tuple[str, int, set[int]]] = {}
+        self._broadcasts = 0
         self._phases = 1
         self.dropped = 0
         self.encodings = 0
@@ -240,10 +244,17 @@ class Hub:
         return not any(self.has_room(role) for role in ROLES)
 
     def set_phases(self, n: int) -> None:
-        """Split the clients into ``n`` phases (as even as can be; new clients join the smallest):
-        a message published to one phase is sent to its clients only, so a stream published to
-        each phase in turn spreads the sends over ``n`` ticks instead of bunching them."""
-        self.flush(None)  # what waits for the old phases goes now
+        """Split the clients into phases (as even as can be; new clients join the smallest).
+
+        A message published to one phase is sent to its clients only, so a stream published to
+        each phase in turn spreads the sends over ``n`` ticks instead of bunching them.
+
+        Parameters
+        ----------
+        n : int
+            Number of phases (at least 1).
+        """
+        self._deliver(None)  # what waits for the old phases goes now
         self._phases = max(1, int(n))
         for i, client in enumerate(self._clients):
             client.phase = i % self._phases
@@ -256,6 +267,8 @@ class Hub:
         for other in self._clients:
             sizes[other.phase] += 1
         client.phase = sizes.index(min(sizes))
+        # Its hello is newer than any broadcast on its way: it is not given those.
+        client.joined_after = self._broadcasts
         self._clients.add(client)
         client.offer("hello", encode(hello()))
         self.mark("state")
@@ -332,8 +345,12 @@ class Hub:
         """Build each wanted coalesced broadcast whose interval has passed, and send what waits.
 
         A new broadcast goes at once to the controllers and the local subscribers, and waits for
-        the viewers: they are given it here, those of ``phases`` only (None: every phase). A newer
-        broadcast of the same kind takes the place of one still on its way.
+        the viewers. A newer broadcast of the same kind takes the place of one still on its way.
+
+        Parameters
+        ----------
+        phases : iterable of int, optional
+            The phases whose viewers are given the waiting broadcasts now; None: every phase.
         """
         if self._dirty:
             now = self._clock()
@@ -341,31 +358,37 @@ class Hub:
                 if kind in self._dirty and now - self._last_sent[kind] >= MIN_BROADCAST_INTERVAL_S:
                     self._dirty.discard(kind)
                     self._last_sent[kind] = now
-                    self._start(kind, self._builders[kind]())
+                    self._start_broadcast(kind, self._builders[kind]())
+        self._deliver(phases)
+
+    def _deliver(self, phases: Iterable[int] | None) -> None:
+        """Give the waiting broadcasts to the viewers of ``phases`` (None: every phase) that
+        were connected when each was built."""
         if not self._waiting:
             return
         due = set(range(self._phases)) if phases is None else set(phases)
-        for kind, (text, left) in list(self._waiting.items()):
+        for kind, (text, number, left) in list(self._waiting.items()):
             now_due = left & due
             if not now_due:
                 continue
             for client in self._clients:
                 if client.phase in now_due and client.role != "controller" \
-                        and client.offer(kind, text):
+                        and client.joined_after < number and client.offer(kind, text):
                     self.dropped += 1
             left -= now_due
             if not left:
                 del self._waiting[kind]
 
-    def _start(self, kind: str, message: dict[str, Any]) -> None:
+    def _start_broadcast(self, kind: str, message: dict[str, Any]) -> None:
         self._waiting.pop(kind, None)
+        self._broadcasts += 1
         if self._clients:
             text = encode(message)
             self.encodings += 1
             for client in self._clients:
                 if client.role == "controller" and client.offer(kind, text):
                     self.dropped += 1
-            self._waiting[kind] = (text, set(range(self._phases)))
+            self._waiting[kind] = (text, self._broadcasts, set(range(self._phases)))
         for subscriber in list(self._subscribers):
             self.deliver_to(subscriber, kind, message)
 

@@ -253,7 +253,7 @@ class Lab:
         loop = asyncio.get_running_loop()
         if stepped:
             loop.call_soon(self._publish_frame)
-        loop.call_soon(self._housekeeping, phase)
+        loop.call_soon(self._housekeeping_after_tick, phase)
 
     def _idle(self) -> float:
         self._housekeeping()
@@ -266,13 +266,26 @@ class Lab:
         with contextlib.suppress(Exception):
             self._flush_frames()
 
+    def _housekeeping_after_tick(self, phase: int) -> None:
+        # Called from the event loop, outside the pacer: a failure is the loop's, as in a tick.
+        try:
+            self._housekeeping(phase)
+        except Exception as exc:
+            log.exception("broadcast after a tick failed; pausing")
+            self._fail(exc)
+
     def _housekeeping(self, phase: int | None = None) -> None:
         """Ask for the periodic ``state``; send the coalesced broadcasts that are due.
 
-        Running, the viewers of the tick's ``phase`` get them after their frames (none between
+        Running, the viewers of the tick's phase get them after their frames (none between
         ticks: a change from the API reaches the controllers at once and the viewers with their
         next frames); sent to 200 viewers at once, they cost a tick's worth of sends on top of its
         frames, and the next tick starts late. Paused, everything goes at once.
+
+        Parameters
+        ----------
+        phase : int, optional
+            The tick's phase of the fan-out; None between ticks.
         """
         running = self.pacer.running
         if running and time.monotonic() - self.hub.last_sent("state") >= STATE_PERIOD_S:

@@ -69,8 +69,6 @@ from typing import Any, TypeVar
 import orjson
 from websockets.asyncio.client import ClientConnection, connect
 
-from app.server import free_port, spawn, stop, wait_healthy
-
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 T = TypeVar("T")
 
@@ -214,14 +212,13 @@ async def _change(ws: ClientConnection, stats: ClientStats, window: Window) -> N
         await ws.send(orjson.dumps({"type": "set", "params": {"noise_deg": value}}).decode())
 
 
-async def sleeper_lateness(seconds: float, delay_s: float = 0.0,
-                           period_s: float = 0.02) -> list[float]:
-    """Lateness of an empty absolute-deadline sleeper in this process, from ``delay_s`` after
-    now for ``seconds``: the machine's timer noise."""
-    t0 = time.monotonic() + delay_s
+async def sleeper_lateness(seconds: float, start: float, period_s: float = 0.02) -> list[float]:
+    """Lateness of an empty absolute-deadline sleeper in this process for ``seconds`` from
+    ``start`` (``time.monotonic``, which Linux shares between processes): the machine's timer
+    noise."""
     out: list[float] = []
     for k in range(1, round(seconds / period_s) + 1):
-        deadline = t0 + k * period_s
+        deadline = start + k * period_s
         while (delay := deadline - time.monotonic()) > 0:
             await asyncio.sleep(delay)
         out.append(time.monotonic() - deadline)
@@ -251,21 +248,25 @@ def start_clients(url: str, n: int, window: Window, stop_event: asyncio.Event,
     return stats, readies, [asyncio.create_task(arrive(i)) for i in range(len(stats))]
 
 
-async def machine_noise(seconds: float, delay_s: float,
-                        cpu: int | None = None) -> list[float]:
-    """Tick lateness of an empty 50 Hz loop in a process of its own (on ``cpu`` if given), run
-    for ``seconds`` from ``delay_s`` after now: what this machine does to any real-time loop
-    meanwhile (the server's lateness can be no better).
+async def start_noise_probe(seconds: float, cpu: int | None = None) -> asyncio.subprocess.Process:
+    """Start the machine-noise probe: an empty 50 Hz loop in a process of its own (on ``cpu`` if
+    given), which measures its tick lateness for ``seconds`` from the start it is sent (see
+    :func:`noise_from`): what this machine does to any real-time loop meanwhile (the server's
+    lateness can be no better).
 
-    The process is started ``delay_s`` before it measures because starting it (a fork of this
+    It is started before the clients connect, well before the window: its start (a fork of this
     process and a Python start-up) stalled the 200 clients' reading by up to 100 ms, which they
     measured as latency of the server.
     """
     where = [] if cpu is None else ["--sleeper-cpu", str(cpu)]
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable, __file__, "--sleeper", str(seconds), "--sleeper-delay", str(delay_s),
-        *where, stdout=asyncio.subprocess.PIPE)
-    out, _ = await proc.communicate()
+    return await asyncio.create_subprocess_exec(
+        sys.executable, __file__, "--sleeper", str(seconds), *where,
+        stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
+
+
+async def noise_from(probe: asyncio.subprocess.Process, start: float) -> list[float]:
+    """Send the probe its start (``time.monotonic``) and wait for its lateness samples."""
+    out, _ = await probe.communicate(f"{start!r}\n".encode())
     return orjson.loads(out)
 
 
@@ -280,16 +281,17 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
     """
     window = Window()
     stop_event = asyncio.Event()
+    probe = await start_noise_probe(seconds, noise_cpu)
+    noise_probe: asyncio.Task[list[float]] | None = None
     stats, readies, tasks = start_clients(ws_url(base_url), n_clients, window, stop_event, token)
     try:
         await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
-        # The noise probe starts within the warm-up and measures from the window's start.
-        noise_probe = asyncio.create_task(machine_noise(seconds, warmup, noise_cpu))
         await asyncio.sleep(warmup)
         state0 = await asyncio.to_thread(get_json, base_url + "/api/state")
         cpu0, rss0, wall0 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
         waited0 = proc_runqueue_s(pid)
         window.start, window.end = wall0, wall0 + seconds
+        noise_probe = asyncio.create_task(noise_from(probe, wall0))
         await asyncio.sleep(seconds)
         cpu1, rss1, wall1 = proc_cpu_s(pid), proc_rss_mb(pid), time.monotonic()
         waited1 = proc_runqueue_s(pid)
@@ -297,6 +299,9 @@ async def run_phase(base_url: str, pid: int, n_clients: int, seconds: float,
         noise = await noise_probe
     finally:
         stop_event.set()
+        if noise_probe is None:  # the window was never reached: the probe waits for nothing
+            probe.kill()
+            await probe.wait()
         results = await asyncio.gather(*tasks, return_exceptions=True)
     errors = [r for r in results if isinstance(r, BaseException)]
     if errors:
@@ -357,6 +362,9 @@ def print_row(n: int, r: dict[str, float]) -> None:
 def served(name: str, env: dict[str, str] | None = None,
            auth: dict[str, str] | None = None) -> Iterator[tuple[int, str]]:
     """The real server, started on a free port, at the paper preset and running: (pid, URL)."""
+    # Imported here, not at the top: the noise probe runs this file too, and must start fast.
+    from app.server import free_port, spawn, stop, wait_healthy
+
     port = free_port()
     base_url = f"http://127.0.0.1:{port}"
     log_path = Path(tempfile.gettempdir()) / f"tetherlab-{name}-{port}.log"
@@ -529,14 +537,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--soak-clients", type=int, default=10, help="soak clients")
     parser.add_argument("--sleeper", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--sleeper-cpu", type=int, default=None, help=argparse.SUPPRESS)
-    parser.add_argument("--sleeper-delay", type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.sleeper:  # the machine-noise probe: lateness samples as JSON on stdout
         if args.sleeper_cpu is not None:
             os.sched_setaffinity(0, {args.sleeper_cpu})
         # On asyncio's loop, as the server's runs.
-        sys.stdout.write(orjson.dumps(asyncio.run(
-            sleeper_lateness(args.sleeper, args.sleeper_delay))).decode())
+        start = float(sys.stdin.readline())  # sent when the window opens
+        sys.stdout.write(orjson.dumps(asyncio.run(sleeper_lateness(args.sleeper, start))).decode())
         return 0
     if args.classroom:
         return classroom(args)

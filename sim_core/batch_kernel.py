@@ -249,8 +249,9 @@ def _rk4(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float, wd:
     at 48.
     """
     for _ in range(n_sub):
-        # One call site of _dynamics with run-time offsets: constant offsets made numba compile
-        # a copy of it per call (the cold compile took 27-32 s instead of 36-37 s).
+        # One call site of _dynamics, its offsets known at run time: with four call sites of
+        # constant offsets numba compiled a copy per call, and the cold compile took 36-37 s
+        # instead of 27-32 s.
         for stage in range(4):
             src, so = (x, 0) if stage == 0 else (ws, 48)
             if not _dynamics(src, so, w, sp, wn, we, wd, ws, 12 * stage):

@@ -727,14 +727,29 @@ def _cells(cube: np.ndarray, axes: Sequence[int]) -> np.ndarray:
 
 
 def nanpercentile(values: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
-    """``numpy.nanpercentile(values, q, axis=axis)`` (same values), for ``values`` of 2 or more
-    dimensions.
+    """``numpy.nanpercentile(values, q, axis=axis)``, the same numbers, faster along many rows.
 
-    numpy's goes one row at a time (a spread over 100 combinations took 0.75 s of a 1000-flight
-    sweep); here the rows without a NaN go through ``numpy.percentile`` at once, which gives
-    the same numbers for them, and only the rest row by row.
+    numpy's goes one row at a time (the seeds' quartiles of 100 combinations took 0.75 s of a
+    1000-flight sweep); here the rows without a NaN go through ``numpy.percentile`` at once,
+    which gives the same numbers for them, and only the others through numpy's own.
+
+    Parameters
+    ----------
+    values : array_like
+        The samples, NaN where missing.
+    q : float
+        The percentile, 0 to 100.
+    axis : int
+        The axis of the samples.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``values``' shape without ``axis`` (a 0-d array for 1-D ``values``).
     """
-    values = np.moveaxis(np.asarray(values, dtype=float), axis, -1)
+    values = np.moveaxis(np.asarray(values), axis, -1)
+    if values.ndim < 2 or values.shape[-1] == 0:
+        return np.asarray(np.nanpercentile(values, q, axis=-1))
     out = np.percentile(values, q, axis=-1)
     gaps = np.isnan(values).any(axis=-1)
     if gaps.any():

@@ -267,13 +267,31 @@ def test_choices_and_booleans_fly_as_grids_and_write_to_parquet(tmp_path) -> Non
 def test_nanpercentile_equals_numpys_bit_for_bit(axis: int) -> None:
     rng = np.random.default_rng(3)
     values = rng.normal(size=(40, 9, 7)) * 10.0
-    values[rng.random(values.shape) < 0.2] = np.nan
-    values[0] = np.nan  # a block of all-NaN rows
-    values[1, 2, 3] = np.inf
-    values[2, :, :] = 1.0  # ties
+    some = np.zeros(values.shape, dtype=bool)  # NaNs in the first rows along every axis only
+    some[:10, :3, :2] = rng.random((10, 3, 2)) < 0.5
+    values[some] = np.nan
+    values[20, 5, 5] = np.inf
+    values[21, :, :] = 1.0  # ties
+    values[0, 0, :] = values[:, 1, 1] = values[2, :, 2] = np.nan  # all-NaN rows on each axis
+    rows = np.moveaxis(values, axis, -1)
+    assert (~np.isnan(rows).any(axis=-1)).any() and np.isnan(rows).all(axis=-1).any()
     for q in (0, 25, 50, 75, 100, 33.3):
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy's all-NaN warning
             expected = np.nanpercentile(values, q, axis=axis)
             got = nanpercentile(values, q, axis=axis)
         np.testing.assert_array_equal(got, expected)
+
+
+def test_nanpercentile_keeps_numpys_dtype_and_its_one_dimensional_and_empty_cases() -> None:
+    single = np.array([3.0, np.nan, 1.0, 2.0])
+    assert nanpercentile(single, 50) == np.nanpercentile(single, 50) == 2.0
+    float32 = np.array([[1.0, 2.5, np.nan], [4.0, 5.0, 6.5]], dtype=np.float32)
+    got = nanpercentile(float32, 25)
+    assert got.dtype == np.nanpercentile(float32, 25, axis=-1).dtype
+    np.testing.assert_array_equal(got, np.nanpercentile(float32, 25, axis=-1))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        empty = np.empty((3, 0))
+        np.testing.assert_array_equal(nanpercentile(empty, 50), np.nanpercentile(empty, 50,
+                                                                                 axis=-1))

@@ -1,8 +1,9 @@
 """Coalesced broadcasts phase by phase: a ``state`` or ``params`` broadcast goes to the
 controllers (and local subscribers) when it is built and to the viewers of each phase when
 ``Hub.flush`` is given that phase, every client exactly once, encoded once; a newer broadcast
-replaces one on its way; ``flush()`` finishes at once, as does a change of phases. And the lab: a
-change made while running reaches the controller at once and every viewer with its next frames."""
+replaces one on its way; ``flush()`` finishes at once, as does a change of phases; a viewer is not
+given a broadcast older than its hello. And the lab: a change made while running reaches the
+controller at once and every viewer right after its next frames; paused, every viewer at once."""
 
 from __future__ import annotations
 
@@ -122,6 +123,26 @@ def test_a_client_gone_before_its_turn_is_skipped() -> None:
     assert all(_got(c, "params") == [1] for c in viewers if c is not late)
 
 
+def test_a_viewer_connected_after_a_broadcast_was_built_is_not_given_it() -> None:
+    setup = Setup(phases=2)
+    hub = setup.hub
+    early = setup.clients(2)
+    hub.flush()
+    setup.params_due(())
+    late, = setup.clients(1)  # its hello is newer than params 1
+    hub.flush()
+    assert all(_got(c, "params") == [1] for c in early)
+    assert _got(late, "params") == []
+    setup.params_due(())
+    hub.flush()
+    assert _got(late, "params") == [2]
+
+
+def _shown(c: Client) -> bool:
+    return any(m["type"] == "params" and m["params"]["tether_density_kg_per_m"] == 0.4
+               for m in map(json.loads, c.queued()))
+
+
 def test_a_change_while_running_reaches_every_viewer_with_its_next_frames() -> None:
     async def scenario() -> None:
         lab = Lab(running=True)
@@ -131,22 +152,76 @@ def test_a_change_while_running_reaches_every_viewer_with_its_next_frames() -> N
             controller = lab.connect(_unpumped, role="controller")
             await asyncio.sleep(0.3)  # the connections' state broadcasts are out
             lab.update_params({"tether_density_kg_per_m": 0.4})
-
-            def shown(c: Client) -> bool:
-                return any(m["type"] == "params" and m["params"]["tether_density_kg_per_m"] == 0.4
-                           for m in map(json.loads, c.queued()))
-
-            assert shown(controller)  # with the change itself
-            assert not any(shown(c) for c in viewers)  # the viewers' go with their frames
+            assert _shown(controller)  # with the change itself
+            assert not any(_shown(c) for c in viewers)  # the viewers' go with their frames
             ticks = round(MESSAGE_PERIOD_S / lab.pacer.period_s)  # one tick per phase
             start = lab.pacer.steps_total
-            while not all(shown(c) for c in viewers):
+            while not all(_shown(c) for c in viewers):
+                assert lab.pacer.steps_total - start <= ticks + 1, "not out with the next frames"
                 await asyncio.sleep(lab.pacer.period_s / 4)
-                assert lab.pacer.steps_total - start <= ticks, "not out with the next frames"
-            for c in viewers:  # after the frames queued on the same tick
-                kinds = [json.loads(t)["type"] for t in c.queued()]
-                assert kinds[kinds.index("params") - 1] == "frames"
         finally:
             await lab.stop()
+
+    asyncio.run(scenario())
+
+
+def test_a_tick_gives_its_phase_the_broadcast_after_that_ticks_frames() -> None:
+    async def scenario() -> None:
+        lab = Lab(running=True)  # not started: the test takes the ticks
+        viewers = [lab.connect(_unpumped, role="viewer") for _ in range(4)]
+        lab.hub.flush()  # the connections' state
+        lab._step()
+        lab._after_tick(True)  # tick 0 splits the viewers into the two phases
+        await asyncio.sleep(0)
+        lab.control.apply({"tether_density_kg_per_m": 0.4})
+        lab.hub.mark("params")
+        lab._step()
+        lab._after_tick(True)  # tick 1: phase 1's frames now, its broadcast after their sends
+        await asyncio.sleep(0)
+        assert sorted(c.phase for c in viewers) == [0, 0, 1, 1]
+        for c in viewers:
+            kinds = [json.loads(t)["type"] for t in c.queued()]
+            if c.phase == 1:
+                assert kinds[-2:] == ["frames", "params"], kinds
+            else:
+                assert "params" not in kinds, kinds
+
+    asyncio.run(scenario())
+
+
+def test_a_paused_lab_gives_every_viewer_a_change_at_once() -> None:
+    async def scenario() -> None:
+        lab = Lab(running=False)
+        await lab.start()
+        try:
+            viewers = [lab.connect(_unpumped, role="viewer") for _ in range(6)]
+            lab.hub.set_phases(2)
+            await asyncio.sleep(0.3)
+            lab.update_params({"tether_density_kg_per_m": 0.4})
+            assert all(_shown(c) for c in viewers)
+        finally:
+            await lab.stop()
+
+    asyncio.run(scenario())
+
+
+def test_a_broadcast_that_fails_after_a_tick_pauses_the_lab_with_its_error() -> None:
+    async def scenario() -> None:
+        lab = Lab(running=True)  # not started: the test takes the ticks
+        lab.connect(_unpumped, role="viewer")
+        lab._step()
+        lab._after_tick(True)
+        await asyncio.sleep(MIN_BROADCAST_INTERVAL_S * 1.1)  # the next state is due
+
+        def broken() -> dict[str, Any]:
+            raise RuntimeError("the state cannot be built")
+
+        lab.state = broken  # type: ignore[method-assign]
+        lab.hub.mark("state")
+        lab._step()
+        lab._after_tick(True)
+        await asyncio.sleep(0)
+        assert not lab.pacer.running
+        assert lab.error == "RuntimeError: the state cannot be built"
 
     asyncio.run(scenario())
