@@ -42,6 +42,10 @@ ECHO_TOLERANCE_M = 0.02
 ECHO_KEEP = 64
 """Commanded positions remembered (about five seconds at 12 a second): a browser busy rendering
 on the CPU can report its camera seconds late."""
+VISER_CLIENT_START_M = (3.0, 3.0, 3.0)
+"""The viser client's own camera position before the server's initial camera reaches it. A
+browser may report it at start-up, even after it has echoed one of our poses (about one page
+load in three under SwiftShader): that is the client setting up, not the user's move."""
 UP_WORLD = np.array((0.0, 0.0, 1.0))
 DEFAULT_DIRECTION = np.array((1.0, -1.0, 0.0)) / math.sqrt(2.0)
 """Azimuth used when the client's camera looks straight down (from the south-east, as the
@@ -153,9 +157,14 @@ class ChaseCamera:
         return any(float(np.max(np.abs(p - s))) <= ECHO_TOLERANCE_M for s in self.sent)
 
     def user_moved(self, position_world_m: np.ndarray) -> bool:
-        """Whether a reported position is the user's own move: not one we commanded, reported
-        after the client had caught up with our commands."""
+        """Whether a reported position is the user's own move: not one we commanded, nor the
+        client's start-up pose (:data:`VISER_CLIENT_START_M`), reported after the client had
+        caught up with our commands."""
         if self.is_echo(position_world_m):
             self.caught_up = True
+            return False
+        start_up = np.asarray(VISER_CLIENT_START_M)
+        if float(np.max(np.abs(np.asarray(position_world_m, dtype=float) - start_up))) \
+                <= ECHO_TOLERANCE_M:
             return False
         return self.caught_up

@@ -13,6 +13,7 @@ from app.view_camera import (
     MAX_ELEVATION_RAD,
     MIN_DISTANCE_M,
     MIN_ELEVATION_RAD,
+    VISER_CLIENT_START_M,
     ChaseCamera,
     chase_direction,
     chase_distance,
@@ -98,6 +99,9 @@ def test_chase_backs_off_at_once_and_closes_in_smoothly() -> None:
     assert not chase.user_moved(np.array((3.0, 3.0, 3.0))) and not chase.caught_up
     assert not chase.user_moved(p)  # our command came back: it has caught up
     assert chase.caught_up
+    # The client's own start-up pose, reported late, is still not a drag (seen 1 load in 3).
+    assert not chase.user_moved(np.array(VISER_CLIENT_START_M) + ECHO_TOLERANCE_M / 2)
+    assert chase.user_moved(np.array(VISER_CLIENT_START_M) + 3 * ECHO_TOLERANCE_M)
     assert chase.user_moved(p + np.array((1.0, 0.0, 0.0)))  # now an unknown pose is a drag
     # Lower quad: less room needed; the distance moves a tenth of the way.
     d_low = chase_distance(low, anchor, u, 1.0, 4 / 3)
