@@ -105,6 +105,12 @@ def chase_distance(target_world_m: np.ndarray, anchor_world_m: np.ndarray,
     return min(max(need, MIN_DISTANCE_M), MAX_DISTANCE_M)
 
 
+def _near(a: np.ndarray | tuple[float, ...], b: np.ndarray | tuple[float, ...]) -> bool:
+    """Two camera positions within :data:`ECHO_TOLERANCE_M` of each other on every axis."""
+    return float(np.max(np.abs(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))) \
+        <= ECHO_TOLERANCE_M
+
+
 def low_pass_gain(dt_s: float, tau_s: float = FOLLOW_TAU_S) -> float:
     """Share of the remaining gap a first-order low-pass closes in ``dt_s``: 1 - exp(-dt/tau)."""
     if not (dt_s > 0.0):
@@ -153,8 +159,7 @@ class ChaseCamera:
 
     def is_echo(self, position_world_m: np.ndarray) -> bool:
         """True if a reported position is one we commanded."""
-        p = np.asarray(position_world_m, dtype=float)
-        return any(float(np.max(np.abs(p - s))) <= ECHO_TOLERANCE_M for s in self.sent)
+        return any(_near(position_world_m, s) for s in self.sent)
 
     def user_moved(self, position_world_m: np.ndarray) -> bool:
         """Whether a reported position is the user's own move: not one we commanded, nor the
@@ -163,8 +168,4 @@ class ChaseCamera:
         if self.is_echo(position_world_m):
             self.caught_up = True
             return False
-        start_up = np.asarray(VISER_CLIENT_START_M)
-        if float(np.max(np.abs(np.asarray(position_world_m, dtype=float) - start_up))) \
-                <= ECHO_TOLERANCE_M:
-            return False
-        return self.caught_up
+        return self.caught_up and not _near(position_world_m, VISER_CLIENT_START_M)

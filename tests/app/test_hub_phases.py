@@ -165,19 +165,22 @@ def test_a_change_while_running_reaches_every_viewer_with_its_next_frames() -> N
     asyncio.run(scenario())
 
 
+async def _take_tick(lab: Lab) -> None:
+    """One step and its tick's fan-out, then the callbacks the tick deferred (the broadcasts)."""
+    lab._step()
+    lab._after_tick(True)
+    await asyncio.sleep(0)
+
+
 def test_a_tick_gives_its_phase_the_broadcast_after_that_ticks_frames() -> None:
     async def scenario() -> None:
         lab = Lab(running=True)  # not started: the test takes the ticks
         viewers = [lab.connect(_unpumped, role="viewer") for _ in range(4)]
         lab.hub.flush()  # the connections' state
-        lab._step()
-        lab._after_tick(True)  # tick 0 splits the viewers into the two phases
-        await asyncio.sleep(0)
+        await _take_tick(lab)  # tick 0 splits the viewers into the two phases
         lab.control.apply({"tether_density_kg_per_m": 0.4})
         lab.hub.mark("params")
-        lab._step()
-        lab._after_tick(True)  # tick 1: phase 1's frames now, its broadcast after their sends
-        await asyncio.sleep(0)
+        await _take_tick(lab)  # tick 1: phase 1's frames now, its broadcast after their sends
         assert sorted(c.phase for c in viewers) == [0, 0, 1, 1]
         for c in viewers:
             kinds = [json.loads(t)["type"] for t in c.queued()]
@@ -209,8 +212,7 @@ def test_a_broadcast_that_fails_after_a_tick_pauses_the_lab_with_its_error() -> 
     async def scenario() -> None:
         lab = Lab(running=True)  # not started: the test takes the ticks
         lab.connect(_unpumped, role="viewer")
-        lab._step()
-        lab._after_tick(True)
+        await _take_tick(lab)
         await asyncio.sleep(MIN_BROADCAST_INTERVAL_S * 1.1)  # the next state is due
 
         def broken() -> dict[str, Any]:
@@ -218,9 +220,7 @@ def test_a_broadcast_that_fails_after_a_tick_pauses_the_lab_with_its_error() -> 
 
         lab.state = broken  # type: ignore[method-assign]
         lab.hub.mark("state")
-        lab._step()
-        lab._after_tick(True)
-        await asyncio.sleep(0)
+        await _take_tick(lab)
         assert not lab.pacer.running
         assert lab.error == "RuntimeError: the state cannot be built"
 
