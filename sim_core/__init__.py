@@ -22,7 +22,7 @@ from .params import (
     flat_params,
 )
 from .quadrotor import MIX, hover_speed_radps, linear_gains, quad_dynamics
-from .simulation import Flight, Simulation
+from .simulation import FlightView, Simulation
 from .telemetry import field_names, schema, schema_dicts
 
 __all__ = [
@@ -30,7 +30,7 @@ __all__ = [
     "MIX",
     "PIDA",
     "EstimatorParams",
-    "Flight",
+    "FlightView",
     "PIDAGains",
     "PlackettRLS",
     "QuadParams",

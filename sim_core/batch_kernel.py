@@ -4,9 +4,10 @@ Struct-of-arrays: every per-flight parameter, state and metric is a row of a 2-D
 column layouts are the ``FP_*``, ``IP_*``, ``SF_*``, ``SI_*``, ``MP_*``, ``ME_*`` and ``AC_*``
 constants below), so a batch mixes plants, estimators, model structures, densities, winds and
 seeds freely. The estimators are :mod:`sim_core.rls_kernel`'s row functions, the very code
-behind :mod:`sim_core.estimator`'s batch functions; the rest is :class:`sim_core.simulation.Flight`
-step by step, written in scalar loops with every operation in the same order, so that a member
-gives the bits of the single flight with the same parameters and seed.
+behind :mod:`sim_core.estimator`'s batch functions. This kernel is the engine: the live simulation
+(:class:`sim_core.simulation.Simulation`, its flight and twin a batch of two) and the sweeps step
+their flights here. The tests hold it to a plain Python reference (tests/sim_core/reference_sim.py)
+step by step, bit for bit: scalar loops with every operation in the reference's order.
 
 The random draws are made in numpy by the caller (each member's own Generators, exactly as
 :class:`~sim_core.simulation.Simulation` draws them); the filtering (Dryden, dither hold) and
@@ -356,7 +357,7 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
                   si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray,
                   by: np.ndarray, refs: np.ndarray, noise: np.ndarray, wind: np.ndarray,
                   ac: np.ndarray, hist: np.ndarray, transient_s: float, rec: np.ndarray,
-                  rec_every: int) -> None:
+                  rec_every: int, k_base: int) -> None:
     """Step every flight through steps k0 .. k0 + n - 1.
 
     Parameters
@@ -367,24 +368,29 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
     sf, si, theta, P, bx, by : state
         (F, N_SF), (F, N_SI), (F, 4, 4), (F, 4, 4, 4), window buffers (F, 4, L, 4), (F, 4, L).
     ac, hist : metrics
-        Accumulators (F, N_AC); ``hist`` (F, steps, 4) takes |M/M* - 1| at each step k.
-    rec, rec_every : frames
+        Accumulators (F, N_AC); ``hist`` (F, steps, 4) takes |M/M* - 1| at each step k, in
+        ``hist[f, k - k_base]``.
+    rec, rec_every, k_base : frames
         The first ``rec.shape[0]`` flights write their frame every ``rec_every`` steps to
-        ``rec[f, k // rec_every]`` (N_REC slots); ``rec_every = 0`` records nothing.
+        ``rec[f, (k - k_base) // rec_every]`` (N_REC slots); ``rec_every = 0`` records nothing.
+        A batch passes ``k_base = 0`` with arrays for the whole run; the live simulation steps
+        one step at a time with ``k_base = k0``.
     """
     n_rec = rec.shape[0] if rec_every > 0 else 0
     for f in range(fp.shape[0]):
         _fly(f, k0, n, fp[f], ip[f], sf[f], si[f], theta[f], P[f], bx[f], by[f],
              refs[ip[f, IP_MEMBER]], noise[ip[f, IP_MEMBER]], wind[ip[f, IP_MEMBER]], ac[f],
-             hist[f], transient_s, rec[f] if f < n_rec else rec[0], rec_every if f < n_rec else 0)
+             hist[f], transient_s, rec[f] if f < n_rec else rec[0], rec_every if f < n_rec else 0,
+             k_base)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray,
          si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray,
          refs_m: np.ndarray, noise_m: np.ndarray, wind_m: np.ndarray, ac: np.ndarray,
-         hist: np.ndarray, transient_s: float, rec: np.ndarray, rec_every: int) -> None:
-    """One flight through ``n_steps`` steps: :meth:`sim_core.simulation.Flight.step`."""
+         hist: np.ndarray, transient_s: float, rec: np.ndarray, rec_every: int,
+         k_base: int) -> None:
+    """One flight through ``n_steps`` steps: measure, identify, control, advance the plant."""
     T = fp[FP_T]
     linear = ip[IP_PLANT] == 0
     kind = ip[IP_KIND]
@@ -706,7 +712,7 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                 ac[AC_SUMSQ + c] += e * e
             ac[AC_COUNT] += 1.0
         for c in range(4):
-            hist[k, c] = abs(sf[SF_M + c] / (1.0 / K[c]) - 1.0)
+            hist[k - k_base, c] = abs(sf[SF_M + c] / (1.0 / K[c]) - 1.0)
         if fault != 0:
             ac[AC_FAULT] += 1.0
         if fault & FAULT_SATURATION:
@@ -715,8 +721,8 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
             ac[AC_DIVERGED] = 1.0
         ac[AC_MASS] = mass
 
-        if rec_every > 0 and k % rec_every == 0:
-            r = rec[k // rec_every]
+        if rec_every > 0 and (k - k_base) % rec_every == 0:
+            r = rec[(k - k_base) // rec_every]
             r[R_MASS], r[R_LENGTH], r[R_RHO] = mass, length, rho
             r[R_FORCE] = rho * g * length
             r[R_FAULT] = fault

@@ -35,6 +35,17 @@ def derivative_filter(omega_radps: float, zeta: float, T_s: float) -> tuple[np.n
     return left @ (np.eye(2) + 0.5 * T_s * A), left @ B * (0.5 * T_s)
 
 
+def pid_coefficients(gains: PIDAGains, T_s: float) -> tuple[float, ...]:
+    """The derivative filter as 8 plain floats: F (row-major), G, w^2 and 2 zeta w.
+
+    The engine's controller reads them in this order (``batch_kernel.FP_PID``).
+    """
+    Phi, Gamma = derivative_filter(gains.deriv_filter_radps, gains.deriv_filter_zeta, T_s)
+    w = gains.deriv_filter_radps
+    return (float(Phi[0, 0]), float(Phi[0, 1]), float(Phi[1, 0]), float(Phi[1, 1]),
+            float(Gamma[0]), float(Gamma[1]), w * w, 2.0 * gains.deriv_filter_zeta * w)
+
+
 class PIDA:
     """PID-A (eq. 23) for ``n`` channels at once, with filtered derivatives and anti-windup.
 
@@ -57,13 +68,7 @@ class PIDA:
         self.Phi, self.Gamma = derivative_filter(
             gains.deriv_filter_radps, gains.deriv_filter_zeta, self.T_s
         )
-        w = gains.deriv_filter_radps
-        # Plain floats: with four channels, scalar arithmetic beats numpy's per-call overhead.
-        self._coef = (
-            float(self.Phi[0, 0]), float(self.Phi[0, 1]), float(self.Phi[1, 0]),
-            float(self.Phi[1, 1]), float(self.Gamma[0]), float(self.Gamma[1]),
-            w * w, 2.0 * gains.deriv_filter_zeta * w,
-        )
+        self._coef = pid_coefficients(gains, self.T_s)
 
     def reset(self) -> None:
         self._integral = [0.0] * self.n

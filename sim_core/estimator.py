@@ -418,6 +418,21 @@ class PlackettRLS:
         return self.theta.copy()
 
 
+def prefilter_coefficients(cutoff_radps: float,
+                           T_s: float) -> tuple[float, float, float, float, float] | None:
+    """(b0, b1, b2, a1, a2) of the identification prefilter; None when the cutoff is 0 (off).
+
+    The bilinear transform with pre-warping of H(s) = wc^2 / (s^2 + sqrt(2) wc s + wc^2).
+    """
+    if not cutoff_radps > 0.0:
+        return None
+    k = math.tan(cutoff_radps * T_s / 2.0)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    b0 = k * k * norm
+    return (b0, 2.0 * b0, b0, 2.0 * (k * k - 1.0) * norm,
+            (1.0 - math.sqrt(2.0) * k + k * k) * norm)
+
+
 class Prefilter:
     """Second-order Butterworth low-pass applied alike to a channel's output and input data.
 
@@ -443,16 +458,9 @@ class Prefilter:
         self.z1 = np.zeros(shape)
         self.z2 = np.zeros(shape)
         self.started = False
-        if not self.enabled:
-            return
-        # Bilinear transform with pre-warping of H(s) = wc^2 / (s^2 + sqrt(2) wc s + wc^2).
-        k = math.tan(cutoff_radps * T_s / 2.0)
-        norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
-        self.b0 = k * k * norm
-        self.b1 = 2.0 * self.b0
-        self.b2 = self.b0
-        self.a1 = 2.0 * (k * k - 1.0) * norm
-        self.a2 = (1.0 - math.sqrt(2.0) * k + k * k) * norm
+        coefficients = prefilter_coefficients(cutoff_radps, T_s)
+        if coefficients is not None:
+            self.b0, self.b1, self.b2, self.a1, self.a2 = coefficients
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         """Filter one sample of every signal (transposed direct form II)."""

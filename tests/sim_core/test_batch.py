@@ -1,7 +1,8 @@
-"""The batch engine against the single flight: every member of a mixed batch is its Simulation.
+"""The batch engine against the single flight: every member of a mixed batch is its own flight.
 
-The reference is :class:`sim_core.simulation.Simulation` itself, run member by member and
-summarised by :func:`sim_core.summary.summarize` (``batch.fly_metrics_reference``). The engine
+The reference is the plain Python flight of ``reference_sim`` (:class:`ReferenceSimulation`, the
+engine as it was before the kernel), run member by member and summarised by
+:func:`sim_core.summary.summarize` (``fly_metrics_reference``). The engine
 (:mod:`sim_core.batch_kernel`) must give the same figures and, step by step, the same frames, to
 1e-9 relative (it is bit-for-bit by construction; the tolerance is the requirement).
 """
@@ -12,6 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from reference_sim import ReferenceSimulation, fly_metrics_reference
 
 from sim_core import scenarios
 from sim_core.batch import (
@@ -20,12 +22,10 @@ from sim_core.batch import (
     _fly_engine,
     fly_frames,
     fly_metrics,
-    fly_metrics_reference,
     member_config,
     metric_names,
 )
 from sim_core.params import apply_changes
-from sim_core.simulation import Simulation
 
 RTOL = 1e-9
 
@@ -82,7 +82,7 @@ def test_members_step_by_step_equal_the_single_simulation() -> None:
     n = 300
     frames = fly_frames(chosen, seeds, n)
     for i, (config, seed) in enumerate(zip(chosen, seeds, strict=True)):
-        sim = Simulation(member_config(config), seed=seed)
+        sim = ReferenceSimulation(member_config(config), seed=seed)
         expected = sim.run(n)
         assert frames[i].shape == expected.shape
         for j, name in enumerate(sim.field_names):
@@ -96,7 +96,7 @@ def test_a_deliberately_different_member_is_detected() -> None:
     frames = fly_frames([config], [5], n)[0]
     nudged = apply_changes(config, {"tether_density_kg_per_m": 0.2 * (1 + 1e-7)})
     for other, seed in ((nudged, 5), (config, 6)):
-        expected = Simulation(member_config(other), seed=seed).run(n)
+        expected = ReferenceSimulation(member_config(other), seed=seed).run(n)
         with pytest.raises(AssertionError):
             _assert_close(frames, expected, "nudged member")
 

@@ -21,9 +21,10 @@ import math
 import numpy as np
 
 from sim_core import SimConfig, Simulation
+from sim_core.engine import THETA0_ARX4, estimator_state, normalisation
 from sim_core.estimator import kalman_step, nlms_step, rls_step
 from sim_core.params import CHANNELS, apply_changes
-from sim_core.simulation import FAULT_NAN, THETA0_ARX4
+from sim_core.telemetry import FAULT_NAN
 
 
 def _cfg(**changes: object) -> SimConfig:
@@ -70,14 +71,17 @@ def test_kalman_r_is_kalman_r_times_the_uniform_noise_variance() -> None:
 
 
 def test_rebuilt_estimator_keeps_finite_channels_and_restarts_only_the_rest() -> None:
-    fl = Simulation(_cfg(model_structure="arx4")).flight
-    b0 = fl._b0
+    cfg = _cfg(model_structure="arx4")
+    b0 = normalisation(cfg)
     theta = np.stack([np.array([1.5, -0.6, 2.0 * b, 0.5 * b]) for b in b0])
     theta[2, 1] = math.nan
-    fl._init_estimator(theta.copy())
+    sf, theta_n, P = np.zeros(200), np.zeros((4, 4)), np.zeros((4, 4, 4))
+    estimator_state(cfg, theta.copy(), sf, theta_n, P)
+    scale = np.stack([np.ones(4), np.ones(4), b0, b0], axis=1)
     for c in (0, 1, 3):
-        np.testing.assert_allclose(fl.theta[c], theta[c], rtol=1e-12)
-    np.testing.assert_allclose(fl.theta[2], THETA0_ARX4 * [1.0, 1.0, b0[2], b0[2]], rtol=1e-12)
+        np.testing.assert_allclose(theta_n[c] * scale[c], theta[c], rtol=1e-12)
+    np.testing.assert_array_equal(theta_n[2], THETA0_ARX4)
+    np.testing.assert_array_equal(P, np.stack([cfg.estimator.p0 * np.eye(4)] * 4))
 
 
 def test_prefilter_off_holds_two_steps_and_flies() -> None:
@@ -131,6 +135,6 @@ def test_ground_contact_stops_the_fall() -> None:
     fl = sim.flight
     fl.x[2], fl.x[5] = 0.0, 3.0  # at the ground, falling at 3 m/s
     sim.step()
-    _, _, z, _, _, vz = fl.geometry()
-    assert z == 0.0
-    assert vz >= 0.0
+    after = sim.step()  # the frame of the state the first step left
+    assert after["z_m"] == 0.0
+    assert after["vz_mps"] >= 0.0

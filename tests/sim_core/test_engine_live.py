@@ -1,0 +1,145 @@
+"""The live simulation is the engine: its flight and twin, a batch of two of the compiled kernel,
+give the plain Python reference's bits (``reference_sim.ReferenceSimulation``).
+
+Bit for bit, frame by frame, for every preset, across every kind of mid-run change a student can
+make (estimator method, structure, prefilter, window, plant switch both ways, the twin on, off
+and on again, its control, wind, turbulence, noise, dither, vehicle, tether, gains), across
+random sequences of changes drawn from the parameter declarations, and over a simulated hour.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from reference_sim import ReferenceSimulation
+
+from sim_core import Simulation, scenarios
+from sim_core.params import SPEC, SimConfig, apply_changes
+
+
+def _assert_same(live: np.ndarray, ref: np.ndarray, names: tuple[str, ...], what: str) -> None:
+    assert live.shape == ref.shape, what
+    same = (live == ref) | (np.isnan(live) & np.isnan(ref))
+    if not same.all():
+        k, j = np.argwhere(~same)[0]
+        pytest.fail(f"{what}: step {k}, {names[j]}: live {live[k, j]!r}, reference {ref[k, j]!r}")
+
+
+def _pair(config: SimConfig, seed: int) -> tuple[Simulation, ReferenceSimulation]:
+    return Simulation(config, seed=seed), ReferenceSimulation(config, seed=seed)
+
+
+@pytest.mark.parametrize("name", scenarios.NAMES)
+def test_every_preset_flies_the_references_bits(name: str) -> None:
+    config = apply_changes(scenarios.get(name), {"twin": True})
+    live, ref = _pair(config, 11)
+    _assert_same(live.run(2000), ref.run(2000), live.field_names, name)
+
+
+#: One change of every kind, applied in turn with 150 steps between them.
+SCRIPT: tuple[dict[str, object], ...] = (
+    {"estimator": "kalman"}, {"model_structure": "known-a"}, {"estimator": "efra"},
+    {"prefilter_radps": 10.0}, {"estimator": "window", "window_length": 30},
+    {"window_length": 60}, {"estimator": "nlms"}, {"nlms_step": 0.3},
+    {"model_structure": "arx4", "estimator": "rls"}, {"plant": "nonlinear"}, {"twin": True},
+    {"twin_control": "adaptive", "twin_estimator": "kalman"},
+    {"turbulence": "moderate", "wind_speed_mps": 4.0}, {"noise_deg": 0.2},
+    {"tether_density_kg_per_m": 1.5}, {"plant": "linear"}, {"twin": False},
+    {"estimator": "window", "window_length": 90}, {"twin": True}, {"Kp": 30.0},
+    {"mass0_kg": 1.2}, {"dither_amp_rad": 0.01}, {"turbulence": "none"},
+    {"estimator": "forgetting", "prefilter_radps": 0.0}, {"twin_control": "fixed"},
+    {"adaptive": False}, {"adaptive": True, "gain_source": "b1"},
+)
+
+
+@pytest.mark.parametrize("base", ["paper", "nonlinear-climb"])
+def test_every_kind_of_mid_run_change_carries_over_as_in_the_reference(base: str) -> None:
+    live, ref = _pair(scenarios.get(base), 7)
+    for change in SCRIPT:
+        live.set_params(**change)
+        ref.set_params(**change)
+        _assert_same(live.run(150), ref.run(150), live.field_names, f"{base} after {change}")
+
+
+def test_changes_made_and_undone_between_two_steps_change_nothing() -> None:
+    live, ref = _pair(scenarios.get("paper"), 3)
+    live.run(200)
+    ref.run(200)
+    for sim in (live, ref):
+        sim.set_params(estimator="kalman", prefilter_radps=3.0)
+        sim.set_params(estimator="forgetting", prefilter_radps=scenarios.get("paper")
+                       .estimator.prefilter_radps)
+    _assert_same(live.run(300), ref.run(300), live.field_names, "undone")
+
+
+def _random_change(rng: np.random.Generator) -> dict[str, object]:
+    """One to three flat parameters set to random valid values (from their declarations)."""
+    names = [n for n in SPEC if n not in ("sample_time_s",)]
+    out: dict[str, object] = {}
+    for name in rng.choice(names, size=int(rng.integers(1, 4)), replace=False):
+        spec = SPEC[str(name)]
+        if spec.kind == "boolean":
+            out[spec.name] = bool(rng.integers(2))
+        elif spec.kind == "choice":
+            out[spec.name] = str(rng.choice(spec.choices))
+        else:
+            lo, hi = float(spec.lo), float(spec.hi)
+            v = lo + (hi - lo) * float(rng.random()) ** 2  # most draws near the low end
+            out[spec.name] = round(v) if spec.kind == "integer" else v
+    return out
+
+
+@pytest.mark.parametrize("episode", range(6))
+def test_random_sequences_of_changes_fly_the_references_bits(episode: int) -> None:
+    rng = np.random.default_rng(1000 + episode)
+    live, ref = _pair(apply_changes(scenarios.get("paper"), {"twin": True}), episode)
+    applied = 0
+    for _ in range(25):
+        change = _random_change(rng)
+        try:
+            ref.set_params(**change)
+        except ValueError as err:  # a combination the validator refuses: both must refuse it
+            with pytest.raises(ValueError, match=str(err).split(":")[0]):
+                live.set_params(**change)
+            continue
+        live.set_params(**change)
+        applied += 1
+        n = int(rng.integers(1, 120))
+        _assert_same(live.run(n), ref.run(n), live.field_names, f"episode {episode}, {change}")
+    assert applied >= 10
+
+
+def test_a_reset_starts_both_flights_afresh() -> None:
+    config = apply_changes(scenarios.get("windy-climb"), {"twin": True})
+    live, ref = _pair(config, 1)
+    live.run(300)
+    ref.run(300)
+    live.set_params(estimator="kalman")
+    ref.set_params(estimator="kalman")
+    live.reset(9)
+    ref.reset(9)
+    _assert_same(live.run(500), ref.run(500), live.field_names, "after reset")
+
+
+def test_a_simulated_hour_of_the_paper_lesson_is_the_references_hour() -> None:
+    # The length of a class hour: 180,000 steps of the flight and its twin on the live engine.
+    # The reference takes about 0.4 ms a step, so it checks the first 500 steps and those after
+    # 10 minutes; the hour's frames must all be finite, P positive definite at its end.
+    config = apply_changes(scenarios.get("paper"), {"twin": True, "twin_control": "adaptive",
+                                                    "twin_model_structure": "known-a"})
+    live = Simulation(config, seed=5)
+    kept: dict[int, list[list[float]]] = {0: [], 30_000: []}
+    finite = True
+    for k in range(180_000):
+        row = live.step_row()
+        finite = finite and np.isfinite(row).all()
+        for start, rows in kept.items():
+            if start <= k < start + 500:
+                rows.append(row)
+    assert finite
+    for flight in (live.flight, live.twin):
+        assert flight is not None and (np.linalg.eigvalsh(flight.P) > 0).all()
+    ref = ReferenceSimulation(config, seed=5)
+    _assert_same(np.array(kept[0]), ref.run(500), live.field_names, "first 500 steps")
+    ref.run(30_000 - 500)
+    _assert_same(np.array(kept[30_000]), ref.run(500), live.field_names, "after 10 min")
