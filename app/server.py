@@ -214,7 +214,20 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
         print(f"3D view: {url}viser/", flush=True)
     for line in access_lines(settings, url, generated):
         print(line, flush=True)
+    _prepare_engine()
     server.run(sockets=[sock])
+
+
+def _prepare_engine() -> None:
+    """Load the compiled engine before serving, saying so: the first start after an install
+    compiles it (up to 30 s), later starts load it from numba's cache in about a second."""
+    from sim_core import Simulation
+
+    print("engine: loading the compiled kernel (the first start after an install compiles it, "
+          "up to 30 s)", flush=True)
+    t0 = time.perf_counter()
+    Simulation().step_row()
+    print(f"engine: ready in {time.perf_counter() - t0:.1f} s", flush=True)
 
 
 # --------------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ Import this package for the simulation; it never imports a web framework.
 
 from . import scenarios
 from .batch import fly_metrics
-from .controller import PIDA, adaptive_gain, closed_loop_polynomial
+from .controller import closed_loop_polynomial, pid_coefficients
 from .estimator import PlackettRLS, rls_update
 from .linear_plant import double_integrator_zoh
 from .params import (
@@ -21,14 +21,13 @@ from .params import (
     apply_changes,
     flat_params,
 )
-from .quadrotor import MIX, hover_speed_radps, linear_gains, quad_dynamics
+from .quadrotor import MIX, hover_speed_radps, linear_gains, mix_with_priority, quad_dynamics
 from .simulation import FlightView, Simulation
 from .telemetry import field_names, schema, schema_dicts
 
 __all__ = [
     "CHANNELS",
     "MIX",
-    "PIDA",
     "EstimatorParams",
     "FlightView",
     "PIDAGains",
@@ -39,7 +38,6 @@ __all__ = [
     "Simulation",
     "TetherParams",
     "WindParams",
-    "adaptive_gain",
     "apply_changes",
     "closed_loop_polynomial",
     "double_integrator_zoh",
@@ -48,6 +46,8 @@ __all__ = [
     "fly_metrics",
     "hover_speed_radps",
     "linear_gains",
+    "mix_with_priority",
+    "pid_coefficients",
     "quad_dynamics",
     "rls_update",
     "scenarios",

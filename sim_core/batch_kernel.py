@@ -194,8 +194,9 @@ def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: n
 @njit(cache=True, nogil=True, error_model="numpy")
 def _dynamics(src: np.ndarray, so: int, w: np.ndarray, sp: np.ndarray, wn: float, we: float,
               wd: float, out: np.ndarray, oo: int) -> bool:
-    """:func:`sim_core.quadrotor.quad_dynamics` of the state ``src[so:so + 12]`` into
-    ``out[oo:oo + 12]``; False where Python would raise."""
+    """The rigid-body dynamics (:func:`sim_core.quadrotor.quad_dynamics` calls them) of the
+    state ``src[so:so + 12]`` into ``out[oo:oo + 12]``; False for an infinite attitude or a pitch
+    of +-90 degrees, where there is no derivative."""
     phi, theta, psi = src[so + 6], src[so + 7], src[so + 8]
     if math.isinf(phi) or math.isinf(theta) or math.isinf(psi):
         return False  # math.cos(inf) raises ValueError in Python
@@ -244,7 +245,8 @@ def _dynamics(src: np.ndarray, so: int, w: np.ndarray, sp: np.ndarray, wn: float
 @njit(cache=True, nogil=True, error_model="numpy")
 def _rk4(x: np.ndarray, w: np.ndarray, sp: np.ndarray, wn: float, we: float, wd: float,
          h: float, n_sub: int, ws: np.ndarray) -> bool:
-    """:func:`sim_core.integrators.integrate` of the dynamics, in place; False on a raise.
+    """``n_sub`` classical RK4 steps of the dynamics with the rotor speeds held, in place; False
+    where the dynamics have no derivative.
 
     ``ws`` is scratch space of 60 floats: the stages k1..k4 at 0, 12, 24, 36, the stage state
     at 48.
@@ -276,7 +278,8 @@ MIX = np.array([[0.0, 0.5, 0.25, 0.25], [-0.5, 0.0, -0.25, 0.25], [0.0, -0.5, 0.
 @njit(cache=True, nogil=True, error_model="numpy")
 def _mix(trim: float, u: np.ndarray, lo: float, hi: float, omega: np.ndarray,
          applied: np.ndarray, ws: np.ndarray) -> bool:
-    """:func:`sim_core.quadrotor.mix_with_priority`; returns whether ``u`` had to give.
+    """The priority mixer (:func:`sim_core.quadrotor.mix_with_priority` calls it); returns
+    whether ``u`` had to give.
 
     Writes the rotor speeds to ``omega`` and the realised inputs to ``applied``; ``ws`` is
     scratch space of 16 floats (the attitude parts, base speeds, scales and the group's

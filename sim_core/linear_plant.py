@@ -3,11 +3,10 @@
 Each channel is a double integrator y'' = K(m) u whose gain follows the current mass through the
 hover speed (see :func:`sim_core.quadrotor.linear_gains`). Stepping uses the exact ZOH solution, so
 the discrete plant is eq. 22 scaled by K: y(k) = 2 y(k-1) - y(k-2) + K T^2/2 (u(k-1) + u(k-2)).
+The engine's compiled kernel (:mod:`sim_core.batch_kernel`) steps it.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -39,24 +38,3 @@ def model_b1(gains: np.ndarray, T_s: float) -> np.ndarray:
     return gains * (T_s * T_s / 2.0)
 
 
-def step_channels(
-    y: np.ndarray, ydot: np.ndarray, accel: np.ndarray, T_s: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Advance double integrators by one step with the acceleration held (exact ZOH).
-
-    Parameters
-    ----------
-    y, ydot, accel : numpy.ndarray, shape (n,)
-        Outputs, their rates, and the accelerations K u + disturbance held over the step.
-    """
-    return y + T_s * ydot + (0.5 * T_s * T_s) * accel, ydot + T_s * accel
-
-
-def horizontal_accel_ned(phi: float, theta: float, psi: float, g_mps2: float) -> tuple[float, float]:
-    """Small-tilt horizontal acceleration (north, east) of a hovering quad, from eq. 1 linearised.
-
-    Thrust m g along the tilted body axis: a = -g (theta cos psi + phi sin psi, theta sin psi -
-    phi cos psi). Used only so the linear plant has a position to draw.
-    """
-    c, s = math.cos(psi), math.sin(psi)
-    return -g_mps2 * (theta * c + phi * s), -g_mps2 * (theta * s - phi * c)

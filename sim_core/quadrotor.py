@@ -5,6 +5,8 @@ Frames: world NED, body FRD, as in the paper. Rotor 1 is at the front (+x body),
 
 The translational equations are integrated in the world frame: that is eq. 1 rotated out of the
 body frame, and it keeps the external forces (tether, wind drag) in the frame where they are known.
+:func:`quad_dynamics` and :func:`mix_with_priority` call the engine's compiled functions, so there
+is one implementation of each.
 """
 
 from __future__ import annotations
@@ -30,64 +32,6 @@ MIX = np.array(
         [0.5, 0.0, -0.25, 0.25],
     ]
 )
-
-
-# MIX as nested tuples of floats: the priority mixer runs every step, on plain floats.
-_MIX_ROWS = tuple(tuple(float(v) for v in row) for row in MIX)
-_PRIORITY_GROUPS = ((0, 1), (3,), (2,))
-
-
-def mix_with_priority(
-    omega_trim: float, u: np.ndarray, lo: float, hi: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor speeds for channel inputs ``u``, desaturated in priority order.
-
-    Roll and pitch keep the vehicle upright, so they are served first, then altitude, then yaw:
-    each is scaled down just enough to fit in what the rotors have left, instead of clipping rotor
-    by rotor, which would let a saturated yaw command steal roll authority.
-
-    Returns
-    -------
-    omega : numpy.ndarray, shape (4,)
-        Rotor speeds within [lo, hi].
-    u_applied : numpy.ndarray, shape (4,)
-        The channel inputs those speeds realise (``u`` itself where nothing had to give).
-    """
-    uc = u.tolist()
-    r, p, y, a = uc
-    # The common case first: every rotor inside its limits, nothing to arbitrate.
-    w1 = omega_trim + 0.5 * p + 0.25 * y + 0.25 * a
-    w2 = omega_trim - 0.5 * r - 0.25 * y + 0.25 * a
-    w3 = omega_trim - 0.5 * p + 0.25 * y + 0.25 * a
-    w4 = omega_trim + 0.5 * r - 0.25 * y + 0.25 * a
-    if lo <= min(w1, w2, w3, w4) and max(w1, w2, w3, w4) <= hi:
-        return np.array([w1, w2, w3, w4]), u
-    # The collective gives way first: move it (sacrificing altitude) just enough that roll and
-    # pitch fit, so a trim at or beyond the motor limit (a tether too heavy) keeps attitude
-    # authority instead of leaving every rotor pinned at the limit.
-    att = [row[0] * r + row[1] * p for row in _MIX_ROWS]
-    lo_b, hi_b = lo - min(att), hi - max(att)
-    collective = min(max(omega_trim, lo_b), hi_b) if lo_b <= hi_b else 0.5 * (lo + hi)
-    base = [collective] * 4
-    scale = [1.0, 1.0, 1.0, 1.0]
-    for cols in _PRIORITY_GROUPS:
-        v = [sum(row[c] * uc[c] for c in cols) for row in _MIX_ROWS]
-        a = 1.0
-        for b_i, v_i in zip(base, v, strict=True):
-            if v_i > 0.0:
-                a = min(a, (hi - b_i) / v_i)
-            elif v_i < 0.0:
-                a = min(a, (lo - b_i) / v_i)
-        a = max(a, 0.0)
-        for c in cols:
-            scale[c] = a
-        base = [min(max(b_i + a * v_i, lo), hi) for b_i, v_i in zip(base, v, strict=True)]
-    if scale == [1.0, 1.0, 1.0, 1.0] and collective == omega_trim:
-        return np.array(base), u
-    applied = u * np.array(scale)
-    # A moved collective is altitude input given up (+-u/4 on each rotor): it is applied too.
-    applied[3] += 4.0 * (collective - omega_trim)
-    return np.array(base), applied
 
 
 def hover_speed_radps(mass_kg: float, quad: QuadParams) -> float:
@@ -148,6 +92,50 @@ def linear_gains(
     return np.array([c0 * omega, c1 * omega, c2 * omega, c3 * omega / mass_kg])
 
 
+def _kernel():  # the compiled module
+    """:mod:`sim_core.batch_kernel`, whose compiled mixer and dynamics these functions call."""
+    from . import batch_kernel
+
+    return batch_kernel
+
+
+def mix_with_priority(
+    omega_trim: float, u: np.ndarray, lo: float, hi: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotor speeds for channel inputs ``u``, desaturated in priority order.
+
+    Roll and pitch keep the vehicle upright, so they are served first, then altitude, then yaw:
+    each is scaled down just enough to fit in what the rotors have left, instead of clipping rotor
+    by rotor, which would let a saturated yaw command steal roll authority. A trim at or beyond
+    the motor limit (a tether too heavy) first moves the collective, sacrificing altitude, so that
+    roll and pitch keep their authority.
+
+    The engine's own mixer (compiled, in :mod:`sim_core.batch_kernel`), callable from Python.
+
+    Parameters
+    ----------
+    omega_trim : float
+        Hover trim speed of every rotor, rad/s.
+    u : numpy.ndarray, shape (4,)
+        Channel inputs (roll, pitch, yaw, altitude), rad/s of rotor speed.
+    lo, hi : float
+        Motor limits, rad/s.
+
+    Returns
+    -------
+    omega : numpy.ndarray, shape (4,)
+        Rotor speeds within [lo, hi].
+    u_applied : numpy.ndarray, shape (4,)
+        The channel inputs those speeds realise (``u`` itself where nothing had to give).
+    """
+    u_in = np.ascontiguousarray(u, dtype=float)
+    omega, applied = np.empty(4), np.empty(4)
+    if _kernel()._mix(float(omega_trim), u_in, float(lo), float(hi), omega, applied,
+                      np.empty(16)):
+        return omega, applied
+    return omega, u
+
+
 class PlantConstants(NamedTuple):
     """Plain floats for the dynamics' inner loop (a NamedTuple of floats unpacks fastest)."""
 
@@ -174,6 +162,9 @@ def quad_dynamics(
 ) -> list[float]:
     """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``.
 
+    The engine's own rigid-body dynamics (compiled, in :mod:`sim_core.batch_kernel`), callable
+    from Python.
+
     Parameters
     ----------
     t : float
@@ -190,55 +181,26 @@ def quad_dynamics(
     list of 12 floats
         The derivative of ``x``.
 
+    Raises
+    ------
+    ValueError
+        For an infinite attitude angle, or a pitch of exactly +-90 degrees (eq. 2 is singular).
+
     Notes
     -----
-    The tether is straight, from the anchor on the ground to the quad; the quad carries its whole
-    weight rho g l, which pulls along the tether toward the anchor, and the paid-out tether moves
-    with the quad, so the translational mass is m = m0 + rho l (eq. 24 with l = h over the anchor).
+    Eqs. 1, 2, 8 and 9 with the gyroscopic term. The tether is straight, from the anchor on the
+    ground to the quad; the quad carries its whole weight rho g l, which pulls along the tether
+    toward the anchor, and the paid-out tether moves with the quad, so the translational mass is
+    m = m0 + rho l (eq. 24 with l = h over the anchor). Wind drag is 0.5 rho_air C_d A |v_rel|
+    v_rel on the air-relative velocity.
     """
-    n, e, dn, vn, ve, vd, phi, theta, psi, pr, qr, rr = x
-    w1, w2, w3, w4 = omega_radps
-    # One unpack instead of sixteen attribute look-ups: this runs eight times per control step.
-    (m0, g, b, d, L, Ixx, Iyy, Izz, Ir, rho, anchor_n, anchor_e, half_rho_cda,
-     wind_n, wind_e, wind_d) = p
-    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
-    U1 = b * (s1 + s2 + s3 + s4)  # eq. 8
-    U2 = L * b * (s4 - s2)
-    U3 = L * b * (s1 - s3)
-    U4 = d * (s1 + s3 - s2 - s4)
-    rotor_sum = w2 + w4 - w1 - w3
-
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-
-    dx, dy, dz = n - anchor_n, e - anchor_e, dn
-    length = math.sqrt(dx * dx + dy * dy + dz * dz)
-    mass = m0 + rho * length
-    if length > 1e-9:
-        pull = -rho * g  # tether weight rho g l, along the unit vector (dx, dy, dz) / l
-        ftn, fte, ftd = pull * dx, pull * dy, pull * dz
-    else:
-        ftn = fte = ftd = 0.0
-
-    rvn, rve, rvd = wind_n - vn, wind_e - ve, wind_d - vd
-    drag = half_rho_cda * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
-
-    # Thrust -U1 along body z, rotated to the world: third column of R_world_body.
-    inv_m = 1.0 / mass
-    an = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) * inv_m
-    ae = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) * inv_m
-    ad = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
-
-    sq_cr = sf * qr + cf * rr
-    phi_dot = pr + st / ct * sq_cr  # eq. 2
-    theta_dot = cf * qr - sf * rr
-    psi_dot = sq_cr / ct
-
-    p_dot = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx  # eq. 9 + gyroscopic
-    q_dot = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
-    r_dot = ((Ixx - Iyy) * pr * qr + U4) / Izz
-    return [vn, ve, vd, an, ae, ad, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot]
+    state = np.array(x, dtype=float)
+    out = np.empty(12)
+    constants = np.array(p[:13], dtype=float)
+    if not _kernel()._dynamics(state, 0, np.array(omega_radps, dtype=float), constants,
+                               float(p[13]), float(p[14]), float(p[15]), out, 0):
+        raise ValueError("x: the attitude is infinite or the pitch is +-90 degrees")
+    return out.tolist()
 
 
 def static_plant_constants(

@@ -329,7 +329,8 @@ class Simulation:
         """References and wind settings of the present config, as the kernel's member row."""
         tables: dict[tuple[str, float, float], int] = {}
         # The Dryden filter runs even without turbulence, so that turbulence switched on
-        # mid-flight is stationary at once (see sim_core.wind.Wind).
+        # mid-flight is stationary at once (the filter states are dimensionless: see
+        # sim_core.wind.dryden_discrete).
         self._mp = member_params(self._config, tables, filter_always=True)[None]
         self._tables = wind_tables(tables)
 

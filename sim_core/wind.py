@@ -11,9 +11,11 @@ standard deviation of every component equals the requested sigma at any sample t
 white noise by a dt-dependent guess instead, as some simulators do, gets it wrong by orders of
 magnitude.
 
-Random stream: every :meth:`Wind.step` draws exactly :data:`DRAWS_PER_STEP` standard normals, in the
-order (u, v1, v2, w1, w2), whatever the turbulence level. Switching the level therefore never shifts
-the stream, and a run is reproducible from its seed alone.
+This module derives the filters' coefficients from the parameters; the engine's compiled kernel
+(:func:`sim_core.batch_kernel.environment_block`) runs them, with the mean wind and the gust.
+Random stream: every step draws exactly :data:`DRAWS_PER_STEP` standard normals, in the order
+(u, v1, v2, w1, w2), whatever the turbulence level. Switching the level therefore never shifts the
+stream, and a run is reproducible from its seed alone.
 """
 
 from __future__ import annotations
@@ -218,31 +220,6 @@ def dryden_discrete(sigma: float, L: float, V: float, dt: float, order: int) -> 
     return DrydenFilter(phi, qd, chol, c, cov, correction)
 
 
-def gust_1cos(t_s: float, amplitude_mps: float, start_s: float, length_s: float) -> float:
-    """Discrete 1-cosine gust magnitude.
-
-    Parameters
-    ----------
-    t_s : float
-        Time, s.
-    amplitude_mps : float
-        Peak gust speed A, m/s, reached at the midpoint ``start_s + length_s / 2``.
-    start_s : float
-        Gust onset, s.
-    length_s : float
-        Gust duration, s. A non-positive duration means no gust.
-
-    Returns
-    -------
-    float
-        ``A/2 (1 - cos(2 pi (t - start) / length))`` for ``start <= t <= start + length``, else 0;
-        m/s.
-    """
-    if length_s <= 0.0 or t_s < start_s or t_s > start_s + length_s:
-        return 0.0
-    return 0.5 * amplitude_mps * (1.0 - math.cos(2.0 * math.pi * (t_s - start_s) / length_s))
-
-
 def airspeed_for_turbulence(params: WindParams) -> float:
     """Airspeed that sets the frozen-turbulence time scale L/V, m/s.
 
@@ -313,164 +290,3 @@ def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs
     return tuple(out)
 
 
-class Wind:
-    """Mean wind + Dryden turbulence + 1-cosine gust, sampled every ``dt_s``.
-
-    Parameters
-    ----------
-    params : WindParams
-        Wind settings; replace them between steps with :meth:`set_params` (or by assigning
-        :attr:`params`).
-    dt_s : float
-        Time between two calls of :meth:`step`, s.
-    rng : numpy.random.Generator
-        Source of the turbulence white noise; exactly :data:`DRAWS_PER_STEP` standard normals are
-        drawn per step.
-
-    Attributes
-    ----------
-    last_turbulence_mps : numpy.ndarray
-        (3,) turbulence part of the last :meth:`step`, world frame, m/s.
-    last_gust_mps : numpy.ndarray
-        (3,) gust part of the last :meth:`step`, world frame, m/s.
-
-    Notes
-    -----
-    The filter states are dimensionless with a stationary covariance independent of altitude, speed
-    and level (see :func:`dryden_discrete`); sigma only enters the output gain. Keeping the states
-    when the coefficients change is therefore the same as scaling sigma-valued states by
-    ``sigma_new / sigma_old``, and it also works from ``"none"`` (sigma = 0): the states keep
-    evolving, so turbulence switched on mid-flight is stationary at once.
-    """
-
-    def __init__(self, params: WindParams, dt_s: float, rng: np.random.Generator) -> None:
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ValueError(f"dt_s: must be finite and > 0, got {dt_s!r}")
-        self._dt = float(dt_s)
-        self._coeffs: _Coeffs = ()
-        # Altitude the coefficients were computed at; NaN forces a computation at the next step.
-        self._alt_ref = math.nan
-        self._last = (0.0, 0.0, 0.0, 0.0, 0.0)
-        self.set_params(params)
-        self.reset(rng)
-
-    @property
-    def params(self) -> WindParams:
-        """Current wind settings; assigning is the same as :meth:`set_params`."""
-        return self._params
-
-    @params.setter
-    def params(self, params: WindParams) -> None:
-        self.set_params(params)
-
-    @property
-    def dt_s(self) -> float:
-        """Time step the turbulence advances per :meth:`step`, s."""
-        return self._dt
-
-    def set_params(self, params: WindParams) -> None:
-        """Swap in new wind settings.
-
-        The filter states are kept; the coefficients are recomputed at the next :meth:`step`.
-
-        Raises
-        ------
-        ValueError
-            If ``params.turbulence`` is not a known level.
-        """
-        if params.turbulence not in W20_KT:
-            raise ValueError(
-                f"turbulence: must be one of {', '.join(TURBULENCE_LEVELS)}, "
-                f"got {params.turbulence!r}"
-            )
-        self._params = params
-        self._cos = math.cos(params.dir_rad)
-        self._sin = math.sin(params.dir_rad)
-        self._mean = (params.speed_mps * self._cos, params.speed_mps * self._sin)
-        self._V = airspeed_for_turbulence(params)
-        self._alt_ref = math.nan
-
-    @property
-    def last_turbulence_mps(self) -> np.ndarray:
-        """(3,) the turbulence part of the last step, world frame, m/s."""
-        return np.array(self._last[:3])
-
-    @property
-    def last_gust_mps(self) -> np.ndarray:
-        """(3,) the gust part of the last step, world frame, m/s."""
-        return np.array((self._last[3], self._last[4], 0.0))
-
-    def reset(self, rng: np.random.Generator) -> None:
-        """Zero the filter states and take a new random generator.
-
-        Parameters
-        ----------
-        rng : numpy.random.Generator
-            Generator for the turbulence noise from now on.
-        """
-        self._rng = rng
-        self._xu = 0.0
-        self._xv1 = self._xv2 = 0.0
-        self._xw1 = self._xw2 = 0.0
-        self._last = (0.0, 0.0, 0.0, 0.0, 0.0)
-
-    def _update_coefficients(self, altitude_m: float) -> None:
-        """Fetch or compute the filter coefficients for the current settings and altitude."""
-        # Clamp first: below 10 ft or above 1000 ft the model is flat, so no recompute is needed.
-        alt = min(max(altitude_m, H_MIN_FT * FT_M), H_MAX_FT * FT_M)
-        bucket = round(alt / ALT_BUCKET_M)
-        alt_bucket = bucket * ALT_BUCKET_M
-        self._coeffs = _coefficients(self._params.turbulence, alt_bucket, self._V, self._dt)
-        # Measured from the altitude the coefficients belong to, so they are never more than
-        # ALT_TOLERANCE_M off the (clamped) altitude in use.
-        self._alt_ref = alt_bucket
-
-    def step(self, t_s: float, altitude_m: float) -> np.ndarray:
-        """Wind velocity at time ``t_s`` and altitude ``altitude_m``, then advance by ``dt_s``.
-
-        Parameters
-        ----------
-        t_s : float
-            Simulation time, s; it only positions the gust (turbulence advances by ``dt_s`` per
-            call regardless).
-        altitude_m : float
-            Height above ground, m; sets the Dryden intensities and scale lengths.
-
-        Returns
-        -------
-        numpy.ndarray
-            (3,) wind velocity in the world frame, m/s: mean + turbulence + gust.
-        """
-        alt_ref = self._alt_ref
-        # A NaN reference fails this comparison, forcing the first computation after set_params.
-        if not (abs(altitude_m - alt_ref) <= ALT_TOLERANCE_M):
-            clamped = min(max(altitude_m, H_MIN_FT * FT_M), H_MAX_FT * FT_M)
-            if not (abs(clamped - alt_ref) <= ALT_TOLERANCE_M):
-                self._update_coefficients(altitude_m)
-        (pu, lu, cu,
-         v00, v01, v10, v11, lv00, lv10, lv11, cv0, cv1,
-         w00, w01, w10, w11, lw00, lw10, lw11, cw0, cw1) = self._coeffs
-
-        # Output of the current state, then advance: the wind at t_s depends on noise before t_s.
-        xu, xv1, xv2, xw1, xw2 = self._xu, self._xv1, self._xv2, self._xw1, self._xw2
-        tu = cu * xu
-        tv = cv0 * xv1 + cv1 * xv2
-        tw = cw0 * xw1 + cw1 * xw2
-        n0, n1, n2, n3, n4 = self._rng.standard_normal(DRAWS_PER_STEP).tolist()
-        self._xu = pu * xu + lu * n0
-        self._xv1 = v00 * xv1 + v01 * xv2 + lv00 * n1
-        self._xv2 = v10 * xv1 + v11 * xv2 + (lv10 * n1 + lv11 * n2)
-        self._xw1 = w00 * xw1 + w01 * xw2 + lw00 * n3
-        self._xw2 = w10 * xw1 + w11 * xw2 + (lw10 * n3 + lw11 * n4)
-
-        c, s = self._cos, self._sin
-        # Wind axes to world: u along (c, s), v along (-s, c), w along z.
-        turb_x = tu * c - tv * s
-        turb_y = tu * s + tv * c
-        p = self._params
-        g = gust_1cos(t_s, p.gust_amplitude_mps, p.gust_start_s, p.gust_length_s)
-        gust_x = g * c
-        gust_y = g * s
-        self._last = (turb_x, turb_y, tw, gust_x, gust_y)
-        mx, my = self._mean
-        return np.array((mx + turb_x + gust_x, my + turb_y + gust_y, tw))

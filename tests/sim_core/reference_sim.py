@@ -4,7 +4,8 @@ This is the lab's simulation as it was before the compiled kernel became the eng
 the tests alone: :class:`ReferenceSimulation` steps each flight with numpy and plain floats, one
 function per physical concern (sim_core's dynamics, mixer, PID-A, estimator functions, wind), and
 the engine (``sim_core.Simulation``, the batch of ``sim_core.batch``) must give its bits, also
-across every mid-run parameter change. :func:`fly_metrics_reference` is the batch's reference.
+across every mid-run parameter change. The models are :mod:`reference_models`' plain ones.
+:func:`fly_metrics_reference` is the batch's reference.
 """
 
 from __future__ import annotations
@@ -16,6 +17,21 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from reference_models import (
+    PIDA,
+    Prefilter,
+    Wind,
+    adaptive_gain,
+    carried_mass_kg,
+    horizontal_accel_ned,
+    integrate,
+    mix_with_priority,
+    quad_dynamics,
+    reference_values,
+    step_channels,
+    tether_force_N,
+    tether_length_m,
+)
 
 from sim_core.batch import (
     TRACE_EVERY,
@@ -23,27 +39,21 @@ from sim_core.batch import (
     _empty_columns,
     member_config,
 )
-from sim_core.controller import PIDA, adaptive_gain
 from sim_core.estimator import (
-    Prefilter,
     WindowBuffer,
     efra_steady_p,
     estimator_update,
     window_buffer,
 )
-from sim_core.integrators import integrate
-from sim_core.linear_plant import horizontal_accel_ned, model_b1, step_channels
+from sim_core.linear_plant import model_b1
 from sim_core.params import CHANNELS, SimConfig, apply_changes, validate
 from sim_core.quadrotor import (
     gain_coefficients,
     hover_speed_radps,
     linear_gains,
-    mix_with_priority,
-    quad_dynamics,
     static_plant_constants,
     with_wind,
 )
-from sim_core.references import reference_values
 from sim_core.rotations import euler_rate_matrix
 from sim_core.summary import summarize
 from sim_core.telemetry import (
@@ -56,8 +66,6 @@ from sim_core.telemetry import (
     TWIN_PREFIX,
     field_names,
 )
-from sim_core.tether import carried_mass_kg, tether_force_N, tether_length_m
-from sim_core.wind import Wind
 
 log = logging.getLogger(__name__)
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from reference_models import PIDA, Prefilter, adaptive_gain, step_channels
 
-from sim_core import PIDA, PIDAGains, PlackettRLS, adaptive_gain, closed_loop_polynomial
-from sim_core.estimator import Prefilter
-from sim_core.linear_plant import step_channels
+from sim_core import PIDAGains, PlackettRLS, closed_loop_polynomial
 
 
 def _arx_data(n: int, rng: np.random.Generator, noise: float = 0.0):

@@ -10,9 +10,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from reference_models import PIDA, adaptive_gain
 from scipy import signal
 
-from sim_core.controller import PIDA, adaptive_gain, closed_loop_polynomial, derivative_filter
+from sim_core.controller import closed_loop_polynomial, derivative_filter
 from sim_core.params import PIDAGains
 
 T = 0.02

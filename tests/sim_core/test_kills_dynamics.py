@@ -14,9 +14,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from reference_models import integrate, rk4_step, step_channels
 
-from sim_core.integrators import integrate, rk4_step
-from sim_core.linear_plant import double_integrator_zoh, step_channels
+from sim_core.linear_plant import double_integrator_zoh
 from sim_core.params import QuadParams
 from sim_core.quadrotor import (
     body_wrench,

@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 import pytest
+from reference_models import Prefilter
 
 from sim_core.estimator import (
     PlackettRLS,
-    Prefilter,
     efra_steady_p,
     rls_update,
     window_buffer,

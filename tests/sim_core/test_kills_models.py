@@ -17,16 +17,20 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from reference_models import (
+    PIDA,
+    Wind,
+    gust_1cos,
+    horizontal_accel_ned,
+    reference_values,
+    tether_length_m,
+)
 from scipy.linalg import solve_discrete_lyapunov
 
-from sim_core.controller import PIDA
-from sim_core.linear_plant import horizontal_accel_ned
 from sim_core.params import PIDAGains, QuadParams, References, WindParams
 from sim_core.quadrotor import MIX, hover_speed_radps, linear_gains, mix_with_priority
-from sim_core.references import reference_values
 from sim_core.rotations import R_world_body
-from sim_core.tether import tether_length_m
-from sim_core.wind import Wind, airspeed_for_turbulence, dryden_discrete, gust_1cos
+from sim_core.wind import airspeed_for_turbulence, dryden_discrete
 
 LO, HI = 0.0, 1300.0
 

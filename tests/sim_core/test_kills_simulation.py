@@ -11,10 +11,10 @@ import math
 
 import numpy as np
 import pytest
+from reference_models import reference_values
 
 from sim_core import SimConfig, Simulation, scenarios
 from sim_core.params import CHANNELS, apply_changes, climb_limit_m
-from sim_core.references import reference_values
 from sim_core.simulation import NOISE_BLOCK
 
 

@@ -7,15 +7,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from reference_models import Wind, gust_1cos
 from scipy.linalg import solve_discrete_lyapunov
 from scipy.signal import lfilter, ss2tf
 
 from sim_core.params import WindParams
 from sim_core.wind import (
-    Wind,
     dryden_discrete,
     dryden_scales,
-    gust_1cos,
 )
 
 FT = 0.3048
