@@ -208,13 +208,13 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     server = uvicorn.Server(config)
     for name in ("uvicorn.access", "uvicorn.error"):  # websocket handshakes log to .error
         logging.getLogger(name).addFilter(RedactTokenFilter())
+    _prepare_engine()  # before the address: a page opened now would wait for the compile
     url = display_url(host, actual_port)
     print(f"tetherlab dashboard: {url}", flush=True)
     if settings.viser:
         print(f"3D view: {url}viser/", flush=True)
     for line in access_lines(settings, url, generated):
         print(line, flush=True)
-    _prepare_engine()
     server.run(sockets=[sock])
 
 

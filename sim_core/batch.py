@@ -15,11 +15,13 @@ from dataclasses import replace
 import numpy as np
 
 from .engine import (
-    flight_rows,
+    environment_state,
     kernel,
     log_compile_once,
     member_params,
+    noise_amplitudes,
     slot_to_field,
+    stack_flights,
     wind_tables,
 )
 from .params import CHANNELS, SimConfig
@@ -170,7 +172,7 @@ class _MemberDraws:
         self.dither = np.random.default_rng(dither_ss) if self.amps.any() else None
         self.period = max(1, round(d.period_s / config.sample_time_s))
         self.sign = np.zeros(4)
-        self.scale = np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
+        self.scale = noise_amplitudes(config)
 
     def fill(self, k0: int, n: int, noise: np.ndarray, normals: np.ndarray,
              dither: np.ndarray) -> None:
@@ -211,23 +213,14 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
         b = min(a + chunk_members, n_members)
         cfgs = [member_config(c) for c in configs[a:b]]
         M, F = b - a, 2 * (b - a)
-        rows = [flight_rows(c if i == 0 else c.twin_config()) for c in cfgs for i in (0, 1)]
-        fp = np.stack([r[0] for r in rows])
-        ip = np.stack([r[1] for r in rows])
+        fl = stack_flights([c if i == 0 else c.twin_config() for c in cfgs for i in (0, 1)],
+                           identify=True if identify_fixed else None)
+        fp, ip, sf, si, theta, P, bx, by = fl
         ip[:, bk.IP_MEMBER] = np.arange(F) // 2
-        ip[:, bk.IP_IDENTIFY] = 1 if identify_fixed else ip[:, bk.IP_ADAPTIVE]
-        sf = np.stack([r[2] for r in rows])
-        theta = np.stack([r[3] for r in rows])
-        P = np.stack([r[4] for r in rows])
-        si = np.zeros((F, bk.N_SI), dtype=np.int64)
-        L = max(1, int(ip[:, bk.IP_WINDOW].max()))
-        bx = np.zeros((F, 4, L, 4)) if L > 1 else np.zeros((F, 4, 1, 4))
-        by = np.zeros((F, 4, L))
         tables: dict[tuple[str, float, float], int] = {}
         mp = np.stack([member_params(c, tables) for c in cfgs])
         table_arr = wind_tables(tables)
-        me = np.zeros((M, bk.N_ME))
-        me[:, bk.ME_ALT_REF] = np.nan  # forces the first coefficient computation
+        me = environment_state(M)
         draws = [_MemberDraws(c, s) for c, s in zip(cfgs, seeds[a:b], strict=True)]
         ac = np.zeros((F, bk.N_AC))
         ac[:, bk.AC_MASS] = np.nan  # until a frame says otherwise

@@ -101,6 +101,11 @@ R_MASS, R_LENGTH, R_RHO, R_FORCE, R_FAULT = 0, 1, 2, 3, 4
 R_OMEGA = 5  # 4
 R_GEOM = 9  # 9: x y z vx vy vz wind_x wind_y wind_z
 R_CH = 18  # 15 per channel, in this order:
+#: The telemetry fields of slots R_MASS .. R_GEOM + 8, in slot order.
+FLIGHT_SLOTS: tuple[str, ...] = (
+    "mass_kg", "tether_length_m", "tether_density_kg_per_m", "tether_force_N", "fault",
+    *(f"omega_{i}_radps" for i in range(1, 5)),
+    "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "wind_x_mps", "wind_y_mps", "wind_z_mps")
 CH_SLOTS: tuple[str, ...] = ("y", "ref", "meas", "u", "a1", "a2", "b1", "b2", "b1_model", "M",
                              "M_ideal", "trace_P", "residual", "band_hit", "frozen")
 N_REC = R_CH + 4 * len(CH_SLOTS)

@@ -40,12 +40,6 @@ log = logging.getLogger(__name__)
 THETA0_ARX4 = np.array([2.0, -1.0, 1.0, 1.0])
 THETA0_KNOWN_A = np.array([1.0, 1.0])
 
-_SLOT_NAMES: tuple[str, ...] = (
-    "mass_kg", "tether_length_m", "tether_density_kg_per_m", "tether_force_N", "fault",
-    *(f"omega_{i}_radps" for i in range(1, 5)),
-    "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "wind_x_mps", "wind_y_mps", "wind_z_mps")
-
-
 def kernel() -> ModuleType:
     """:mod:`sim_core.batch_kernel`, imported (and compiled or loaded from cache) on first use."""
     from . import batch_kernel
@@ -65,12 +59,14 @@ def log_compile_once() -> None:
 def slot_to_field() -> np.ndarray:
     """For each slot of a kernel frame, the offset of its field in telemetry's flight block."""
     bk = kernel()
-    names = list(_SLOT_NAMES)
+    names = list(bk.FLIGHT_SLOTS)
     for ch in CHANNELS:
         for slot in bk.CH_SLOTS:
             names.append({"y": ch, "ref": f"{ch}_ref", "meas": f"{ch}_meas",
                           "u": f"u_{ch}"}.get(slot, f"{slot}_{ch}"))
-    return np.array([FLIGHT_INDEX[n] for n in names], dtype=np.int64)
+    out = np.array([FLIGHT_INDEX[n] for n in names], dtype=np.int64)
+    out.setflags(write=False)
+    return out
 
 
 def n_params(config: SimConfig) -> int:
@@ -94,15 +90,25 @@ def estimator_key(config: SimConfig) -> tuple[Any, ...]:
             e.nlms_step if e.estimator == "nlms" else None)
 
 
+def nominal_M(config: SimConfig) -> np.ndarray:
+    """(4,) 1/K per channel at the tetherless mass m0: the fixed-gain flight's M."""
+    quad = config.quad
+    return 1.0 / linear_gains(quad.mass0_kg, quad, gain_coefficients(quad))
+
+
 def normalisation(config: SimConfig) -> np.ndarray:
-    """b0 per channel: the model's b1 at the tetherless mass, by which b is normalised.
+    """(4,) b0 per channel: the model's b1 at the tetherless mass, by which b is normalised.
 
     The regression runs on (-a1, -a2, b1/b0, b2/b0), so that one P0, Q or EFRA bound fits every
     channel (b is ~1e-4 in rad, ~2e-6 in m).
     """
-    quad = config.quad
-    M_nominal = 1.0 / linear_gains(quad.mass0_kg, quad, gain_coefficients(quad))
-    return model_b1(1.0 / M_nominal, config.sample_time_s)
+    return model_b1(1.0 / nominal_M(config), config.sample_time_s)
+
+
+def noise_amplitudes(config: SimConfig) -> np.ndarray:
+    """(4,) the uniform sensor noise's amplitude per channel: +-noise_deg in rad on the angles,
+    +-noise_alt_m on the altitude."""
+    return np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
 
 
 def kalman_covariances(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -113,8 +119,7 @@ def kalman_covariances(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     normalised units.
     """
     est = config.estimator
-    noise = np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
-    R = est.kalman_r * np.maximum(noise, 1e-5) ** 2 / 3.0
+    R = est.kalman_r * np.maximum(noise_amplitudes(config), 1e-5) ** 2 / 3.0
     q = np.array([est.kalman_q_a] * 2 + [est.kalman_q_b] * 2) ** 2 * config.sample_time_s
     return (q if est.model_structure == "arx4" else q[2:]), R
 
@@ -130,25 +135,34 @@ class FlightRows(NamedTuple):
 
 
 def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The parameter rows ``fp`` (N_FP,) and ``ip`` (N_IP,) of a flight of ``config``.
+    """The parameter rows of a flight of ``config``: every constant of its step.
 
-    A flight is adaptive when ``config.estimator.adaptive`` is (a fixed-gain twin flies
-    :meth:`SimConfig.twin_config`). ``ip[IP_MEMBER]`` and ``ip[IP_IDENTIFY]`` are left at 0 for the
-    caller.
+    Parameters
+    ----------
+    config : SimConfig
+        The flight's parameters. It is adaptive when ``config.estimator.adaptive`` is (a
+        fixed-gain twin flies :meth:`SimConfig.twin_config`).
+
+    Returns
+    -------
+    fp : numpy.ndarray, shape (N_FP,)
+        Float parameters in SI units, at the ``batch_kernel.FP_*`` offsets.
+    ip : numpy.ndarray of int64, shape (N_IP,)
+        Integer parameters and codes at the ``IP_*`` offsets; ``IP_MEMBER`` and ``IP_IDENTIFY``
+        are left at 0 for the caller.
     """
     bk = kernel()
     q, est, gains, T = config.quad, config.estimator, config.gains, config.sample_time_s
-    gain_coef = gain_coefficients(q)
-    M_nominal = 1.0 / linear_gains(q.mass0_kg, q, gain_coef)
+    M_nominal = nominal_M(config)
     kalman_Q, kalman_R = kalman_covariances(config)
     fp = np.zeros(bk.N_FP)
     fp[bk.FP_T] = T
     fp[bk.FP_M0], fp[bk.FP_G], fp[bk.FP_FOUR_B] = q.mass0_kg, q.g_mps2, 4.0 * q.thrust_coeff_N_s2
     fp[bk.FP_RHO] = config.tether.density_kg_per_m
     fp[bk.FP_ANCHOR_X], fp[bk.FP_ANCHOR_Y] = config.tether.anchor_x_m, config.tether.anchor_y_m
-    fp[bk.FP_GAIN_COEF:bk.FP_GAIN_COEF + 4] = gain_coef
+    fp[bk.FP_GAIN_COEF:bk.FP_GAIN_COEF + 4] = gain_coefficients(q)
     fp[bk.FP_M_NOM:bk.FP_M_NOM + 4] = M_nominal
-    fp[bk.FP_B0:bk.FP_B0 + 4] = model_b1(1.0 / M_nominal, T)
+    fp[bk.FP_B0:bk.FP_B0 + 4] = normalisation(config)
     fp[bk.FP_OMEGA_MIN], fp[bk.FP_OMEGA_MAX] = q.omega_min_radps, q.omega_max_radps
     fp[bk.FP_DRAG] = 0.5 * q.air_density_kg_per_m3 * q.drag_area_m2
     tether = config.tether
@@ -233,7 +247,53 @@ def flight_rows(config: SimConfig) -> FlightRows:
     sf[bk.SF_M:bk.SF_M + 4] = fp[bk.FP_M_NOM:bk.FP_M_NOM + 4]
     theta, P = np.zeros((4, 4)), np.zeros((4, 4, 4))
     estimator_state(config, initial_theta(config), sf, theta, P)
+    for a in (fp, ip, sf, theta, P):
+        a.setflags(write=False)  # shared by every flight of this config
     return FlightRows(fp, ip, sf, theta, P)
+
+
+class FlightArrays(NamedTuple):
+    """The engine's arrays of F flights: parameters, then state (see :func:`stack_flights`)."""
+
+    fp: np.ndarray  # (F, N_FP)
+    ip: np.ndarray  # (F, N_IP)
+    sf: np.ndarray  # (F, N_SF)
+    si: np.ndarray  # (F, N_SI)
+    theta: np.ndarray  # (F, 4, 4)
+    P: np.ndarray  # (F, 4, 4, 4)
+    bx: np.ndarray  # (F, 4, L, 4) window buffers
+    by: np.ndarray  # (F, 4, L)
+
+
+def stack_flights(configs: list[SimConfig], *, identify: bool | None = None) -> FlightArrays:
+    """Fresh arrays of flights of ``configs`` (one row each), at rest, for the kernel.
+
+    Parameters
+    ----------
+    configs : list of SimConfig
+        One per flight.
+    identify : bool, optional
+        Whether every flight runs its estimator; by default only the adaptive ones do (a
+        fixed-gain flight's estimates feed no metric).
+    """
+    bk = kernel()
+    rows = [flight_rows(c) for c in configs]
+    ip = np.stack([r.ip for r in rows])
+    ip[:, bk.IP_IDENTIFY] = ip[:, bk.IP_ADAPTIVE] if identify is None else int(identify)
+    L = max(1, *(int(r.ip[bk.IP_WINDOW]) for r in rows)) if rows else 1
+    F = len(rows)
+    return FlightArrays(
+        fp=np.stack([r.fp for r in rows]), ip=ip, sf=np.stack([r.sf for r in rows]),
+        si=np.zeros((F, bk.N_SI), dtype=np.int64), theta=np.stack([r.theta for r in rows]),
+        P=np.stack([r.P for r in rows]), bx=np.zeros((F, 4, L, 4)), by=np.zeros((F, 4, L)))
+
+
+def environment_state(members: int) -> np.ndarray:
+    """The environment's state (members, N_ME) at t = 0: filters at rest, no coefficients yet."""
+    bk = kernel()
+    me = np.zeros((members, bk.N_ME))
+    me[:, bk.ME_ALT_REF] = np.nan  # forces the first coefficient computation
+    return me
 
 
 @functools.lru_cache(maxsize=64)
@@ -281,6 +341,24 @@ def wind_tables(tables: dict[tuple[str, float, float], int]) -> np.ndarray:
     return np.stack([wind_table(*key) for key in sorted(tables, key=tables.__getitem__)])
 
 
-__all__ = ["FlightRows", "estimator_key", "estimator_state", "flight_params", "flight_rows",
-           "hold_steps", "initial_theta", "kalman_covariances", "kernel", "member_params",
-           "n_params", "normalisation", "slot_to_field", "wind_tables"]
+__all__ = [
+    "FlightArrays",
+    "FlightRows",
+    "environment_state",
+    "estimator_key",
+    "estimator_state",
+    "flight_params",
+    "flight_rows",
+    "hold_steps",
+    "initial_theta",
+    "kalman_covariances",
+    "kernel",
+    "member_params",
+    "n_params",
+    "noise_amplitudes",
+    "nominal_M",
+    "normalisation",
+    "slot_to_field",
+    "stack_flights",
+    "wind_tables",
+]

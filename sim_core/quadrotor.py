@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from types import ModuleType
 from typing import NamedTuple
 
 import numpy as np
@@ -92,11 +93,11 @@ def linear_gains(
     return np.array([c0 * omega, c1 * omega, c2 * omega, c3 * omega / mass_kg])
 
 
-def _kernel():  # the compiled module
+def _kernel() -> ModuleType:
     """:mod:`sim_core.batch_kernel`, whose compiled mixer and dynamics these functions call."""
-    from . import batch_kernel
+    from .engine import kernel  # engine derives its rows from this module's functions
 
-    return batch_kernel
+    return kernel()
 
 
 def mix_with_priority(

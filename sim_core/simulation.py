@@ -5,29 +5,31 @@ kernel (:mod:`sim_core.batch_kernel`), the same code that flies a sweep's thousa
 The environment (references, wind, sensor noise, dither) is drawn once per step and handed to
 both rows, so the adaptive flight and its twin meet identical disturbances. Parameter changes
 arrive through :meth:`Simulation.set_params` and are applied between steps: the state carries
-over, the plant's across a plant switch, and a changed estimator method, structure or prefilter
-starts afresh from the present estimate at the next step.
+over, the plant's across a plant switch, and a changed estimator method, model structure,
+window length, NLMS step or prefilter starts afresh from the present estimate at the next step.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .engine import (
+    environment_state,
     estimator_key,
     estimator_state,
     flight_params,
-    flight_rows,
     kernel,
     log_compile_once,
     member_params,
     n_params,
+    noise_amplitudes,
     slot_to_field,
+    stack_flights,
     wind_tables,
 )
 from .params import SimConfig, apply_changes, climb_limit_m, flat_params, validate
@@ -53,14 +55,16 @@ class _Row:
     n: int  # the parameters per channel its state was built for
 
     def copy(self) -> _Row:
-        return _Row(self.config, self.key, self.cutoff_radps, self.n)
+        """A copy for a twin that starts from this flight (the fields are immutable)."""
+        return dataclasses.replace(self)
 
 
 class FlightView:
     """One flight of a :class:`Simulation`, read from its rows in the engine's arrays.
 
-    The arrays returned are views: writing the plant state (``x``, ``y``) changes the flight,
-    as a test that injects a fault does. A view is valid until the twin is switched on or off.
+    The arrays returned are views of the present state: writing the plant state (``x``, ``y``)
+    changes the flight, as a test that injects a fault does. They go stale when the twin is
+    switched on or off and at :meth:`Simulation.reset`: read them again after either.
     """
 
     def __init__(self, sim: Simulation, row: int) -> None:
@@ -69,15 +73,18 @@ class FlightView:
 
     @property
     def config(self) -> SimConfig:
+        """The parameters this flight flies (the twin's: :meth:`SimConfig.twin_config`)."""
         return self._sim._rows[self._row].config
 
     @property
     def n(self) -> int:
-        """Parameters per channel of the estimator: 4 (arx4) or 2 (known-a)."""
-        return int(self._sim._ip[self._row, self._bk.IP_N])
+        """Parameters per channel of the estimator state: 4 (arx4) or 2 (known-a). A change of
+        structure takes effect at the next step, when the state is rebuilt."""
+        return self._sim._rows[self._row].n
 
     @property
     def adaptive(self) -> bool:
+        """Whether M adapts (else it stays at its nominal value)."""
         return bool(self._sim._ip[self._row, self._bk.IP_ADAPTIVE])
 
     @property
@@ -120,24 +127,24 @@ class FlightView:
     @property
     def kalman_Q(self) -> np.ndarray:
         """(n,) the Kalman estimator's random walk per step, normalised units."""
-        return self._sf_fp(self._bk.FP_KQ, self.n)
+        return self._fp(self._bk.FP_KQ, self.n)
 
     @property
     def kalman_R(self) -> np.ndarray:
         """(4,) the Kalman estimator's equation-error variance per channel."""
-        return self._sf_fp(self._bk.FP_KR, 4)
+        return self._fp(self._bk.FP_KR, 4)
 
     @property
     def M_nominal(self) -> np.ndarray:
         """(4,) 1/K at the tetherless mass: the fixed-gain flight's M."""
-        return self._sf_fp(self._bk.FP_M_NOM, 4)
+        return self._fp(self._bk.FP_M_NOM, 4)
 
     @property
     def hold_steps(self) -> int:
         """Steps a channel's identification stays frozen after saturation or ground contact."""
         return int(self._sim._ip[self._row, self._bk.IP_HOLD])
 
-    def _sf_fp(self, offset: int, size: int) -> np.ndarray:
+    def _fp(self, offset: int, size: int) -> np.ndarray:
         return self._sim._fp[self._row, offset:offset + size]
 
     def outputs(self) -> np.ndarray:
@@ -203,7 +210,6 @@ class Simulation:
         """Back to t = 0 at rest on the ground; a new ``seed`` replaces the old one."""
         if seed is not None:
             self.seed = int(seed)
-        bk = kernel()
         log_compile_once()
         noise_ss, wind_ss, dither_ss = np.random.SeedSequence(self.seed).spawn(3)
         self._rng_noise = np.random.default_rng(noise_ss)
@@ -220,19 +226,10 @@ class Simulation:
         configs = [cfg, cfg.twin_config()] if cfg.twin else [cfg]
         self._rows = [_Row(c, estimator_key(c), c.estimator.prefilter_radps, n_params(c))
                       for c in configs]
-        rows = [flight_rows(c) for c in configs]
-        self._fp = np.stack([r.fp for r in rows])
-        self._ip = np.stack([r.ip for r in rows])
-        self._ip[:, bk.IP_IDENTIFY] = 1  # the frames show the fixed-gain twin's estimates too
-        self._sf = np.stack([r.sf for r in rows])
-        self._theta = np.stack([r.theta for r in rows])
-        self._P = np.stack([r.P for r in rows])
-        self._si = np.zeros((len(rows), bk.N_SI), dtype=np.int64)
-        L = max(1, *(int(r.ip[bk.IP_WINDOW]) for r in rows))
-        self._bx = np.zeros((len(rows), 4, L, 4))
-        self._by = np.zeros((len(rows), 4, L))
-        self._me = np.zeros((1, bk.N_ME))
-        self._me[0, bk.ME_ALT_REF] = np.nan  # forces the first coefficient computation
+        # Every row identifies: the frames show the fixed-gain twin's estimates too.
+        (self._fp, self._ip, self._sf, self._si, self._theta, self._P, self._bx,
+         self._by) = stack_flights(configs, identify=True)
+        self._me = environment_state(1)
         self._set_environment()
         self._buffers()
 
@@ -257,6 +254,17 @@ class Simulation:
         new = apply_changes(self._config, changes)
         if new.sample_time_s != self._config.sample_time_s:
             raise ValueError("sample_time_s: cannot change during a run")
+        saved = self._saved_state()
+        try:
+            self._apply(new)
+        except Exception:
+            # Nothing is half applied: the simulation is as it was before the call.
+            self.__dict__.update(saved)
+            raise
+        return new
+
+    def _apply(self, new: SimConfig) -> None:
+        """Take the validated ``new`` config between two steps, carrying the state over."""
         old = self._config
         self._config = new
         self._set_noise_scale()
@@ -279,7 +287,15 @@ class Simulation:
             self._buffers()
         if new.twin:
             self._configure(1, new.twin_config())
-        return new
+
+    def _saved_state(self) -> dict[str, Any]:
+        """A copy of everything :meth:`_apply` may change, to put back if it fails."""
+        saved = dict(self.__dict__)
+        for name, value in saved.items():
+            if isinstance(value, np.ndarray):
+                saved[name] = value.copy()
+        saved["_rows"] = [row.copy() for row in self._rows]
+        return saved
 
     def step(self) -> dict[str, float]:
         """Advance one sample time and return the frame of the state at its start."""
@@ -388,7 +404,14 @@ class Simulation:
         sf = self._sf[r]
         y, ydot = sf[bk.SF_Y:bk.SF_Y + 4], sf[bk.SF_YDOT:bk.SF_YDOT + 4]
         horiz, x = sf[bk.SF_HORIZ:bk.SF_HORIZ + 4], sf[bk.SF_X:bk.SF_X + 12]
-        if plant == "nonlinear":
+        # A diverged state has no counterpart (the trigonometry of inf raises): it stays
+        # diverged, and the flight reports its NaN fault.
+        if plant == "nonlinear" and not (np.isfinite(y).all() and np.isfinite(ydot).all()
+                                         and np.isfinite(horiz).all()):
+            x[:] = np.nan
+        elif plant == "linear" and not np.isfinite(x).all():
+            y[:], ydot[:], horiz[:] = np.nan, np.nan, np.nan
+        elif plant == "nonlinear":
             phi, theta, psi = y[:3].tolist()
             # Invert eq. 2 for the body rates.
             p, q, rr = np.linalg.solve(euler_rate_matrix(phi, theta), ydot[:3]).tolist()
@@ -402,8 +425,7 @@ class Simulation:
 
     def _set_noise_scale(self) -> None:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
-        cfg = self._config
-        self._noise_scale = np.array([math.radians(cfg.noise_deg)] * 3 + [cfg.noise_alt_m])
+        self._noise_scale = noise_amplitudes(self._config)
 
     def _next_dither(self) -> np.ndarray:
         """PRBS persistent excitation: random +-1 per channel, held for ``dither_period_s``.

@@ -1,4 +1,4 @@
-"""Wind on the quad: mean wind, Dryden turbulence and a discrete 1-cosine gust.
+"""Wind on the quad: the Dryden turbulence filters behind the engine's wind (mean, turbulence, gust).
 
 World frame: x north, y west, z up. :attr:`WindParams.dir_rad` is the heading the wind blows
 *toward*, measured from +x toward +y, so the mean wind is ``speed * (cos dir, sin dir, 0)``.
@@ -175,7 +175,7 @@ def dryden_discrete(sigma: float, L: float, V: float, dt: float, order: int) -> 
     ``At = [[-1]]``, ``bt = [1]`` (order 1) or ``At = [[0, 1], [-1, -2]]``, ``bt = [0, 1]`` and the
     numerator ``[1, sqrt(3)]`` (order 2). The states are dimensionless and their stationary
     covariance (1/2, respectively identity / 4) does not depend on tau, sigma or dt, which is what
-    lets :class:`Wind` change coefficients without disturbing the stationarity of its states.
+    lets the engine change coefficients without disturbing the stationarity of its states.
     ``phi = expm(A dt)``; ``qd`` is obtained from ``expm([[-A, B B^T], [0, A^T]] dt)`` (Van Loan),
     which is the exact covariance of the integrated white noise over one step, so the discrete
     stationary variance equals the continuous one at any dt. It is nevertheless verified through
@@ -255,7 +255,7 @@ def _tail(x: float, k: int) -> float:
 
 
 def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs:
-    """Flatten the three filters into the floats that :meth:`Wind.step` uses, in closed form.
+    """Flatten the three filters into the floats that the engine's wind step uses, in closed form.
 
     Layout: u (phi, l, c), then v and w each as (p00, p01, p10, p11, l00, l10, l11, c0, c1), where
     p is ``phi``, l the lower Cholesky factor and c the output row; 21 floats in all.
@@ -266,7 +266,7 @@ def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs
     phi = e^-r [[1 + r, r], [-r, 1 - r]], stationary covariance I/4 (so qd = (I - phi phi^T)/4,
     evaluated below as its integral to keep small r exact), c = sigma [1, sqrt(3)]. These equal
     the expm / Van Loan / Lyapunov construction of
-    :func:`dryden_discrete` (a test holds them to it) at a few microseconds per call, so a Wind
+    :func:`dryden_discrete` (a test holds them to it) at a few microseconds per call, so the engine
     needs no coefficient cache as the altitude changes.
     """
     s_u, s_v, s_w, L_u, L_v, L_w = dryden_scales(altitude_m, level)

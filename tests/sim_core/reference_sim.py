@@ -243,7 +243,13 @@ class ReferenceFlight:
 
     def _switch_plant(self, plant: str) -> None:
         """Carry the state across a plant change, so a switch mid-flight is continuous."""
-        if plant == "nonlinear":
+        if plant == "nonlinear" and not (np.isfinite(self.y).all() and np.isfinite(self.ydot).all()
+                                         and np.isfinite(self.horiz).all()):
+            self.x = [math.nan] * 12  # a diverged state stays diverged
+        elif plant == "linear" and not np.isfinite(self.x).all():
+            self.y, self.ydot, self.horiz = np.full(4, math.nan), np.full(4, math.nan), np.full(
+                4, math.nan)
+        elif plant == "nonlinear":
             phi, theta, psi = self.y[:3].tolist()
             # Invert eq. 2 for the body rates.
             p, q, r = np.linalg.solve(euler_rate_matrix(phi, theta), self.ydot[:3]).tolist()

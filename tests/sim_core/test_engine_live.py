@@ -9,6 +9,8 @@ random sequences of changes drawn from the parameter declarations, and over a si
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from reference_sim import ReferenceSimulation
@@ -18,8 +20,10 @@ from sim_core.params import SPEC, SimConfig, apply_changes
 
 
 def _assert_same(live: np.ndarray, ref: np.ndarray, names: tuple[str, ...], what: str) -> None:
+    """Bit for bit (so 0.0 is not -0.0), NaN wherever the other is NaN."""
     assert live.shape == ref.shape, what
-    same = (live == ref) | (np.isnan(live) & np.isnan(ref))
+    live, ref = np.ascontiguousarray(live, dtype=float), np.ascontiguousarray(ref, dtype=float)
+    same = (live.view(np.int64) == ref.view(np.int64)) | (np.isnan(live) & np.isnan(ref))
     if not same.all():
         k, j = np.argwhere(~same)[0]
         pytest.fail(f"{what}: step {k}, {names[j]}: live {live[k, j]!r}, reference {ref[k, j]!r}")
@@ -62,18 +66,22 @@ def test_every_kind_of_mid_run_change_carries_over_as_in_the_reference(base: str
 
 
 def test_changes_made_and_undone_between_two_steps_change_nothing() -> None:
-    live, ref = _pair(scenarios.get("paper"), 3)
-    live.run(200)
-    ref.run(200)
+    paper = scenarios.get("paper")
+    live, ref = _pair(paper, 3)
+    untouched = Simulation(paper, seed=3)
+    for sim in (live, ref, untouched):
+        sim.run(200)
     for sim in (live, ref):
         sim.set_params(estimator="kalman", prefilter_radps=3.0)
-        sim.set_params(estimator="forgetting", prefilter_radps=scenarios.get("paper")
-                       .estimator.prefilter_radps)
-    _assert_same(live.run(300), ref.run(300), live.field_names, "undone")
+        sim.set_params(estimator="forgetting", prefilter_radps=paper.estimator.prefilter_radps)
+    frames = live.run(300)
+    _assert_same(frames, ref.run(300), live.field_names, "undone")
+    _assert_same(frames, untouched.run(300), live.field_names, "undone against untouched")
 
 
 def _random_change(rng: np.random.Generator) -> dict[str, object]:
-    """One to three flat parameters set to random valid values (from their declarations)."""
+    """One to three flat parameters set to random values from their declarations; one change in
+    eight puts a number past its range."""
     names = [n for n in SPEC if n not in ("sample_time_s",)]
     out: dict[str, object] = {}
     for name in rng.choice(names, size=int(rng.integers(1, 4)), replace=False):
@@ -86,6 +94,8 @@ def _random_change(rng: np.random.Generator) -> dict[str, object]:
             lo, hi = float(spec.lo), float(spec.hi)
             v = lo + (hi - lo) * float(rng.random()) ** 2  # most draws near the low end
             out[spec.name] = round(v) if spec.kind == "integer" else v
+            if rng.random() < 0.125:
+                out[spec.name] = hi + abs(hi) + 1.0
     return out
 
 
@@ -93,20 +103,65 @@ def _random_change(rng: np.random.Generator) -> dict[str, object]:
 def test_random_sequences_of_changes_fly_the_references_bits(episode: int) -> None:
     rng = np.random.default_rng(1000 + episode)
     live, ref = _pair(apply_changes(scenarios.get("paper"), {"twin": True}), episode)
-    applied = 0
+    applied = refused = 0
     for _ in range(25):
         change = _random_change(rng)
         try:
             ref.set_params(**change)
-        except ValueError as err:  # a combination the validator refuses: both must refuse it
-            with pytest.raises(ValueError, match=str(err).split(":")[0]):
+        except ValueError as err:  # refused (nothing changed): the engine must refuse it alike
+            with pytest.raises(ValueError, match=re.escape(str(err).split(":")[0])):
                 live.set_params(**change)
-            continue
-        live.set_params(**change)
-        applied += 1
+            refused += 1
+        else:
+            live.set_params(**change)
+            applied += 1
         n = int(rng.integers(1, 120))
         _assert_same(live.run(n), ref.run(n), live.field_names, f"episode {episode}, {change}")
-    assert applied >= 10
+    assert applied >= 10 and refused >= 1
+
+
+def test_a_reset_after_the_twin_was_switched_on_and_off_starts_afresh() -> None:
+    live, ref = _pair(scenarios.get("nonlinear-climb"), 4)
+    for change in ({"twin": True}, {"plant": "linear"}, {"twin": False}, {"twin": True}):
+        for sim in (live, ref):
+            sim.set_params(**change)
+            sim.run(100)
+    live.reset(2)
+    ref.reset(2)
+    _assert_same(live.run(400), ref.run(400), live.field_names, "after reset")
+
+
+def test_a_diverged_flight_switched_to_the_other_plant_stays_diverged() -> None:
+    # A diverged flight has no attitude to carry to the other plant (the trigonometry of inf
+    # raises): the switch leaves it diverged, and its twin, switched on with it, copies that.
+    live, ref = _pair(scenarios.get("paper"), 8)
+    for sim in (live, ref):
+        sim.run(50)
+        sim.flight.y[1] = np.inf
+        sim.set_params(plant="nonlinear", twin=True)
+    frames = live.run(20)
+    _assert_same(frames, ref.run(20), live.field_names, "diverged switch")
+    assert np.isnan(frames[:, live.field_names.index("twin_roll")]).all()
+
+
+def test_a_change_that_fails_half_way_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    paper = scenarios.get("paper")
+    live, untouched = Simulation(paper, seed=6), Simulation(paper, seed=6)
+    live.run(100)
+    untouched.run(100)
+    configure = Simulation._configure
+
+    def failing(self: Simulation, r: int, config: SimConfig) -> None:
+        if r == 1:  # after the flight's own rows and the twin's copy were made
+            raise RuntimeError("injected")
+        configure(self, r, config)
+
+    monkeypatch.setattr(Simulation, "_configure", failing)
+    with pytest.raises(RuntimeError, match="injected"):
+        live.set_params(twin=True, estimator="kalman", plant="nonlinear", noise_deg=0.5)
+    monkeypatch.undo()
+    assert live.config == paper and live.twin is None
+    _assert_same(live.run(200), untouched.run(200), live.field_names, "after the failed change")
 
 
 def test_a_reset_starts_both_flights_afresh() -> None:
