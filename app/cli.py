@@ -514,6 +514,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     seconds, repeats = args.seconds, args.repeats
     cases = [
         ("paper", scenarios.get("paper"), ""),
+        ("paper", apply_changes(scenarios.get("paper"), {"twin": True}), ", with the fixed twin"),
         ("nonlinear-climb",
          apply_changes(scenarios.get("nonlinear-climb"), {"turbulence": "moderate"}),
          ", moderate turbulence"),

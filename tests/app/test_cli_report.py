@@ -183,14 +183,15 @@ def test_value_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_bench_reports_each_figure_with_units(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--seconds", "0.2", "--repeats", "1", "--calls", "20"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 3 + 6
-    for line, name in zip(lines[3:], ("rls", "forgetting", "efra", "kalman", "window", "nlms"),
+    assert len(lines) == 4 + 6
+    for line, name in zip(lines[4:], ("rls", "forgetting", "efra", "kalman", "window", "nlms"),
                           strict=True):
         assert line.startswith(f"estimator {name}: ") and "us per update of 4 channels" in line
     assert lines[0].startswith("paper (linear) 0.2 s:") and "x real time" in lines[0]
-    assert lines[1].startswith("nonlinear-climb (") and "moderate turbulence" in lines[1]
-    assert "x real time" in lines[1] and "ms" in lines[1]
-    assert "us per call" in lines[2]
+    assert lines[1].startswith("paper (linear, with the fixed twin) 0.2 s:")
+    assert lines[2].startswith("nonlinear-climb (") and "moderate turbulence" in lines[2]
+    assert "x real time" in lines[2] and "ms" in lines[2]
+    assert "us per call" in lines[3]
 
 
 def test_serve_without_server_module_exits_1(
