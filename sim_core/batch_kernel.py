@@ -29,6 +29,7 @@ from .rls_kernel import (
     ROW_NLMS,
     ROW_RLS,
     bound_trace_rows,
+    rls_row,
     update_row,
     window_row,
     work_size,
@@ -551,12 +552,21 @@ def _fly(f: int, k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.n
                                           ip[IP_WINDOW], si[SI_POS + c], prior[c], fp[FP_P0],
                                           gain, work)
                     si[SI_POS + c] = pos
+                elif npar == 4 and row_kind == ROW_RLS:
+                    # The paper's case with n a constant: LLVM unrolls the row's loops (1.5x
+                    # the throughput for 2 s more of cold compile; every method unrolled so
+                    # doubled the compile).
+                    res = rls_row(theta, P, c, 4, xn, yn, active[c], row_par[0], row_par[1],
+                                  gain, work)
                 else:
                     res = update_row(row_kind, theta, P, c, npar, xn, yn, active[c], row_par,
                                      kq, fp[FP_KR + c], gain, work)
                 sf[SF_RES + c] = res
             if kind in (K_RLS, K_FORGET, K_KALMAN):
-                bound_trace_rows(P, npar, tmax, tmin, work)
+                if npar == 4:  # a constant n again, for the same reason
+                    bound_trace_rows(P, 4, tmax, tmin, work)
+                else:
+                    bound_trace_rows(P, npar, tmax, tmin, work)
         for c in range(4):
             base = SF_XREG + 4 * c
             sf[base + 1] = sf[base]

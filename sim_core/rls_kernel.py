@@ -398,7 +398,9 @@ def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: n
     """The row update of method ``kind`` (one of the ``ROW_*`` codes); returns the residual.
 
     (Copies compiled for n = 4 and n = 2 with unrolled loops ran about 1.7 times faster in the
-    batch kernel but more than doubled its compile time, past the 30 s a first start may take.)
+    batch kernel but more than doubled its compile time, past the 30 s a first start may take.
+    The kernel calls :func:`rls_row` and :func:`bound_trace_rows` with a constant n = 4 for the
+    paper's arx4 RLS alone, which LLVM unrolls for about 2 s of compile.)
     """
     if kind == ROW_RLS:
         return rls_row(theta, P, r, n, x, y, active, par[0], par[1], K, work)
