@@ -1,0 +1,91 @@
+"""The adaptive gain M in the engine itself (the compiled kernel, through the live simulation),
+held to its definition rather than to the reference:
+
+- M = (T^2/2) / b_hat, b_hat the mean of the identified b1 and b2 (``gain_source = b_mean``);
+- M moves by at most ``M_slew_per_s`` T |M| per step and stays inside [M*/band, M* band] around
+  the nominal M*, and the band flag is set exactly when M sits on the band;
+- a non-positive or non-finite b_hat keeps the previous M, bit for bit;
+- before ``adapt_after_s``, and without adaptation, M is the nominal value.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_core import Simulation, scenarios
+from sim_core.params import CHANNELS, apply_changes
+
+
+def _frames(sim: Simulation, n: int) -> dict[str, np.ndarray]:
+    return dict(zip(sim.field_names, sim.run(n).T, strict=True))
+
+
+def test_M_is_half_T_squared_over_the_mean_b_when_nothing_limits_it() -> None:
+    sim = Simulation(apply_changes(scenarios.get("paper"), {
+        "M_slew_per_s": 100.0, "M_band": 100.0, "adapt_after_s": 0.0}), seed=2)
+    f = _frames(sim, 3000)
+    T = sim.config.sample_time_s
+    for ch in CHANNELS:
+        b_hat = 0.5 * (f[f"b1_{ch}"] + f[f"b2_{ch}"])
+        M_nom = sim.flight.M_nominal[CHANNELS.index(ch)]
+        free = (b_hat > 0) & np.isfinite(b_hat)
+        expected = np.clip(0.5 * T * T / b_hat[free], M_nom / 100.0, M_nom * 100.0)
+        # The slew limit (100/s, so 2 T per step) binds only on the first steps.
+        np.testing.assert_allclose(f[f"M_{ch}"][free][50:], expected[50:], rtol=1e-12)
+
+
+@pytest.mark.parametrize("slew, band, binds", [(0.5, 2.0, "both"), (5.0, 1.3, "band"),
+                                               (0.05, 10.0, "slew")])
+def test_M_slews_at_most_its_rate_and_stays_in_its_band(slew: float, band: float,
+                                                        binds: str) -> None:
+    config = apply_changes(scenarios.get("heavy-tether"), {"M_slew_per_s": slew, "M_band": band})
+    sim = Simulation(config, seed=1)
+    f = _frames(sim, 4000)
+    T = config.sample_time_s
+    slewed = banded = 0
+    for c, ch in enumerate(CHANNELS):
+        M, M_nom = f[f"M_{ch}"], sim.flight.M_nominal[c]
+        step = np.abs(np.diff(M))
+        limit = slew * T * np.abs(M[:-1])
+        assert (step <= limit * (1 + 1e-12) + 1e-300).all(), ch
+        slewed += int((step >= limit * (1 - 1e-9)).sum())
+        assert (M_nom / band * (1 - 1e-12) <= M).all() and (M_nom * band * (1 + 1e-12) >= M).all()
+        on_band = (M_nom / band * (1 + 1e-12) >= M) | (M_nom * band * (1 - 1e-12) <= M)
+        np.testing.assert_array_equal(f[f"band_hit_{ch}"] == 1.0, on_band, err_msg=ch)
+        banded += int(on_band.sum())
+    # The limits bind where expected, so each is tested where it acts.
+    assert (slewed > 0) == (binds in ("both", "slew"))
+    assert (banded > 0) == (binds in ("both", "band"))
+
+
+@pytest.mark.parametrize("bad_b", [-1.0, 0.0, math.nan, math.inf])
+def test_a_bad_b_estimate_keeps_the_previous_M(bad_b: float) -> None:
+    config = apply_changes(scenarios.get("paper"), {"adapt_after_s": 0.0})
+    sim = Simulation(config, seed=3)
+    sim.run(300)
+    fl = sim.flight
+    # b1 and b2 of roll set to bad_b, P to zero: the update leaves them as they are (gain 0).
+    fl.theta_n[0, 2:] = bad_b
+    fl.P[0] = 0.0
+    M_before = fl.M.copy()
+    frame = sim.step()
+    assert frame["M_roll"] == M_before[0]  # bit for bit
+    assert np.isfinite(frame["M_roll"])
+    assert frame["M_pitch"] != M_before[1]  # the other channels adapt on
+
+
+def test_M_is_nominal_before_adapt_after_and_without_adaptation() -> None:
+    sim = Simulation(apply_changes(scenarios.get("paper"), {"adapt_after_s": 4.0}), seed=5)
+    f = _frames(sim, 400)
+    t = f["t_s"]
+    for c, ch in enumerate(CHANNELS):
+        M_nom = sim.flight.M_nominal[c]
+        assert (f[f"M_{ch}"][t < 4.0] == M_nom).all()
+        assert (f[f"M_{ch}"][t > 4.5] != M_nom).any()
+    fixed = Simulation(apply_changes(scenarios.get("paper"), {"adaptive": False}), seed=5)
+    g = _frames(fixed, 400)
+    for c, ch in enumerate(CHANNELS):
+        assert (g[f"M_{ch}"] == fixed.flight.M_nominal[c]).all()
