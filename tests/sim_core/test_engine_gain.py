@@ -1,11 +1,12 @@
-"""The adaptive gain M in the engine itself (the compiled kernel, through the live simulation),
-held to its definition rather than to the reference:
+"""The adaptive gain M and the wind in the engine itself (the compiled kernel, through the live
+simulation), held to their definitions rather than to the reference:
 
 - M = (T^2/2) / b_hat, b_hat the mean of the identified b1 and b2 (``gain_source = b_mean``);
 - M moves by at most ``M_slew_per_s`` T |M| per step and stays inside [M*/band, M* band] around
   the nominal M*, and the band flag is set exactly when M sits on the band;
 - a non-positive or non-finite b_hat keeps the previous M, bit for bit;
-- before ``adapt_after_s``, and without adaptation, M is the nominal value.
+- before ``adapt_after_s``, and without adaptation, M is the nominal value;
+- and the engine's wind has the Dryden intensities.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pytest
 
 from sim_core import Simulation, scenarios
 from sim_core.params import CHANNELS, apply_changes
+from sim_core.wind import dryden_scales
 
 
 def _frames(sim: Simulation, n: int) -> dict[str, np.ndarray]:
@@ -89,3 +91,24 @@ def test_M_is_nominal_before_adapt_after_and_without_adaptation() -> None:
     g = _frames(fixed, 400)
     for c, ch in enumerate(CHANNELS):
         assert (g[f"M_{ch}"] == fixed.flight.M_nominal[c]).all()
+
+
+def test_the_engines_turbulence_has_the_dryden_intensities_at_its_altitude() -> None:
+    # Moderate turbulence over the 10 m hold, three seeds of 20 min: the wind in the frames
+    # (the engine's own filter) has the MIL-F-8785C sigmas at 10 m. The u and v scale length
+    # (67 m at 5 m/s: a 13 s time constant) leaves about 270 independent samples in all, so
+    # their sigmas are known to about 5 % (1 sigma); w's 2 s time constant, to about 2 %.
+    config = apply_changes(scenarios.get("paper"), {
+        "turbulence": "moderate", "wind_speed_mps": 5.0, "gust_amplitude_mps": 0.0})
+    hold: dict[str, list[np.ndarray]] = {"wind_x_mps": [], "wind_y_mps": [], "wind_z_mps": []}
+    for seed in range(3):
+        f = _frames(Simulation(config, seed=seed), round((70.0 + 1200.0) / 0.02))
+        for name, parts in hold.items():
+            parts.append(f[name][f["t_s"] > 70.0])
+    s_u, s_v, s_w = dryden_scales(10.0, "moderate")[:3]
+    std = {name: float(np.std(np.concatenate(p) - np.concatenate(p).mean()))
+           for name, p in hold.items()}
+    assert std["wind_x_mps"] == pytest.approx(s_u, rel=0.15)
+    assert std["wind_y_mps"] == pytest.approx(s_v, rel=0.15)
+    assert std["wind_z_mps"] == pytest.approx(s_w, rel=0.08)
+    assert float(np.mean(np.concatenate(hold["wind_x_mps"]))) == pytest.approx(5.0, abs=0.75)
