@@ -151,6 +151,10 @@ def print_projection(statuses: dict[str, str], s: dict[str, object], sampled: li
     killed = sum(statuses[m] in ("killed", "caught by type check", "timeout", "segfault")
                  for m in judged)
     excluded = sum(statuses[m] == "survived" and m in equivalents for m in judged)
+    # Import-time declarations are excluded from the sample as from the score: mutmut cannot
+    # judge them (see IMPORT_TIME).
+    import_time = sum(statuses[m] == "no tests" and _function(m) in IMPORT_TIME for m in judged)
+    excluded += import_time
     n = len(judged) - excluded
     rate = killed / n if n else float("nan")
     half = 1.96 * math.sqrt(rate * (1 - rate) / n) if n else float("nan")
@@ -163,7 +167,8 @@ def print_projection(statuses: dict[str, str], s: dict[str, object], sampled: li
         return (done + r * remaining) / (checked + remaining)
 
     print(f"  sample       {len(judged)} of {len(sampled)} drawn judged: {killed} killed, "
-          f"{n - killed} not, {excluded} equivalent; kill rate {100 * rate:.1f} % "
+          f"{n - killed} not, {excluded - import_time} equivalent, {import_time} import-time; "
+          f"kill rate {100 * rate:.1f} % "
           f"+- {100 * half:.1f} (95 %)")
     print(f"  projected    {100 * projected(rate):.1f} % over the whole scope "
           f"({100 * projected(max(0.0, rate - half)):.1f}-{100 * projected(min(1.0, rate + half)):.1f}"

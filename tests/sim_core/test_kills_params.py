@@ -237,3 +237,11 @@ def test_rls_default_bound_is_n_p0() -> None:
     for _ in range(500):
         rls.update(x, 1.0)
         assert float(np.trace(rls.P)) <= 4 * 5.0 * (1 + 1e-9)
+
+
+def test_a_config_with_a_non_positive_sample_time_is_refused_naming_the_field() -> None:
+    from dataclasses import replace
+
+    for T in (0.0, -0.02):
+        with pytest.raises(ValueError, match=r"^sample_time_s: must be positive$"):
+            params_module.validate(replace(SimConfig(), sample_time_s=T))

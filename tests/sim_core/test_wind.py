@@ -345,3 +345,14 @@ def test_closed_form_coefficients_equal_the_expm_construction(level: str, altitu
                      f.chol[1, 0], f.chol[1, 1], f.c[0, 0], f.c[0, 1]]
     np.testing.assert_allclose(_coefficients(level, altitude_m, V, dt), expected, rtol=1e-9,
                                atol=1e-12)
+
+
+@pytest.mark.parametrize("k", [0, 1, 2])
+@pytest.mark.parametrize("x", [1e-9, 1e-3, 0.3, 0.999, 1.001, 2.5, 12.0, 40.0])
+def test_the_tail_is_the_regularised_incomplete_gamma(x: float, k: int) -> None:
+    # 1 - e^-x (1 + x + ... + x^k / k!) = P(k + 1, x), on both sides of the branch at x = 1.
+    from scipy.special import gammainc
+
+    from sim_core.wind import _tail
+
+    assert _tail(x, k) == pytest.approx(float(gammainc(k + 1, x)), rel=1e-12, abs=1e-300)
