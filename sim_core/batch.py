@@ -15,11 +15,13 @@ from dataclasses import replace
 import numpy as np
 
 from .engine import (
+    dither_amplitudes,
     environment_state,
     kernel,
     log_compile_once,
     member_params,
     noise_amplitudes,
+    random_streams,
     slot_to_field,
     stack_flights,
     wind_tables,
@@ -163,14 +165,13 @@ class _MemberDraws:
     """One member's random streams, drawn in blocks exactly as :class:`Simulation` draws them."""
 
     def __init__(self, config: SimConfig, seed: int) -> None:
-        noise_ss, wind_ss, dither_ss = np.random.SeedSequence(int(seed)).spawn(3)
-        self.noise = np.random.default_rng(noise_ss)
-        self.wind = np.random.default_rng(wind_ss) if config.wind.turbulence != "none" else None
-        d = config.dither
-        self.amps = np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
+        noise, wind, dither = random_streams(seed)
+        self.noise = noise
+        self.wind = wind if config.wind.turbulence != "none" else None
+        self.amps = dither_amplitudes(config)
         # Without amplitude the dither adds zeros: its stream need not be drawn.
-        self.dither = np.random.default_rng(dither_ss) if self.amps.any() else None
-        self.period = max(1, round(d.period_s / config.sample_time_s))
+        self.dither = dither if self.amps.any() else None
+        self.period = max(1, round(config.dither.period_s / config.sample_time_s))
         self.sign = np.zeros(4)
         self.scale = noise_amplitudes(config)
 

@@ -111,6 +111,22 @@ def noise_amplitudes(config: SimConfig) -> np.ndarray:
     return np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
 
 
+def dither_amplitudes(config: SimConfig) -> np.ndarray:
+    """(4,) the PRBS dither's amplitude per channel: amp_rad on the angles, alt_m on the
+    altitude."""
+    d = config.dither
+    return np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
+
+
+def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator,
+                                       np.random.Generator]:
+    """The sensor noise, wind and dither generators of a flight seeded ``seed``, in that order,
+    spawned from one :class:`numpy.random.SeedSequence` (the live lab and a batch member alike)."""
+    noise_ss, wind_ss, dither_ss = np.random.SeedSequence(int(seed)).spawn(3)
+    return (np.random.default_rng(noise_ss), np.random.default_rng(wind_ss),
+            np.random.default_rng(dither_ss))
+
+
 def kalman_covariances(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     """The Kalman estimator's Q (n,) and R (4,), as filterpy names them.
 
@@ -338,12 +354,13 @@ def wind_tables(tables: dict[tuple[str, float, float], int]) -> np.ndarray:
     """The registered tables stacked in their index order, (tables, buckets, 21)."""
     if not tables:
         return np.zeros((1, 1, 21))
-    return np.stack([wind_table(*key) for key in sorted(tables, key=tables.__getitem__)])
+    return np.stack([wind_table(*key) for key in tables])  # indices were given in this order
 
 
 __all__ = [
     "FlightArrays",
     "FlightRows",
+    "dither_amplitudes",
     "environment_state",
     "estimator_key",
     "estimator_state",
@@ -358,6 +375,7 @@ __all__ = [
     "noise_amplitudes",
     "nominal_M",
     "normalisation",
+    "random_streams",
     "slot_to_field",
     "stack_flights",
     "wind_tables",

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .engine import (
+    dither_amplitudes,
     environment_state,
     estimator_key,
     estimator_state,
@@ -28,6 +29,7 @@ from .engine import (
     member_params,
     n_params,
     noise_amplitudes,
+    random_streams,
     slot_to_field,
     stack_flights,
     wind_tables,
@@ -42,6 +44,8 @@ log = logging.getLogger(__name__)
 
 NOISE_BLOCK = 256
 _A_KNOWN = np.tile([2.0, -1.0], (4, 1))  # (-a1, -a2) of the double integrator, per channel
+#: The attributes holding the flights' rows (one per flight, in the kernel's layouts).
+_ROW_ARRAYS = ("_fp", "_ip", "_sf", "_si", "_theta", "_P", "_bx", "_by")
 N_FLIGHT_FIELDS = len(FLIGHT_INDEX)
 
 
@@ -211,21 +215,16 @@ class Simulation:
         if seed is not None:
             self.seed = int(seed)
         log_compile_once()
-        noise_ss, wind_ss, dither_ss = np.random.SeedSequence(self.seed).spawn(3)
-        self._rng_noise = np.random.default_rng(noise_ss)
-        self._rng_wind = np.random.default_rng(wind_ss)
-        self._rng_dither = np.random.default_rng(dither_ss)
-        self._dither_sign = np.zeros(4)
-        self._dither_left = 0
-        self._noise_block = np.empty((0, 4))
+        self._bk = kernel()  # held: the step below runs 50 times a second
+        self._draws = StepDraws(self.seed)
         self._set_noise_scale()
-        self._noise_pos = 0
         self.k = 0
         self.t_s = 0.0
         cfg = self._config
         configs = [cfg, cfg.twin_config()] if cfg.twin else [cfg]
         self._rows = [_Row(c, estimator_key(c), c.estimator.prefilter_radps, n_params(c))
                       for c in configs]
+        self._changed = False  # whether set_params ran since the last step
         # Every row identifies: the frames show the fixed-gain twin's estimates too.
         (self._fp, self._ip, self._sf, self._si, self._theta, self._P, self._bx,
          self._by) = stack_flights(configs, identify=True)
@@ -267,6 +266,7 @@ class Simulation:
         """Take the validated ``new`` config between two steps, carrying the state over."""
         old = self._config
         self._config = new
+        self._changed = True
         self._set_noise_scale()
         self._set_environment()
         if new.wind != old.wind:
@@ -276,13 +276,13 @@ class Simulation:
             # The twin starts from the adaptive flight's present state (its own copy of it),
             # then flies its own control.
             self._rows.append(self._rows[0].copy())
-            for name in ("_fp", "_ip", "_sf", "_si", "_theta", "_P", "_bx", "_by"):
+            for name in _ROW_ARRAYS:
                 a = getattr(self, name)
                 setattr(self, name, np.concatenate([a, a[:1]]))
             self._buffers()
         elif not new.twin and len(self._rows) == 2:
             del self._rows[1]
-            for name in ("_fp", "_ip", "_sf", "_si", "_theta", "_P", "_bx", "_by"):
+            for name in _ROW_ARRAYS:
                 setattr(self, name, getattr(self, name)[:1].copy())
             self._buffers()
         if new.twin:
@@ -303,13 +303,16 @@ class Simulation:
 
     def step_row(self) -> list[float]:
         """Like :meth:`step`, as a list in :attr:`field_names` order (no dictionary)."""
-        bk = kernel()
+        bk = self._bk
         k = self.k
-        for r in range(len(self._rows)):
-            self._rebuild_estimator(r)
-        self._normals[0, 0] = self._rng_wind.standard_normal(DRAWS_PER_STEP)
-        self._dither[0, 0] = self._next_dither()
-        self._noise[0, 0] = self._next_noise() * self._noise_scale
+        if self._changed:  # a new estimator key can only come with a change
+            self._changed = False
+            for r in range(len(self._rows)):
+                self._rebuild_estimator(r)
+        draws = self._draws
+        self._normals[0, 0] = draws.wind_rng.standard_normal(DRAWS_PER_STEP)
+        self._dither[0, 0] = draws.dither(self._config)
+        self._noise[0, 0] = draws.noise() * self._noise_scale
         bk.environment_block(k, 1, self._mp, self._me, self._tables, self._normals,
                              self._dither, self._refs, self._wind)
         bk.flights_block(k, 1, self._fp, self._ip, self._sf, self._si, self._theta, self._P,
@@ -427,27 +430,39 @@ class Simulation:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
         self._noise_scale = noise_amplitudes(self._config)
 
-    def _next_dither(self) -> np.ndarray:
-        """PRBS persistent excitation: random +-1 per channel, held for ``dither_period_s``.
 
-        The signs are drawn whatever the amplitude, so switching the dither on does not shift
-        any other random stream; the same dither reaches the flight and its twin.
-        """
-        d = self._config.dither
-        if self._dither_left <= 0:
-            self._dither_sign = np.where(self._rng_dither.random(4) < 0.5, -1.0, 1.0)
-            self._dither_left = max(1, round(d.period_s / self._config.sample_time_s))
-        self._dither_left -= 1
-        return self._dither_sign * np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
+class StepDraws:
+    """The live lab's random draws, one step at a time: sensor noise, the wind filter's white
+    noise and the PRBS dither, from the three streams of one seed (:func:`engine.random_streams`).
 
-    def _next_noise(self) -> np.ndarray:
-        """Uniform white noise in [-1, 1) per channel; drawn in blocks, same stream as one by one."""
+    The dither's period and amplitudes are read from the config at every step, so a change
+    takes effect at the next sign; the signs are drawn whatever the amplitude, so switching the
+    dither on does not shift any other random stream.
+    """
+
+    def __init__(self, seed: int) -> None:
+        self._noise_rng, self.wind_rng, self._dither_rng = random_streams(seed)
+        self._noise_block = np.empty((0, 4))
+        self._noise_pos = 0
+        self._dither_sign = np.zeros(4)
+        self._dither_left = 0
+
+    def noise(self) -> np.ndarray:
+        """(4,) uniform white noise in [-1, 1); drawn in blocks, the same stream as one by one."""
         if self._noise_pos >= len(self._noise_block):
-            self._noise_block = self._rng_noise.uniform(-1.0, 1.0, size=(NOISE_BLOCK, 4))
+            self._noise_block = self._noise_rng.uniform(-1.0, 1.0, size=(NOISE_BLOCK, 4))
             self._noise_pos = 0
         v = self._noise_block[self._noise_pos]
         self._noise_pos += 1
         return v
 
+    def dither(self, config: SimConfig) -> np.ndarray:
+        """(4,) this step's dither: a random +-1 per channel, held for ``dither_period_s``."""
+        if self._dither_left <= 0:
+            self._dither_sign = np.where(self._dither_rng.random(4) < 0.5, -1.0, 1.0)
+            self._dither_left = max(1, round(config.dither.period_s / config.sample_time_s))
+        self._dither_left -= 1
+        return self._dither_sign * dither_amplitudes(config)
 
-__all__ = ["FlightView", "Simulation"]
+
+__all__ = ["FlightView", "Simulation", "StepDraws"]

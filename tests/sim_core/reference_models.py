@@ -49,19 +49,8 @@ _PRIORITY_GROUPS = ((0, 1), (3,), (2,))
 def mix_with_priority(
     omega_trim: float, u: np.ndarray, lo: float, hi: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor speeds for channel inputs ``u``, desaturated in priority order.
-
-    Roll and pitch keep the vehicle upright, so they are served first, then altitude, then yaw:
-    each is scaled down just enough to fit in what the rotors have left, instead of clipping rotor
-    by rotor, which would let a saturated yaw command steal roll authority.
-
-    Returns
-    -------
-    omega : numpy.ndarray, shape (4,)
-        Rotor speeds within [lo, hi].
-    u_applied : numpy.ndarray, shape (4,)
-        The channel inputs those speeds realise (``u`` itself where nothing had to give).
-    """
+    """The plain mixer behind :func:`sim_core.quadrotor.mix_with_priority` (see it for the
+    contract): roll and pitch first, then altitude, then yaw."""
     uc = u.tolist()
     r, p, y, a = uc
     # The common case first: every rotor inside its limits, nothing to arbitrate.
@@ -102,30 +91,8 @@ def mix_with_priority(
 def quad_dynamics(
     t: float, x: Sequence[float], omega_radps: Sequence[float], p: PlantConstants
 ) -> list[float]:
-    """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``.
-
-    Parameters
-    ----------
-    t : float
-        Time (s); the dynamics are time-invariant, it is there for the integrator's contract.
-    x : sequence of 12 floats
-        North, east, down position (m); NED velocity (m/s); roll, pitch, yaw (rad);
-        body rates p, q, r (rad/s).
-    omega_radps : sequence of 4 floats
-        Rotor speeds (rad/s), held over the step.
-    p : PlantConstants
-
-    Returns
-    -------
-    list of 12 floats
-        The derivative of ``x``.
-
-    Notes
-    -----
-    The tether is straight, from the anchor on the ground to the quad; the quad carries its whole
-    weight rho g l, which pulls along the tether toward the anchor, and the paid-out tether moves
-    with the quad, so the translational mass is m = m0 + rho l (eq. 24 with l = h over the anchor).
-    """
+    """The plain dynamics behind :func:`sim_core.quadrotor.quad_dynamics` (see it for the
+    contract, frames and units); raises where Python's trigonometry or division does."""
     n, e, dn, vn, ve, vd, phi, theta, psi, pr, qr, rr = x
     w1, w2, w3, w4 = omega_radps
     # One unpack instead of sixteen attribute look-ups: this runs eight times per control step.

@@ -39,6 +39,7 @@ from sim_core.batch import (
     _empty_columns,
     member_config,
 )
+from sim_core.engine import noise_amplitudes
 from sim_core.estimator import (
     WindowBuffer,
     efra_steady_p,
@@ -55,6 +56,7 @@ from sim_core.quadrotor import (
     with_wind,
 )
 from sim_core.rotations import euler_rate_matrix
+from sim_core.simulation import StepDraws
 from sim_core.summary import summarize
 from sim_core.telemetry import (
     FAULT_ATTITUDE,
@@ -69,7 +71,6 @@ from sim_core.telemetry import (
 
 log = logging.getLogger(__name__)
 
-NOISE_BLOCK = 256
 
 # Offsets of the flight's telemetry fields, by name (telemetry.FLIGHT_FIELDS is the one order).
 N_FLIGHT_FIELDS = len(FLIGHT_INDEX)
@@ -483,16 +484,10 @@ class ReferenceSimulation:
         """Back to t = 0 at rest on the ground; a new ``seed`` replaces the old one."""
         if seed is not None:
             self.seed = int(seed)
-        noise_ss, wind_ss, dither_ss = np.random.SeedSequence(self.seed).spawn(3)
-        self._rng_noise = np.random.default_rng(noise_ss)
-        self._rng_dither = np.random.default_rng(dither_ss)
-        self._dither_sign = np.zeros(4)
-        self._dither_left = 0
-        self.wind = Wind(self._config.wind, self._config.sample_time_s,
-                         np.random.default_rng(wind_ss))
-        self._noise_block = np.empty((0, 4))
+        # The random streams are the engine's own (they are the environment, not the physics).
+        self._draws = StepDraws(self.seed)
+        self.wind = Wind(self._config.wind, self._config.sample_time_s, self._draws.wind_rng)
         self._set_noise_scale()
-        self._noise_pos = 0
         self.k = 0
         self.t_s = 0.0
         self.flight = ReferenceFlight(self._config)
@@ -535,8 +530,8 @@ class ReferenceSimulation:
         t = self.t_s
         refs = reference_values(t, cfg.refs)
         wind = self.wind.step(t, max(float(refs[3]), 0.0))
-        refs = refs + self._next_dither()
-        noise = self._next_noise() * self._noise_scale
+        refs = refs + self._draws.dither(cfg)
+        noise = self._draws.noise() * self._noise_scale
         row: list[float] = [t]
         self.flight.step(refs, noise, wind, row)
         if self.twin is not None:
@@ -552,30 +547,7 @@ class ReferenceSimulation:
     # -- internals ----------------------------------------------------------------------------
     def _set_noise_scale(self) -> None:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
-        cfg = self._config
-        self._noise_scale = np.array([math.radians(cfg.noise_deg)] * 3 + [cfg.noise_alt_m])
-
-    def _next_dither(self) -> np.ndarray:
-        """PRBS persistent excitation: random +-1 per channel, held for ``dither_period_s``.
-
-        The signs are drawn whatever the amplitude, so switching the dither on does not shift
-        any other random stream; the same dither reaches the flight and its twin.
-        """
-        d = self._config.dither
-        if self._dither_left <= 0:
-            self._dither_sign = np.where(self._rng_dither.random(4) < 0.5, -1.0, 1.0)
-            self._dither_left = max(1, round(d.period_s / self._config.sample_time_s))
-        self._dither_left -= 1
-        return self._dither_sign * np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
-
-    def _next_noise(self) -> np.ndarray:
-        """Uniform white noise in [-1, 1) per channel; drawn in blocks, same stream as one by one."""
-        if self._noise_pos >= len(self._noise_block):
-            self._noise_block = self._rng_noise.uniform(-1.0, 1.0, size=(NOISE_BLOCK, 4))
-            self._noise_pos = 0
-        v = self._noise_block[self._noise_pos]
-        self._noise_pos += 1
-        return v
+        self._noise_scale = noise_amplitudes(self._config)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -82,7 +82,7 @@ def test_changes_made_and_undone_between_two_steps_change_nothing() -> None:
 def _random_change(rng: np.random.Generator) -> dict[str, object]:
     """One to three flat parameters set to random values from their declarations; one change in
     eight puts a number past its range."""
-    names = [n for n in SPEC if n not in ("sample_time_s",)]
+    names = list(SPEC)
     out: dict[str, object] = {}
     for name in rng.choice(names, size=int(rng.integers(1, 4)), replace=False):
         spec = SPEC[str(name)]
