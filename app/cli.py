@@ -12,9 +12,13 @@ Examples
     tetherlab serve --port 8000
 
 ``run`` writes ``telemetry.csv`` (one column per :mod:`sim_core.telemetry` signal, SI units,
-angles in radians, ``nan`` for NaN), ``summary.json`` (:func:`sim_core.summary.summarize`, plus the
-flat parameters, seed and scenario of the run) and ``report.html`` (the paper's Figs. 3-17, one
-self-contained file that opens offline).
+angles in radians, ``nan`` for NaN), the same frames as ``telemetry.parquet`` (one float64 column
+per field, its unit and meaning in the field metadata; the dashboard replays it),
+``summary.json`` (:func:`sim_core.summary.summarize`, plus the flat parameters, seed and scenario
+of the run) and ``report.html`` (the paper's Figs. 3-17, one self-contained file that opens
+offline). A scenario that is a lesson's (:mod:`sim_core.lessons`) is flown as the live lab flies
+it, with the twin, for the lesson's duration by default; its ``summary.json`` holds the lesson's
+claims checked on the flight (:func:`sim_core.summary.summarize_lesson`, the lab's summary).
 
 Errors in the arguments exit with status 2 and a one-line message naming the option; a missing
 web server (``serve``) or an unwritable output directory exits with status 1.
@@ -37,9 +41,9 @@ from typing import Any, NoReturn, TextIO
 
 import numpy as np
 
-from sim_core import PlackettRLS, SimConfig, Simulation, scenarios
+from sim_core import PlackettRLS, SimConfig, Simulation, lessons, scenarios
 from sim_core.params import SPEC, apply_changes, flat_params
-from sim_core.summary import summarize
+from sim_core.summary import summarize, summarize_lesson
 
 log = logging.getLogger(__name__)
 
@@ -159,16 +163,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser(
-        "run", help="simulate a scenario and write telemetry.csv, summary.json, report.html",
-        description="Simulate a scenario and write DIR/telemetry.csv, DIR/summary.json and "
-                    "DIR/report.html. Options left unset keep the scenario's values.",
+        "run", help="simulate a scenario and write telemetry.csv/.parquet, summary.json, "
+                    "report.html",
+        description="Simulate a scenario and write DIR/telemetry.csv, DIR/telemetry.parquet, "
+                    "DIR/summary.json and DIR/report.html. Options left unset keep the "
+                    "scenario's values; a lesson's scenario flies with the twin (--no-twin: "
+                    "without) for the lesson's duration, and its summary holds the lesson's "
+                    "claims.",
     )
     run.add_argument("--scenario", default="paper", choices=scenarios.NAMES,
                      help="named preset (default: paper)")
     run.add_argument("--out", required=True, type=Path, metavar="DIR",
                      help="output directory (created if missing)")
     run.add_argument("--duration", type=_positive_float(MAX_DURATION_S), metavar="S",
-                     help="simulated seconds (default: the scenario's, 80 s for paper)")
+                     help="simulated seconds (default: the lesson's or the scenario's, 80 s "
+                          "for paper)")
     add_parameter_options(run)
     run.add_argument("--fixed-gain", action="store_true",
                      help="disable the adaptation: M stays at its nominal 2 kg value "
@@ -210,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="interface to bind (default: 127.0.0.1; anything else needs a token)")
     serve.add_argument("--port", type=_int_in(0, 65535), default=8000,
                        help="TCP port (default: 8000)")
+    serve.add_argument("--autostart", action="store_true",
+                       help="fly at once (TETHERLAB_AUTOSTART=1); by default the lab waits at "
+                            "t = 0, paused, with the default lesson loaded")
     serve.set_defaults(handler=cmd_serve)
     return parser
 
@@ -348,12 +360,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.fixed_gain:
         changes["adaptive"] = False
         given.append("--fixed-gain")
+    lesson = lessons.for_preset(args.scenario)
+    if lesson is not None:
+        changes.setdefault("twin", True)  # as the lab flies it: the claims read the twin too
     try:
         config = apply_changes(scenarios.get(args.scenario), changes)
     except ValueError as exc:
         _fail(_option_error(exc, given))
 
     duration = (args.duration if args.duration is not None
+                else lesson.duration_s if lesson is not None
                 else scenarios.DEFAULT_DURATION_S[args.scenario])
     n_steps = max(1, round(duration / config.sample_time_s))
     out: Path = _output_dir(args.out)
@@ -366,13 +382,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                            progress=ProgressBar(n_steps))
     wall = time.perf_counter() - wall0
     columns = {name: data[:, i] for i, name in enumerate(names)}
-    summary = summarize(columns, config)
+    # Claims on a flight without the twin (--no-twin) could not all be measured: then the plain
+    # summary.
+    if lesson is not None and config.twin:
+        summary = summarize_lesson(columns, config, lesson)
+    else:
+        summary = summarize(columns, config)
     params = flat_params(config)
     record = {**summary, "scenario": args.scenario, "seed": args.seed, "params": params}
+    if "claims" in summary and lesson is not None:
+        record["lesson"] = lesson.name
 
-    paths = {name: out / name for name in ("telemetry.csv", "summary.json", "report.html")}
+    paths = {name: out / name for name in ("telemetry.csv", "telemetry.parquet",
+                                           "summary.json", "report.html")}
+    from sim_core.recording import write_parquet  # pyarrow: imported once it is needed
+
     try:
         write_csv(paths["telemetry.csv"], names, data)
+        write_parquet(paths["telemetry.parquet"], names, data,
+                      Simulation(config, seed=args.seed).schema())
         paths["summary.json"].write_text(json.dumps(record, indent=2, allow_nan=False) + "\n",
                                          encoding="utf-8")
         description: dict[str, Any] = {
@@ -392,6 +420,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     sim_s = n_steps * config.sample_time_s
     print(f"simulated {sim_s:g} s of '{args.scenario}' ({n_steps} frames) in {wall:.2f} s")
     print(f"telemetry: {paths['telemetry.csv']}")
+    print(f"           {paths['telemetry.parquet']}")
     print(f"summary:   {paths['summary.json']}")
     print(f"report:    {paths['report.html']}")
     return 0
@@ -681,6 +710,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         _fail(f"cannot start the web server: missing module {exc.name!r} ({exc})", status=1)
     except ImportError as exc:
         _fail(f"cannot start the web server: {exc}", status=1)
+    if args.autostart:  # read by the server's settings, as every TETHERLAB_* is
+        os.environ["TETHERLAB_AUTOSTART"] = "1"
     # uvicorn has already shut down gracefully when it re-raises the signal it caught: Ctrl-C is
     # how a lab server is meant to stop, so it exits quietly with status 0.
     with contextlib.suppress(KeyboardInterrupt):

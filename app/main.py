@@ -14,7 +14,8 @@ Around the routes, outermost first:
 * :class:`SecurityHeadersMiddleware`: ``Content-Security-Policy`` (self only, ``frame-ancestors
   'self'``), ``X-Frame-Options``, ``X-Content-Type-Options: nosniff``, ``Referrer-Policy``;
 * :class:`BodySizeLimitMiddleware`: bodies over 64 KiB get 413, bodies not complete within
-  :data:`BODY_TIMEOUT_S` get 408 and the connection is closed;
+  :data:`BODY_TIMEOUT_S` get 408 and the connection is closed; an answer sent before its
+  request's body was read (403 without the token) closes the connection too;
 * the token cookie (:class:`TokenCookieMiddleware`).
 
 A client that goes away mid-request is logged at debug level only; warnings under abuse are
@@ -24,9 +25,10 @@ rate-limited (:class:`app.settings.RateLimitedLog`).
 from __future__ import annotations
 
 import asyncio
+import copy
 import logging
 import time
-from collections.abc import AsyncIterator, Callable, Mapping
+from collections.abc import AsyncIterator, Callable, Iterable, Mapping
 from contextlib import asynccontextmanager
 from http.cookies import SimpleCookie
 from pathlib import Path
@@ -37,6 +39,11 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse
+
+try:
+    from fastapi.routing import iter_route_contexts
+except ImportError:  # FastAPI before included routers were kept whole
+    iter_route_contexts = None
 from fastapi.staticfiles import StaticFiles
 from starlette.datastructures import Headers, QueryParams
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -47,7 +54,11 @@ from starlette.websockets import WebSocket
 
 from .lab import Lab
 from .routes import control, figures, health, pages, params, spec, telemetry, ws
+from .routes import control_view as control_view_routes
+from .routes import lessons as lesson_routes  # (lab)
+from .routes import replay as replay_routes  # (lab)
 from .routes import sweeps as sweep_routes
+from .routes import timeline as timeline_routes  # (lab)
 from .routes.deps import TOKEN_COOKIE, TOKEN_QUERY, origin_ok, token_matches, token_ok
 from .schemas import MAX_BODY_BYTES, OrjsonResponse, dumps, format_errors
 from .settings import RateLimitedLog, Settings, with_token
@@ -196,16 +207,19 @@ class BodySizeLimitMiddleware:
         The wrapped application.
     max_bytes : int
         Largest body accepted.
+    own_limits : iterable of str
+        Paths whose route bounds its own body's size and time (the replay's upload).
     """
 
     def __init__(self, app: ASGIApp, max_bytes: int = MAX_BODY_BYTES,
-                 timeout_s: float = BODY_TIMEOUT_S) -> None:
+                 timeout_s: float = BODY_TIMEOUT_S, own_limits: Iterable[str] = ()) -> None:
         self.app = app
         self.max_bytes = max_bytes
         self.timeout_s = timeout_s
+        self.own_limits = frozenset(own_limits)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or scope.get("path") in self.own_limits:
             await self.app(scope, receive, send)
             return
         for name, value in scope.get("headers", ()):
@@ -219,7 +233,10 @@ class BodySizeLimitMiddleware:
                     return
         received = 0
         started = False
-        complete = False
+        headers = Headers(scope=scope)
+        # A request without a body is complete from the start; one with a body until it is read.
+        complete = (headers.get("content-length", "0") == "0"
+                    and "chunked" not in headers.get("transfer-encoding", "").lower())
         deadline = time.monotonic() + self.timeout_s
 
         async def limited_receive() -> Message:
@@ -247,6 +264,12 @@ class BodySizeLimitMiddleware:
             nonlocal started
             if message["type"] == "http.response.start":
                 started = True
+                if not complete:
+                    # Answered before the body was read (e.g. 403 without the token): the rest of
+                    # the body would keep the connection open as long as the client trickles it.
+                    message = {**message, "headers": [
+                        *[(k, v) for k, v in message.get("headers", ()) if k.lower() != b"connection"],
+                        (b"connection", b"close")]}
             await send(message)
 
         try:
@@ -343,6 +366,8 @@ async def _http_error(request: Request, exc: Exception) -> OrjsonResponse:
                                            "type": "too_large"}]}, status_code=413,
                               headers={"connection": "close"})
     headers = getattr(exc, "headers", None)
+    if exc.status_code == 405:
+        headers = {**(headers or {}), "allow": ", ".join(allowed_methods(request))}
     detail = exc.detail
     if not isinstance(detail, list):  # e.g. Starlette's own 404 / 405: the documented form
         where = "path" if exc.status_code in (404, 405) else "request"
@@ -350,6 +375,65 @@ async def _http_error(request: Request, exc: Exception) -> OrjsonResponse:
             exc.status_code, f"{where}: {str(detail).lower()}")
         detail = [{"loc": [where], "msg": text, "type": "http_error"}]
     return OrjsonResponse({"detail": detail}, status_code=exc.status_code, headers=headers)
+
+
+def flat_routes(routes: Iterable[Any]) -> list[Any]:
+    """The application's routes, those of included routers among them (newer FastAPI keeps an
+    included router as one entry and resolves its routes on demand)."""
+    if iter_route_contexts is None:
+        return list(routes)
+    return list(iter_route_contexts(list(routes)))
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method some route serves at ``request``'s path (a 405's ``Allow``).
+
+    Starlette names only the methods of the first route whose path matches; GET and PATCH of
+    ``/api/params`` (or GET and POST of ``/api/sweeps``) are two routes.
+    """
+    methods: set[str] = set()
+    path = request.scope.get("path", "")
+    for route in flat_routes(request.app.routes):
+        regex = getattr(route, "path_regex", None)
+        if regex is not None and regex.match(path):
+            methods.update(getattr(route, "methods", None) or ())
+    if "GET" in methods:
+        methods.add("HEAD")
+    return sorted(methods)
+
+
+def exact_openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
+    """``app.openapi`` with each route's ``openapi_extra`` as given, integers exact.
+
+    FastAPI passes the document through its pydantic ``OpenAPI`` model, whose ``maximum`` is a
+    float: the seed's 2**63 - 1 came out as 9.223372036854776e+18, above what the server accepts.
+    The bodies the routes document themselves (``openapi_extra``) are merged in again afterwards.
+    """
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = generate()
+        for route in flat_routes(app.routes):
+            extra = getattr(route, "openapi_extra", None)
+            if not extra or not getattr(route, "include_in_schema", False):
+                continue
+            operations = schema.get("paths", {}).get(route.path_format, {})
+            for method in getattr(route, "methods", ()):
+                if method.lower() in operations:
+                    _deep_update(operations[method.lower()], extra)
+        return schema
+
+    return openapi
+
+
+def _deep_update(target: dict[str, Any], source: Mapping[str, Any]) -> None:
+    for key, value in source.items():
+        if isinstance(value, Mapping) and isinstance(target.get(key), dict):
+            _deep_update(target[key], value)
+        else:
+            target[key] = copy.deepcopy(value)
 
 
 async def _client_disconnect(request: Request, exc: Exception) -> Response:
@@ -429,7 +513,7 @@ def create_app(settings: Settings | None = None, *,
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        lab = Lab(**options)
+        lab = Lab(**{"running": settings.autostart, **options})  # (lab) --autostart
         lab.hub.set_limits(limits)
         app.state.lab = lab
         await lab.start()
@@ -469,6 +553,7 @@ def create_app(settings: Settings | None = None, *,
             swagger_favicon_url="data:,",
         )
 
+    app.openapi = exact_openapi(app)  # type: ignore[method-assign]
     app.state.settings = settings
     app.state.csv_downloads = 0
     app.state.view = None
@@ -476,16 +561,19 @@ def create_app(settings: Settings | None = None, *,
     app.state.viser_pages = viser_pages
     # add_middleware wraps: the last added runs first.
     app.add_middleware(TokenCookieMiddleware, token=settings.token)
-    app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES,
+                       own_limits=replay_routes.UPLOAD_PATHS)  # (lab) the replay's upload
     app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(HostGuardMiddleware, settings=settings, warn=warn)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(ClientDisconnect, _client_disconnect)
     app.add_exception_handler(Exception, _internal_error)
-    for module in (health, params, spec, control, telemetry, figures):
+    for module in (health, params, spec, control, telemetry, figures, lesson_routes,
+                   timeline_routes, replay_routes):
         app.include_router(module.router, prefix="/api")
     app.include_router(sweep_routes.router, prefix="/api")
+    app.include_router(control_view_routes.router, prefix="/api")
     app.include_router(ws.router)
     if settings.viser:
         app.include_router(make_viser_router(

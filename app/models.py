@@ -7,6 +7,8 @@
   flies the twin) and ``speed``.
 * :data:`Params`: the answer of ``GET``/``PATCH /api/params``: every one of them, required.
 * :class:`SetMessage`: the websocket's ``{"type": "set", "params": {...}, "id": ...}``.
+* :func:`api_spec_entries`: the declarations (``GET /api/spec``) of the names ``/api/params``
+  has beyond :data:`~sim_core.params.SPEC`: the degree alias and ``speed``.
 
 Their JSON schemas are the OpenAPI of those routes. The values are still validated once, by
 :func:`sim_core.params.apply_changes`, whose ``"<field>: <reason>"`` messages the API returns; a
@@ -30,6 +32,9 @@ from pydantic import (
 from sim_core.params import DEGREE_ALIASES, SPEC, ParamSpec
 
 from .schemas import SPEED_MAX, SPEED_MIN
+
+#: The loop's real-time factor at start (the pacer's).
+SPEED_DEFAULT: float = 1.0
 
 
 def _annotation(spec: ParamSpec) -> Any:
@@ -122,3 +127,30 @@ def params_patch_openapi() -> dict[str, Any]:
     if example is not None:
         content["example"] = example
     return {"requestBody": {"required": True, "content": {"application/json": content}}}
+
+
+def api_spec_entries() -> list[dict[str, Any]]:
+    """Declarations of the ``/api/params`` names that are not flight parameters of SPEC.
+
+    Shaped like :meth:`sim_core.params.ParamSpec.as_dict`, never shown as controls (``ui``
+    false): each degree alias (``alias_of`` names the parameter it sets, in its display unit),
+    and ``speed``, the loop's real-time factor (``flight`` false: runs and sweeps have none).
+    """
+    out: list[dict[str, Any]] = []
+    for alias, target_name in DEGREE_ALIASES.items():
+        target = SPEC[target_name]
+        scale = target.display_scale
+        lo, hi = (round(v * scale, 9) for v in (target.lo, target.hi))  # type: ignore[operator]
+        step = round(target.step * scale, 9) if target.step is not None else None
+        out.append({**target.as_dict(), "name": alias, "unit": target.display_unit,
+                    "default": round(target.default * scale, 9), "min": lo, "max": hi,
+                    "label": f"{target.label} ({target.display_unit})",
+                    "help": f"{target.name} in {target.display_unit}; setting either sets both",
+                    "display_unit": target.display_unit, "display_scale": 1.0, "step": step,
+                    "ui": False, "alias_of": target.name})
+    out.append({"name": "speed", "kind": "number", "default": SPEED_DEFAULT, "unit": "",
+                "min": SPEED_MIN, "max": SPEED_MAX, "choices": None, "label": "Speed",
+                "group": "Playback", "help": "real-time factor of the live loop (not a flight "
+                "parameter: runs and sweeps have none)", "display_unit": "", "display_scale": 1.0,
+                "step": None, "live": True, "ui": False, "flight": False})
+    return out

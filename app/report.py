@@ -318,6 +318,20 @@ def _summary_html(summary: Mapping[str, Any], label: str = FIXED_LABEL) -> str:
     return f"<table class='facts'>{fact_rows}</table>{table}"
 
 
+def _claims_html(claims: Sequence[Mapping[str, Any]]) -> str:
+    """A lesson's claims checked on the flight (:func:`sim_core.lessons.evaluate`) as a table."""
+    rows = []
+    for c in claims:
+        unit = html.escape(str(c.get("unit", "")))
+        holds = "holds" if c.get("holds") else "does not hold"
+        rows.append(f"<tr><td>{html.escape(str(c.get('text', '')))}</td>"
+                    f"<td>{_fmt(c.get('measured'))} {unit}</td>"
+                    f"<td>{html.escape(str(c.get('op', '')))} {_fmt(c.get('value'))} {unit}</td>"
+                    f"<td class='{'holds' if c.get('holds') else 'fails'}'>{holds}</td></tr>")
+    return ("<table class='claims'><thead><tr><th>claim</th><th>measured</th><th>threshold</th>"
+            "<th>on this flight</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
+
+
 def _config_html(config_description: Mapping[str, Any]) -> str:
     rows = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{_fmt(v)}</td></tr>"
                    for k, v in config_description.items())
@@ -330,6 +344,7 @@ h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 2em; }
 table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: left; }
 table.summary td { font-variant-numeric: tabular-nums; }
+td.holds { color: #1a7f37; } td.fails { color: #b42318; font-weight: 600; }
 figure { margin: 1.5em 0; } figcaption { font-weight: 600; margin-top: 0.3em; }
 details { margin: 0.8em 0; }
 """
@@ -345,7 +360,8 @@ def render_html(columns: Mapping[str, np.ndarray], summary: Mapping[str, Any], *
     columns : Mapping[str, numpy.ndarray]
         Telemetry columns of the run (full rate; decimated here).
     summary : Mapping[str, Any]
-        The run's :func:`sim_core.summary.summarize` result.
+        The run's :func:`sim_core.summary.summarize` result (with a lesson's ``"claims"``, from
+        :func:`sim_core.summary.summarize_lesson`, shown as a table of their own).
     title : str
         Page title and heading.
     config_description : Mapping[str, Any]
@@ -379,6 +395,8 @@ def render_html(columns: Mapping[str, np.ndarray], summary: Mapping[str, Any], *
         "<p>Angles are plotted in degrees (tetherlab computes in radians); dashed lines are the "
         "linearised model or the reference. Double-click a plot to autoscale it.</p>\n"
         f"<h2>Summary</h2>\n{_summary_html(summary, label)}\n"
+        + (f"<h2>Claims</h2>\n{_claims_html(summary['claims'])}\n" if summary.get("claims")
+           else "") +
         f"<h2>Configuration</h2>\n{_config_html(config_description)}\n"
         f"<h2>Figures</h2>\n<p>{toc}</p>\n" + "\n".join(parts) + "\n</body>\n</html>\n"
     )

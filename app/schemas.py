@@ -353,6 +353,139 @@ class Health(BaseModel):
     clients: int
 
 
+# -- the live lab's lessons, timeline and replay (owner: app/lab.py) --------------------------
+
+LessonState = Literal["idle", "ready", "running", "paused", "done"]
+
+
+class LessonBrief(BaseModel):
+    """The ``lesson`` of the state: which lesson, its length and where it is."""
+
+    name: str
+    duration_s: float
+    state: LessonState
+
+
+class ReplayBrief(BaseModel):
+    """The ``replay`` of the state: the file, its rows and time span, where the replay is."""
+
+    name: str
+    rows: int
+    t0_s: float
+    t1_s: float
+    state: Literal["ready", "running", "paused", "done"]
+
+
+class ClaimInfo(BaseModel):
+    """One claim of a lesson: its sentence and the comparison that checks it."""
+
+    text: str
+    metric: str
+    args: dict[str, Any]
+    op: str
+    value: float
+    unit: str
+
+
+class LessonInfo(BaseModel):
+    """One lesson (:func:`sim_core.lessons.lesson_info`)."""
+
+    name: str
+    title: str
+    preset: str
+    seed: int
+    duration_s: float
+    watch: list[str]
+    claims: list[ClaimInfo]
+    steps: list[str]
+    questions: list[str]
+
+
+class LessonsResponse(BaseModel):
+    """``GET /api/lessons``."""
+
+    lessons: list[LessonInfo]
+
+
+class LessonCurrent(BaseModel):
+    """``GET /api/lessons/current``: the lesson on the flight; its summary once ``done``."""
+
+    model_config = ConfigDict(extra="allow")
+
+    name: str | None
+    title: str | None
+    t_s: float = Field(description="simulated time of the next frame, s")
+    duration_s: float | None
+    state: LessonState
+    changed: bool = Field(False, description="parameters were changed during the lesson")
+    summary: dict[str, Any] | None = Field(
+        None, description="once done: the summary.json numbers of `tetherlab run` for the "
+                          "lesson's preset, seed and duration, and `claims` checked on the flight")
+    report_url: str | None = None
+
+
+class Mark(BaseModel):
+    """One mark of the timeline."""
+
+    t_s: float
+    kind: Literal["param", "lesson", "preset", "reset"]
+    text: str
+
+
+class TimelineResponse(BaseModel):
+    """``GET /api/timeline``: the buffered flight's time range and its marks."""
+
+    t0_s: float
+    t1_s: float
+    marks: list[Mark]
+
+
+class EmptyRequest(BaseModel):
+    """A control action without options: the body may be empty or ``{}``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class TimelineRequest(BaseModel):
+    """``POST /api/timeline``: show the buffered frame nearest ``t_s`` (only while paused)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    t_s: Any = Field(description="a time inside the buffered flight, s")
+
+
+class TelemetryRows(BaseModel):
+    """``GET /api/telemetry/rows``: the buffered flight, every ``stride``-th frame."""
+
+    schema_id: int
+    names: list[str]
+    rows: list[list[float | None]]
+    stride: int
+
+
+class ReplayFile(BaseModel):
+    """One recording under the data directory."""
+
+    path: str = Field(description="relative to the data directory, with / separators")
+    bytes: int
+    modified_s: float = Field(description="modification time, seconds since the epoch")
+
+
+class ReplayFiles(BaseModel):
+    """``GET /api/replay/files``."""
+
+    files: list[ReplayFile]
+
+
+class ReplayPathRequest(BaseModel):
+    """``POST /api/replay`` as JSON: a recording under the data directory."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    path: str = Field(max_length=1000, description="relative path of a .parquet file under "
+                                                   "the data directory")
+
+
 class State(BaseModel):
     """The run's state: ``GET /api/state``, control replies and websocket ``state`` messages."""
 
@@ -374,6 +507,12 @@ class State(BaseModel):
     dropped: int = Field(description="websocket messages dropped for slow clients since start")
     notices: list[str] = Field(default_factory=list,
                                description="physics notices, e.g. a climb limit of the motors")
+    mode: Literal["live", "replay"] = Field(
+        "live", description="stepping the simulation, or replaying a recorded file")
+    lesson: LessonBrief | None = Field(None, description="the lesson on the flight (null: none)")
+    replay: ReplayBrief | None = Field(None, description="the file being replayed (null: live)")
+    cursor_t_s: float | None = Field(
+        None, description="time of the frame the paused timeline shows (null: the live end)")
 
 
 class SchemaField(BaseModel):
@@ -437,8 +576,11 @@ def presets_info() -> list[dict[str, str]]:
 
 
 def spec_info() -> list[dict[str, Any]]:
-    """The parameter declarations (:func:`sim_core.params.spec_dicts`; empty if absent)."""
+    """The parameter declarations (:func:`sim_core.params.spec_dicts`; empty if absent), then
+    those of the other ``/api/params`` names (:func:`app.models.api_spec_entries`)."""
     from sim_core import params as sim_params
 
+    from .models import api_spec_entries
+
     spec_dicts = getattr(sim_params, "spec_dicts", None)
-    return list(spec_dicts()) if spec_dicts is not None else []
+    return [*(spec_dicts() if spec_dicts is not None else []), *api_spec_entries()]

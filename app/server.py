@@ -13,11 +13,12 @@ import re
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import uvicorn
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
@@ -208,7 +209,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     server = uvicorn.Server(config)
     for name in ("uvicorn.access", "uvicorn.error"):  # websocket handshakes log to .error
         logging.getLogger(name).addFilter(RedactTokenFilter())
-    _prepare_engine()  # before the address: a page opened now would wait for the compile
+    prepare_engine()  # before the address: a page opened now would wait for the compile
     url = display_url(host, actual_port)
     print(f"tetherlab dashboard: {url}", flush=True)
     if settings.viser:
@@ -218,16 +219,103 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     server.run(sockets=[sock])
 
 
-def _prepare_engine() -> None:
-    """Load the compiled engine before serving, saying so: the first start after an install
-    compiles it (up to 30 s), later starts load it from numba's cache in about a second."""
-    from sim_core import Simulation
+#: What a first start compiles, said before it starts: measured from a fresh cache, 25-30 s on
+#: an idle 2-core machine and 83 s on a busy one.
+COMPILE_EXPECTATION = ("the first start after an install or an engine change compiles it: "
+                       "30 s to 90 s, longer on a busy machine")
+#: While compiling, say how long it has taken every this many seconds.
+COMPILE_HEARTBEAT_S: float = 10.0
 
-    print("engine: loading the compiled kernel (the first start after an install compiles it, "
-          "up to 30 s)", flush=True)
+
+def _engine_dispatchers() -> list[Any]:
+    """Every numba dispatcher of the imported ``sim_core`` modules (the cached engine)."""
+    from numba.core.dispatcher import Dispatcher
+
+    found: dict[int, Any] = {}
+    for name, module in list(sys.modules.items()):
+        if module is None or not (name == "sim_core" or name.startswith("sim_core.")):
+            continue
+        for value in vars(module).values():
+            if isinstance(value, Dispatcher):
+                found[id(value)] = value
+    return list(found.values())
+
+
+def prepare_engine(out: IO[str] | None = None) -> dict[str, Any]:
+    """Load the compiled engine (numba's cache), or compile it, saying which and how long.
+
+    A warm start prints one line: ``engine: ready in 0.4 s (loaded from numba's cache, ...)``. A
+    cold one says what it compiles and how long that takes, as it happens: one line per compiled
+    function with the elapsed time, and a line every :data:`COMPILE_HEARTBEAT_S` while one is
+    still compiling.
+
+    Parameters
+    ----------
+    out : text file, optional
+        Where the lines go (default: standard output).
+
+    Returns
+    -------
+    dict
+        ``seconds`` (wall time), ``compiled`` (names of the functions numba compiled),
+        ``cache_hits`` (functions loaded from the cache), ``cache_dir``.
+    """
+    from numba.core import config as numba_config
+    from numba.core import event
+
+    stream = out if out is not None else sys.stdout
+    compiled: list[str] = []
+    depth = 0
     t0 = time.perf_counter()
-    Simulation().step_row()
-    print(f"engine: ready in {time.perf_counter() - t0:.1f} s", flush=True)
+    done = threading.Event()
+
+    def say(text: str) -> None:
+        print(f"engine: {text}", file=stream, flush=True)
+
+    class Listener(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            nonlocal depth
+            if not compiled and depth == 0:
+                say(f"compiling the numba kernels ({COMPILE_EXPECTATION})")
+            dispatcher = (ev.data or {}).get("dispatcher")
+            py_func = getattr(dispatcher, "py_func", None)
+            name = (f"{py_func.__module__}.{py_func.__qualname__}" if py_func is not None
+                    else "?")
+            compiled.append(name)
+            if depth == 0:
+                say(f"compiling {name} ({time.perf_counter() - t0:.0f} s elapsed)")
+            depth += 1
+
+        def on_end(self, ev: event.Event) -> None:
+            nonlocal depth
+            depth -= 1
+
+    def heartbeat() -> None:
+        while not done.wait(COMPILE_HEARTBEAT_S):
+            if compiled:
+                say(f"still compiling, {time.perf_counter() - t0:.0f} s elapsed, "
+                    f"{len(compiled)} functions so far")
+
+    ticker = threading.Thread(target=heartbeat, name="engine-compile-heartbeat", daemon=True)
+    ticker.start()
+    try:
+        with event.install_listener("numba:compile", Listener()):
+            from sim_core import Simulation
+
+            Simulation().step_row()
+    finally:
+        done.set()
+    seconds = time.perf_counter() - t0
+    hits = sum(sum(d.stats.cache_hits.values()) for d in _engine_dispatchers())
+    cache_dir = numba_config.CACHE_DIR or "beside the sources"
+    if compiled:
+        say(f"ready in {seconds:.1f} s (compiled {len(compiled)} functions into numba's cache, "
+            f"{cache_dir}; later starts load them in about a second)")
+    else:
+        say(f"ready in {seconds:.1f} s (loaded from numba's cache: {hits} functions, "
+            f"{cache_dir})")
+    return {"seconds": seconds, "compiled": compiled, "cache_hits": hits,
+            "cache_dir": cache_dir}
 
 
 # --------------------------------------------------------------------------------------------

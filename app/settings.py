@@ -20,6 +20,7 @@ import logging
 import secrets
 import threading
 import time
+from pathlib import Path
 from typing import Annotated
 from urllib.parse import urlsplit
 
@@ -134,6 +135,12 @@ class Settings(BaseSettings):
         Websocket clients with control served at once; kept apart from the viewers' cap, so the
         token holder always finds a slot. In open mode every client controls and this cap is
         ``max_viewers`` (the loopback lab has one user).
+    autostart : bool
+        Step the flight as soon as the server starts (``TETHERLAB_AUTOSTART``, ``tetherlab serve
+        --autostart``); by default a fresh server waits at t = 0, paused, with the default lesson.
+    data_dir : pathlib.Path
+        The directory whose ``.parquet`` recordings the dashboard may replay by relative path
+        (``TETHERLAB_DATA_DIR``; ``runs`` under the working directory by default).
     """
 
     model_config = SettingsConfigDict(env_prefix="TETHERLAB_", extra="ignore")
@@ -147,6 +154,9 @@ class Settings(BaseSettings):
     allowed_hosts: Annotated[list[str], NoDecode] = Field(default_factory=list)
     max_viewers: int = Field(default=200, ge=1, le=10_000)
     max_controllers: int = Field(default=8, ge=1, le=1000)
+    # The live lab's start and its recordings (owner: app/lab.py, app/routes/replay.py).
+    autostart: bool = False
+    data_dir: Path = Path("runs")
 
     @field_validator("token", mode="before")
     @classmethod

@@ -7,9 +7,12 @@ drawn by ``Plotly.newPlot``. It opens without a network connection and loads not
 For every pair of grid axes (or the one axis, or none) a row of four heatmaps shows the median
 over seeds of the adaptive RMS error, of the fixed-gain RMS error, of their ratio flight by flight
 (fixed / adaptive, on identical disturbances: above 1 adaptation pays), and the fraction of seeds
-in which the fixed gain diverged. Cells where the fixed gain diverges in more than half the seeds,
-the failure boundary, are marked with a cross on all four. A menu switches the channel. A last
-figure shows the spread over seeds of every combination (min, quartiles, max).
+in which the fixed gain diverged. The ratio is drawn on the dashboard's scale: log10 of the ratio,
+symmetric about 1, in :data:`sim_core.sweep.RATIO_COLOURS`, ticks labelled as ratios. Cells where
+the fixed gain diverges in more than half the seeds, the failure boundary, are marked with a cross
+on all four, and cells whose flights cannot climb to the altitude target with an open triangle
+(the dashboard hatches them). Axes are titled with the parameter's label and unit. A menu switches
+the channel. A last figure shows the spread over seeds of every combination (min, quartiles, max).
 """
 
 from __future__ import annotations
@@ -28,7 +31,13 @@ import numpy as np
 import plotly.offline
 
 from sim_core.params import CHANNELS
-from sim_core.sweep import SweepSpec, metric_cube, nanpercentile, robustness_map
+from sim_core.sweep import (
+    SweepSpec,
+    metric_cube,
+    nanpercentile,
+    ratio_scale,
+    robustness_map,
+)
 
 log = logging.getLogger(__name__)
 
@@ -74,15 +83,33 @@ def _unit_of(channel: str) -> str:
     return "m" if channel == "alt" else "rad"
 
 
+def log_ratio(ratio: Any) -> list[list[float | None]]:
+    """The ratio map as the report's heatmap draws it: log10 of each cell, clipped to the scale's
+    decades (a ratio beyond them takes the end colour, as on the dashboard); None where missing."""
+    decades = ratio_scale()["decades"]
+    out = []
+    for row in ratio:
+        out.append([None if v is None or not (v > 0 and math.isfinite(v))
+                    else min(max(math.log10(v), -decades), decades) for v in row])
+    return out
+
+
 def _map_figure(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | None,
                 y: str | None) -> dict[str, Any]:
-    """Four heatmaps side by side over (x, y), with a channel menu and the failure crosses."""
+    """Four heatmaps side by side over (x, y), with a channel menu, the failure crosses and the
+    climb flags."""
     maps = {ch: robustness_map(table, spec, x, y, ch) for ch in CHANNELS}
+    for m in maps.values():
+        m["ratio_log"] = log_ratio(m["ratio"])
     first = maps[CHANNELS[0]]
     xs = _labels(first["x"]["values"]) if first["x"] else ["all"]
     ys = _labels(first["y"]["values"]) if first["y"] else ["all"]
+    x_title = first["x"]["title"] if first["x"] else ""
+    y_title = first["y"]["title"] if first["y"] else ""
     fails = np.asarray(first["fixed_fails"], dtype=bool)
     fy, fx = np.nonzero(fails)
+    cy, cx = np.nonzero(np.asarray(first["cannot_climb"], dtype=bool))
+    scale = ratio_scale()
     gap = 0.06
     width = (1.0 - gap * (len(MAPS) - 1)) / len(MAPS)
     data: list[dict[str, Any]] = []
@@ -94,9 +121,9 @@ def _map_figure(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | None,
         suffix = "" if k == 0 else str(k + 1)
         lo = k * (width + gap)
         layout[f"xaxis{suffix}"] = {"domain": [lo, lo + width], "type": "category",
-                                    "title": {"text": x or ""}, "anchor": f"y{suffix}"}
+                                    "title": {"text": x_title}, "anchor": f"y{suffix}"}
         layout[f"yaxis{suffix}"] = {"type": "category", "anchor": f"x{suffix}",
-                                    "title": {"text": (y or "") if k == 0 else ""}}
+                                    "title": {"text": y_title if k == 0 else ""}}
         layout["annotations"].append({
             "text": title, "x": lo + width / 2, "y": 1.08, "xref": "paper", "yref": "paper",
             "showarrow": False, "font": {"size": 12}})
@@ -104,11 +131,19 @@ def _map_figure(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | None,
             "type": "heatmap", "x": xs, "y": ys, "z": first[key], "xaxis": f"x{suffix}",
             "yaxis": f"y{suffix}", "name": title,
             "colorbar": {"x": lo + width + 0.005, "len": 0.9, "thickness": 8},
-            "hovertemplate": f"{x or ''} %{{x}}<br>{y or ''} %{{y}}<br>{title}: %{{z:.4g}}"
+            "hovertemplate": f"{x_title} %{{x}}<br>{y_title} %{{y}}<br>{title}: %{{z:.4g}}"
                              "<extra></extra>",
         }
         if key == "ratio":
-            heat.update(colorscale="RdBu", reversescale=True, zmid=1.0)
+            # log10(ratio) on the dashboard's symmetric scale, ticks labelled as ratios; the
+            # hover shows the ratio itself.
+            heat.update(z=first["ratio_log"], customdata=first["ratio"],
+                        colorscale=scale["colorscale"], zmin=-scale["decades"],
+                        zmax=scale["decades"],
+                        hovertemplate=f"{x_title} %{{x}}<br>{y_title} %{{y}}<br>{title}: "
+                                      "%{customdata:.3g}<extra></extra>")
+            heat["colorbar"].update(
+                tickvals=[math.log10(t) for t in scale["ticks"]], ticktext=scale["labels"])
         elif key == "fixed_diverged_fraction":
             heat.update(colorscale="Reds", zmin=0.0, zmax=1.0)
         else:
@@ -121,12 +156,19 @@ def _map_figure(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | None,
             "y": [ys[j] for j in fy], "xaxis": f"x{suffix}", "yaxis": f"y{suffix}",
             "marker": {"symbol": "x", "size": 12, "color": "black"},
             "name": "fixed gain fails", "hoverinfo": "skip"})
+        data.append({
+            "type": "scatter", "mode": "markers", "x": [xs[i] for i in cx],
+            "y": [ys[j] for j in cy], "xaxis": f"x{suffix}", "yaxis": f"y{suffix}",
+            "marker": {"symbol": "triangle-down-open", "size": 14, "color": "#444",
+                       "line": {"width": 2}},
+            "name": f"cannot climb to the {first['alt_target_m']:g} m target",
+            "hoverinfo": "skip"})
     # The channel menu: restyle the three per-channel maps; the divergence map is per flight.
     buttons = []
     for ch in CHANNELS:
-        z = [maps[ch][key] for key, _ in MAPS[:3]]
+        z = [maps[ch]["ratio_log" if key == "ratio" else key] for key, _ in MAPS[:3]]
         buttons.append({"label": f"{ch} [{_unit_of(ch)}]", "method": "restyle",
-                        "args": [{"z": z}, [0, 1, 2]]})
+                        "args": [{"z": z, "customdata": [maps[ch]["ratio"]] * 3}, [0, 1, 2]]})
     layout["updatemenus"] = [{"buttons": buttons, "x": 0.0, "y": 1.25, "xanchor": "left",
                               "yanchor": "top", "direction": "down"}]
     return {"data": data, "layout": layout}
@@ -232,7 +274,8 @@ def render_sweep_html(table: Mapping[str, np.ndarray], spec: SweepSpec, *,
     figures = [(f"map-{i}", f"Robustness map over {x or 'all flights'}"
                 f"{' and ' + y if y else ''}: medians over "
                 f"{spec.seeds} seed(s){' and the other axes' if len(names) > 2 else ''}. "
-                "Crosses: the fixed gain diverges in more than half of them.",
+                "Crosses: the fixed gain diverges in more than half of them. Open triangles: "
+                "the rotors cannot carry the tether up to the altitude target.",
                 _map_figure(table, spec, x, y)) for i, (x, y) in enumerate(pairs)]
     figures.append(("spread", "Spread over seeds of every combination's RMS error "
                     "(box: quartiles; whiskers: min and max).", _spread_figure(table, spec)))

@@ -6,9 +6,21 @@ child flies the chunks with :func:`sim_core.sweep.run_local` and reports progres
 the server's event loop polls the pipe without ever blocking and publishes each step as a
 ``sweep`` message on the websocket (through the hub's ``publish``). Cancel terminates the child.
 
+The child never outlives the server: on Linux the kernel sends it SIGTERM when the server dies
+(``PR_SET_PDEATHSIG``), elsewhere a watcher thread sees its parent change and exits; a child whose
+pipe is gone stops quietly, without a traceback. The server stops the child when its event loop
+winds down (the task following the sweep is cancelled) and at exit.
+
 Finished sweeps live in :attr:`SweepManager.root`, one directory each (``results.parquet``,
-``sweep.json``): ``TETHERLAB_SWEEP_DIR`` if set, else a temporary directory of this server. They
+``sweep.json``, ``dashboard.json``): ``TETHERLAB_SWEEP_DIR`` if set, else a temporary directory of
+this server. A sweep is written under a temporary name (:data:`PARTIAL_SUFFIX`) and renamed when
+complete, so an interrupted sweep never looks like a finished one; leftovers of a server that
+died are removed when the directory is first used, and ids continue from the newest there. They
 are listed, mapped and downloaded by id.
+
+:data:`DEFAULT_REQUEST` is the sweep the form proposes: where adaptation pays on the heavy-tether
+settings (tether density against the motor limit; the fixed gain loses the loop once the lifted
+mass passes about 19 kg, and low motor limits cannot carry the tether up to the target).
 """
 
 from __future__ import annotations
@@ -23,6 +35,8 @@ import multiprocessing
 import os
 import re
 import shutil
+import signal
+import sys
 import tempfile
 import threading
 import time
@@ -53,6 +67,19 @@ CHILD_NICE: int = 19
 ID_PATTERN = re.compile(r"[0-9]{8}T[0-9]{6}-[0-9]{3}")
 #: Environment variable naming the directory of finished sweeps.
 ROOT_ENV = "TETHERLAB_SWEEP_DIR"
+#: A sweep's directory while it is written: ``<id>.partial-<server pid>``, renamed to ``<id>``.
+PARTIAL_SUFFIX = ".partial-"
+#: How often the child looks for its parent where the kernel cannot tell it (not Linux).
+PARENT_POLL_S: float = 0.2
+#: The sweep the form proposes (the body of ``POST /api/sweeps``): density x motor limit on the
+#: heavy-tether preset, four seeds of the whole 65 s climb, 432 flights (a few seconds here).
+DEFAULT_REQUEST: dict[str, Any] = {
+    "scenario": "heavy-tether",
+    "axes": [{"name": "tether_density_kg_per_m", "start": 0.25, "stop": 3.0, "count": 12},
+             {"name": "omega_max_radps", "start": 2000.0, "stop": 4000.0, "count": 9}],
+    "seeds": 4,
+    "duration_s": 80.0,
+}
 
 Publish = Callable[[str, dict[str, Any]], None]
 
@@ -65,24 +92,110 @@ class SweepNotFoundError(LookupError):
     """No finished sweep has this id."""
 
 
-def _child(spec_dict: dict[str, Any], out: str, conn: Connection) -> None:
-    """The sweep's process: fly, write the results, report over ``conn``."""
+def _quit(partial: str) -> None:
+    """End the sweep's process at once, quietly, without what it had written."""
+    shutil.rmtree(partial, ignore_errors=True)
+    os._exit(0)
+
+
+def _die_with_parent(parent_pid: int, partial: str) -> None:
+    """End this process when ``parent_pid`` (the server) ends, however it ends (kill -9 too).
+
+    SIGTERM (the server's cancel, or the kernel's notice below) removes the partial directory
+    and exits. Linux: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``, then a check that the parent did not
+    die before it took effect. Elsewhere (or if prctl fails): a daemon thread that polls the
+    parent's id, which changes when the process is re-parented.
+    """
+    signal.signal(signal.SIGTERM, lambda _signum, _frame: _quit(partial))
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            pr_set_pdeathsig = 1
+            if libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0) == 0:
+                if os.getppid() != parent_pid:
+                    _quit(partial)
+                return
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        _quit(partial)
+
+    threading.Thread(target=watch, name="sweep-parent-watch", daemon=True).start()
+
+
+def _child(spec_dict: dict[str, Any], out: str, conn: Connection, parent_pid: int) -> None:
+    """The sweep's process: fly, write the results into ``out`` (the partial directory), rename
+    it to the sweep's id, report over ``conn``. A server gone (its pipe closed) ends it quietly."""
+    _die_with_parent(parent_pid, out)
     with contextlib.suppress(OSError):
         os.nice(CHILD_NICE)
+
+    def send(*message: Any) -> None:
+        try:
+            conn.send(message)
+        except (BrokenPipeError, EOFError, OSError):
+            _quit(out)  # the server is gone: nobody to report to, nothing to finish
+
     try:
         spec = sweeps_core.SweepSpec.from_dict(spec_dict).validated()
         t0 = time.perf_counter()
         results = sweeps_core.run_local(
-            spec, workers=1, progress=lambda done, total: conn.send(("progress", done, total)))
+            spec, workers=1, progress=lambda done, total: send("progress", done, total))
         wall = time.perf_counter() - t0
-        sweeps_core.write_outputs(Path(out), spec, results, wall_s=wall,
+        partial = Path(out)
+        sweeps_core.write_outputs(partial, spec, results, wall_s=wall,
                                   executor="dashboard, 1 process")
-        conn.send(("done", wall))
+        partial.rename(partial.parent / partial.name.partition(PARTIAL_SUFFIX)[0])
+        send("done", wall)
     except Exception as exc:  # reported to the page; the traceback stays in the server log
         log.exception("sweep failed")
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"[:300]))
+        send("failed", f"{type(exc).__name__}: {exc}"[:300])
     finally:
-        conn.close()
+        with contextlib.suppress(OSError):
+            conn.close()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def request_from_spec(spec: Mapping[str, Any]) -> dict[str, Any]:
+    """The form of a sweep known only by its ``sweep.json`` spec: its preset, every grid as a
+    list of values, its sets, seeds and duration."""
+    return {"scenario": spec["scenario"],
+            "axes": [{"name": name, "values": list(values)}
+                     for name, values in spec["grids"].items()],
+            "sets": dict(spec.get("sets", {})), "seeds": spec["seeds"],
+            "duration_s": spec["duration_s"]}
+
+
+def cli_command(request: Mapping[str, Any]) -> str:
+    """The ``tetherlab sweep`` command that flies the same sweep as ``request`` (the body of
+    ``POST /api/sweeps`` with a ``scenario``), to repeat it off the dashboard."""
+    parts = ["tetherlab sweep", f"--scenario {request.get('scenario') or 'paper'}"]
+    for axis in request.get("axes", ()):
+        if axis.get("values") is not None:
+            values = ",".join(f"{v:g}" if isinstance(v, float) else str(v)
+                              for v in axis["values"])
+        else:
+            values = f"{axis['start']:g}:{axis['stop']:g}:{axis['count']}"
+        parts.append(f"--grid {axis['name']}={values}")
+    for name, value in (request.get("sets") or {}).items():
+        parts.append(f"--set {name}={value}")
+    parts += [f"--seeds {request.get('seeds', 1)}",
+              f"--duration {request.get('duration_s', 20.0):g}", "--out runs/sweep"]
+    return " ".join(parts)
 
 
 def api_message(text: str) -> str:
@@ -116,12 +229,14 @@ def _axis_values(axis: Mapping[str, Any]) -> tuple[Any, ...]:
 
 def spec_from_live(config: SimConfig, preset: str, *, axes: Sequence[Mapping[str, Any]],
                    seeds: int, duration_s: float,
-                   sets: Mapping[str, Any] | None = None) -> tuple[sweeps_core.SweepSpec,
-                                                                 dict[str, Any]]:
-    """The sweep the dashboard asks for, from the live flight.
+                   sets: Mapping[str, Any] | None = None,
+                   scenario: str | None = None) -> tuple[sweeps_core.SweepSpec, dict[str, Any]]:
+    """The sweep the dashboard asks for, from the live flight or from a named preset.
 
     Its base is the live preset, plus every live parameter that differs from it, plus ``sets``;
-    the axes (``{"name", "values"}`` or ``{"name", "start", "stop", "count"}``) go on top.
+    with ``scenario``, the base is that preset as it is (the live flight does not matter) plus
+    ``sets``. The axes (``{"name", "values"}`` or ``{"name", "start", "stop", "count"}``) go on
+    top.
 
     Returns
     -------
@@ -135,13 +250,17 @@ def spec_from_live(config: SimConfig, preset: str, *, axes: Sequence[Mapping[str
     ValueError
         ``"axes.<name>: ..."`` or ``"sets.<name>: ..."``, never echoing a value.
     """
+    if scenario is not None:
+        if scenario not in scenarios.NAMES:
+            raise ValueError(f"scenario: must be one of {', '.join(scenarios.NAMES)}")
+        config, preset = scenarios.get(scenario), scenario
     live = flat_params(config)
-    scenario = flat_params(scenarios.get(preset))
+    scenario_params = flat_params(scenarios.get(preset))
     names = [sweeps_core.check_name("axes", axis["name"]) for axis in axes]
     if len(set(names)) != len(names):
         raise ValueError("axes: the two axes must differ")
     fixed = {name: value for name, value in live.items()
-             if name in SPEC and value != scenario[name] and name not in names}
+             if name in SPEC and value != scenario_params[name] and name not in names}
     for name, value in (sets or {}).items():
         sweeps_core.check_value("sets", sweeps_core.check_name("sets", name), value)
         fixed[name] = value
@@ -176,17 +295,47 @@ class SweepManager:
         self._process: multiprocessing.process.BaseProcess | None = None
         self._conn: Connection | None = None
         self._task: asyncio.Task[None] | None = None
-        self._serial = 0
+        self._serial: int | None = None
+        atexit.register(self._stop_child)
 
     @property
     def root(self) -> Path:
         """The directory of finished sweeps (a temporary one, made on the first sweep and removed
-        when the server exits, unless configured)."""
+        when the server exits, unless configured). Tidied on first use (:meth:`_tidy`)."""
         if self._root is None:
             self._root = Path(tempfile.mkdtemp(prefix="tetherlab-sweeps-"))
             atexit.register(shutil.rmtree, self._root, True)
         self._root.mkdir(parents=True, exist_ok=True)
+        if self._serial is None:
+            self._serial = self._tidy(self._root)
         return self._root
+
+    @staticmethod
+    def _tidy(root: Path) -> int:
+        """Remove what interrupted sweeps left in ``root`` (a partial directory whose server is
+        gone; a sweep directory without its results); the highest serial number of the ids
+        there, removed ones included (an id is never given twice)."""
+        serial = 0
+        for path in sorted(root.iterdir()):
+            if not path.is_dir():
+                continue
+            name, partial, pid = path.name.partition(PARTIAL_SUFFIX)
+            if ID_PATTERN.fullmatch(name):
+                serial = max(serial, int(name[-3:]))
+            if partial:
+                if not (pid.isdigit() and _pid_alive(int(pid)) and int(pid) != os.getpid()):
+                    shutil.rmtree(path, ignore_errors=True)
+                continue
+            if not ID_PATTERN.fullmatch(name):
+                continue
+            if not ((path / "results.parquet").is_file() and (path / "sweep.json").is_file()):
+                shutil.rmtree(path, ignore_errors=True)
+        return serial
+
+    def _stop_child(self) -> None:
+        """At exit: the child goes with the server, its partial directory with it."""
+        if self.running:
+            self._finish("cancelled", None)
 
     # -- starting and stopping ----------------------------------------------------------------
     def check(self, spec: sweeps_core.SweepSpec) -> sweeps_core.SweepSpec:
@@ -202,9 +351,12 @@ class SweepManager:
             raise ValueError("axes: at most two")
         return spec
 
-    def start(self, spec: sweeps_core.SweepSpec,
-              live: dict[str, Any] | None = None) -> dict[str, Any]:
+    def start(self, spec: sweeps_core.SweepSpec, live: dict[str, Any] | None = None,
+              request: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Start ``spec`` in its own process; the running sweep's status.
+
+        ``live`` (the parameters a cell's flight starts from) and ``request`` (the form as posted,
+        to restore it later) are kept with the results.
 
         Raises
         ------
@@ -216,14 +368,16 @@ class SweepManager:
         if self.running:
             raise SweepBusyError("sweep: one is running already (cancel it or wait)")
         spec = self.check(spec)
-        self._serial = (self._serial + 1) % 1000
+        root = self.root
+        self._serial = ((self._serial or 0) + 1) % 1000
         sweep_id = time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"-{self._serial:03d}"
-        out = self.root / sweep_id
+        out = root / f"{sweep_id}{PARTIAL_SUFFIX}{os.getpid()}"
         out.mkdir()
-        (out / "dashboard.json").write_text(json.dumps({"live": live or {}}), encoding="utf-8")
+        (out / "dashboard.json").write_text(
+            json.dumps({"live": live or {}, "request": dict(request or {})}), encoding="utf-8")
         ctx = multiprocessing.get_context("spawn")
         receive, send = ctx.Pipe(duplex=False)
-        process = ctx.Process(target=_child, args=(spec.to_dict(), str(out), send),
+        process = ctx.Process(target=_child, args=(spec.to_dict(), str(out), send, os.getpid()),
                               name=f"tetherlab-sweep-{sweep_id}", daemon=True)
         process.start()
         send.close()  # the child holds the only writing end: its exit ends the pipe
@@ -231,7 +385,7 @@ class SweepManager:
         self._current = {"id": sweep_id, "state": "running", "done": 0,
                          "total": spec.n_flights, "duration_s": spec.duration_s,
                          "started": time.time(), "elapsed_s": 0.0, "error": None,
-                         "spec": spec.to_dict()}
+                         "spec": spec.to_dict(), "partial": out}
         self._task = asyncio.get_running_loop().create_task(self._follow(), name="sweep")
         log.info("sweep %s started: %d flights", sweep_id, spec.n_flights)
         self._announce()
@@ -267,6 +421,11 @@ class SweepManager:
                 self._drain()
                 if self.running:
                     await asyncio.sleep(POLL_S)
+        except asyncio.CancelledError:
+            # The server winds down: the sweep goes with it, quietly.
+            if self.running:
+                self._finish("cancelled", None)
+            raise
         except Exception:
             log.exception("following the sweep failed")
             self._finish("failed", "server: lost the sweep process")
@@ -307,8 +466,10 @@ class SweepManager:
             return
         current["state"], current["error"] = state, error
         current["elapsed_s"] = time.time() - current["started"]
-        if state != "done":
-            shutil.rmtree(self.root / current["id"], ignore_errors=True)
+        partial = current.pop("partial", None)
+        if partial is not None:
+            # Done: the child renamed it (nothing there); otherwise whatever it wrote goes.
+            shutil.rmtree(partial, ignore_errors=True)
         log.info("sweep %s %s", current["id"], state)
         self._announce()
 
@@ -328,6 +489,7 @@ class SweepManager:
         if current["state"] == "running":
             current["elapsed_s"] = time.time() - current["started"]
         current.pop("started", None)
+        current.pop("partial", None)
         return {**current, "max_flights": self.max_flights}
 
     def _dir(self, sweep_id: str) -> Path:
@@ -343,10 +505,12 @@ class SweepManager:
         path = self._dir(sweep_id)
         record = json.loads((path / "sweep.json").read_text(encoding="utf-8"))
         extra = path / "dashboard.json"
-        live = json.loads(extra.read_text(encoding="utf-8"))["live"] if extra.is_file() else {}
+        kept = json.loads(extra.read_text(encoding="utf-8")) if extra.is_file() else {}
+        request = kept.get("request") or request_from_spec(record["spec"])
         return {"id": sweep_id, "spec": record["spec"], "flights": record["flights"],
                 "wall_time_s": record["wall_time_s"],
-                "flight_s_per_s": record["flight_s_per_s"], "live": live,
+                "flight_s_per_s": record["flight_s_per_s"], "live": kept.get("live", {}),
+                "request": request, "command": cli_command(request),
                 "parquet": f"/api/sweeps/{sweep_id}/results.parquet"}
 
     def finished(self) -> list[dict[str, Any]]:

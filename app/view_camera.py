@@ -7,6 +7,12 @@ so that the tether below the quad is seen from above), at the smallest distance 
 tether's anchor inside :data:`FRAME_SHARE` of the view frustum (the quad is at its centre, and
 the frustum is convex, so the whole straight tether is then in view too).
 
+The quad itself stays readable: its drawn size is at least :data:`MIN_QUAD_SHARE` of the view's
+height. Close in, the airframe drawn :data:`app.view3d.VISUAL_SCALE` times its size is large
+enough; when the tether needs the camera far away (the linearised plants drift tens to hundreds of
+metres from the anchor), :func:`drawn_scale` enlarges it further, in steps, so that its bounding
+sphere keeps :data:`QUAD_SHARE_TARGET` of the height (:func:`sphere_view_share`).
+
 Who moved a camera? Viser reports every camera pose the browser takes, ours included, some time
 after we sent it. :class:`ChaseCamera` remembers the positions it commanded: once the browser has
 reported one of them (it has caught up with our commands), a reported position that matches none
@@ -30,7 +36,15 @@ room: the view zooms in smoothly instead of pumping with each swing (it backs of
 anchor never leaves the view)."""
 MIN_DISTANCE_M = 6.0
 """Closest approach: the airframe (drawn three times its size) fills a good part of the view."""
-MAX_DISTANCE_M = 150.0
+MAX_DISTANCE_M = 3000.0
+"""Farthest: beyond the longest lesson's drift from the anchor (about 460 m in 600 s)."""
+MIN_QUAD_SHARE = 0.05
+"""The quad's bounding sphere is drawn at least this share of the view's height."""
+QUAD_SHARE_TARGET = 0.07
+"""What :func:`drawn_scale` aims for: above :data:`MIN_QUAD_SHARE` by a margin that covers the
+scale's steps and the distance moving between two camera updates."""
+SCALE_STEP = 2.0 ** 0.25
+"""The drawn scale changes in factors of this (a message per part only when it does)."""
 MIN_ELEVATION_RAD = math.radians(25.0)
 """The camera looks down on the quad at least this steeply (the anchor is below it)."""
 MAX_ELEVATION_RAD = math.radians(75.0)
@@ -103,6 +117,31 @@ def chase_distance(target_world_m: np.ndarray, anchor_world_m: np.ndarray,
         return MIN_DISTANCE_M
     need = float(w @ u) + max(abs(float(w @ e_up)) / tan_v, abs(float(w @ e_right)) / tan_h)
     return min(max(need, MIN_DISTANCE_M), MAX_DISTANCE_M)
+
+
+def sphere_view_share(radius_m: float, distance_m: float, fov_rad: float) -> float:
+    """Share of a perspective view's height taken by a sphere at the centre of the view.
+
+    The sphere's silhouette is a cone of half-angle ``asin(r / D)``; on the image plane at unit
+    depth it spans ``2 tan(asin(r / D))`` against the view's ``2 tan(fov / 2)``.
+    """
+    if not (distance_m > radius_m > 0.0 and 0.0 < fov_rad < math.pi):
+        return 1.0 if distance_m <= radius_m else 0.0
+    return math.tan(math.asin(radius_m / distance_m)) / math.tan(0.5 * fov_rad)
+
+
+def drawn_scale(distance_m: float, fov_rad: float, radius_m: float,
+                share: float = QUAD_SHARE_TARGET) -> float:
+    """The factor (1 or more, a power of :data:`SCALE_STEP`) by which to enlarge an airframe of
+    bounding radius ``radius_m`` so that it keeps ``share`` of the view's height at
+    ``distance_m`` (:func:`sphere_view_share`)."""
+    if not (math.isfinite(distance_m) and distance_m > 0.0 and 0.0 < fov_rad < math.pi):
+        return 1.0
+    # r / D = sin(atan(share tan(fov / 2))): the radius that gives ``share`` at this distance.
+    need = distance_m * math.sin(math.atan(share * math.tan(0.5 * fov_rad))) / radius_m
+    if need <= 1.0:
+        return 1.0
+    return SCALE_STEP ** math.ceil(math.log(need) / math.log(SCALE_STEP) - 1e-9)
 
 
 def _near(a: np.ndarray | tuple[float, ...], b: np.ndarray | tuple[float, ...]) -> bool:

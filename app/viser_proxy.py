@@ -6,9 +6,10 @@ same port. This router forwards both:
 
 * ``GET /viser/{path}`` -> ``http://127.0.0.1:<port>/{path}``, fetched once per path (and
   encoding) through one shared httpx client and then served from memory with an ``ETag`` (a
-  matching ``If-None-Match`` gets 304). viser's client is a static build, so the 818 KB page costs
-  the internal server one request per process, not one per viewer. Paths with control characters
-  or other bytes no URL may carry are answered 404 without going upstream.
+  matching ``If-None-Match`` gets 304) and ``X-Cache: hit`` (``miss`` for the one fetch). viser's
+  client is a static build, so the 818 KB page costs the internal server one request per
+  process, not one per viewer. Paths with control characters or other bytes no URL may carry
+  are answered 404 without going upstream.
 * WebSocket ``/viser`` and ``/viser/{path}`` -> ``ws://127.0.0.1:<port>/``. The viser client
   builds its websocket URL from the page address (``http`` -> ``ws``, query dropped, trailing
   ``/`` stripped), so a page loaded from ``/viser/`` connects to ``/viser``. The client offers the
@@ -17,7 +18,9 @@ same port. This router forwards both:
   close code is relayed). Frames are binary both ways and relayed unchanged.
 
 Each client->server frame is one msgpack map with a ``type`` field (the server->client direction
-is zstd-compressed and needs no inspection). The relay drops, for every client,
+is zstd-compressed and needs no inspection). The relay passes only well-formed viser messages
+(their fields, each of its declared type; a rate-limited warning for the rest) and drops, for
+every client,
 ``ShareUrlRequest``/``ShareUrlDisconnect`` (they would open a tunnel through share.viser.studio)
 and ``GuiUpdateMessage``s that touch anything but ``value`` (viser ``setattr``s every key it gets
 onto its handle state); for a read-only client (``can_control`` false) it forwards only the view
@@ -28,6 +31,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
+import functools
 import hashlib
 import inspect
 import logging
@@ -179,8 +184,39 @@ def same_origin(websocket: WebSocket) -> bool:
     return urlsplit(origin).netloc.lower() == websocket.headers.get("host", "").lower()
 
 
+@functools.cache
+def _message_shape(kind: str) -> tuple[frozenset[str], frozenset[str], type | None] | None:
+    """``(fields, required fields, class to convert to or None)`` of viser's message ``kind``.
+
+    None if viser has no such message. The class is None when msgspec cannot convert to it (then
+    only the field names are checked).
+    """
+    from viser import _messages
+
+    cls = _messages.Message._subclass_from_type_string().get(kind)
+    if cls is None or not dataclasses.is_dataclass(cls):
+        return None
+    init = [f for f in dataclasses.fields(cls) if f.init]
+    names = frozenset(f.name for f in init)
+    required = frozenset(f.name for f in init if f.default is dataclasses.MISSING
+                         and f.default_factory is dataclasses.MISSING)
+    try:
+        msgspec.convert({}, type=cls)
+    except msgspec.ValidationError:
+        pass  # convertible: an empty map lacks the required fields
+    except Exception:  # a field type msgspec does not know: names only
+        return names, required, None
+    return names, required, cls
+
+
 def client_message_allowed(data: bytes, *, can_control: bool) -> bool:
-    """Whether one client->server frame (msgpack) may reach viser."""
+    """Whether one client->server frame (msgpack) may reach viser.
+
+    Only well-formed messages pass: a map whose ``type`` is a viser message, with exactly its
+    fields, each of its declared type (a camera's ``wxyz`` four numbers, ...). viser itself
+    constructs and uses whatever it is sent, and a malformed message costs a traceback in its
+    handler.
+    """
     try:
         message = msgspec.msgpack.decode(data)
     except msgspec.DecodeError:
@@ -190,11 +226,25 @@ def client_message_allowed(data: bytes, *, can_control: bool) -> bool:
     kind = message.get("type")
     if not isinstance(kind, str) or kind in ALWAYS_DROPPED:
         return False
+    if not (can_control or kind in READ_ONLY_MESSAGES):
+        return False
     if kind == "GuiUpdateMessage":
         updates = message.get("updates")
         if not isinstance(updates, dict) or set(updates) - {"value"}:
             return False
-    return can_control or kind in READ_ONLY_MESSAGES
+    shape = _message_shape(kind)
+    if shape is None:
+        return False
+    names, required, cls = shape
+    fields = {k: v for k, v in message.items() if k != "type"}
+    if set(fields) - names or required - set(fields):
+        return False
+    if cls is not None:
+        try:
+            msgspec.convert(fields, type=cls)
+        except (msgspec.ValidationError, TypeError, ValueError):
+            return False
+    return True
 
 
 async def _check(fn: Check | None, websocket: WebSocket, default: bool) -> bool:
@@ -283,12 +333,15 @@ def make_viser_router(
             return Response("viser view unavailable", status_code=503, media_type="text/plain")
         encoding = "gzip" if "gzip" in request.headers.get("accept-encoding", "") else "identity"
         url = f"http://{upstream_host}:{port}/{quote(path, safe='/')}"
+        fetched = pages.upstream_requests
         try:
             answer = await pages.get(url, port, path, encoding)
         except (httpx.HTTPError, httpx.InvalidURL, OSError) as exc:
             _warn("viser-http", "viser proxy: GET /%s failed: %s", path[:80], type(exc).__name__)
             return Response("viser view unavailable", status_code=503, media_type="text/plain")
-        headers = {**answer.headers, "etag": answer.etag}
+        # x-cache: whether this answer came from memory (hit) or cost the viser server a request.
+        headers = {**answer.headers, "etag": answer.etag,
+                   "x-cache": "miss" if pages.upstream_requests != fetched else "hit"}
         if answer.status == 200 and answer.etag in request.headers.get("if-none-match", ""):
             return Response(status_code=304, headers={"etag": answer.etag,
                                                       "vary": "Accept-Encoding"})
@@ -331,7 +384,9 @@ def make_viser_router(
             return
         try:
             await websocket.accept(subprotocol=upstream.subprotocol)
-            await _relay(websocket, upstream, allowed)
+            await _relay(websocket, upstream, allowed, dropped=lambda: _warn(
+                "viser-dropped", "viser proxy: dropped a client message that is malformed or "
+                "not allowed for this client"))
         finally:
             await upstream.close()
 
@@ -340,8 +395,10 @@ def make_viser_router(
     return router
 
 
-async def _relay(websocket: WebSocket, upstream: ClientConnection, allowed: bool) -> None:
-    """Pump frames both ways until either side closes, then close the other."""
+async def _relay(websocket: WebSocket, upstream: ClientConnection, allowed: bool,
+                 dropped: Callable[[], None] | None = None) -> None:
+    """Pump frames both ways until either side closes, then close the other (``dropped()`` is
+    called for each client frame that may not reach viser)."""
     close_code, close_reason = 1000, ""
 
     async def down_to_up() -> None:
@@ -354,6 +411,8 @@ async def _relay(websocket: WebSocket, upstream: ClientConnection, allowed: bool
                 continue
             if client_message_allowed(data, can_control=allowed):
                 await upstream.send(data)
+            elif dropped is not None:
+                dropped()
 
     async def up_to_down() -> None:
         nonlocal close_code, close_reason

@@ -4,7 +4,7 @@ rows and the batch kernel compiled with numba on first use).
 Import this package for the simulation; it never imports a web framework.
 """
 
-from . import scenarios
+from . import lessons, recording, scenarios
 from .batch import fly_metrics
 from .controller import closed_loop_polynomial, pid_coefficients
 from .estimator import PlackettRLS, rls_update
@@ -22,6 +22,7 @@ from .params import (
     flat_params,
 )
 from .quadrotor import MIX, hover_speed_radps, linear_gains, mix_with_priority, quad_dynamics
+from .recording import to_dataframe
 from .simulation import FlightView, Simulation
 from .telemetry import field_names, schema, schema_dicts
 
@@ -45,12 +46,15 @@ __all__ = [
     "flat_params",
     "fly_metrics",
     "hover_speed_radps",
+    "lessons",
     "linear_gains",
     "mix_with_priority",
     "pid_coefficients",
     "quad_dynamics",
+    "recording",
     "rls_update",
     "scenarios",
     "schema",
     "schema_dicts",
+    "to_dataframe",
 ]

@@ -336,7 +336,9 @@ class SimConfig:
                        help="linear: the paper's SISO double integrators; nonlinear: 6-DOF",
                        ui=True)
     sample_time_s: float = 0.02
-    physics_substeps: int = param(2, lo=1, hi=64, integer=True, label="RK4 substeps",
+    # At most 16: a 1.25 ms RK4 step is far below what the 6-DOF plant needs (halving the default
+    # 10 ms step changes a trajectory by < 0.1 %), and the cap bounds a live step's cost.
+    physics_substeps: int = param(2, lo=1, hi=16, integer=True, label="RK4 substeps",
                                   group="Plant", help="RK4 steps per control step (nonlinear)")
     noise_deg: float = param(0.5, unit="deg", lo=0.0, hi=10.0, label="Angle noise",
                              group="Plant", help="uniform sensor noise amplitude on the angles",

@@ -32,8 +32,9 @@ WINDY_CLIMB = replace(
                  gust_length_s=3.0),
 )
 
-# Lessons: each preset shows one fact, with the comparison flight (the twin) as its foil. Each
-# claim in WATCH is a test (tests/sim_core/test_lessons.py).
+# Lessons: each preset shows one fact, with the comparison flight (the twin) as its foil. Its
+# lesson (sim_core.lessons) declares the claims, each checked on seeds 0-9 by
+# tests/sim_core/test_lessons.py.
 
 # A tether ten times the paper's, with motors strong enough to carry it: as the mass grows the
 # fixed gain tuned at m0 becomes far too high a loop gain and loses the loop; adaptive M holds.
@@ -88,39 +89,25 @@ PRESETS: dict[str, SimConfig] = {
     "model-structure": MODEL_STRUCTURE,
 }
 NAMES: tuple[str, ...] = tuple(PRESETS)
-DEFAULT_DURATION_S: dict[str, float] = {
-    "paper": 80.0, "nonlinear-climb": 80.0, "windy-climb": 80.0, "heavy-tether": 80.0,
-    "no-forgetting": 80.0, "excitation": 80.0, "estimator-race": 80.0, "model-structure": 600.0,
-}
-DESCRIPTIONS: dict[str, str] = {
-    "paper": "eqs. 25-28 on the linearised plants (the paper's Figs. 3-17)",
-    "nonlinear-climb": "nonlinear 6-DOF climb to 10 m in 65 s, 0.1 rad roll/pitch references",
-    "windy-climb": "nonlinear climb in a 4 m/s breeze with light turbulence and a 3 m/s gust",
-    "heavy-tether": "lesson: a 2 kg/m tether, motors up to 3500 rad/s; fixed twin vs adaptive",
-    "no-forgetting": "lesson: the paper's lambda = 1 against forgetting 0.995 (twin)",
-    "excitation": "lesson: a PRBS dither on every reference (persistent excitation)",
-    "estimator-race": "lesson: forgetting RLS against a Kalman estimator (twin)",
-    "model-structure": "lesson: arx4 against known-a (twin) over a long hold",
-}
-#: Two lines of "what to watch", shown on the page and in the 3D panel.
-WATCH: dict[str, str] = {
-    "paper": "M follows M* on roll and pitch while the tether doubles the mass.\n"
-             "Yaw and altitude are excited by noise only: their estimates wander.",
-    "nonlinear-climb": "The full 6-DOF model: gyroscopic coupling disturbs the SISO fits.\n"
-                       "M still follows M* within the narrower band.",
-    "windy-climb": "Gusts and turbulence push the quad; the tether tilts with it.\n"
-                   "The adaptive flight and the twin meet the very same wind.",
-    "heavy-tether": "As the mass grows the fixed gain becomes far too high: the twin loses the loop.\n"
-                    "The adaptive M shrinks with the mass and the flight holds its attitude.",
-    "no-forgetting": "With lambda = 1 the estimate averages the whole flight: M lags M* more and more.\n"
-                     "The twin forgets (lambda = 0.995) and keeps M on M*.",
-    "excitation": "The dither keeps exciting yaw and altitude, so their M follows M* too.\n"
-                  "Set the dither to 0 and watch those estimates drift with the noise.",
-    "estimator-race": "Same noise, same wind: forgetting RLS (flight) against Kalman (twin).\n"
-                      "Compare M against M* and the trace of P in the health chart.",
-    "model-structure": "arx4 fits four parameters and its b-sum settles about 25 % high in the hold.\n"
-                       "known-a fixes a1 = -2, a2 = 1 by physics: its M stays on M*.",
-}
+
+# Every preset is flown by one lesson (sim_core.lessons): its title, duration and "what to watch"
+# are declared there once. Imported here, after the presets, because a lesson names its preset.
+from . import lessons as _lessons  # noqa: E402
+
+
+def _lesson(name: str) -> _lessons.Lesson:
+    lesson = _lessons.for_preset(name)
+    if lesson is None:
+        raise RuntimeError(f"preset {name} has no lesson in sim_core.lessons")
+    return lesson
+
+
+#: Flight time of each preset: its lesson's duration.
+DEFAULT_DURATION_S: dict[str, float] = {n: _lesson(n).duration_s for n in NAMES}
+#: One line per preset: its lesson's title.
+DESCRIPTIONS: dict[str, str] = {n: _lesson(n).title for n in NAMES}
+#: The lesson's "what to watch" lines, one per line, shown on the page and in the 3D panel.
+WATCH: dict[str, str] = {n: "\n".join(_lesson(n).watch) for n in NAMES}
 
 
 def get(name: str) -> SimConfig:

@@ -64,6 +64,20 @@ def rms(values: np.ndarray) -> float | None:
     return _finite_or_none(np.sqrt(np.mean(np.square(values))))
 
 
+def tracking_error(columns: Mapping[str, np.ndarray], ch: str, prefix: str = "") -> np.ndarray:
+    """``ch - ch_ref`` of one flight (``prefix`` is ``""`` or the twin's ``"twin_"``), rad or m."""
+    return (np.asarray(columns[prefix + ch], dtype=float)
+            - np.asarray(columns[f"{prefix}{ch}_ref"], dtype=float))
+
+
+def M_rel_error(columns: Mapping[str, np.ndarray], ch: str, prefix: str = "") -> np.ndarray:
+    """``|M / M* - 1|`` of one flight's channel, frame by frame (NaN where undefined)."""
+    M = np.asarray(columns[f"{prefix}M_{ch}"], dtype=float)
+    M_ideal = np.asarray(columns[f"{prefix}M_ideal_{ch}"], dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.abs(M / M_ideal - 1.0)
+
+
 def _channel_block(
     columns: Mapping[str, np.ndarray], prefix: str, ch: str, after_transient: np.ndarray
 ) -> dict[str, Any]:
@@ -72,11 +86,9 @@ def _channel_block(
     def col(name: str) -> np.ndarray:
         return np.asarray(columns[prefix + name], dtype=float)
 
-    error = col(ch) - col(f"{ch}_ref")
+    error = tracking_error(columns, ch, prefix)
     M = col(f"M_{ch}")
-    M_ideal = col(f"M_ideal_{ch}")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.abs(M / M_ideal - 1.0)
+    rel = M_rel_error(columns, ch, prefix)
     rel = rel[np.isfinite(rel)]
     b1_model = _last(col(f"b1_model_{ch}"))
     return {
@@ -85,7 +97,7 @@ def _channel_block(
         "final_model": {"a1": MODEL_A1, "a2": MODEL_A2, "b1": b1_model, "b2": b1_model},
         "median_M_rel_error": _finite_or_none(np.median(rel)) if rel.size else None,
         "final_M": _last(M),
-        "final_M_ideal": _last(M_ideal),
+        "final_M_ideal": _last(col(f"M_ideal_{ch}")),
     }
 
 
@@ -155,3 +167,31 @@ def summarize(
         out["fixed"] = _flight_block(columns, TWIN_PREFIX, after_transient)
     log.debug("summarised %d frames (%.2f s)", t_s.size, duration)
     return out
+
+
+def summarize_lesson(
+    columns: Mapping[str, np.ndarray], config: SimConfig, lesson: Any
+) -> dict[str, Any]:
+    """:func:`summarize` of a lesson's flight plus its claims checked on that flight.
+
+    Parameters
+    ----------
+    columns : Mapping[str, numpy.ndarray]
+        The whole flight's telemetry columns, the twin's included (``twin_`` prefix).
+    config : SimConfig
+        The configuration flown.
+    lesson : sim_core.lessons.Lesson or str
+        The lesson (or its name) whose claims are checked.
+
+    Returns
+    -------
+    dict
+        The :func:`summarize` block and ``"claims"``: :func:`sim_core.lessons.evaluate`'s list
+        (each claim's text, metric, measured value, comparison, threshold, unit and ``holds``).
+        The CLI's ``summary.json`` and the lab's ``/api/lessons/current`` both come from here.
+    """
+    from . import lessons  # lessons builds on this module's definitions: imported on use
+
+    if isinstance(lesson, str):
+        lesson = lessons.get(lesson)
+    return {**summarize(columns, config), "claims": lessons.evaluate(lesson, columns)}

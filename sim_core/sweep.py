@@ -44,7 +44,7 @@ import numpy as np
 
 from . import scenarios
 from .batch import CONTROLS, metric_names
-from .params import DEGREE_ALIASES, SPEC, SimConfig, apply_changes
+from .params import DEGREE_ALIASES, SPEC, SimConfig, apply_changes, climb_limit_m
 
 log = logging.getLogger(__name__)
 
@@ -764,6 +764,81 @@ def _nan_stat(func: Callable[..., np.ndarray], values: np.ndarray, *args: Any) -
         return func(values, *args, axis=-1)
 
 
+#: The ratio map's colour scale spans this many decades either side of 1 (0.1 ... 10): symmetric
+#: in log, so halving and doubling the error sit equally far from the centre.
+RATIO_DECADES: float = 1.0
+#: Diverging colours from the low end (fixed gain better) through neutral at ratio 1 to the high
+#: end (adaptation pays), evenly spaced in log10(ratio) (ColorBrewer RdBu, 7 classes, reversed).
+RATIO_COLOURS: tuple[str, ...] = ("#2166ac", "#67a9cf", "#d1e5f0", "#f7f7f7", "#fddbc7",
+                                  "#ef8a62", "#b2182b")
+#: Tick labels of the ratio scale.
+RATIO_TICKS: tuple[float, ...] = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
+
+
+def ratio_position(ratio: float | None) -> float:
+    """Where ``ratio`` sits on the colour scale, 0 (10^-RATIO_DECADES or less) to 1
+    (10^RATIO_DECADES or more), 0.5 at 1; NaN for a missing or non-positive ratio."""
+    if ratio is None or not (isinstance(ratio, int | float) and ratio > 0.0
+                             and math.isfinite(ratio)):
+        return math.nan
+    return min(max(0.5 + 0.5 * math.log10(ratio) / RATIO_DECADES, 0.0), 1.0)
+
+
+def ratio_colour(ratio: float | None) -> str | None:
+    """The colour of ``ratio`` as ``#rrggbb``: :data:`RATIO_COLOURS` interpolated linearly in RGB
+    along :func:`ratio_position` (as plotly interpolates a colour scale); None when missing."""
+    t = ratio_position(ratio)
+    if math.isnan(t):
+        return None
+    x = t * (len(RATIO_COLOURS) - 1)
+    i = min(int(x), len(RATIO_COLOURS) - 2)
+    f = x - i
+    lo, hi = (tuple(int(c[k:k + 2], 16) for k in (1, 3, 5)) for c in RATIO_COLOURS[i:i + 2])
+    return "#" + "".join(f"{round(a + f * (b - a)):02x}" for a, b in zip(lo, hi, strict=True))
+
+
+def ratio_scale() -> dict[str, Any]:
+    """The ratio map's colour scale as the page and the report draw it: ``decades``,
+    ``colorscale`` (plotly's ``[[position, colour], ...]`` over log10(ratio) from -decades to
+    +decades) and the ``ticks`` (ratios) with their ``positions``."""
+    n = len(RATIO_COLOURS) - 1
+    return {"decades": RATIO_DECADES,
+            "colorscale": [[k / n, c] for k, c in enumerate(RATIO_COLOURS)],
+            "ticks": list(RATIO_TICKS), "positions": [ratio_position(r) for r in RATIO_TICKS],
+            "labels": [f"{r:g}" for r in RATIO_TICKS]}
+
+
+def axis_info(name: str, values: Sequence[Any]) -> dict[str, Any]:
+    """A map axis: ``name``, ``values``, the parameter's ``label`` and SI ``unit`` (the values'),
+    and ``title``, e.g. "Tether density ρ [kg/m]"."""
+    p = SPEC.get(name)
+    label = p.label if p is not None else name
+    unit = p.unit if p is not None else ("deg" if name.endswith("_deg") else "")
+    return {"name": name, "values": list(values), "label": label, "unit": unit,
+            "title": f"{label} [{unit}]" if unit else label}
+
+
+def reaches_target(config: SimConfig) -> tuple[bool, float]:
+    """``(reaches, ceiling_m)``: whether the rotors at ``omega_max`` can carry the quad and its
+    tether up to the altitude target (:func:`sim_core.params.climb_limit_m`), and that ceiling."""
+    ceiling = climb_limit_m(config)
+    return ceiling >= config.refs.alt_target_m, ceiling
+
+
+def _ceiling_cube(spec: SweepSpec) -> np.ndarray:
+    """The climb ceiling of every combination, shaped like the grid (one config per
+    combination: the seeds do not change it)."""
+    base = spec.base_config()
+    out = np.empty(spec.n_combinations)
+    for combo in range(spec.n_combinations):
+        config = apply_changes(base, spec.combination(combo))
+        reaches, ceiling = reaches_target(config)
+        # A combination that reaches its own target counts as unlimited, so a target on an axis
+        # compares each cell against its own target.
+        out[combo] = math.inf if reaches else ceiling
+    return out.reshape(spec.shape) if spec.grids else out.reshape(())
+
+
 def robustness_map(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | None = None,
                    y: str | None = None, channel: str = "roll") -> dict[str, Any]:
     """The figures of one robustness map over grid axes ``x`` (and ``y``) for one channel.
@@ -779,8 +854,12 @@ def robustness_map(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | No
         adaptive RMS, flight by flight (identical disturbances); ``adaptive_spread`` and
         ``fixed_spread``: min, 25 %, 75 % and max; ``fixed_diverged_fraction`` and
         ``fixed_fails`` (fixed gain diverged in more than half the flights: the failure
-        boundary); ``member``: the flight nearest the cell's adaptive median, with its
-        ``seed`` and grid values in ``params`` (to fly it again).
+        boundary); ``cannot_climb`` (some combination of the cell cannot carry its tether up to
+        the altitude target: :func:`reaches_target`) with ``ceiling_m`` (the lowest such
+        ceiling, None where every flight can climb) and ``alt_target_m``; ``ratio_colour``
+        (:func:`ratio_colour` of every cell) and ``ratio_scale`` (:func:`ratio_scale`);
+        ``member``: the flight nearest the cell's adaptive median, with its ``seed`` and grid
+        values in ``params`` (to fly it again). ``x`` and ``y`` are :func:`axis_info`.
     """
     names = spec.grid_names
     for option, name in (("x", x), ("y", y)):
@@ -816,16 +895,26 @@ def robustness_map(table: Mapping[str, np.ndarray], spec: SweepSpec, x: str | No
             ("q75", nanpercentile, (75,)), ("max", np.nanmax, ()))}
 
     fraction = cells["d"].mean(axis=-1)
+    ceilings = _ceiling_cube(spec)
+    ceiling_cells = _cells(ceilings[..., None], axes).reshape(*lead, *_cells(
+        ceilings[..., None], axes).shape).min(axis=-1)
+    ratio = _nan_stat(np.nanmedian, cells["r"])
     member_info = [[{"member": int(m), "seed": spec.member(int(m))[1],
                      "params": spec.combination(spec.member(int(m))[0])} for m in row]
                    for row in pick]
     return {
-        "x": None if x is None else {"name": x, "values": list(spec.grids[names.index(x)][1])},
-        "y": None if y is None else {"name": y, "values": list(spec.grids[names.index(y)][1])},
+        "x": None if x is None else axis_info(x, spec.grids[names.index(x)][1]),
+        "y": None if y is None else axis_info(y, spec.grids[names.index(y)][1]),
         "channel": channel, "seeds": spec.seeds,
         "adaptive_rms": a_med.tolist(),
         "fixed_rms": _nan_stat(np.nanmedian, cells["f"]).tolist(),
-        "ratio": _nan_stat(np.nanmedian, cells["r"]).tolist(),
+        "ratio": ratio.tolist(),
+        "ratio_colour": [[ratio_colour(float(v)) for v in row] for row in ratio],
+        "ratio_scale": ratio_scale(),
+        "cannot_climb": np.isfinite(ceiling_cells).tolist(),
+        "ceiling_m": [[float(v) if math.isfinite(v) else None for v in row]
+                      for row in ceiling_cells],
+        "alt_target_m": spec.base_config().refs.alt_target_m,
         "adaptive_spread": spread(cells["a"]), "fixed_spread": spread(cells["f"]),
         "fixed_diverged_fraction": fraction.tolist(),
         "fixed_fails": (fraction > 0.5).tolist(),

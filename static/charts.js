@@ -16,6 +16,18 @@
 //
 // Trace labels may hold "{twin}" and "{flight}": what the comparison flight and the flight fly
 // (e.g. "twin (adaptive, kalman, arx4)"), filled in by ChartSet.setLabels from the parameters.
+//
+// The time window: each chart shows the last 20 s, the last 60 s or the whole flight (one setting
+// for every chart, and a select per chart that overrides it). Paused, a cursor time (the page's
+// timeline) draws a vertical line in every chart and puts the values at that time in the legends;
+// a chart whose window does not hold the cursor moves its window to centre it. The canvas also
+// carries what the definitions add to the lines: the shaded band around a trace (M* +- 5 %), the
+// markers where a flag rises (the twin's first fault, the band binding, identification frozen)
+// and the timeline's marks (parameter changes, lessons, presets, resets). The modebar's PNG and
+// SVG buttons export all of it: the chart is drawn afresh by plotly with the band as a filled
+// trace and the vertical lines as shapes.
+
+import { derivedValues, markerKey } from "./store.js";
 
 const FONT = 'system-ui, -apple-system, "Segoe UI", Roboto, "Helvetica Neue", Arial, sans-serif';
 
@@ -108,11 +120,64 @@ function baseLayout(fig) {
 }
 
 const DEFAULT_LABELS = { twin: "twin", flight: "flight" };
-const PLOT_CONFIG = {
+// The chart of a plot's div, for the modebar's export buttons.
+const CHART_OF = new WeakMap();
+const EXPORT_PX = { width: 1200, height: 560, tallHeight: 800 };
+const plotConfig = (Plotly) => ({
   responsive: true,
   displaylogo: false,
-  modeBarButtonsToRemove: ["select2d", "lasso2d"],
-};
+  modeBarButtonsToRemove: ["select2d", "lasso2d", "toImage"],
+  modeBarButtonsToAdd: ["png", "svg"].map((format) => ({
+    name: `download-${format}`,
+    title: `Download as ${format.toUpperCase()} (every line, band and marker)`,
+    icon: Plotly.Icons?.[format === "png" ? "camera" : "disk"] || Plotly.Icons?.camera,
+    click: (gd) => {
+      const hit = CHART_OF.get(gd);
+      if (hit) hit.set.exportChart(hit.c.fig.id, format, { download: true });
+    },
+  })),
+});
+// The windows a chart may show, in seconds (Infinity: the whole flight).
+export const WINDOWS = [
+  [20, "20 s"],
+  [60, "60 s"],
+  [Infinity, "whole flight"],
+];
+const MARK_COLOURS = { param: "#5b636b", lesson: "#1f5fbf", preset: "#8a4fbf", reset: "#1d2125" };
+const CURSOR_COLOUR = "#111111";
+// How often a chart's legend values (live figures) are refreshed, in ms.
+const LEGEND_EVERY_MS = 250;
+
+// A number to 4 significant digits, as the legends show it.
+export function fmtValue(v) {
+  if (typeof v !== "number" || !Number.isFinite(v)) return "–";
+  if (v === 0) return "0";
+  const a = Math.abs(v);
+  if (a >= 1e5 || a < 1e-3) return v.toExponential(2);
+  return String(Number(v.toPrecision(4)));
+}
+
+// The colour with an alpha (from "#rrggbb").
+function withAlpha(colour, alpha) {
+  const m = /^#([0-9a-f]{6})$/i.exec(colour || "");
+  if (!m) return `rgba(120,120,120,${alpha})`;
+  const n = parseInt(m[1], 16);
+  return `rgba(${n >> 16},${(n >> 8) & 255},${n & 255},${alpha})`;
+}
+
+// The index of the sample of sorted `t` nearest to `x` (-1 for none).
+function nearest(t, x) {
+  const n = t.length;
+  if (!n) return -1;
+  let lo = 0;
+  let hi = n - 1;
+  while (lo < hi) {
+    const mid = (lo + hi) >> 1;
+    if (t[mid] < x) lo = mid + 1;
+    else hi = mid;
+  }
+  return lo > 0 && Math.abs(t[lo - 1] - x) <= Math.abs(t[lo] - x) ? lo - 1 : lo;
+}
 
 // Down-sampling to the chart's pixel width: a time trace keeps, per bucket of PX_PER_BUCKET
 // pixels, its smallest and largest sample (in time order), so peaks and noise bands stay exactly
@@ -244,6 +309,14 @@ function traceTemplates(fig, labels = DEFAULT_LABELS) {
   return out;
 }
 
+// What a marker marks, for the legend: "first fault", "band holds M", "frozen".
+function markerKind(m) {
+  if (/fault/.test(m.field)) return m.first_only ? "twin's first fault" : "fault";
+  if (/band_hit/.test(m.field)) return "band holds M";
+  if (/frozen/.test(m.field)) return "identification frozen";
+  return m.label;
+}
+
 function legendHtml(fig, labels = DEFAULT_LABELS) {
   const items = [];
   for (const p of fig.panels) {
@@ -252,18 +325,30 @@ function legendHtml(fig, labels = DEFAULT_LABELS) {
       items.push({ name, color, dash, field, width });
     }
     for (const ml of p.model_lines) items.push({ name: ml.label, color: ml.colour, dash: "dash" });
+    if (p.band) items.push({ name: p.band.label, color: p.band.colour, band: true });
   }
   if (fig.limit) items.push({ name: fig.limit.label, color: fig.limit.colour, dash: "dash" });
+  const seen = new Set();
+  for (const m of fig.markers || []) {
+    if (seen.has(m.colour)) continue; // one key per colour: the lines are labelled on the chart
+    seen.add(m.colour);
+    items.push({ name: markerKind(m), color: m.colour, dash: "dot", marker: true });
+  }
   const dashArray = { solid: "", dash: "5 3", dot: "1.5 2.5" };
   return items
     .map((it) => {
       const da = dashArray[it.dash] ? ` stroke-dasharray="${dashArray[it.dash]}"` : "";
       const data = it.field ? ` data-field="${escapeHtml(it.field)}"` : "";
+      const mark = it.band
+        ? `<rect x="1" y="0" width="20" height="8" fill="${escapeHtml(withAlpha(it.color, 0.18))}"/>`
+        : it.marker
+          ? `<line x1="11" y1="0" x2="11" y2="8" stroke="${escapeHtml(it.color)}" stroke-width="1.5"/>`
+          : `<line x1="1" y1="4" x2="21" y2="4" stroke="${escapeHtml(it.color)}" ` +
+            `stroke-width="${Math.max(2, it.width || 2)}"${da}/>`;
+      const value = it.field ? ` <b class="v" aria-live="off"></b>` : "";
       return (
-        `<span class="key"${data}><svg width="22" height="8" aria-hidden="true">` +
-        `<line x1="1" y1="4" x2="21" y2="4" stroke="${escapeHtml(it.color)}" ` +
-        `stroke-width="${Math.max(2, it.width || 2)}"${da}/></svg>` +
-        `${escapeHtml(fill(it.name, labels))}</span>`
+        `<span class="key"${data}><svg width="22" height="8" aria-hidden="true">${mark}</svg>` +
+        `${escapeHtml(fill(it.name, labels))}${value}</span>`
       );
     })
     .join("");
@@ -320,6 +405,68 @@ function strokeTrace(ctx, xa, ya, d) {
   ctx.restore();
 }
 
+// The band around a trace, y * (1 +- rel), filled on the canvas.
+function fillBand(ctx, xa, ya, b) {
+  const ox = xa._offset;
+  const oy = ya._offset;
+  const pts = [];
+  for (let i = 0; i < b.x.length; i++) {
+    const px = xa.c2p(b.x[i]);
+    const hi = ya.c2p(b.y[i] * (1 + b.rel));
+    const lo = ya.c2p(b.y[i] * (1 - b.rel));
+    if (Number.isFinite(px) && Number.isFinite(hi) && Number.isFinite(lo)) pts.push([px, hi, lo]);
+  }
+  if (pts.length < 2) return;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(ox, oy, xa._length, ya._length);
+  ctx.clip();
+  ctx.beginPath();
+  pts.forEach(([px, hi], i) => (i ? ctx.lineTo : ctx.moveTo).call(ctx, ox + px, oy + hi));
+  for (let i = pts.length - 1; i >= 0; i--) ctx.lineTo(ox + pts[i][0], oy + pts[i][2]);
+  ctx.closePath();
+  ctx.fillStyle = withAlpha(b.colour, 0.14);
+  ctx.fill();
+  ctx.restore();
+}
+
+// A vertical line at time v.t across every panel, with its label at the top of the first.
+function strokeVertical(ctx, panels, v) {
+  panels.forEach(([xa, ya], k) => {
+    const px = xa._offset + xa.c2p(v.t);
+    if (!Number.isFinite(px) || px < xa._offset - 0.5 || px > xa._offset + xa._length + 0.5) return;
+    ctx.save();
+    ctx.beginPath();
+    ctx.moveTo(px, ya._offset);
+    ctx.lineTo(px, ya._offset + ya._length);
+    ctx.setLineDash(v.dash);
+    ctx.lineWidth = v.width;
+    ctx.strokeStyle = v.colour;
+    ctx.stroke();
+    if (k === 0 && v.label) {
+      ctx.font = `${v.cursor ? "600 " : ""}10px ${FONT}`;
+      ctx.fillStyle = v.colour;
+      const w = ctx.measureText(v.label).width;
+      const right = px + 3 + w > xa._offset + xa._length;
+      ctx.fillText(v.label, right ? px - 3 - w : px + 3, ya._offset + (v.cursor ? 10 : 20));
+    }
+    ctx.restore();
+  });
+}
+
+function dot(ctx, d) {
+  if (!Number.isFinite(d.px) || !Number.isFinite(d.py)) return;
+  ctx.save();
+  ctx.beginPath();
+  ctx.arc(d.px, d.py, 4, 0, 2 * Math.PI);
+  ctx.fillStyle = d.colour;
+  ctx.strokeStyle = "#fff";
+  ctx.lineWidth = 1.5;
+  ctx.fill();
+  ctx.stroke();
+  ctx.restore();
+}
+
 export class ChartSet {
   // figures: the definitions of GET /api/figures; containers: {group: element}; Plotly: the
   // plotly.js global.
@@ -328,6 +475,12 @@ export class ChartSet {
     this.figures = figures;
     this.charts = [];
     this.speed = 1; // sim seconds per wall second: sets the time axis's step
+    this.span = 60; // the window every chart shows unless it has its own (s; Infinity: all)
+    this.cursor = null; // the timeline's time (s), or null: live
+    this.marks = []; // the timeline's marks: {t_s, kind, text}
+    this.deco = 0; // bumped when the cursor, the marks or the windows change
+    this.params = {};
+    this.config = plotConfig(Plotly);
     if (!SVG_LINES && !document.getElementById("chart-lines-style")) {
       const style = document.createElement("style");
       style.id = "chart-lines-style";
@@ -340,14 +493,27 @@ export class ChartSet {
       const el = document.createElement("figure");
       el.className = "card";
       const note = fig.paper ? ` <span class="fig">${escapeHtml(fig.paper)}</span>` : "";
+      const win = `<select class="win" aria-label="Time window of this chart" ` +
+        `title="Time window of this chart">` +
+        `<option value="">window: all charts'</option>` +
+        WINDOWS.map(([v, label]) => `<option value="${v}">${label}</option>`).join("") +
+        `</select>`;
+      const notes = (fig.notes || []).map((n) =>
+        `<p class="note" data-param="${escapeHtml(n.param)}" data-value="${escapeHtml(n.value)}"` +
+        `${n.param ? " hidden" : ""}>${escapeHtml(n.text)}</p>`).join("");
       el.innerHTML =
-        `<figcaption><h3>${escapeHtml(fig.title)}${note}</h3>` +
-        `<div class="legend">${legendHtml(fig)}</div></figcaption>` +
+        `<figcaption><div class="head"><h3>${escapeHtml(fig.title)}${note}</h3>${win}</div>` +
+        `<div class="legend">${legendHtml(fig)}</div>${notes}</figcaption>` +
         `<div class="chart${fig.panels.length > 1 ? " tall" : ""}" ` +
         `id="${escapeHtml(fig.id)}" role="img" aria-label="${escapeHtml(fig.title)}"></div>`;
       host.appendChild(el);
       const layout = baseLayout(fig);
-      this.charts.push({
+      const chart = {
+        span: null, // this chart's own window (s), or null: the global one
+        win: null, // [t0, t1] of the data shown, paused at the cursor
+        drawnDeco: -1,
+        drawnCursor: null,
+        legendAt: -Infinity,
         fig,
         div: el.querySelector(".chart"),
         el,
@@ -368,6 +534,13 @@ export class ChartSet {
         fullDraws: 0,
         visible: true,
         layoutDirty: false,
+      };
+      this.charts.push(chart);
+      el.querySelector("select.win")?.addEventListener("change", (ev) => {
+        const v = ev.target.value;
+        chart.span = v === "" ? null : Number(v);
+        chart.win = null;
+        this.deco++;
       });
     });
     // Stagger the charts' time-axis steps so that their full redraws fall in different frames.
@@ -379,6 +552,7 @@ export class ChartSet {
 
   // A zoom or pan by the user: keep the user's ranges; a double-click (autorange): ours again.
   _listen(c) {
+    CHART_OF.set(c.div, { set: this, c });
     c.div.on?.("plotly_relayout", (ev) => {
       const keys = Object.keys(ev || {});
       if (keys.some((k) => /autorange/.test(k))) {
@@ -425,6 +599,12 @@ export class ChartSet {
   // Parameters some charts draw as lines (the rotor-speed limit).
   setParams(params) {
     if (!params) return;
+    this.params = { ...this.params, ...params };
+    for (const c of this.charts) {
+      for (const n of c.el.querySelectorAll("p.note[data-param]")) {
+        if (n.dataset.param) n.hidden = String(this.params[n.dataset.param]) !== n.dataset.value;
+      }
+    }
     for (const c of this.charts) {
       const lim = c.fig.limit;
       if (!lim || typeof params[lim.param] !== "number" || c.limitValue === params[lim.param]) {
@@ -471,8 +651,11 @@ export class ChartSet {
     this.schemaNames = names;
     const have = new Set(names);
     for (const c of this.charts) {
+      const specs = new Map(c.fig.panels.flatMap((p) => p.traces).map((t) => [t.field, t]));
       for (const el of c.el.querySelectorAll(".key[data-field]")) {
-        el.classList.toggle("absent", !have.has(el.dataset.field));
+        const sp = specs.get(el.dataset.field);
+        const sources = sp && sp.derived ? sp.derived.fields : [el.dataset.field];
+        el.classList.toggle("absent", !sources.every((f) => have.has(f)));
       }
     }
   }
@@ -490,9 +673,13 @@ export class ChartSet {
   // charts drawn.
   draw(store, { now = performance.now(), budgetMs = 16, hiddenEveryMs = 2000, minIntervalMs = 0 }
     = {}) {
+    this.store = store;
     const due = [];
     for (const c of this.charts) {
-      if (c.drawnVersion === store.version && !c.layoutDirty) continue;
+      if (c.drawnVersion === store.version && c.drawnDeco === this.deco && !c.layoutDirty) {
+        if (c.fig.live && now - c.legendAt > LEGEND_EVERY_MS) this._legend(c, store, now);
+        continue;
+      }
       const boosted = c.boostUntil > now;
       if (!boosted && c.hasData && now - c.drawnAt < minIntervalMs) continue;
       const empty = c.draws === 0 || !c.hasData;
@@ -515,8 +702,15 @@ export class ChartSet {
     const done = (c, c0, upTo = Infinity) => {
       this.onChartDrawn?.(c.fig.id, performance.now() - c0);
       c.drawnVersion = store.version;
+      c.drawnDeco = this.deco;
+      c.drawnCursor = this.cursor;
       c.hasData = store.count > 0;
-      c.drawnT = store.count ? Math.min(store.lastT, upTo) : NaN;
+      const tv = c.view ? c.view.series("t_s") : [];
+      c.drawnT = tv.length ? Math.min(tv[tv.length - 1], upTo) : NaN;
+      if (this.cursor !== c.legendCursor || c.legendShown !== (this.cursor !== null || c.fig.live) ||
+          (c.fig.live && now - c.legendAt > LEGEND_EVERY_MS)) {
+        this._legend(c, store, now);
+      }
       c.drawnAt = now;
       c.draws++;
       drawn++;
@@ -544,7 +738,7 @@ export class ChartSet {
         continue;
       }
       // The first one creates the plot (with data, when there are any already).
-      this.Plotly.react(c.div, data, this._layout(c, ranges), PLOT_CONFIG);
+      this.Plotly.react(c.div, data, this._layout(c, ranges), this.config);
       if (!SVG_LINES) this._strokeLines(c, data, this._axes(c, data) || []);
       if (!c.plotted) this._listen(c);
       c.plotted = true;
@@ -566,15 +760,49 @@ export class ChartSet {
   // The chart's traces with their (down-sampled) data, in display units.
   _data(c, store) {
     const buckets = Math.max(MIN_BUCKETS, Math.floor(this._plotWidth(c) / PX_PER_BUCKET));
-    const t = store.series("t_s");
+    const [t0, t1] = this._window(c, store);
+    const view = (c.view = store.view(t0, t1));
+    const t = view.series("t_s");
+    c.buckets = buckets;
     return c.templates.map((tp) => {
       const sp = tp.spec;
-      const y = store.series(sp.field, sp.scale);
+      const y = sp.derived ? view.derived(sp.field, sp.derived, sp.scale)
+        : view.series(sp.field, sp.scale);
       const xy = sp.x_field
-        ? strided(store.series(sp.x_field, sp.x_scale), y, 2 * buckets)
+        ? strided(view.series(sp.x_field, sp.x_scale), y, 2 * buckets)
         : minMax(t, y, buckets);
       return { ...tp.plotly, x: xy.x, y: xy.y };
     });
+  }
+
+  // The chart's window in seconds (Infinity: the whole flight).
+  _span(c) {
+    return c.span ?? this.span;
+  }
+
+  // The time window [t0, t1] whose rows the chart draws. Live: the last `span` seconds. At a
+  // cursor: the window drawn last while it holds the cursor (scrubbing then only moves lines),
+  // else one centred on it.
+  _window(c, store) {
+    const span = this._span(c);
+    if (!Number.isFinite(span)) return [-Infinity, Infinity];
+    if (this.cursor === null) {
+      c.win = null;
+      return [store.lastT - span, Infinity];
+    }
+    const tc = this.cursor;
+    const margin = 0.05 * span;
+    if (c.win && c.win[1] - c.win[0] === span && tc >= c.win[0] + margin &&
+        tc <= c.win[1] - margin) {
+      return c.win;
+    }
+    const first = Number.isFinite(store.firstT) ? store.firstT : tc - span / 2;
+    const last = Number.isFinite(store.lastT) ? store.lastT : tc + span / 2;
+    let a = Math.max(first, tc - span / 2);
+    const b = Math.min(last, a + span);
+    a = Math.max(first, b - span);
+    c.win = [a, a + span];
+    return c.win;
   }
 
   // The axis ranges the chart should show now: {axisName: [lo, hi]}; an axis without data is left
@@ -587,18 +815,25 @@ export class ChartSet {
     if (c.xy) {
       const r = valueRange(prev.xaxis, extent(data.map((d) => d.x), [], false), false);
       if (r) out.xaxis = r;
-    } else if (store.count) {
-      const t = store.series("t_s");
-      const step = STEP_WALL_S * Math.max(1, this.speed);
-      const shift = c.phase * step;
-      const t1 = Math.ceil((store.lastT + shift) / step) * step - shift;
-      // The window the store holds (capacity samples), once it is full: then the axis moves.
-      const dt = t.length > 1 ? (t[t.length - 1] - t[0]) / (t.length - 1) : 0.02;
-      const span = niceStep((store.capacity - 1) * dt) + step;
-      const t0 = store.count >= store.capacity
-        ? t1 - span
-        : Math.floor((t[0] + shift) / step) * step - shift;
-      out.xaxis = [t0, Math.max(t1, t0 + step)];
+    } else if (store.count && c.view && c.view.length) {
+      const t = c.view.series("t_s");
+      const span = this._span(c);
+      const first = t[0];
+      const last = t[t.length - 1];
+      if (c.win) {
+        out.xaxis = c.win.slice(); // at the cursor: the window as chosen
+      } else {
+        const live = STEP_WALL_S * Math.max(1, this.speed);
+        // The whole flight steps on in a tenth of its length, at least as often as a window.
+        const step = Number.isFinite(span) ? live : niceStep(Math.max(live, (last - first) / 10));
+        const shift = c.phase * step;
+        const t1 = Math.ceil((last + shift) / step) * step - shift;
+        const lo = Number.isFinite(span) ? Math.floor((first + shift) / step) * step - shift
+          : Math.floor(first / step) * step;
+        // A window: the axis moves once the data fill it.
+        const t0 = Number.isFinite(span) ? Math.max(lo, t1 - (span + step)) : lo;
+        out.xaxis = [t0, Math.max(t1, t0 + step)];
+      }
     }
     c.fig.panels.forEach((p, i) => {
       const name = `yaxis${sfx[i]}`;
@@ -676,8 +911,219 @@ export class ChartSet {
     const ctx = this._lineCanvas(c, fl);
     if (!ctx) return false;
     ctx.clearRect(0, 0, fl.width, fl.height);
+    for (const b of this._bands(c)) fillBand(ctx, b.xa, b.ya, b);
     data.forEach((d, i) => strokeTrace(ctx, axes[i][0], axes[i][1], d));
+    if (!c.xy) {
+      const panels = this._panelAxes(c);
+      for (const v of this._verticals(c)) strokeVertical(ctx, panels, v);
+    } else if (this.cursor !== null) {
+      this._cursorDots(c, data, axes).forEach((d) => dot(ctx, d));
+    }
     return true;
+  }
+
+  // Each panel's [x axis, y axis] as plotly laid them out.
+  _panelAxes(c) {
+    const fl = c.div._fullLayout;
+    return panelAxes(c.fig.panels.length).map((sfx) => [fl[`xaxis${sfx}`], fl[`yaxis${sfx}`]])
+      .filter(([xa, ya]) => xa && ya && typeof xa.c2p === "function");
+  }
+
+  // The bands to shade: per panel with one, the band field's samples (display units) times
+  // 1 +- rel, down-sampled as the lines are.
+  _bands(c) {
+    const fl = c.div._fullLayout;
+    if (!fl || !c.view) return [];
+    const out = [];
+    const sfx = panelAxes(c.fig.panels.length);
+    const t = c.view.series("t_s");
+    c.fig.panels.forEach((p, i) => {
+      if (!p.band) return;
+      const tr = p.traces.find((x) => x.field === p.band.field);
+      const y = c.view.series(p.band.field, tr ? tr.scale : 1);
+      const d = strided(t, y, 2 * (c.buckets || MIN_BUCKETS));
+      const xa = fl[`xaxis${sfx[i]}`];
+      const ya = fl[`yaxis${sfx[i]}`];
+      if (!xa || !ya || typeof ya.c2p !== "function") return;
+      out.push({ xa, ya, x: d.x, y: d.y, rel: p.band.rel, colour: p.band.colour, label: p.band.label,
+        yaxis: `y${sfx[i]}`, xaxis: `x${sfx[i]}` });
+    });
+    return out;
+  }
+
+  // The vertical lines of the chart: its markers' rises, the timeline's marks and the cursor,
+  // each {t, colour, dash, width, label}; a marker's later rises are drawn without a label.
+  _verticals(c) {
+    const out = [];
+    const win = c.ranges && c.ranges.xaxis;
+    const inView = (t) => !win || (t >= win[0] && t <= win[1]);
+    for (const m of c.fig.markers || []) {
+      const rises = this.store ? this.store.events(m) : [];
+      rises.forEach((t, k) => {
+        if (inView(t)) {
+          out.push({ t, colour: m.colour, dash: [4, 3], width: 1.2,
+            label: k === 0 ? fill(m.label, this.labels || DEFAULT_LABELS) : "" });
+        }
+      });
+    }
+    for (const mk of this.marks) {
+      if (inView(mk.t_s)) {
+        out.push({ t: mk.t_s, colour: MARK_COLOURS[mk.kind] || MARK_COLOURS.param, dash: [1, 2],
+          width: 1, label: "", title: mk.text });
+      }
+    }
+    if (this.cursor !== null) {
+      out.push({ t: this.cursor, colour: CURSOR_COLOUR, dash: [], width: 1.5, cursor: true,
+        label: `t = ${this.cursor.toFixed(2)} s` });
+    }
+    return out;
+  }
+
+  // At the cursor, on an x-y chart: a dot on each trace at the cursor's sample.
+  _cursorDots(c, data, axes) {
+    const t = c.view ? c.view.series("t_s") : [];
+    const i = nearest(t, this.cursor);
+    if (i < 0) return [];
+    const out = [];
+    c.templates.forEach((tp, k) => {
+      const sp = tp.spec;
+      if (!sp.x_field) return;
+      const x = c.view.series(sp.x_field, sp.x_scale)[i];
+      const y = c.view.series(sp.field, sp.scale)[i];
+      const [xa, ya] = axes[k];
+      out.push({ px: xa._offset + xa.c2p(x), py: ya._offset + ya.c2p(y), colour: sp.colour });
+    });
+    return out;
+  }
+
+  // The legend's values: at the cursor (paused), else the newest (figures marked live).
+  _legend(c, store, now) {
+    c.legendAt = now;
+    c.legendCursor = this.cursor;
+    const keys = c.el.querySelectorAll(".key[data-field] b.v");
+    const show = this.cursor !== null || c.fig.live;
+    c.legendShown = show;
+    if (!show) {
+      for (const k of keys) k.textContent = "";
+      return;
+    }
+    const byField = new Map(c.templates.map((tp) => [tp.spec.field, tp.spec]));
+    let at;
+    if (this.cursor !== null) {
+      const view = c.view || store.view(this.cursor - 1, this.cursor + 1);
+      at = (sp) => {
+        const t = view.series("t_s");
+        const i = nearest(t, this.cursor);
+        if (i < 0) return NaN;
+        return (sp.derived ? view.derived(sp.field, sp.derived, sp.scale)
+          : view.series(sp.field, sp.scale))[i];
+      };
+    } else {
+      at = (sp) => (sp.derived
+        ? derivedValues(sp.derived, (f) => [store.latest(f)])[0]
+        : store.latest(sp.field)) * sp.scale;
+    }
+    for (const k of keys) {
+      const sp = byField.get(k.parentElement.dataset.field);
+      if (!sp) continue;
+      const v = at(sp);
+      k.textContent = Number.isFinite(v) ? `${fmtValue(v)}${sp.unit && sp.unit !== "-"
+        ? ` ${sp.unit}` : ""}` : "–";
+    }
+  }
+
+  // --- the cursor, the marks, the windows ----------------------------------------------------
+  // The timeline's time (s), or null (live).
+  setCursor(t) {
+    const v = typeof t === "number" && Number.isFinite(t) ? t : null;
+    if (v === this.cursor) return;
+    if (v === null) for (const c of this.charts) c.win = null;
+    this.cursor = v;
+    this.deco++;
+  }
+
+  // The timeline's marks: [{t_s, kind, text}].
+  setMarks(marks) {
+    this.marks = Array.isArray(marks) ? marks.filter((m) => Number.isFinite(m?.t_s)) : [];
+    this.deco++;
+  }
+
+  // The window of every chart without its own: seconds, or Infinity for the whole flight.
+  setWindow(span) {
+    const v = Number(span);
+    if (!(v > 0)) return;
+    this.span = v;
+    for (const c of this.charts) c.win = null;
+    this.deco++;
+  }
+
+  // Every marker of every figure (the store watches their flags as rows arrive).
+  markers() {
+    const out = new Map();
+    for (const c of this.charts) for (const m of c.fig.markers || []) out.set(markerKey(m), m);
+    return [...out.values()];
+  }
+
+  // The cursor time each chart drew last (null: none), by chart id.
+  cursorT() {
+    const out = {};
+    for (const c of this.charts) out[c.fig.id] = c.drawnCursor;
+    return out;
+  }
+
+  // The chart as plotly draws it afresh with every line the canvas carries: its traces, its band
+  // as a filled trace, its markers, marks and cursor as shapes with their labels. Returns the
+  // image as a data URL (and downloads it with `download`).
+  async exportChart(id, format = "png", { download = false } = {}) {
+    const c = this.charts.find((x) => x.fig.id === id);
+    if (!c || !c.div.data) throw new Error(`${id}: no such chart drawn`);
+    const gd = c.div;
+    const data = gd.data.map((d) => ({ ...d, x: Array.from(d.x), y: Array.from(d.y) }));
+    for (const b of this._bands(c)) {
+      const hi = Array.from(b.y, (v) => v * (1 + b.rel));
+      const lo = Array.from(b.y, (v) => v * (1 - b.rel)).reverse();
+      data.unshift({
+        type: "scatter", mode: "lines", fill: "toself", fillcolor: withAlpha(b.colour, 0.14),
+        line: { width: 0 }, name: b.label, hoverinfo: "skip", xaxis: b.xaxis, yaxis: b.yaxis,
+        x: [...Array.from(b.x), ...Array.from(b.x).reverse()], y: [...hi, ...lo],
+      });
+    }
+    const shapes = [...(gd.layout.shapes || [])];
+    const annotations = [...(gd.layout.annotations || [])];
+    if (!c.xy) {
+      const n = c.fig.panels.length;
+      for (const v of this._verticals(c)) {
+        for (const sfx of panelAxes(n)) {
+          shapes.push({ type: "line", xref: `x${sfx}`, x0: v.t, x1: v.t, yref: `y${sfx} domain`,
+            y0: 0, y1: 1, line: { color: v.colour, width: v.width,
+              dash: v.dash.length ? (v.dash[0] <= 1 ? "dot" : "dash") : "solid" } });
+        }
+        if (v.label) {
+          annotations.push({ xref: "x", x: v.t, yref: "y domain", y: 1, xanchor: "left",
+            yanchor: "top", text: escapeHtml(v.label), showarrow: false,
+            font: { size: 10, color: v.colour } });
+        }
+      }
+    }
+    const tall = c.fig.panels.length > 1;
+    const size = { width: EXPORT_PX.width, height: tall ? EXPORT_PX.tallHeight : EXPORT_PX.height };
+    const layout = {
+      ...gd.layout, shapes, annotations, ...size, showlegend: true,
+      legend: { orientation: "h", x: 0, y: -0.18 },
+      margin: { ...(gd.layout.margin || {}), t: 36, b: 90 },
+      title: { text: escapeHtml(c.fig.title), font: { size: 14 }, x: 0.01 },
+    };
+    const url = await this.Plotly.toImage({ data, layout }, { format, ...size,
+      scale: format === "png" ? 2 : 1 });
+    if (download) {
+      const a = document.createElement("a");
+      a.href = url;
+      a.download = `${id}.${format}`;
+      document.body.appendChild(a);
+      a.click();
+      a.remove();
+    }
+    return url;
   }
 
   // The chart's line canvas, sized to the chart (made, or made again, when plotly has rebuilt its
@@ -752,9 +1198,11 @@ export class ChartSet {
     const out = new Set();
     for (const c of this.charts) {
       for (const tp of c.templates) {
-        out.add(tp.spec.field);
+        for (const f of tp.spec.derived ? tp.spec.derived.fields : [tp.spec.field]) out.add(f);
         if (tp.spec.x_field) out.add(tp.spec.x_field);
       }
+      for (const m of c.fig.markers || []) out.add(m.field);
+      for (const p of c.fig.panels) if (p.band) out.add(p.band.field);
     }
     return [...out];
   }

@@ -47,9 +47,11 @@ const EFFECT = {
 
 function decimals(step) {
   const s = String(step ?? "");
-  if (!s || s === "any") return 3;
-  const i = s.indexOf(".");
-  return i < 0 ? 0 : s.length - i - 1;
+  if (!s || s === "any" || !(Number(s) > 0)) return 3;
+  const [mant, exp] = s.toLowerCase().split("e");
+  const i = mant.indexOf(".");
+  const d = i < 0 ? 0 : mant.length - i - 1;
+  return Math.max(0, d - Number(exp || 0)); // "1e-5": 5 decimals
 }
 
 function sameValue(a, b) {
@@ -188,7 +190,8 @@ export class Controls {
       if (match) el.value = match.value;
     } else if (typeof value === "number" && Number.isFinite(value)) {
       const ui = el.dataset.scale ? value * Number(el.dataset.scale) : value;
-      el.value = String(ui);
+      // To the declared step (57.3 degrees, not 57.2957795...).
+      el.value = String(Number(ui.toFixed(decimals(el.step))));
       this._show(el, ui); // the server's value, even where the slider's range clamps it
       return;
     }

@@ -1,13 +1,18 @@
 // Wires the page together: socket -> store -> charts, the parameter spec -> controls,
 // controls -> socket, the status line, the estimator-health warning, the physics notices, the
-// lesson's "what to watch", the error banner, the embedded 3D view, and one coalesced redraw per
-// animation frame (at most ~30 per second).
+// lessons (their text, the run button, the progress bar, the summary card at the end), the chart
+// windows, the timeline (paused), replay of a recording, the error banner, the embedded 3D view,
+// and one coalesced redraw per animation frame (at most ~30 per second).
+//
+// A page opened mid-flight backfills the flight from GET /api/telemetry/rows (the whole flight,
+// decimated, and its last minute at full rate); the frames that arrive meanwhile are kept and
+// appended after it.
 //
 // Access: the server's `hello` carries `access: {control, token_required}`. With control false
 // the page is a viewer: every control is disabled, nothing is sent, and the status line says
 // "viewer (read-only)". Without `access` (an older server) control is assumed.
 
-import { ChartSet } from "./charts.js";
+import { ChartSet, WINDOWS, fmtValue } from "./charts.js";
 import { Controls } from "./controls.js";
 import { LabSocket } from "./socket.js";
 import { Store } from "./store.js";
@@ -23,6 +28,15 @@ const REDRAW_BUDGET_MS = Number(new URLSearchParams(window.location.search).get(
 const CHART_MIN_INTERVAL_MS =
   1000 / (Number(new URLSearchParams(window.location.search).get("chart_fps")) || Infinity);
 const STATUS_EVERY_MS = 200;
+// The page's buffers: the last minute at full rate, the whole flight in at most this many rows.
+const RECENT_ROWS = 3000;
+const WHOLE_ROWS = 4000;
+// The timeline sends the cursor to the server at most this often (the 3D view follows it).
+const CURSOR_SEND_MS = 100;
+// A cursor the server reports is not applied while the user dragged the timeline this recently.
+const OWN_CURSOR_MS = 1500;
+const QUERY = new URLSearchParams(window.location.search);
+const TOKEN = QUERY.get("token");
 const ERROR_SHOW_MS = 8000;
 const TIMING_KEEP = 4000;
 const FAULT_NAMES = [
@@ -71,6 +85,52 @@ function fmt(v, digits) {
   return typeof v === "number" && Number.isFinite(v) ? v.toFixed(digits) : "–";
 }
 
+// A REST call to the lab (the page's ?token= goes along as X-Tetherlab-Token): the JSON answer,
+// or an Error whose message is the server's "field: reason".
+async function api(method, path, body, { form = null } = {}) {
+  const headers = {};
+  if (TOKEN) headers["X-Tetherlab-Token"] = TOKEN;
+  let payload;
+  if (form) payload = form;
+  else if (body !== undefined) {
+    headers["Content-Type"] = "application/json";
+    payload = JSON.stringify(body);
+  }
+  const r = await fetch(path, { method, headers, body: payload, cache: "no-store" });
+  const text = await r.text();
+  let data = null;
+  try {
+    data = text ? JSON.parse(text) : null;
+  } catch {
+    data = null;
+  }
+  if (!r.ok) {
+    const d = data && data.detail;
+    const msg = Array.isArray(d)
+      ? d.map((x) => x.msg || JSON.stringify(x)).join("; ")
+      : typeof d === "string" ? d : data && data.error ? data.error : `HTTP ${r.status}`;
+    const err = new Error(msg);
+    err.status = r.status;
+    throw err;
+  }
+  return data;
+}
+
+function el(tag, attrs = {}, text = "") {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) if (v !== undefined && v !== null) e.setAttribute(k, v);
+  if (text !== "") e.textContent = text;
+  return e;
+}
+
+// A measured value with its unit, to 3 significant digits ("0.0301 rad", "4.2 %").
+function withUnit(v, unit) {
+  if (typeof v !== "number" || !Number.isFinite(v)) return "–";
+  const s = Math.abs(v) >= 1000 || v === Math.round(v) ? String(Math.round(v * 1e3) / 1e3)
+    : String(Number(v.toPrecision(3)));
+  return unit ? `${s} ${unit}` : s;
+}
+
 // What tests and the redraw benchmark read.
 const tl = {
   connected: false,
@@ -117,7 +177,8 @@ function main() {
   if (!Plotly) {
     showError("The plotting library (/vendor/plotly.min.js) did not load: no charts.");
   }
-  const store = new Store(1000);
+  const store = new Store(RECENT_ROWS, WHOLE_ROWS);
+  tl.store = store;
   tl.latest = (name) => store.latest(name);
   let statusDirty = true; // repaint the status line soon (a state or connection change)
   let lastStatus = 0;
@@ -142,7 +203,18 @@ function main() {
     if (tl.labels) charts.setLabels(tl.labels);
     if (tl.lastParams) charts.setParams(tl.lastParams);
     if (tl.state) charts.setSpeed(tl.state.speed);
+    charts.setWindow(windowSelect.value);
+    charts.setMarks(marks);
+    charts.setCursor(cursor);
+    store.watch(charts.markers());
+    tl.cursorT = () => charts.cursorT();
+    tl.exportChart = (id, format) => charts.exportChart(id, format);
   };
+  // --- the chart windows: one setting for every chart (each chart's own select overrides it) ---
+  const windowSelect = $("#chart-window");
+  windowSelect.replaceChildren(...WINDOWS.map(([v, label]) => el("option", { value: v }, label)));
+  windowSelect.value = "60";
+  windowSelect.addEventListener("change", () => charts?.setWindow(windowSelect.value));
   fetch("/api/figures", { cache: "no-store" })
     .then((r) => (r.ok ? r.json() : Promise.reject(new Error(`HTTP ${r.status}`))))
     .then(buildCharts)
@@ -188,16 +260,29 @@ function main() {
   let shownEngineError = null;
   let epoch; // the server's flight number: frames of a new epoch replace the old ones
   let presetInfo = {}; // name -> {description, watch}
-  const showLesson = (name) => {
-    const info = presetInfo[name] || {};
-    $("#lesson-name").textContent = name || "–";
-    $("#lesson-description").textContent = info.description || "";
-    const lines = String(info.watch || "").split("\n").filter((l) => l.trim());
+  // What to watch: the running lesson's declaration, else the lesson of the preset flown, else
+  // the preset's own text (a server without lessons).
+  const showLesson = (presetName) => {
+    const lesson = shownLesson(presetName);
+    const info = presetInfo[presetName] || {};
+    $("#lesson-name").textContent = lesson ? lesson.name : presetName || "–";
+    $("#lesson-title").textContent = lesson && lesson.title ? `— ${lesson.title}` : "";
+    // The preset's description, unless the lesson's title already says it.
+    const description = info.description && info.description !== lesson?.title ? info.description : "";
+    $("#lesson-description").textContent = description;
+    const lines = lesson && Array.isArray(lesson.watch)
+      ? lesson.watch : String(info.watch || "").split("\n");
     $("#lesson-text").replaceChildren(
-      ...lines.map((l) => Object.assign(document.createElement("span"), { textContent: l })),
+      ...lines.filter((l) => String(l).trim()).map((l) => el("span", {}, String(l))),
     );
-    $("#lesson").dataset.preset = name || "";
-    $("#lesson").hidden = !name;
+    const claims = lesson && Array.isArray(lesson.claims) ? lesson.claims : [];
+    $("#lesson-claims").replaceChildren(...claims.map((c) => el("li", {}, c.text)));
+    $("#lesson-claims-box").hidden = claims.length === 0;
+    $("#lesson-claims-count").textContent = String(claims.length);
+    $("#lesson").dataset.preset = presetName || "";
+    $("#lesson").dataset.lesson = lesson ? lesson.name : "";
+    $("#lesson").hidden = !presetName && !lesson;
+    tl.shownLesson = lesson ? lesson.name : null;
   };
   const applyPresets = (presets) => {
     if (!Array.isArray(presets) || !presets.length) return;
@@ -242,6 +327,9 @@ function main() {
     }
     if (typeof s.preset === "string") showLesson(s.preset);
     if ("notices" in s) showNotices(s.notices);
+    if ("lesson" in s) applyLessonState(s.lesson);
+    if ("mode" in s || "replay" in s || "replay_file" in s) applyMode();
+    if (typeof s.running === "boolean" || "cursor_t_s" in s) applyTimelineState(s);
     if (typeof s.running === "boolean") updateRunButtons();
     if (s.error && s.error !== shownEngineError) showError(`simulation stopped: ${s.error}`);
     shownEngineError = s.error || null;
@@ -250,6 +338,7 @@ function main() {
   const runButtons = [...document.querySelectorAll("[data-action]")];
   const updateRunButtons = () => {
     for (const btn of runButtons) btn.disabled = !canControl;
+    lessonBtn.disabled = !canControl;
     if (canControl && typeof state.running === "boolean") {
       $("#btn-start").disabled = state.running;
       $("#btn-pause").disabled = !state.running;
@@ -311,6 +400,13 @@ function main() {
         applyState(msg.state);
         applyAccess(msg.access); // enables the controls, unless this page is a viewer
         view3d?.recheck();
+        if (Array.isArray(msg.marks)) applyMarks(msg.marks);
+        // Opened (or reconnected) mid-flight: what the socket will not send again.
+        if (msg.state && typeof msg.state.t_s === "number" &&
+            msg.state.t_s - (Number.isFinite(store.lastT) ? store.lastT : 0) > 0.5) {
+          backfill();
+        }
+        loadTimeline();
         break;
       case "frames":
         if (!Array.isArray(msg.fields) || !Array.isArray(msg.rows)) break;
@@ -318,7 +414,8 @@ function main() {
           if (epoch !== undefined) store.clear();
           epoch = tl.epoch = msg.epoch;
         }
-        store.push(msg.fields, msg.rows);
+        if (backfilling) queued.push([msg.fields, msg.rows]);
+        else store.push(msg.fields, msg.rows);
         tl.frameMessages++;
         tl.rows += msg.rows.length;
         if (typeof msg.sent_wall_s === "number") {
@@ -327,6 +424,7 @@ function main() {
         break;
       case "params":
         applyParams(msg.params);
+        if (Array.isArray(msg.marks)) applyMarks(msg.marks);
         break;
       case "state":
         applyState(msg.state);
@@ -444,6 +542,361 @@ function main() {
     $("#error-banner").hidden = true;
   });
 
+  // --- lessons ----------------------------------------------------------------------------------
+  let lessons = {}; // name -> lesson_info (GET /api/lessons)
+  let lessonNames = [];
+  let lessonRun = null; // the state message's `lesson`: {name, duration_s, state} or null
+  const lessonSelect = $("#lesson-select");
+  const lessonBtn = $("#btn-lesson-run");
+  function shownLesson(presetName) {
+    const p = presetName ?? state.preset;
+    // The lesson on the flight, while the flight flies its preset.
+    const run = lessonRun && lessons[lessonRun.name];
+    if (run && (!p || run.preset === p)) return run;
+    return lessonNames.map((n) => lessons[n]).find((l) => l.preset === p) || null;
+  }
+  const showSelectedTitle = () => {
+    const l = lessons[lessonSelect.value];
+    $("#lesson-select-title").textContent = l
+      ? `${l.title} (${withUnit(l.duration_s, "s")}, preset ${l.preset}, seed ${l.seed})` : "";
+  };
+  const loadLessons = () =>
+    api("GET", "/api/lessons")
+      .then((d) => {
+        const list = Array.isArray(d?.lessons) ? d.lessons : [];
+        lessons = Object.fromEntries(list.map((l) => [l.name, l]));
+        lessonNames = list.map((l) => l.name);
+        tl.lessons = lessonNames;
+        const current = lessonSelect.value;
+        lessonSelect.replaceChildren(...list.map((l) =>
+          el("option", { value: l.name, title: l.title }, l.name)));
+        const want = lessonRun?.name || current || shownLesson()?.name;
+        if (want && lessons[want]) lessonSelect.value = want;
+        showSelectedTitle();
+        showLesson(state.preset);
+        $("#lesson-panel").hidden = list.length === 0;
+      })
+      .catch(() => {
+        // A server without lessons: the preset's text stays; the panel goes.
+        $("#lesson-panel").hidden = true;
+      });
+  lessonSelect.addEventListener("change", showSelectedTitle);
+  lessonBtn.addEventListener("click", () => {
+    const name = lessonSelect.value;
+    if (!name || !canControl) return;
+    lessonBtn.disabled = true;
+    $("#lesson-summary").hidden = true;
+    api("POST", `/api/lessons/${encodeURIComponent(name)}/run`, {})
+      .then((cur) => applyLessonCurrent(cur))
+      .catch((e) => showError(`lesson ${name}: ${e.message}`))
+      .finally(() => {
+        lessonBtn.disabled = !canControl;
+      });
+  });
+
+  const lessonBar = $("#lesson-bar");
+  const lessonText = $("#lesson-progress-text");
+  let summaryFor = null; // "<name>@<epoch>" whose summary card is shown
+  const updateLessonProgress = () => {
+    const l = lessonRun;
+    if (!l || !(l.duration_s > 0)) {
+      lessonBar.value = 0;
+      lessonText.textContent = l ? l.state : "no lesson running";
+      return;
+    }
+    const t = Number.isFinite(store.lastT) ? Math.max(store.lastT, state.t_s ?? 0) : state.t_s ?? 0;
+    const done = l.state === "done";
+    const f = done ? 1 : Math.min(1, Math.max(0, t / l.duration_s));
+    lessonBar.value = f;
+    const what = { ready: "ready: Start flies it", running: "running", paused: "paused",
+      done: "done", idle: "" }[l.state] ?? l.state;
+    lessonText.textContent = `${l.name}: ${fmt(done ? l.duration_s : Math.min(t, l.duration_s), 1)}` +
+      ` s of ${fmt(l.duration_s, 0)} s · ${what}`;
+  };
+  const applyLessonState = (l) => {
+    const was = lessonRun;
+    lessonRun = l && typeof l === "object" && l.name ? { ...l } : null;
+    tl.lessonRun = lessonRun;
+    if (lessonRun && document.activeElement !== lessonSelect && lessons[lessonRun.name]) {
+      lessonSelect.value = lessonRun.name;
+      showSelectedTitle();
+    }
+    if ((was?.name || null) !== (lessonRun?.name || null)) showLesson(state.preset);
+    const key = lessonRun ? `${lessonRun.name}@${state.epoch}` : null;
+    if (lessonRun?.state === "done") {
+      if (summaryFor !== key) {
+        summaryFor = key;
+        api("GET", "/api/lessons/current").then(applyLessonCurrent)
+          .catch((e) => showError(`lesson summary: ${e.message}`));
+      }
+    } else if (summaryFor) {
+      summaryFor = null;
+      $("#lesson-summary").hidden = true;
+      tl.summary = null;
+    }
+    updateLessonProgress();
+  };
+  // GET /api/lessons/current (or a run's answer): the summary card once the lesson is done.
+  const applyLessonCurrent = (cur) => {
+    if (!cur || typeof cur !== "object") return;
+    if (cur.state !== "done" || !cur.summary) return;
+    summaryFor = `${cur.name}@${state.epoch}`;
+    renderSummary(cur);
+  };
+  const renderSummary = (cur) => {
+    const lesson = lessons[cur.name] || {};
+    const sum = cur.summary;
+    tl.summary = cur;
+    $("#summary-title").textContent = cur.title || lesson.title || cur.name;
+    const claims = Array.isArray(sum.claims) ? sum.claims : [];
+    $("#summary-claims tbody").replaceChildren(...claims.map((c) => {
+      const tr = el("tr", { class: c.holds ? "holds" : "fails" });
+      tr.append(
+        el("td", {}, c.text),
+        el("td", { class: "num", title: `claimed: ${c.op} ${withUnit(c.value, c.unit)}` },
+          withUnit(c.measured, c.unit)),
+        el("td", { class: c.holds ? "ok" : "bad", "aria-label": c.holds ? "holds" : "fails" },
+          c.holds ? "✓" : "✗"),
+      );
+      return tr;
+    }));
+    // Per channel: the RMS tracking error and the median M/M* error, flight and twin.
+    const twin = sum.fixed || sum.twin || null;
+    const twinName = twinLabel(tl.lastParams, tl.schema);
+    const head = el("tr");
+    head.append(el("th", { scope: "col" }, "channel"), el("th", { scope: "col" }, "RMS error, flight"));
+    if (twin) head.append(el("th", { scope: "col" }, `RMS error, ${twinName}`));
+    head.append(el("th", { scope: "col" }, "median |M/M* − 1|, flight"));
+    if (twin) head.append(el("th", { scope: "col" }, `median |M/M* − 1|, ${twinName}`));
+    $("#summary-channels thead").replaceChildren(head);
+    const unitOf = (ch) => (tl.schema || []).find((f) => f.name === ch)?.unit || "";
+    $("#summary-channels tbody").replaceChildren(...CHANNELS.filter((ch) => sum[ch]).map((ch) => {
+      const tr = el("tr", { "data-channel": ch });
+      const pct = (b) => (b && typeof b.median_M_rel_error === "number"
+        ? withUnit(100 * b.median_M_rel_error, "%") : "–");
+      tr.append(el("th", { scope: "row" }, CH_NAME[ch]),
+        el("td", { class: "num" }, withUnit(sum[ch].rms_error, unitOf(ch))));
+      if (twin) tr.append(el("td", { class: "num" }, withUnit(twin[ch]?.rms_error, unitOf(ch))));
+      tr.append(el("td", { class: "num" }, pct(sum[ch])));
+      if (twin) tr.append(el("td", { class: "num" }, pct(twin[ch])));
+      return tr;
+    }));
+    const link = $("#summary-report");
+    link.href = cur.report_url || "/api/lessons/current/report.html";
+    $("#lesson-summary").hidden = false;
+  };
+
+  // --- backfill: a page opened mid-flight gets the flight so far --------------------------------
+  let backfilling = false;
+  let backfillGen = 0;
+  const queued = []; // frames that came while backfilling: [fields, rows]
+  async function backfill() {
+    const gen = ++backfillGen;
+    backfilling = true;
+    try {
+      const whole = await api("GET", `/api/telemetry/rows?max_rows=${WHOLE_ROWS}`);
+      const names = whole?.names;
+      const rows = Array.isArray(whole?.rows) ? whole.rows : [];
+      if (!Array.isArray(names) || gen !== backfillGen) return;
+      const ti = names.indexOf("t_s");
+      let recent = { names, rows: [], stride: 1 };
+      if (rows.length && ti >= 0 && (whole.stride || 1) > 1) {
+        const t1 = rows[rows.length - 1][ti];
+        recent = await api("GET",
+          `/api/telemetry/rows?max_rows=${RECENT_ROWS}&t0_s=${t1 - RECENT_ROWS * 0.02}`);
+        if (gen !== backfillGen) return;
+      }
+      const r0 = recent.rows.length ? recent.rows[0][ti] : Infinity;
+      store.clear();
+      store.push(names, rows.filter((r) => r[ti] < r0), whole.stride || 1);
+      if (recent.rows.length) store.push(recent.names, recent.rows, recent.stride || 1);
+      tl.backfilled = store.count;
+    } catch (e) {
+      tl.backfillError = e.message; // an older server: the socket's frames only
+    } finally {
+      if (gen === backfillGen) {
+        const last = store.lastT;
+        for (const [fields, rows] of queued.splice(0)) {
+          const tj = fields.indexOf("t_s");
+          const newer = rows.filter((r) => !(r[tj] <= last + 1e-9));
+          if (newer.length) store.push(fields, newer);
+        }
+        backfilling = false;
+        statusDirty = true;
+      }
+    }
+  }
+
+  // --- the timeline: paused, the buffered flight; its marks; the cursor in every chart ---------
+  let marks = [];
+  let cursor = null; // the time shown (s), or null: live
+  let serverSpan = null; // [t0, t1] of GET /api/timeline
+  let ownCursorAt = -Infinity;
+  const tlBox = $("#timeline");
+  const slider = $("#timeline-slider");
+  const marksEl = $("#timeline-marks");
+  const markKinds = { param: "parameter change", lesson: "lesson", preset: "preset", reset: "reset" };
+  const applyMarks = (list) => {
+    marks = (Array.isArray(list) ? list : []).filter((m) => m && Number.isFinite(m.t_s));
+    tl.marks = marks;
+    charts?.setMarks(marks);
+    drawMarks();
+  };
+  const span = () => {
+    const first = Number.isFinite(store.firstT) ? store.firstT : 0;
+    const last = Number.isFinite(store.lastT) ? store.lastT : 0;
+    if (!serverSpan) return [first, last];
+    return [Math.min(first, serverSpan[0]), Math.max(last, serverSpan[1])];
+  };
+  const drawMarks = () => {
+    const [t0, t1] = span();
+    const w = t1 - t0;
+    marksEl.replaceChildren(...marks.filter((m) => m.t_s >= t0 && m.t_s <= t1).map((m) => {
+      const tick = el("span", {
+        class: `tick kind-${m.kind || "param"}`, title: `${fmt(m.t_s, 2)} s · ` +
+          `${markKinds[m.kind] || m.kind}: ${m.text || ""}`, "data-t": m.t_s,
+      });
+      tick.style.left = `${w > 0 ? (100 * (m.t_s - t0)) / w : 0}%`;
+      return tick;
+    }));
+  };
+  const updateTimelineRange = () => {
+    const [t0, t1] = span();
+    slider.min = String(t0);
+    slider.max = String(Math.max(t1, t0 + 0.02));
+    slider.step = String(state.sample_time_s || 0.02);
+    $("#timeline-t0").textContent = `${fmt(t0, 1)} s`;
+    $("#timeline-t1").textContent = `${fmt(t1, 1)} s`;
+    if (cursor === null) slider.value = String(t1);
+    drawMarks();
+  };
+  function loadTimeline() {
+    api("GET", "/api/timeline")
+      .then((d) => {
+        if (!d) return;
+        if (Number.isFinite(d.t0_s) && Number.isFinite(d.t1_s)) serverSpan = [d.t0_s, d.t1_s];
+        if (Array.isArray(d.marks)) applyMarks(d.marks);
+        updateTimelineRange();
+      })
+      .catch(() => {}); // an older server: no marks; the slider spans what the page holds
+  }
+  const setCursor = (t) => {
+    cursor = typeof t === "number" && Number.isFinite(t) ? t : null;
+    tl.cursor = cursor;
+    charts?.setCursor(cursor);
+    $("#timeline-time").textContent = cursor === null
+      ? `t = ${fmt(store.lastT, 2)} s, the newest frame` : `t = ${cursor.toFixed(2)} s`;
+  };
+  let cursorTimer = null;
+  let cursorSentAt = -Infinity;
+  const sendCursor = () => {
+    clearTimeout(cursorTimer);
+    cursorTimer = null;
+    if (!canControl || cursor === null) return;
+    cursorSentAt = performance.now();
+    tl.cursorSent = (tl.cursorSent || 0) + 1;
+    api("POST", "/api/timeline", { t_s: cursor }).catch((e) => {
+      if (e.status !== 404) showError(`timeline: ${e.message}`);
+    });
+  };
+  slider.addEventListener("input", () => {
+    ownCursorAt = performance.now();
+    setCursor(Number(slider.value));
+    const wait = CURSOR_SEND_MS - (performance.now() - cursorSentAt);
+    if (wait <= 0) sendCursor();
+    else if (!cursorTimer) cursorTimer = setTimeout(sendCursor, wait);
+  });
+  slider.addEventListener("change", () => {
+    ownCursorAt = performance.now();
+    setCursor(Number(slider.value));
+    sendCursor();
+  });
+  const applyTimelineState = (s) => {
+    const paused = state.running === false;
+    const had = !tlBox.hidden;
+    tlBox.hidden = !paused;
+    if (!paused) {
+      if (cursor !== null) setCursor(null);
+      return;
+    }
+    if (!had) {
+      loadTimeline();
+      setCursor(cursor);
+    }
+    updateTimelineRange();
+    // Another controller's scrubbing (or this page's, echoed): follow it unless dragging.
+    const ct = s.cursor_t_s;
+    if (typeof ct === "number" && performance.now() - ownCursorAt > OWN_CURSOR_MS) {
+      slider.value = String(ct);
+      setCursor(ct);
+    }
+  };
+
+  // --- replay: a recording instead of the simulation --------------------------------------------
+  let replayName = null; // the file this page opened, until the server names it
+  const replayFile = $("#replay-file");
+  const replayPick = $("#replay-pick");
+  const loadReplayFiles = () =>
+    api("GET", "/api/replay/files")
+      .then((d) => {
+        const list = Array.isArray(d) ? d : Array.isArray(d?.files) ? d.files : [];
+        const paths = list.map((f) => (typeof f === "string" ? f : f.path || f.name)).filter(Boolean);
+        replayPick.replaceChildren(el("option", { value: "" }, paths.length ? "–" : "(none)"),
+          ...paths.map((p) => el("option", { value: p }, p)));
+        tl.replayFiles = paths;
+      })
+      .catch(() => {
+        replayPick.replaceChildren(el("option", { value: "" }, "(not available)"));
+      });
+  $("#btn-replay-open").addEventListener("click", () => {
+    if (!canControl) return;
+    const file = replayFile.files && replayFile.files[0];
+    let req;
+    if (file) {
+      const form = new FormData();
+      form.append("file", file, file.name);
+      replayName = file.name;
+      req = api("POST", "/api/replay", undefined, { form });
+    } else if (replayPick.value) {
+      replayName = replayPick.value;
+      req = api("POST", "/api/replay", { path: replayPick.value });
+    } else {
+      showError("replay: choose a telemetry.parquet to upload or one of the lab's files");
+      return;
+    }
+    req.then((d) => {
+      if (d && d.state && typeof d.state === "object") applyState(d.state);
+      applyMode();
+    }).catch((e) => showError(`replay: ${e.message}`));
+  });
+  $("#btn-replay-stop").addEventListener("click", () => {
+    if (!canControl) return;
+    api("POST", "/api/replay/stop", {})
+      .then(() => {
+        replayName = null;
+        applyMode();
+      })
+      .catch((e) => showError(`replay: ${e.message}`));
+  });
+  replayPick.addEventListener("focus", loadReplayFiles);
+  // The file a replay shows: the server's word for it (state `replay`), else what this page
+  // opened.
+  const replayFileName = () => {
+    const r = state.replay;
+    const named = typeof r === "string" ? r : r && typeof r === "object"
+      ? r.file || r.name || r.path : state.replay_file;
+    return named || replayName || "recording";
+  };
+  function applyMode() {
+    const replay = state.mode === "replay";
+    tl.mode = state.mode || "live";
+    $("#btn-replay-stop").hidden = !replay;
+    $("#status-mode").textContent = replay ? `replay: ${replayFileName()}` : "live";
+    $("#status-mode").classList.toggle("replay", replay);
+    document.body.classList.toggle("replaying", replay);
+    statusDirty = true;
+  }
+
   // --- status line ------------------------------------------------------------------------------
   const st = {
     run: $("#status-run"),
@@ -452,6 +905,7 @@ function main() {
     fault: $("#status-fault"),
     clients: $("#status-clients"),
     preset: $("#status-preset"),
+    mode: $("#status-mode"),
   };
   const updateStatus = () => {
     const t = Number.isFinite(store.lastT)
@@ -471,7 +925,10 @@ function main() {
     st.clients.textContent = state.clients === undefined ? "–" : String(state.clients);
     const seed = state.seed !== undefined ? `, seed ${state.seed}` : "";
     st.preset.textContent = `${state.preset ?? "–"}${seed}`;
+    if (!st.mode.textContent || st.mode.textContent === "–") applyMode();
     updateHealth();
+    updateLessonProgress();
+    if (!tlBox.hidden && cursor === null) updateTimelineRange();
   };
 
   // --- estimator health: which channels' M the band holds, which identifications are frozen --
@@ -531,6 +988,8 @@ function main() {
     }
   };
   requestAnimationFrame(loop);
+  loadLessons();
+  loadReplayFiles();
 }
 
 main();

@@ -1,24 +1,32 @@
-// The Sweeps view: fly a grid of up to two live parameters times seeds, adaptive against fixed
-// gain, and see where adaptation pays.
+// The Sweeps view: fly a grid of up to two parameters times seeds, adaptive against fixed gain,
+// and see where adaptation pays.
 //
-// The axes come from the server's parameter spec (GET /api/spec); every other parameter is the
-// live flight's at the moment the sweep starts (the server takes them). A sweep runs on the
-// server, outside the 50 Hz loop; its progress arrives as `sweep` messages on the lab's websocket
-// (socket.js turns them into `tetherlab:sweep` window events). When it is done the map is drawn as
-// a table of coloured cells: the median over seeds of the chosen figure, a cross where the fixed
-// gain diverged in more than half the seeds. Clicking a cell loads the flight that stands for it
-// (its parameters and seed) into the live lab and flies it.
+// The form starts with the sweep the server proposes (GET /api/sweeps `default`: tether density
+// against the motor limit on the heavy-tether preset). A sweep starts from a preset's values or
+// from the live flight's (the server takes them when it starts); the axes come from the
+// parameter spec (GET /api/spec), titled with their label and unit. A sweep runs on the server,
+// outside the 50 Hz loop; its progress arrives as `sweep` messages on the lab's websocket
+// (socket.js turns them into `tetherlab:sweep` window events) and shows as flights done out of
+// the total. When it is done the map is drawn as a table of coloured cells: the median over
+// seeds of the chosen figure. The fixed/adaptive ratio is coloured by the server on a log scale
+// centred on 1 (the same colours as the offline report); a cross marks cells where the fixed gain
+// diverged in more than half the seeds, hatching the cells whose flights cannot climb to the
+// altitude target. Clicking a cell loads the flight that stands for it into the live lab and
+// flies it; "show" on a finished sweep draws its map and puts its form back.
 
 const $ = (sel) => document.querySelector(sel);
 const CHANNELS = ["roll", "pitch", "yaw", "alt"];
-const METRICS = {
+export const METRICS = {
+  ratio: "fixed / adaptive RMS (above 1: adaptation pays)",
   adaptive_rms: "adaptive RMS error",
   fixed_rms: "fixed-gain RMS error",
-  ratio: "fixed / adaptive RMS (above 1: adaptation pays)",
   fixed_diverged_fraction: "fixed gain diverged (fraction of seeds)",
 };
-// Viridis, five stops: low is dark blue, high is yellow.
+// Viridis, five stops: low is dark blue, high is yellow (the linear maps).
 const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
+// The hatching of a cell that cannot climb to the altitude target.
+const HATCH = "repeating-linear-gradient(135deg, rgba(0, 0, 0, 0.45) 0 2px, transparent 2px 7px)";
+const LIVE = ""; // the scenario select's value for "the live flight"
 
 // Control requests carry the page's ?token= (a server started with TETHERLAB_TOKEN); the cookie
 // set by the first such request works too.
@@ -40,7 +48,7 @@ async function api(method, path, body) {
   return data;
 }
 
-function colour(t) {
+function viridis(t) {
   if (!Number.isFinite(t)) return "#dddddd";
   const x = Math.min(Math.max(t, 0), 1) * (VIRIDIS.length - 1);
   const i = Math.min(Math.floor(x), VIRIDIS.length - 2);
@@ -70,6 +78,12 @@ export function parseAxis(name, text, kind) {
   return { name, values };
 }
 
+// The text of an axis in the form: the inverse of parseAxis.
+export function axisText(axis) {
+  if (axis.values) return axis.values.map(String).join(",");
+  return `${axis.start}:${axis.stop}:${axis.count}`;
+}
+
 function defaultValues(p, live) {
   if (p.kind === "choice") return (p.choices || []).join(",");
   if (p.kind === "boolean") return "true,false";
@@ -78,6 +92,16 @@ function defaultValues(p, live) {
   const hi = p.max ?? 1;
   if (hi - lo <= 100) return `${lo}:${hi}:5`;
   return Number.isFinite(v) ? `${v / 2},${v},${v * 2}` : `${lo}`;
+}
+
+// An axis value as short as it is exact to four digits: 0.25, 1.75, 2000.
+function tick(v) {
+  return typeof v === "number" ? String(Number(v.toPrecision(4))) : String(v);
+}
+
+function gradient(stops) {
+  return `linear-gradient(to right, ${stops.map(([t, c]) => `${c} ${(100 * t).toFixed(1)}%`)
+    .join(", ")})`;
 }
 
 class SweepsView {
@@ -92,7 +116,8 @@ class SweepsView {
     this.mapBox = $("#sweep-map");
     this.metric = $("#sweep-metric");
     this.channel = $("#sweep-channel");
-    // What the running (or shown) sweep holds fixed: the live settings that differ from its preset.
+    this.scenario = $("#sweep-scenario");
+    // What the running (or shown) sweep holds fixed: the settings that differ from its preset.
     this.fixed = document.createElement("p");
     this.fixed.id = "sweep-fixed";
     this.fixed.className = "eq";
@@ -110,16 +135,20 @@ class SweepsView {
     for (const [key, label] of Object.entries(METRICS)) this.metric.add(new Option(label, key));
     for (const ch of CHANNELS) this.channel.add(new Option(ch, ch));
     this.metric.addEventListener("change", () => this.draw());
-    this.channel.addEventListener("change", () => this.showMap(this.record));
+    this.channel.addEventListener("change", () => this.showMap(this.record, false));
     this.form.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.start();
     });
     $("#sweep-cancel").addEventListener("click", () => this.cancel());
     window.addEventListener("tetherlab:sweep", (ev) => this.onProgress(ev.detail.sweep));
-    const [spec, live] = await Promise.all([api("GET", "/api/spec"), api("GET", "/api/params")]);
+    const [spec, live, presets, listing] = await Promise.all([
+      api("GET", "/api/spec"), api("GET", "/api/params"), api("GET", "/api/presets"),
+      api("GET", "/api/sweeps")]);
     this.spec = spec.filter((p) => p.kind !== "boolean" || p.name !== "twin");
     this.live = live;
+    this.scenario.add(new Option("the live flight", LIVE));
+    for (const p of presets.presets) this.scenario.add(new Option(`preset ${p.name}`, p.name));
     for (const which of ["x", "y"]) {
       const select = $(`#sweep-${which}`);
       select.add(new Option("(none)", ""));
@@ -131,14 +160,26 @@ class SweepsView {
         $(`#sweep-${which}-values`).value = p ? defaultValues(p, this.live) : "";
       });
     }
-    $("#sweep-x").value = "tether_density_kg_per_m";
-    $("#sweep-x").dispatchEvent(new Event("change"));
-    const listing = await api("GET", "/api/sweeps");
+    this.defaultRequest = listing.default;
+    this.fillForm(listing.default);
     this.list(listing.sweeps);
     this.onProgress(listing.current, false);
     if (listing.current.state !== "running" && listing.sweeps.length) {
-      this.showMap(listing.sweeps[0]);
+      this.showMap(listing.sweeps[0], false);
     }
+  }
+
+  // Put a sweep's request (the POST body: scenario, axes, seeds, duration_s) into the form.
+  fillForm(request) {
+    if (!request) return;
+    this.scenario.value = request.scenario ?? LIVE;
+    const axes = request.axes || [];
+    ["x", "y"].forEach((which, i) => {
+      $(`#sweep-${which}`).value = axes[i]?.name ?? "";
+      $(`#sweep-${which}-values`).value = axes[i] ? axisText(axes[i]) : "";
+    });
+    $("#sweep-seeds").value = String(request.seeds ?? 1);
+    $("#sweep-duration").value = String(request.duration_s ?? 20);
   }
 
   axes() {
@@ -158,6 +199,7 @@ class SweepsView {
       seeds: Number($("#sweep-seeds").value),
       duration_s: Number($("#sweep-duration").value),
     };
+    if (this.scenario.value !== LIVE) body.scenario = this.scenario.value;
     try {
       this.onProgress(await api("POST", "/api/sweeps", body));
     } catch (err) {
@@ -183,25 +225,28 @@ class SweepsView {
     this.showFixed(s.spec);
     const running = s.state === "running";
     this.form.dataset.state = s.state;
+    this.bar.dataset.done = String(s.done);
+    this.bar.dataset.total = String(s.total);
     $("#sweep-start").disabled = running;
     $("#sweep-cancel").disabled = !running;
     this.bar.max = Math.max(s.total, 1);
     this.bar.value = s.done;
+    const count = `${s.done} / ${s.total} flights`;
     if (running) {
       const rate = s.elapsed_s > 0 ? s.done / s.elapsed_s : 0;
-      const left = rate > 0 ? `, ${Math.ceil((s.total - s.done) / rate)} s left` : "";
-      this.say(`running: ${s.done} of ${s.total} flights${left}`);
+      const left = rate > 0 ? `, about ${Math.ceil((s.total - s.done) / rate)} s left` : "";
+      this.say(`running: ${count}${left}`);
     } else if (s.state === "idle") {
       this.say(`no sweep yet (at most ${s.max_flights} flights)`);
     } else {
-      this.say(`${s.state}: ${s.done} of ${s.total} flights in ${s.elapsed_s.toFixed(1)} s` +
+      this.say(`${s.state}: ${count} in ${s.elapsed_s.toFixed(1)} s` +
                `${s.error ? ` — ${s.error}` : ""}`);
     }
     if (s.state === "done" && fetchWhenDone && s.id && s.id !== this.record?.id) {
       api("GET", "/api/sweeps").then((listing) => {
         this.list(listing.sweeps);
         const rec = listing.sweeps.find((r) => r.id === s.id);
-        if (rec) this.showMap(rec);
+        if (rec) this.showMap(rec, false);
       }).catch((err) => this.say(err.message));
     }
   }
@@ -210,23 +255,26 @@ class SweepsView {
     const ul = $("#sweep-list");
     ul.replaceChildren(...sweeps.map((r) => {
       const li = document.createElement("li");
+      li.dataset.id = r.id;
       const axes = Object.entries(r.spec.grids).map(([k, v]) => `${k} (${v.length})`).join(" × ");
       const show = document.createElement("button");
       show.type = "button";
-      show.className = "small";
+      show.className = "small sweep-show";
       show.textContent = "show";
-      show.addEventListener("click", () => this.showMap(r));
+      show.title = "draw this sweep's map and put its settings back in the form";
+      show.addEventListener("click", () => this.showMap(r, true));
       const link = document.createElement("a");
       link.href = r.parquet;
       link.download = `sweep-${r.id}.parquet`;
       link.textContent = "Parquet";
-      li.append(`${r.id}: ${axes || "no axis"}, ${r.spec.seeds} seeds, ${r.flights} flights `,
-                show, " ", link);
+      li.append(`${r.id}: ${r.spec.scenario}, ${axes || "no axis"}, ${r.spec.seeds} seeds, ` +
+                `${r.flights} flights `, show, " ", link);
+      li.title = r.command ? `on the command line: ${r.command}` : "";
       return li;
     }));
   }
 
-  async showMap(record) {
+  async showMap(record, restoreForm) {
     if (!record) return;
     const axes = Object.keys(record.spec.grids);
     const q = new URLSearchParams({ channel: this.channel.value || "roll" });
@@ -236,6 +284,7 @@ class SweepsView {
       this.map = await api("GET", `/api/sweeps/${record.id}/map?${q}`);
       this.record = record;
       this.showFixed(record.spec);
+      if (restoreForm) this.fillForm(record.request);
       $("#sweep-map-controls").hidden = false;
       this.draw();
     } catch (err) {
@@ -243,69 +292,146 @@ class SweepsView {
     }
   }
 
+  // The colour of each cell and the legend of the chosen metric.
+  colouring(key) {
+    const m = this.map;
+    if (key === "ratio") {
+      const s = m.ratio_scale;
+      return {
+        cell: (iy, ix) => m.ratio_colour[iy][ix] ?? "#dddddd",
+        light: (iy, ix) => {
+          const v = m.ratio[iy][ix];
+          return !(Number.isFinite(v) && Math.abs(Math.log10(v)) > 0.6 * s.decades);
+        },
+        legend: this.legend(s.colorscale, s.positions, s.labels.map((t, i) =>
+          (i === 0 ? `≤ ${t}` : i === s.labels.length - 1 ? `≥ ${t}` : t)),
+        "fixed / adaptive RMS, log scale: blue, the fixed gain does better; red, adaptation pays"),
+      };
+    }
+    const flat = m[key].flat().filter(Number.isFinite);
+    let [lo, hi] = [Math.min(...flat), Math.max(...flat)];
+    if (key === "fixed_diverged_fraction") [lo, hi] = [0, 1];
+    const span = hi > lo ? hi - lo : 1;
+    const t = (iy, ix) => (Number.isFinite(m[key][iy][ix]) ? (m[key][iy][ix] - lo) / span : NaN);
+    const stops = VIRIDIS.map((_, i) => [i / (VIRIDIS.length - 1), viridis(i / (VIRIDIS.length - 1))]);
+    return {
+      cell: (iy, ix) => viridis(t(iy, ix)),
+      light: (iy, ix) => !(t(iy, ix) > 0.6),
+      legend: this.legend(stops, [0, 1], [fmt(lo), fmt(hi)], METRICS[key]),
+    };
+  }
+
+  legend(stops, positions, labels, title) {
+    const box = document.createElement("div");
+    box.id = "sweep-legend";
+    box.className = "sweep-legend";
+    box.style.cssText = "margin: 6px 0 2px; max-width: 520px; font-size: 0.8rem;";
+    const bar = document.createElement("div");
+    bar.className = "sweep-legend-bar";
+    bar.style.cssText = `height: 12px; border: 1px solid #999; background: ${gradient(stops)};`;
+    const ticks = document.createElement("div");
+    ticks.style.cssText = "position: relative; height: 1.3em;";
+    positions.forEach((p, i) => {
+      const mark = document.createElement("span");
+      mark.className = "sweep-legend-tick";
+      mark.dataset.position = String(p);
+      mark.textContent = labels[i];
+      const shift = p <= 0 ? "0" : p >= 1 ? "-100%" : "-50%";
+      mark.style.cssText = `position: absolute; left: ${100 * p}%; white-space: nowrap; ` +
+        `transform: translateX(${shift});`;
+      ticks.append(mark);
+    });
+    const caption = document.createElement("div");
+    caption.textContent = title;
+    box.append(bar, ticks, caption);
+    return box;
+  }
+
   draw() {
     const m = this.map;
     if (!m) return;
-    const key = this.metric.value || "adaptive_rms";
+    const key = this.metric.value || "ratio";
+    const colours = this.colouring(key);
     const z = m[key];
-    const flat = z.flat().filter(Number.isFinite);
-    let lo = Math.min(...flat);
-    let hi = Math.max(...flat);
-    if (key === "fixed_diverged_fraction") [lo, hi] = [0, 1];
-    const span = hi > lo ? hi - lo : 1;
     const xs = m.x ? m.x.values : ["all"];
     const ys = m.y ? m.y.values : ["all"];
     const table = document.createElement("table");
     table.className = "sweep-heatmap";
     table.id = "sweep-heatmap";
+    table.style.borderCollapse = "collapse";
     const caption = document.createElement("p");
     caption.className = "sweep-caption";
     caption.textContent = `${METRICS[key]}, ${m.channel}: median over ${m.seeds} seed(s). ` +
-      "× : the fixed gain diverged in more than half. Click a cell to fly it live.";
-    // Rows from the highest y value down, like a plot's axis.
+      "× : the fixed gain diverged in more than half. Hatched: the rotors cannot carry the " +
+      `tether up to the ${fmt(m.alt_target_m)} m target. Click a cell to fly it live.`;
+    // Rows from the highest y value down, like a plot's axis; the y title runs up the left.
     for (let iy = ys.length - 1; iy >= 0; iy--) {
       const tr = table.insertRow();
+      if (iy === ys.length - 1) {
+        const title = document.createElement("th");
+        title.rowSpan = ys.length;
+        title.id = "sweep-y-title";
+        title.className = "sweep-axis-title";
+        title.textContent = m.y ? m.y.title : "";
+        title.style.cssText = "writing-mode: vertical-rl; transform: rotate(180deg); " +
+          "font-weight: normal; padding: 0 6px;";
+        tr.append(title);
+      }
       const th = document.createElement("th");
       th.scope = "row";
-      th.textContent = m.y ? fmt(ys[iy]) : "";
+      th.textContent = m.y ? tick(ys[iy]) : "";
+      th.style.cssText = "font-weight: normal; text-align: right; padding-right: 4px;";
       tr.append(th);
       xs.forEach((_, ix) => {
         const td = tr.insertCell();
+        td.style.padding = "0";
         const v = z[iy][ix];
+        const climbs = !m.cannot_climb[iy][ix];
         const b = document.createElement("button");
         b.type = "button";
         b.className = "sweep-cell";
         b.dataset.ix = String(ix);
         b.dataset.iy = String(iy);
         b.dataset.value = v === null ? "" : String(v);
-        const t = Number.isFinite(v) ? (v - lo) / span : NaN;
-        b.style.background = colour(t);
-        b.style.color = t > 0.6 ? "#111" : "#fff";
-        b.style.minWidth = "64px";
-        b.style.padding = "8px 4px";
-        b.style.border = "1px solid #fff";
+        b.dataset.ratio = m.ratio[iy][ix] === null ? "" : String(m.ratio[iy][ix]);
+        b.dataset.fails = String(Boolean(m.fixed_fails[iy][ix]));
+        b.dataset.cannotClimb = String(!climbs);
+        const colour = colours.cell(iy, ix);
+        b.dataset.colour = colour;
+        b.style.backgroundColor = colour;
+        if (!climbs) b.style.backgroundImage = HATCH;
+        b.style.color = colours.light(iy, ix) ? "#111" : "#fff";
+        b.style.cssText += "min-width: 46px; padding: 7px 2px; border: 1px solid #fff; " +
+          "font-size: 0.75rem; cursor: pointer;";
         b.textContent = `${fmt(v)}${m.fixed_fails[iy][ix] ? " ×" : ""}`;
         const cell = m.member[iy][ix];
+        const ceiling = climbs ? "" : `; cannot climb above ${m.ceiling_m[iy][ix].toFixed(1)} m`;
         b.title = `${Object.entries(cell.params).map(([k, val]) => `${k} = ${fmt(val)}`)
-          .join(", ")}; seed ${cell.seed}: fly it live`;
+          .join(", ")}${ceiling}; seed ${cell.seed}: fly it live`;
         b.addEventListener("click", () => this.fly(cell));
         td.append(b);
       });
     }
     const foot = table.insertRow();
-    foot.append(document.createElement("th"));
+    foot.append(document.createElement("th"), document.createElement("th"));
     for (const x of xs) {
       const th = document.createElement("th");
       th.scope = "col";
-      th.textContent = fmt(x);
+      th.textContent = tick(x);
+      th.style.fontWeight = "normal";
       foot.append(th);
     }
-    const axisNote = document.createElement("p");
-    axisNote.className = "eq";
-    axisNote.textContent = `x: ${m.x ? m.x.name : "–"}; y: ${m.y ? m.y.name : "–"}; ` +
-      `colour from ${fmt(lo)} to ${fmt(hi)}.`;
+    const titleRow = table.insertRow();
+    titleRow.append(document.createElement("th"), document.createElement("th"));
+    const xTitle = document.createElement("th");
+    xTitle.colSpan = xs.length;
+    xTitle.id = "sweep-x-title";
+    xTitle.className = "sweep-axis-title";
+    xTitle.textContent = m.x ? m.x.title : "all flights";
+    xTitle.style.fontWeight = "normal";
+    titleRow.append(xTitle);
     $("#sweep-download").href = this.record.parquet;
-    this.mapBox.replaceChildren(caption, table, axisNote);
+    this.mapBox.replaceChildren(caption, table, colours.legend);
   }
 
   // Load the flight that stands for a cell into the live lab and fly it: the sweep's settings

@@ -31,10 +31,12 @@ SECURED_TOKEN = "lab-token-0123456789"
 #: An origin ``secured_server`` accepts besides its own (``TETHERLAB_ALLOWED_ORIGINS``).
 SECURED_ALLOWED_ORIGIN = "http://lab.example:8443"
 
-#: Environment of every test server: no token, no extra origins, the 3D view on, whatever the
-#: developer's shell has set.
+#: Environment of every test server: no token, no extra origins, the 3D view on, flying from the
+#: start (``tetherlab serve --autostart``; a server of its own may set ``TETHERLAB_AUTOSTART`` to
+#: ``0`` to wait paused with the default lesson, as a fresh lab does), whatever the developer's
+#: shell has set.
 BASE_ENV: dict[str, str] = {"TETHERLAB_TOKEN": "", "TETHERLAB_ALLOWED_ORIGINS": "",
-                            "TETHERLAB_VISER": "1"}
+                            "TETHERLAB_VISER": "1", "TETHERLAB_AUTOSTART": "1"}
 
 
 def _request(base_url: str, method: str, path: str, body: dict[str, Any] | None = None,

@@ -8,10 +8,11 @@ from typing import Any
 from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, ValidationError
 
-from ..lab import LabUnavailableError
+from ..lab import LabConflictError, LabUnavailableError
 from ..schemas import (
     AccessResponse,
     ControlRequest,
+    ErrorResponse,
     OrjsonResponse,
     PresetRequest,
     PresetsResponse,
@@ -28,22 +29,38 @@ router = APIRouter(tags=["control"])
 _ERRORS = error_responses(400, 403, 408, 413, 415, 422, 503)
 
 
-def _body_openapi(model: type[BaseModel], example: dict[str, Any]) -> dict[str, Any]:
+#: The answer to a request the lab's present state rules out (e.g. the timeline while running).
+CONFLICT = {409: {"model": ErrorResponse,
+                  "description": "not now: the lab's state rules it out (the reason says why)"}}
+
+
+def body_openapi(model: type[BaseModel], example: dict[str, Any], *,
+                 required: bool = True) -> dict[str, Any]:
     """``openapi_extra`` documenting a JSON body that the route parses itself (after the token)."""
-    return {"requestBody": {"required": True, "content": {"application/json": {
+    return {"requestBody": {"required": required, "content": {"application/json": {
         "schema": model.model_json_schema(), "example": example}}}}
 
 
-async def _parsed(request: Request, model: type[BaseModel]) -> Any:
+async def _parsed(request: Request, model: type[BaseModel], optional: bool) -> Any:
     """The body validated as ``model``; ValueError / ValidationError as for any bad input."""
+    if optional and not await request.body():
+        return model.model_validate({})
     data = await read_json_object(request)
     return model.model_validate(data)
 
 
-async def _run(request: Request, model: type[BaseModel], call: Any) -> Any:
-    """``call(body)`` (a state, checked by the route's response model) or the refusal."""
+async def run_action(request: Request, model: type[BaseModel], call: Any, *,
+                     optional: bool = False) -> Any:
+    """``call(body)`` (checked by the route's response model) or the refusal: 422 for bad input,
+    409 when the lab's state rules the action out, 503 without the loop.
+
+    Parameters
+    ----------
+    optional : bool
+        An empty body reads as ``{}``.
+    """
     try:
-        body = await _parsed(request, model)
+        body = await _parsed(request, model, optional)
         return call(body)
     except ValidationError as exc:
         errors = [{**e, "loc": ("body", *e.get("loc", ()))} for e in exc.errors()]
@@ -51,8 +68,16 @@ async def _run(request: Request, model: type[BaseModel], call: Any) -> Any:
     except LabUnavailableError as exc:
         return OrjsonResponse({"detail": value_error_detail(str(exc), where="server")},
                               status_code=503)
+    except LabConflictError as exc:
+        return refusal(exc, 409)
     except ValueError as exc:
-        return OrjsonResponse({"detail": value_error_detail(str(exc))}, status_code=422)
+        return refusal(exc, 422)
+
+
+def refusal(exc: Exception, status: int, where: str = "body") -> OrjsonResponse:
+    """The error answer for a ``"<field>: <reason>"`` exception."""
+    return OrjsonResponse({"detail": value_error_detail(str(exc), where=where)},
+                          status_code=status)
 
 
 @router.get("/state", response_model=State, responses=error_responses(403, 503))
@@ -63,26 +88,26 @@ async def get_state(lab: LabDep) -> Any:
 
 @router.post("/control", response_model=State, responses=_ERRORS,
              dependencies=[Depends(require_token)],
-             openapi_extra=_body_openapi(ControlRequest, {"action": "reset", "seed": 7}))
+             openapi_extra=body_openapi(ControlRequest, {"action": "reset", "seed": 7}))
 async def control(request: Request, lab: LabDep) -> Any:
     """``start`` | ``pause`` | ``step`` (pause, then one frame) | ``reset`` (t = 0, optional seed).
 
     Body: ``{"action": ..., "seed": optional}`` (:class:`~app.schemas.ControlRequest`), read only
     after the token check.
     """
-    return await _run(request, ControlRequest,
+    return await run_action(request, ControlRequest,
                       lambda body: lab.run_control(body.action, body.seed))
 
 
 @router.post("/preset", response_model=State, responses=_ERRORS,
              dependencies=[Depends(require_token)],
-             openapi_extra=_body_openapi(PresetRequest, {"name": "paper"}))
+             openapi_extra=body_openapi(PresetRequest, {"name": "paper"}))
 async def preset(request: Request, lab: LabDep) -> Any:
     """Restart the flight from a named scenario (always with the fixed-gain twin).
 
     Body: ``{"name": ..., "seed": optional}`` (:class:`~app.schemas.PresetRequest`).
     """
-    return await _run(request, PresetRequest, lambda body: lab.preset(body.name, body.seed))
+    return await run_action(request, PresetRequest, lambda body: lab.preset(body.name, body.seed))
 
 
 @router.get("/presets", response_model=PresetsResponse, responses=error_responses(403))

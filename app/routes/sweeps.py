@@ -25,11 +25,13 @@ from ..schemas import (
     value_error_detail,
 )
 from ..sweeps import (
+    DEFAULT_REQUEST,
     MAX_DURATION_S,
     SweepBusyError,
     SweepManager,
     SweepNotFoundError,
     api_message,
+    cli_command,
     spec_from_live,
 )
 from .deps import LabDep, read_json_object, require_token
@@ -59,9 +61,13 @@ class SweepAxis(BaseModel):
 
 
 class SweepRequest(BaseModel):
-    """``POST /api/sweeps``: up to two axes over the live parameters, seeds, duration, sets."""
+    """``POST /api/sweeps``: up to two axes over the live parameters (or over a preset's, with
+    ``scenario``), seeds, duration, sets."""
 
     model_config = ConfigDict(extra="forbid")
+    scenario: str | None = Field(
+        None, max_length=64, description="a preset to sweep from (its values, not the live "
+        "flight's); absent: the live flight's preset and parameters")
     axes: list[SweepAxis] = Field(default_factory=list, max_length=2)
     seeds: int = Field(1, ge=1, le=1000)
     duration_s: float = Field(20.0, gt=0.0, le=MAX_DURATION_S)
@@ -91,14 +97,38 @@ class SweepRecord(BaseModel):
     wall_time_s: float
     flight_s_per_s: float | None
     live: dict[str, Any]
+    request: dict[str, Any]
+    command: str
     parquet: str
 
 
 class SweepList(BaseModel):
-    """``GET /api/sweeps``."""
+    """``GET /api/sweeps``: ``default`` is the sweep the form proposes (a ``POST`` body) and
+    ``default_command`` the same sweep on the command line."""
 
     current: SweepStatus
     sweeps: list[SweepRecord]
+    default: dict[str, Any]
+    default_command: str
+
+
+def _inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
+    """``schema`` with every ``#/$defs/...`` reference replaced by its definition and ``$defs``
+    dropped: pydantic's references are local to its own document and do not resolve inside
+    the OpenAPI document they are pasted into (the models here are not recursive)."""
+    defs = schema.get("$defs", {})
+
+    def walk(node: Any) -> Any:
+        if isinstance(node, dict):
+            ref = node.get("$ref")
+            if isinstance(ref, str) and ref.startswith("#/$defs/"):
+                return walk(defs[ref.removeprefix("#/$defs/")])
+            return {k: walk(v) for k, v in node.items() if k != "$defs"}
+        if isinstance(node, list):
+            return [walk(v) for v in node]
+        return node
+
+    return walk(schema)
 
 
 def get_sweeps(request: Request, lab: LabDep) -> SweepManager:
@@ -126,18 +156,15 @@ def _refusal(exc: Exception) -> OrjsonResponse:
 @router.get("/sweeps", response_model=SweepList, responses=error_responses(503))
 async def list_sweeps(sweeps: SweepsDep) -> Any:
     """The running (or last) sweep and every finished one, newest first."""
-    return {"current": sweeps.status(), "sweeps": sweeps.finished()}
+    return {"current": sweeps.status(), "sweeps": sweeps.finished(), "default": DEFAULT_REQUEST,
+            "default_command": cli_command(DEFAULT_REQUEST)}
 
 
 @router.post("/sweeps", response_model=SweepStatus, status_code=202,
              responses=_CHANGE_ERRORS, dependencies=[Depends(require_token)],
              openapi_extra={"requestBody": {"required": True, "content": {"application/json": {
-                 "schema": SweepRequest.model_json_schema(),
-                 "example": {"axes": [{"name": "tether_density_kg_per_m",
-                                       "values": [0.2, 1, 2]},
-                                      {"name": "wind_speed_mps", "start": 0, "stop": 8,
-                                       "count": 5}],
-                             "seeds": 4, "duration_s": 20}}}}})
+                 "schema": _inline_refs(SweepRequest.model_json_schema()),
+                 "example": DEFAULT_REQUEST}}}})
 async def start_sweep(request: Request, lab: LabDep, sweeps: SweepsDep) -> Any:
     """Start a sweep over up to two axes from the live parameters (one at a time, capped).
 
@@ -149,8 +176,8 @@ async def start_sweep(request: Request, lab: LabDep, sweeps: SweepsDep) -> Any:
         spec, live = spec_from_live(
             lab.control.sim.config, lab.control.preset_name,
             axes=[a.model_dump(exclude_none=True) for a in body.axes], seeds=body.seeds,
-            duration_s=body.duration_s, sets=body.sets)
-        return sweeps.start(spec, live=live)
+            duration_s=body.duration_s, sets=body.sets, scenario=body.scenario)
+        return sweeps.start(spec, live=live, request=body.model_dump(exclude_none=True))
     except (ValidationError, SweepBusyError, ValueError) as exc:
         return _refusal(exc)
 

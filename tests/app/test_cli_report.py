@@ -42,8 +42,9 @@ def _run(tmp_path: Path, name: str, *extra: str) -> Path:
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # Without the twin that a lesson's scenario flies by default: the plain summary.
     return _run(tmp_path_factory.mktemp("cli"), "paper", "--scenario", "paper",
-                "--duration", "10")
+                "--duration", "10", "--no-twin")
 
 
 @pytest.fixture(scope="module")

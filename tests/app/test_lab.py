@@ -7,6 +7,7 @@ import ast
 import asyncio
 import itertools
 import json
+import threading
 from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from pathlib import Path
@@ -15,8 +16,10 @@ from typing import Any
 import pytest
 
 from app import control
+from app import lab as lab_module
 from app.lab import Lab, LabUnavailableError
-from sim_core import scenarios
+from sim_core import Simulation, lessons, scenarios
+from sim_core.summary import summarize_lesson
 
 APP = Path(__file__).resolve().parents[2] / "app"
 
@@ -204,3 +207,162 @@ def test_the_loop_keeps_real_time_at_x1() -> None:
     state = _run(scenario)
     assert state["running"] and state["error"] is None
     assert 0.7 <= state["rtf"] <= 1.1, state
+
+
+# -- lessons ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def short_lesson(monkeypatch: pytest.MonkeyPatch) -> lessons.Lesson:
+    """The default lesson cut to 0.5 s (25 frames), registered as ``short``."""
+    lesson = replace(lessons.LESSONS[lessons.DEFAULT], name="short", duration_s=0.5)
+    monkeypatch.setitem(lessons.LESSONS, "short", lesson)
+    monkeypatch.setattr(lessons, "NAMES", (*lessons.NAMES, "short"))
+    return lesson
+
+
+async def _until_done(lab: Lab) -> None:
+    for _ in range(1200):  # steps, not seconds: a loaded machine runs slower
+        if lab.lesson is not None and lab.lesson.state == "done":
+            return
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"the lesson did not end: {lab.lesson_current()}")
+
+
+def _cli_summary(lesson: lessons.Lesson) -> dict[str, Any]:
+    """What ``tetherlab run --scenario PRESET --seed S --duration D`` summarises (with the twin,
+    as a lesson flies): columns are views of the run's rows."""
+    config = control.live_config(lesson.preset)
+    sim = Simulation(config, seed=lesson.seed)
+    data = sim.run(round(lesson.duration_s / config.sample_time_s))
+    columns = {name: data[:, i] for i, name in enumerate(sim.field_names)}
+    return summarize_lesson(columns, config, lesson)
+
+
+def test_a_fresh_lab_waits_paused_at_t0_with_the_default_lesson_ready() -> None:
+    default = lessons.LESSONS[lessons.DEFAULT]
+    lab = Lab()
+    state = lab.hello()["state"]
+    assert state["running"] is False and state["t_s"] == 0.0 and state["frames"] == 0
+    assert (state["preset"], state["seed"]) == (default.preset, default.seed)
+    assert state["lesson"] == {"name": default.name, "duration_s": default.duration_s,
+                               "state": "ready"}
+    assert state["mode"] == "live" and state["replay"] is None and state["cursor_t_s"] is None
+    current = lab.lesson_current()
+    assert current["state"] == "ready" and current["title"] == default.title
+    assert "summary" not in current and "report_url" not in current
+    # --autostart: the same flight, flying freely (no lesson to end it).
+    flying = Lab(running=True)
+    assert flying.state()["lesson"] is None and flying.lesson_current()["state"] == "idle"
+    assert flying.state()["preset"] == default.preset
+
+
+def test_a_lesson_at_x10_ends_on_its_last_step_with_the_clis_summary(
+        short_lesson: lessons.Lesson) -> None:
+    async def scenario() -> tuple[dict[str, Any], dict[str, Any], int, list[dict[str, Any]]]:
+        lab = Lab()
+        await lab.start()
+        try:
+            lab.update_params({"speed": 10})  # ten steps a tick: the end falls inside a tick
+            started = lab.run_lesson("short")
+            assert started["state"] == "running" and started["t_s"] == 0.0
+            await _until_done(lab)
+            return lab.state(), lab.lesson_current(), len(lab.history), lab.timeline()["marks"]
+        finally:
+            await lab.stop()
+
+    state, current, frames, marks = _run(scenario)
+    n = round(short_lesson.duration_s / 0.02)
+    assert frames == n and not state["running"]
+    assert current["t_s"] == pytest.approx(short_lesson.duration_s)
+    assert state["lesson"] == {"name": "short", "duration_s": 0.5, "state": "done"}
+    summary = dict(current["summary"])
+    assert summary.pop("changed") is False
+    assert summary == _cli_summary(short_lesson)
+    assert summary["duration_s"] == pytest.approx(short_lesson.duration_s)
+    assert [c["text"] for c in summary["claims"]] == [c.text for c in short_lesson.claims]
+    assert current["report_url"] == "/api/lessons/current/report.html"
+    assert [(m["kind"], m["t_s"]) for m in marks] == [("preset", 0.0), ("lesson", 0.0),
+                                                      ("lesson", pytest.approx(0.5))]
+
+
+def test_the_summary_is_computed_off_the_loop(short_lesson: lessons.Lesson,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    threads: list[int] = []
+    original = lab_module._lesson_summary
+
+    def spy(*args: Any) -> Any:
+        threads.append(threading.get_ident())
+        return original(*args)
+
+    monkeypatch.setattr(lab_module, "_lesson_summary", spy)
+
+    async def scenario() -> None:
+        lab = Lab()
+        await lab.start()
+        try:
+            lab.update_params({"speed": 10})
+            lab.run_lesson("short")
+            await _until_done(lab)
+        finally:
+            await lab.stop()
+
+    _run(scenario)
+    assert threads and threads[0] != threading.get_ident()
+
+
+def test_a_parameter_change_keeps_the_lesson_marked_and_changed(
+        short_lesson: lessons.Lesson) -> None:
+    async def scenario() -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        lab = Lab()
+        await lab.start()
+        try:
+            lab.run_lesson("short")
+            lab.run_control("pause")  # no await in between: no step was taken
+            assert lab.lesson_current()["state"] == "paused"
+            for _ in range(5):
+                lab.run_control("step")
+            lab.update_params({"tether_density_kg_per_m": 0.3, "speed": 10})
+            assert lab.lesson_current()["state"] == "paused"
+            lab.run_control("start")
+            await _until_done(lab)
+            return lab.lesson_current(), lab.timeline()["marks"]
+        finally:
+            await lab.stop()
+
+    current, marks = _run(scenario)
+    assert current["state"] == "done" and current["changed"] is True
+    assert current["summary"]["changed"] is True
+    params = [m for m in marks if m["kind"] == "param"]
+    assert params == [{"t_s": pytest.approx(0.1), "kind": "param",
+                       "text": "tether_density_kg_per_m = 0.3"}]  # SI, speed is no parameter
+
+
+def test_restarts_end_a_lesson_unless_they_restart_its_own_flight() -> None:
+    async def scenario() -> None:
+        lab = Lab()
+        await lab.start()
+        default = lessons.LESSONS[lessons.DEFAULT]
+        try:
+            lab.run_control("step")  # a step starts the lesson, paused
+            assert lab.lesson_current()["state"] == "paused"
+            assert [m["kind"] for m in lab.timeline()["marks"]] == ["preset", "lesson"]
+            state = lab.run_control("reset")  # the lesson's own flight again: ready
+            assert state["lesson"]["state"] == "ready" and state["t_s"] == 0.0
+            assert [m["kind"] for m in lab.timeline()["marks"]] == ["reset"]
+            assert lab.run_control("reset", default.seed)["lesson"]["state"] == "ready"
+            assert lab.run_control("reset", default.seed + 1)["lesson"] is None  # another seed
+            lab.run_lesson(default.name)
+            lab.run_control("pause")
+            lab.update_params({"noise_deg": 0.2})
+            assert lab.run_control("reset")["lesson"] is None  # other parameters
+            lab.run_lesson(default.name)
+            assert lab.preset("windy-climb")["lesson"] is None
+            epoch = lab.control.epoch
+            with pytest.raises(ValueError, match=r"^name: must be one of "):
+                lab.run_lesson("no-such-lesson")
+            assert lab.control.epoch == epoch and lab.state()["preset"] == "windy-climb"
+        finally:
+            await lab.stop()
+
+    _run(scenario)

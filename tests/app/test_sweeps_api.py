@@ -1,11 +1,16 @@
 """``/api/sweeps`` on the real server (uvicorn in a subprocess, with a lab token): the token, the
 cap, one sweep at a time, progress over the websocket, cancel, the list, the map, the Parquet,
-and the live stream's rate while a sweep flies."""
+the live stream's rate while a sweep flies, the default sweep and the form kept with a sweep, the
+OpenAPI document's references, and the sweep's process shut down with the server (SIGTERM and
+kill -9), its leftovers removed and its ids continued at the next start."""
 
 from __future__ import annotations
 
 import io
 import json
+import os
+import signal
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -19,7 +24,9 @@ import pyarrow.parquet as pq
 import pytest
 from websockets.sync.client import connect
 
-from app.sweeps import MAX_FLIGHTS
+from app.routes.sweeps import SweepRequest
+from app.server import free_port, spawn, stop, wait_healthy
+from app.sweeps import DEFAULT_REQUEST, MAX_FLIGHTS, PARTIAL_SUFFIX, cli_command
 from sim_core.sweep import SweepSpec, run_local
 
 TOKEN = "sweep-token-0123456789"
@@ -32,9 +39,11 @@ SMALL = {"axes": [{"name": "tether_density_kg_per_m", "values": [0.2, 2.0]}],
 @pytest.fixture(scope="module")
 def server(serve: Callable[..., ContextManager[str]],
            tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    env = {"TETHERLAB_TOKEN": TOKEN, "TETHERLAB_VISER": "0",
+    env = {"TETHERLAB_TOKEN": TOKEN, "TETHERLAB_VISER": "0", "TETHERLAB_AUTOSTART": "1",
            "TETHERLAB_SWEEP_DIR": str(tmp_path_factory.mktemp("sweeps") / "store")}
-    with serve("sweeps_api", env, startup_s=120.0, flying=True) as base:
+    with serve("sweeps_api", env, startup_s=120.0) as base:
+        # the live stream flies beside the sweeps (a fresh server may wait paused)
+        assert call(base, "POST", "/api/control", {"action": "start"}, AUTH)[0] == 200
         yield base
 
 
@@ -213,3 +222,197 @@ def test_the_store_is_the_configured_directory(server: str,
     assert listing["sweeps"], "no finished sweep"
     stores = list(Path(tmp_path_factory.getbasetemp()).glob("sweeps*/store"))
     assert any((s / listing["sweeps"][0]["id"] / "results.parquet").is_file() for s in stores)
+
+
+def test_every_reference_of_the_openapi_document_resolves(server: str) -> None:
+    status, doc = call(server, "GET", "/openapi.json")
+    assert status == 200
+    refs: list[str] = []
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            if isinstance(node.get("$ref"), str):
+                refs.append(node["$ref"])
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list):
+            for value in node:
+                walk(value)
+
+    walk(doc)
+    assert refs, "no reference at all: the walk is broken"
+    for ref in refs:
+        assert ref.startswith("#/"), ref
+        target: Any = doc
+        for part in ref[2:].split("/"):
+            part = part.replace("~1", "/").replace("~0", "~")
+            assert isinstance(target, dict) and part in target, f"{ref} does not resolve"
+            target = target[part]
+    body = doc["paths"]["/api/sweeps"]["post"]["requestBody"]["content"]["application/json"]
+    assert "$defs" not in json.dumps(body)
+    assert body["schema"]["properties"]["axes"]["items"]["properties"]["name"]["type"] == "string"
+
+
+def test_the_default_sweep_is_density_by_motor_limit_on_the_heavy_tether(server: str) -> None:
+    listing = call(server, "GET", "/api/sweeps")[1]
+    assert listing["default"] == DEFAULT_REQUEST
+    request = SweepRequest.model_validate(listing["default"])
+    assert request.scenario == "heavy-tether"
+    assert [a.name for a in request.axes] == ["tether_density_kg_per_m", "omega_max_radps"]
+    flights = request.seeds * int(np.prod([a.count or len(a.values or ()) for a in request.axes]))
+    assert flights <= MAX_FLIGHTS
+    assert listing["default_command"] == cli_command(DEFAULT_REQUEST)
+    assert listing["default_command"].startswith("tetherlab sweep --scenario heavy-tether ")
+
+
+def test_a_sweep_from_a_preset_keeps_its_form(server: str) -> None:
+    body = {"scenario": "heavy-tether",
+            "axes": [{"name": "tether_density_kg_per_m", "values": [0.5, 2.5]},
+                     {"name": "omega_max_radps", "start": 2000, "stop": 3500, "count": 2}],
+            "seeds": 1, "duration_s": 4.0}
+    status, started = call(server, "POST", "/api/sweeps", body, AUTH)
+    assert status == 202, started
+    assert started["total"] == 4 and started["spec"]["scenario"] == "heavy-tether"
+    # the preset's values, not the live flight's: nothing set besides the axes
+    assert started["spec"]["sets"] == {}
+    wait_state(server, {"done", "failed"})
+    record = call(server, "GET", f"/api/sweeps/{started['id']}")[1]
+    assert record["request"] == {**body, "sets": {}}
+    assert record["command"] == cli_command(record["request"])
+    heat = call(server, "GET", f"/api/sweeps/{started['id']}/map")[1]
+    assert heat["x"]["title"] == "Tether density ρ [kg/m]"
+    assert heat["y"]["title"] == "Motor limit ω_max [rad/s]"
+    assert heat["cannot_climb"] == [[False, True], [False, False]]
+    status, refused = call(server, "POST", "/api/sweeps", {**body, "scenario": "x" + SENTINEL},
+                           AUTH)
+    assert status == 422 and refused["detail"][0]["msg"].startswith("scenario: must be one of")
+    assert SENTINEL not in json.dumps(refused)
+
+
+# -- the sweep's process and the server's end ----------------------------------------------------
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat", encoding="utf-8") as f:
+                    stat = f.read()
+            except OSError:
+                continue
+            if int(stat.rpartition(")")[2].split()[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def _is_sweep(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            cmd = f.read()
+    except OSError:
+        return False
+    return b"spawn_main" in cmd
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", encoding="utf-8") as f:
+            return f.read().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _start_with_sweep(store: Path, log) -> tuple[Any, str, dict[str, Any], int]:
+    """A server on ``store`` with the BIG sweep flying; (process, base URL, status, child pid)."""
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    proc = spawn(port, log_file=log, env={"TETHERLAB_VISER": "0", "TETHERLAB_TOKEN": "",
+                                          "TETHERLAB_SWEEP_DIR": str(store)})
+    wait_healthy(base, proc, timeout_s=120.0)
+    status, started = call(base, "POST", "/api/sweeps", BIG)
+    assert status == 202, started
+    deadline = time.monotonic() + 60
+    while not (sweep := [p for p in _children(proc.pid) if _is_sweep(p)]):
+        assert time.monotonic() < deadline, "no sweep process"
+        time.sleep(0.05)
+    return proc, base, started, sweep[0]
+
+
+def _wait_gone(pid: int, timeout_s: float) -> float:
+    t0 = time.monotonic()
+    while _alive(pid) and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.01)
+    return time.monotonic() - t0
+
+
+def test_sigterm_stops_the_sweep_quietly_and_leaves_nothing_behind(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    with tempfile.TemporaryFile() as log:
+        proc, _, _started, child = _start_with_sweep(store, log)
+        try:
+            time.sleep(1.0)  # flying, its progress on the pipe
+            proc.send_signal(signal.SIGTERM)
+            # uvicorn re-raises the signal once it has shut down: -15 is its clean end
+            assert proc.wait(30) in (0, -signal.SIGTERM)
+        finally:
+            stop(proc)
+        gone_s = _wait_gone(child, 10.0)
+        log.seek(0)
+        output = log.read().decode("utf-8", "replace")
+    print(f"sweep process gone {gone_s:.2f} s after the server exited")
+    print(output[-1500:])
+    assert not _alive(child)
+    tail = output.partition("Finished server process")[2]
+    for bad in ("sweep failed", "BrokenPipe", "Traceback"):
+        assert bad not in tail, output
+    assert "Traceback" not in output, output
+    assert not any(store.iterdir()), [p.name for p in store.iterdir()]
+
+
+def test_kill_9_takes_the_sweep_down_and_the_next_server_tidies_and_continues(
+        tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    store.mkdir()
+    # a finished sweep of an earlier server, and the directory an old-style interruption left
+    done_id = "20240101T000000-041"
+    (store / done_id).mkdir()
+    local = run_local(SweepSpec(duration_s=1.0).validated(), workers=1)
+    from sim_core.sweep import write_outputs
+    write_outputs(store / done_id, local.spec, local, wall_s=1.0, executor="test")
+    (store / "20240101T000001-042").mkdir()
+    (store / "20240101T000001-042" / "dashboard.json").write_text("{}", encoding="utf-8")
+    with tempfile.TemporaryFile() as log:
+        proc, _, started, child = _start_with_sweep(store, log)
+        assert started["id"].endswith("-043"), started["id"]  # ids continue after the newest
+        assert not (store / "20240101T000001-042").exists()  # results-less leftovers go
+        try:
+            proc.kill()
+            proc.wait(10)
+            gone_s = _wait_gone(child, 10.0)
+        finally:
+            stop(proc)
+        print(f"sweep process gone {gone_s:.2f} s after kill -9 of the server")
+        assert not _alive(child)
+        # it took its partial directory with it; one a killed child would leave behind:
+        assert not (store / started["id"]).exists()
+        assert not [p.name for p in store.iterdir() if PARTIAL_SUFFIX in p.name]
+        orphan = store / f"20240101T000002-045{PARTIAL_SUFFIX}{proc.pid}"
+        orphan.mkdir()
+        (orphan / "dashboard.json").write_text("{}", encoding="utf-8")
+        # the next server removes it and lists only the finished sweep, its ids going on
+        port = free_port()
+        base = f"http://127.0.0.1:{port}"
+        proc = spawn(port, log_file=log, env={"TETHERLAB_VISER": "0", "TETHERLAB_TOKEN": "",
+                                              "TETHERLAB_SWEEP_DIR": str(store)})
+        try:
+            wait_healthy(base, proc, timeout_s=120.0)
+            status, again = call(base, "POST", "/api/sweeps", SMALL)
+            assert status == 202 and again["id"].endswith("-046"), again
+            assert not orphan.exists()
+            wait_state(base, {"done", "failed"})
+            listing = call(base, "GET", "/api/sweeps")[1]
+            assert [r["id"] for r in listing["sweeps"]] == [again["id"], done_id]
+        finally:
+            stop(proc)
+    assert sorted(p.name for p in store.iterdir()) == sorted([done_id, again["id"]])

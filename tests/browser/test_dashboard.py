@@ -31,8 +31,9 @@ pytestmark = pytest.mark.browser
 
 CHART_IDS = [
     "chart-roll", "chart-pitch", "chart-yaw", "chart-alt", "chart-rollpitch", "chart-mass",
-    "chart-M-rollpitch", "chart-M-yawalt", "chart-health", "chart-id-roll", "chart-id-pitch",
-    "chart-id-yaw", "chart-id-alt", "chart-rotors", "chart-wind",
+    "chart-M-rollpitch", "chart-M-yawalt", "chart-M-error", "chart-health", "chart-idsum-roll",
+    "chart-id-roll", "chart-idsum-pitch", "chart-id-pitch", "chart-idsum-yaw", "chart-id-yaw",
+    "chart-idsum-alt", "chart-id-alt", "chart-rotors", "chart-wind",
 ]
 
 
@@ -332,7 +333,8 @@ def test_controls_match_the_spec(dash: Dashboard) -> None:
     # Every control of the panel names its parameter; the run controls are the only others.
     unnamed = dash.js("""() => [...document.querySelectorAll('#controls input, #controls select')]
         .filter((el) => !el.dataset.param).map((el) => el.id)""")
-    assert sorted(unnamed) == ["preset", "seed"], unnamed
+    assert sorted(unnamed) == ["lesson-select", "preset", "replay-file", "replay-pick", "seed"], \
+        unnamed
 
 
 def test_angle_control_sends_radians_under_the_flat_name(dash: Dashboard) -> None:

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from browser_support import CHROMIUM, CHROMIUM_ARGS, block_external, wait_for
 
-from app.figures import FIGURES, figures, trace
+from app.figures import FIGURES, Derived, derived_columns, figures, plotly_figures, trace, values
 from app.report import build_figures
 from sim_core.telemetry import TWIN_PREFIX, field_names, schema
 
@@ -57,15 +57,77 @@ class Recording(Mapping[str, np.ndarray]):
 @pytest.mark.parametrize("twin", [True, False])
 def test_every_figure_names_only_schema_fields(twin: bool) -> None:
     names = set(field_names(twin))
-    figs = figures(twin)
+    figs = figures(twin, derived=True)
     assert [f.id for f in figs] == [f.id for f in FIGURES]  # no figure shows only the twin
     for fig in figs:
-        missing = sorted(fig.fields - names)
+        missing = sorted(fig.all_fields - names)
         assert missing == [], f"{fig.id} names fields the schema lacks: {missing}"
         assert all(p.traces for p in fig.panels), fig.id
     if not twin:
         assert not any(t.field.startswith(TWIN_PREFIX) for f in figs for p in f.panels
                        for t in p.traces)
+        assert not any(m.field.startswith(TWIN_PREFIX) for f in figs for m in f.markers)
+    # Without derived traces every trace is a schema field (what a renderer reading
+    # columns[field] needs), and the figures made only of derived traces are left out.
+    plain = figures(twin)
+    assert all(t.field in names for f in plain for p in f.panels for t in p.traces)
+    assert {f.id for f in FIGURES} - {f.id for f in plain} == {
+        f.id for f in FIGURES if all(t.derived for p in f.panels for t in p.traces)}
+
+
+def test_derived_traces_are_their_rules() -> None:
+    """The b-sum, 1 + a1 + a2 and M/M* - 1 (percent) from their columns; the sources named."""
+    rng = np.random.default_rng(0)
+    cols = {name: rng.uniform(0.5, 2.0, 20) for name in field_names(True)}
+    by_field = {t.field: t for f in FIGURES for p in f.panels for t in p.traces}
+    got = derived_columns(cols)
+    np.testing.assert_allclose(got["bsum_roll"], cols["b1_roll"] + cols["b2_roll"])
+    np.testing.assert_allclose(got["bsum_model_roll"], 2 * cols["b1_model_roll"])
+    np.testing.assert_allclose(got["asum_alt"], 1 + cols["a1_alt"] + cols["a2_alt"])
+    np.testing.assert_allclose(got["M_error_pitch"],
+                               100 * (cols["M_pitch"] / cols["M_ideal_pitch"] - 1))
+    np.testing.assert_allclose(got["twin_M_error_yaw"],
+                               100 * (cols["twin_M_yaw"] / cols["twin_M_ideal_yaw"] - 1))
+    assert by_field["bsum_roll"].sources == ("b1_roll", "b2_roll")
+    assert by_field["M_error_roll"].unit == "%"
+    assert by_field["bsum_roll"].unit == by_field["b1_roll"].unit
+    assert set(got) == {f for f, t in by_field.items() if t.derived}
+    # A plain trace's values are its column.
+    np.testing.assert_array_equal(values(by_field["roll"], cols), cols["roll"])
+
+
+def test_a_sum_of_different_units_is_refused() -> None:
+    from app.figures import derived_trace
+
+    with pytest.raises(ValueError, match=r"^bad: a sum needs fields of one unit"):
+        derived_trace("bad", "bad", "#000000", Derived("sum", ("roll", "alt")))
+
+
+def test_the_identification_figures_say_why_b1_and_b2_drift() -> None:
+    ids = [f.id for f in FIGURES if f.group == "ident"]
+    for ch in ("roll", "pitch", "yaw", "alt"):
+        # The b-sum first, b1 and b2 apart second.
+        assert ids.index(f"chart-idsum-{ch}") + 1 == ids.index(f"chart-id-{ch}")
+    apart = next(f for f in FIGURES if f.id == "chart-id-roll")
+    assert any("b1 - b2 is not excited when u(k-1) ≈ u(k-2)" in n.text for n in apart.notes)
+    summed = next(f for f in FIGURES if f.id == "chart-idsum-roll")
+    assert [t.derived.fields for t in summed.panels[0].traces] == [
+        ("b1_roll", "b2_roll"), ("b1_model_roll",)]
+    arx4 = [n for n in summed.notes if n.param]
+    assert arx4 and arx4[0].param == "model_structure" and arx4[0].value == "arx4"
+    assert "arx4" in arx4[0].text
+
+
+def test_plotly_figures_draw_every_figure() -> None:
+    columns = Recording(True)
+    figs = plotly_figures(columns)
+    assert list(figs) == [f.id for f in FIGURES]
+    assert set(columns.read) <= set(field_names(True))
+    bsum = figs["chart-idsum-roll"]
+    assert [t.name for t in bsum.data] == ["b1 + b2", "model 2 b1 = K T²", "1 + a1 + a2",
+                                           "model = 0"]
+    np.testing.assert_allclose(np.asarray(bsum.data[0].y, dtype=float),
+                               2 * np.linspace(1.0, 2.0, 50), rtol=1e-6)
 
 
 def test_axis_units_are_the_schema_units() -> None:
@@ -73,7 +135,12 @@ def test_axis_units_are_the_schema_units() -> None:
     for fig in FIGURES:
         for p in fig.panels:
             for t in p.traces:
-                shown, scale = SHOWN_AS.get(units[t.field], (units[t.field], 1.0))
+                if t.derived and t.derived.op == "rel_error":
+                    assert (t.unit, t.scale) == ("%", 1.0), (fig.id, t.field)
+                    continue
+                unit = units[t.sources[0]]
+                assert {units[f] for f in t.sources if f != t.x_field} == {unit}, t.field
+                shown, scale = SHOWN_AS.get(unit, (unit, 1.0))
                 assert (t.unit, t.scale) == (shown, scale), (fig.id, t.field)
                 title = p.right_title if t.right else p.y_title
                 assert title.endswith(f"({shown})"), (fig.id, t.field, title)
@@ -95,7 +162,8 @@ def test_a_field_the_schema_lacks_is_refused() -> None:
 def test_report_names_only_schema_fields(twin: bool) -> None:
     columns = Recording(twin)
     figs = build_figures(columns)
-    assert sorted(f.anchor for f in figs) == sorted(f.id for f in FIGURES)  # one per definition
+    # One per definition the report can draw from the columns as they are.
+    assert sorted(f.anchor for f in figs) == sorted(f.id for f in figures(twin))
     missing = sorted(columns.read - set(field_names(twin)))
     assert missing == [], f"report.py names fields the schema lacks: {missing}"
     wanted = set().union(*(f.fields for f in figures(twin)))
@@ -146,7 +214,10 @@ def test_the_page_serves_the_definitions(live_server: str) -> None:
     assert served[0]["panels"][0]["traces"][1] == {
         "field": "roll", "label": "{flight}", "colour": FIGURES[0].panels[0].traces[1].colour,
         "dash": "solid", "width_px": 1.5, "x_field": None, "right": False, "unit": "deg",
-        "scale": math.degrees(1.0), "x_scale": 1.0}
+        "scale": math.degrees(1.0), "x_scale": 1.0, "derived": None}
+    bsum = next(f for f in served if f["id"] == "chart-idsum-roll")["panels"][0]["traces"][0]
+    assert bsum["derived"] == {"op": "sum", "fields": ["b1_roll", "b2_roll"], "weights": [],
+                               "offset": 0.0}
 
 
 def _expected(fig: Any, labels: dict[str, str]) -> tuple[list[list[Any]], dict[str, list[Any]]]:
@@ -192,7 +263,7 @@ def test_the_page_charts_are_the_figures(page: Any) -> None:
         assert differences() == []
         raise
     used = set(page.evaluate("window.tetherlab.chartFields()"))
-    assert used == set().union(*(f.fields for f in FIGURES)) - {"t_s"}
+    assert used == set().union(*(f.all_fields for f in FIGURES)) - {"t_s"}
     assert set(page.evaluate("window.tetherlab.fieldsUsed()")) <= set(field_names(True))
 
 

@@ -1,85 +1,320 @@
-"""Each lesson preset's claim, the one its "what to watch" text makes, as a test.
+"""The lessons: declared once, their claims checked on seeds 0-9 of their own flights, their
+metrics against closed-form answers, and the behaviours the claims cannot state alone.
 
-Every run here flies the lesson's adaptive flight and its twin on identical noise and wind, seed 0,
-for the preset's own duration or less.
+Every lesson flight here is the live lab's: the adaptive flight and its twin on identical noise
+and wind (``recording.fly``, a :class:`Simulation` with the twin on), at the lesson's duration.
+The ten seeds of all eight lessons fly in about 20 s.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 
 import numpy as np
 import pytest
 
-from sim_core import Simulation, scenarios
-from sim_core.params import apply_changes
-from sim_core.telemetry import FAULT_ATTITUDE, FAULT_SATURATION
+from sim_core import Simulation, lessons, scenarios
+from sim_core.lessons import METRICS, format_spread
+from sim_core.params import CHANNELS, SimConfig, apply_changes
+from sim_core.recording import fly
+from sim_core.summary import summarize, summarize_lesson
+from sim_core.telemetry import CHANNEL_UNITS, FAULT_ATTITUDE, FAULT_BITS, FAULT_SATURATION, field_names
 
-CHANNELS = ("roll", "pitch", "yaw", "alt")
-
-
-def _fly(config, seconds: float, seed: int = 0) -> dict[str, np.ndarray]:
-    sim = Simulation(dataclasses.replace(config, twin=True), seed=seed)
-    rows = sim.run(round(seconds / config.sample_time_s))
-    return {name: rows[:, i] for i, name in enumerate(sim.field_names)}
+DT = 0.02
 
 
-def _m_error(c: dict[str, np.ndarray], ch: str, window: np.ndarray, prefix: str = "") -> float:
-    """Median |M / M* - 1| over ``window``."""
-    ratio = c[f"{prefix}M_{ch}"][window] / c[f"{prefix}M_ideal_{ch}"][window]
-    return float(np.median(np.abs(ratio - 1.0)))
+def _fly(config: SimConfig, seconds: float, seed: int = 0) -> dict[str, np.ndarray]:
+    return fly(config, seed=seed, duration_s=seconds)
 
 
-def _b_ratio(c: dict[str, np.ndarray], ch: str, window: np.ndarray, prefix: str = "") -> float:
-    """Median (b1 + b2) / (2 b1_model) over ``window``."""
-    b = c[f"{prefix}b1_{ch}"] + c[f"{prefix}b2_{ch}"]
-    return float(np.median(b[window] / (2.0 * c[f"{prefix}b1_model_{ch}"][window])))
+# ------------------------------------------------------------------------------------------------
+# Declarations: one lesson per preset, and everything else derived from it
+# ------------------------------------------------------------------------------------------------
 
-
-def _rms(c: dict[str, np.ndarray], ch: str, window: np.ndarray, prefix: str = "") -> float:
-    e = c[f"{prefix}{ch}"][window] - c[f"{prefix}{ch}_ref"][window]
-    return float(np.sqrt(np.mean(e**2)))
-
-
-def test_every_lesson_has_two_lines_to_watch_and_a_description() -> None:
+def test_every_preset_has_one_lesson_and_the_default_is_the_paper() -> None:
+    assert sorted(lesson.preset for lesson in lessons.LESSONS.values()) == sorted(scenarios.NAMES)
     for name in scenarios.NAMES:
-        assert len(scenarios.WATCH[name].split("\n")) == 2, name
-        assert scenarios.DESCRIPTIONS[name], name
+        assert lessons.for_preset(name).preset == name
+    assert lessons.for_preset("no-such-preset") is None
+    assert lessons.DEFAULT == "paper" and lessons.get("paper").preset == "paper"
+    assert tuple(lessons.LESSONS) == lessons.NAMES
 
 
-def test_heavy_tether_fixed_twin_loses_the_loop_while_adaptive_holds() -> None:
-    c = _fly(scenarios.get("heavy-tether"), 80.0)
-    after = c["t_s"] > 5.0
-    fault, twin_fault = c["fault"].astype(int), c["twin_fault"].astype(int)
-    assert not (fault & FAULT_ATTITUDE).any()
-    assert (twin_fault & FAULT_ATTITUDE).any()  # the fixed twin loses the loop
-    assert _rms(c, "roll", after, "twin_") > 5 * _rms(c, "roll", after)
-    # The mass grew elevenfold and the adaptive M followed it down, inside its band.
-    assert c["mass_kg"][-1] == pytest.approx(2.0 + 2.0 * 10.0, rel=0.01)
-    late = c["t_s"] > 60.0
-    for ch in ("roll", "pitch"):
-        assert _m_error(c, ch, late) < 0.1
-        assert not c[f"band_hit_{ch}"][late].any()
+def test_unknown_lesson_names_the_choices_without_echoing() -> None:
+    with pytest.raises(KeyError) as info:
+        lessons.get("<script>")
+    assert "paper" in str(info.value) and "<script>" not in str(info.value)
 
 
-def test_no_forgetting_m_lags_the_mass_while_the_forgetting_twin_follows() -> None:
-    c = _fly(scenarios.get("no-forgetting"), 80.0)
-    late = (c["t_s"] > 55.0) & (c["t_s"] < 80.0)
-    for ch in ("roll", "pitch"):
-        lagging, following = _m_error(c, ch, late), _m_error(c, ch, late, "twin_")
-        assert lagging > 0.25 and following < 0.1
-        assert lagging > 5 * following
+def test_scenario_texts_and_durations_are_the_lessons() -> None:
+    for name in scenarios.NAMES:
+        lesson = lessons.for_preset(name)
+        assert scenarios.WATCH[name] == "\n".join(lesson.watch)
+        assert scenarios.DESCRIPTIONS[name] == lesson.title
+        assert scenarios.DEFAULT_DURATION_S[name] == lesson.duration_s
 
+
+def test_every_lesson_has_lines_to_watch_steps_questions_and_claims() -> None:
+    for lesson in lessons.LESSONS.values():
+        assert 2 <= len(lesson.watch) <= 4 and all(line.strip() for line in lesson.watch)
+        assert not any("\n" in line for line in lesson.watch)  # one line each in WATCH
+        assert len(lesson.steps) >= 3 and "Run lesson" in lesson.steps[0]
+        assert 2 <= len(lesson.questions) <= 3
+        assert all(q.endswith("?") for q in lesson.questions)
+        assert lesson.claims and lesson.duration_s > 0 and lesson.seed in lessons.SEEDS
+
+
+def test_claims_are_well_formed_data() -> None:
+    for lesson in lessons.LESSONS.values():
+        for c in lesson.claims:
+            metric = METRICS[c.metric]
+            assert c.op in lessons.OPS
+            assert c.unit == metric.unit_for(metric.check(c.args)), c.text
+            assert math.isfinite(c.value)
+            # The text quotes the threshold's unit and the spread the seeds give.
+            assert c.text.endswith(f"({format_spread(*c.spread, c.digits, c.unit)}, seeds 0-9).")
+            # The quoted spread lies on the holding side of the threshold.
+            assert c.holds(c.spread[0]) and c.holds(c.spread[1]), c.text
+
+
+def test_lesson_info_is_json_and_lists_every_declared_field() -> None:
+    for name in lessons.NAMES:
+        info = lessons.lesson_info(name)
+        lesson = lessons.get(name)
+        json.dumps(info, allow_nan=False)
+        assert set(info) == {"name", "title", "preset", "seed", "duration_s", "watch", "claims",
+                             "steps", "questions"}
+        assert info["watch"] == list(lesson.watch)
+        assert [c["text"] for c in info["claims"]] == [c.text for c in lesson.claims]
+        assert set(info["claims"][0]) == {"text", "metric", "args", "op", "value", "unit"}
+
+
+# ------------------------------------------------------------------------------------------------
+# The claims hold on seeds 0-9, at the spread their texts quote
+# ------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def evaluated() -> dict[str, list[list[dict]]]:
+    """lessons.evaluate of every lesson's flight with each seed 0-9: [seed][claim]."""
+    return {name: [lessons.evaluate(name, fly(name, seed=seed)) for seed in lessons.SEEDS]
+            for name in lessons.NAMES}
+
+
+@pytest.mark.parametrize("name", lessons.NAMES)
+def test_every_claim_holds_on_seeds_0_to_9(evaluated, name: str) -> None:
+    for seed, results in zip(lessons.SEEDS, evaluated[name], strict=True):
+        failed = [(r["text"], r["measured"]) for r in results if not r["holds"]]
+        assert not failed, (seed, failed)
+
+
+@pytest.mark.parametrize("name", lessons.NAMES)
+def test_the_quoted_spread_is_the_measured_one(evaluated, name: str) -> None:
+    lesson = lessons.get(name)
+    for i, c in enumerate(lesson.claims):
+        values = [results[i]["measured"] for results in evaluated[name]]
+        measured = format_spread(min(values), max(values), c.digits, c.unit)
+        assert measured == format_spread(*c.spread, c.digits, c.unit), c.text
+
+
+def test_evaluate_reports_each_claim_as_json() -> None:
+    columns = fly("heavy-tether", duration_s=10.0)
+    results = lessons.evaluate(lessons.get("heavy-tether"), columns)
+    json.dumps(results, allow_nan=False)
+    assert [r["text"] for r in results] == [c.text for c in lessons.get("heavy-tether").claims]
+    for r, c in zip(results, lessons.get("heavy-tether").claims, strict=True):
+        assert r["holds"] == c.holds(c.measure(columns))
+        assert set(r) == {"text", "metric", "measured", "op", "value", "unit", "holds"}
+    # Ten seconds in, the twin has not failed yet: its first fault is undefined, not a number.
+    by_metric = {r["metric"]: r for r in results}
+    assert by_metric["first_fault_t_s"]["measured"] is None
+    assert by_metric["first_fault_t_s"]["holds"] is False
+
+
+def test_the_claims_fail_when_the_behaviour_they_describe_breaks() -> None:
+    # heavy-tether without adaptation: the flight is the fixed gain, and loses the loop.
+    lesson = lessons.get("heavy-tether")
+    fixed = _fly(apply_changes(scenarios.get("heavy-tether"), {"adaptive": False}), 80.0)
+    broken = {r["text"] for r in lessons.evaluate(lesson, fixed) if not r["holds"]}
+    assert lesson.claims[0].text in broken  # the adaptive roll RMS error
+    assert lesson.claims[1].text in broken  # no attitude fault of the adaptive flight
+    # model-structure with known-a on both flights: no arx4 bias to show.
+    lesson = lessons.get("model-structure")
+    known = _fly(apply_changes(scenarios.get("model-structure"), {"model_structure": "known-a"}),
+                 lesson.duration_s)
+    broken = {r["metric"] for r in lessons.evaluate(lesson, known) if not r["holds"]}
+    assert {"b_sum_ratio", "a_sum", "M_rel_error", "rms_ratio"} <= broken
+    # no-forgetting with forgetting: M no longer lags.
+    lesson = lessons.get("no-forgetting")
+    forgets = _fly(apply_changes(scenarios.get("no-forgetting"),
+                                 {"estimator": "forgetting", "forgetting": 0.995}), 80.0)
+    results = lessons.evaluate(lesson, forgets)
+    assert not any(r["holds"] for r in results[:4])  # the four lag claims
+
+
+def test_summarize_lesson_is_the_summary_plus_the_claims() -> None:
+    lesson = lessons.get("paper")
+    columns = fly(lesson, duration_s=20.0)
+    config = dataclasses.replace(scenarios.get("paper"), twin=True)
+    out = summarize_lesson(columns, config, lesson)
+    assert out == {**summarize(columns, config), "claims": lessons.evaluate(lesson, columns)}
+    assert summarize_lesson(columns, config, "paper") == out
+    json.dumps(out, allow_nan=False)
+
+
+# ------------------------------------------------------------------------------------------------
+# Metrics: closed-form answers on synthetic columns, the summary's definitions, argument checks
+# ------------------------------------------------------------------------------------------------
+
+def _columns(n: int = 1000) -> dict[str, np.ndarray]:
+    """Every schema column of a quiet flight and twin: t_s = 0.02 ... 20 s, M on M*."""
+    cols = {name: np.zeros(n) for name in field_names(twin=True)}
+    cols["t_s"] = DT * np.arange(1, n + 1)
+    for p in ("", "twin_"):
+        cols[p + "mass_kg"] = np.linspace(2.0, 4.0, n)
+        for ch in CHANNELS:
+            cols[f"{p}M_{ch}"] = np.ones(n)
+            cols[f"{p}M_ideal_{ch}"] = np.ones(n)
+            cols[f"{p}a1_{ch}"] = np.full(n, -2.0)
+            cols[f"{p}a2_{ch}"] = np.full(n, 1.0)
+            cols[f"{p}b1_model_{ch}"] = np.full(n, 1e-3)
+            cols[f"{p}b1_{ch}"] = np.full(n, 1e-3)
+            cols[f"{p}b2_{ch}"] = np.full(n, 1e-3)
+    return cols
+
+
+def test_metric_defaults_give_the_summarys_numbers() -> None:
+    c = fly("no-forgetting", duration_s=20.0)
+    s = summarize(c, scenarios.get("no-forgetting"))
+    for ch in CHANNELS:
+        assert METRICS["rms_error"](c, {"channel": ch}) == pytest.approx(s[ch]["rms_error"],
+                                                                         rel=1e-12)
+        assert METRICS["rms_error"](c, {"channel": ch, "flight": "twin"}) == pytest.approx(
+            s["fixed"][ch]["rms_error"], rel=1e-12)
+        assert METRICS["M_rel_error"](c, {"channel": ch}) == pytest.approx(
+            100 * s[ch]["median_M_rel_error"], rel=1e-12)
+    assert METRICS["final_mass_kg"](c, {}) == s["final_mass_kg"]
+    assert METRICS["fault_frames"](c, {"bit": "saturation"}) == s["fault_counts"]["saturation"]
+
+
+def test_windows_are_t0_exclusive_and_t1_inclusive() -> None:
+    c = _columns()
+    t = c["t_s"]
+    c["roll"] = np.where(t <= 10.0, 3.0, 4.0)  # error 3 up to 10 s, 4 after
+    assert METRICS["rms_error"](c, {"channel": "roll", "t1_s": 10.0}) == pytest.approx(3.0)
+    assert METRICS["rms_error"](c, {"channel": "roll", "t0_s": 10.0}) == pytest.approx(4.0)
+    # By default rms_error leaves out the transient (t <= 5 s), as the summary does.
+    c["roll"] = np.where(t <= 5.0, 100.0, 2.0)
+    assert METRICS["rms_error"](c, {"channel": "roll"}) == pytest.approx(2.0)
+    # A window with no frames is undefined.
+    assert math.isnan(METRICS["rms_error"](c, {"channel": "roll", "t0_s": 30.0}))
+
+
+def test_gain_error_metrics_in_per_cent() -> None:
+    c = _columns(5)
+    c["M_ideal_alt"] = np.array([2.0, 4.0, 1.0, 0.5, 10.0])
+    c["M_alt"] = c["M_ideal_alt"] * (1 + np.array([0.1, -0.3, 0.2, 0.05, -0.4]))
+    assert METRICS["M_rel_error"](c, {"channel": "alt"}) == pytest.approx(20.0)
+    assert METRICS["M_rel_error_max"](c, {"channel": "alt"}) == pytest.approx(40.0)
+    # t_s = 0.04 and 0.06: errors 30 % and 20 %.
+    assert METRICS["M_rel_error"](c, {"channel": "alt", "t0_s": 0.03, "t1_s": 0.06}) == \
+        pytest.approx(25.0)
+    assert METRICS["M_rel_error"](c, {"channel": "alt", "flight": "twin"}) == 0.0
+
+
+def test_identification_metrics() -> None:
+    c = _columns(4)
+    c["b1_pitch"] = np.array([1.0, 1.2, 1.4, 2.0]) * 1e-3
+    c["b2_pitch"] = np.array([1.0, 1.2, 1.0, 2.0]) * 1e-3
+    # (b1 + b2) / (2 b1_model) = 1.0, 1.2, 1.2, 2.0: median 1.2.
+    assert METRICS["b_sum_ratio"](c, {"channel": "pitch"}) == pytest.approx(1.2)
+    c["a1_pitch"] = np.array([-2.0, -2.001, -2.002, -2.0])
+    assert METRICS["a_sum"](c, {"channel": "pitch"}) == pytest.approx(-0.0005)
+    assert METRICS["a_sum"](c, {"channel": "roll"}) == 0.0
+
+
+def test_fault_and_band_metrics() -> None:
+    c = _columns(10)
+    c["twin_fault"][[3, 4, 8]] = FAULT_BITS["attitude"] | FAULT_BITS["saturation"]
+    c["twin_fault"][5] = FAULT_BITS["saturation"]
+    c["twin_fault"][6] = np.nan  # a corrupt flag counts as no fault
+    twin = {"flight": "twin"}
+    assert METRICS["fault_frames"](c, {"bit": "attitude", **twin}) == 3
+    assert METRICS["fault_frames"](c, {"bit": "saturation", **twin}) == 4
+    assert METRICS["fault_frames"](c, {"bit": "attitude"}) == 0
+    assert METRICS["first_fault_t_s"](c, {"bit": "attitude", **twin}) == pytest.approx(0.08)
+    assert METRICS["first_fault_t_s"](c, {"bit": "attitude", "t0_s": 0.1, **twin}) == \
+        pytest.approx(0.18)
+    assert math.isnan(METRICS["first_fault_t_s"](c, {"bit": "band"}))
+    c["band_hit_yaw"][:4] = 1.0
+    assert METRICS["band_share"](c, {"channel": "yaw"}) == pytest.approx(40.0)
+    assert METRICS["band_share"](c, {"channel": "yaw", "t0_s": 0.08}) == 0.0
+
+
+def test_rms_ratio_is_the_twins_error_over_the_flights() -> None:
+    c = _columns()
+    c["yaw"] = c["yaw_ref"] + 0.1
+    c["twin_yaw"] = c["twin_yaw_ref"] - 0.3
+    assert METRICS["rms_ratio"](c, {"channel": "yaw"}) == pytest.approx(3.0)
+    assert math.isnan(METRICS["rms_ratio"](c, {"channel": "roll"}))  # 0 / 0
+
+
+def test_metric_units() -> None:
+    for ch in CHANNELS:
+        assert METRICS["rms_error"].unit_for({"channel": ch}) == CHANNEL_UNITS[ch]
+    assert METRICS["M_rel_error"].unit == "%" and METRICS["fault_frames"].unit == "frames"
+
+
+BAD_ARGS = {
+    "unknown argument": {"colour": "red"},
+    "channel must be one of": {"channel": "<b>"},
+    "flight must be one of": {"flight": "<b>"},
+    "bit must be one of": {"bit": "<b>"},
+    "t0_s must be a finite number": {"t0_s": "<b>"},
+    "t1_s must be a finite number": {"t1_s": math.inf},
+    "t0_s must be before t1_s": {"t0_s": 10.0, "t1_s": 5.0},
+}
+
+
+@pytest.mark.parametrize("name", list(METRICS))
+def test_every_metric_rejects_bad_arguments_naming_them(name: str) -> None:
+    metric = METRICS[name]
+    good = {"channel": "roll", "bit": "band"}
+    good = {k: v for k, v in good.items() if k in metric.required}
+    c = _columns(10)
+    metric(c, good)  # accepted
+    for reason, bad in BAD_ARGS.items():
+        key = next(iter(bad))
+        if reason != "unknown argument" and key not in (*metric.required, *metric.optional):
+            continue
+        if reason == "t0_s must be before t1_s" and "t1_s" not in metric.optional:
+            continue
+        with pytest.raises(ValueError) as info:
+            metric(c, {**good, **bad})
+        message = str(info.value)
+        assert message.startswith(f"{name}: ") and reason in message, message
+        assert "<b>" not in message and "colour" not in message and "red" not in message
+    for key in metric.required:
+        with pytest.raises(ValueError, match=f"^{name}: missing argument {key}$"):
+            metric(c, {k: v for k, v in good.items() if k != key})
+    with pytest.raises(ValueError, match=f"^{name}: args must be a mapping$"):
+        metric(c, ["roll"])
+
+
+# ------------------------------------------------------------------------------------------------
+# Behaviours a claim on one flight cannot state
+# ------------------------------------------------------------------------------------------------
 
 def test_excitation_dither_makes_yaw_and_altitude_m_follow() -> None:
     lesson = scenarios.get("excitation")
     assert lesson.dither.amp_rad > 0 and lesson.dither.alt_m > 0
     on = _fly(lesson, 80.0)
     off = _fly(apply_changes(lesson, {"dither_amp_rad": 0.0, "dither_alt_m": 0.0}), 80.0)
-    after = on["t_s"] > 10.0
     for ch in ("yaw", "alt"):
-        with_dither, without = _m_error(on, ch, after), _m_error(off, ch, after)
-        assert with_dither < 0.1 and with_dither < 0.5 * without, (ch, with_dither, without)
+        args = {"channel": ch, "t0_s": 10.0}
+        with_dither, without = METRICS["M_rel_error"](on, args), METRICS["M_rel_error"](off, args)
+        assert with_dither < 10.0 and with_dither < 0.5 * without, (ch, with_dither, without)
     # The dither is in the reference both flights track: identical for flight and twin.
     np.testing.assert_array_equal(on["yaw_ref"], on["twin_yaw_ref"])
     assert not np.array_equal(on["yaw_ref"], off["yaw_ref"])
@@ -87,25 +322,18 @@ def test_excitation_dither_makes_yaw_and_altitude_m_follow() -> None:
 
 def test_estimator_race_flies_two_estimators_on_the_same_disturbances() -> None:
     c = _fly(scenarios.get("estimator-race"), 80.0)
-    after = c["t_s"] > 5.0
     np.testing.assert_array_equal(c["wind_x_mps"], c["twin_wind_x_mps"])
     np.testing.assert_allclose(c["roll_meas"] - c["roll"], c["twin_roll_meas"] - c["twin_roll"],
                                atol=1e-12)
-    # Both adapt, differently: the two M traces are not the same, both follow M*.
+    # Both adapt, differently: the two M traces are not the same.
     assert not np.allclose(c["M_roll"], c["twin_M_roll"])
-    for ch in ("roll", "pitch"):
-        assert _m_error(c, ch, after) < 0.1 and _m_error(c, ch, after, "twin_") < 0.1
-    for prefix in ("", "twin_"):
-        assert not (c[prefix + "fault"].astype(int) & FAULT_ATTITUDE).any()
 
 
-def test_model_structure_arx4_is_biased_in_the_hold_and_known_a_is_not() -> None:
-    c = _fly(scenarios.get("model-structure"), 300.0)
-    hold = c["t_s"] > 200.0
-    for ch in ("roll", "pitch"):
-        assert _b_ratio(c, ch, hold) > 1.12
-        assert 0.97 < _b_ratio(c, ch, hold, "twin_") < 1.05
-        assert _m_error(c, ch, hold, "twin_") < _m_error(c, ch, hold)
+def test_windy_climb_flies_both_flights_in_the_same_wind() -> None:
+    c = _fly(scenarios.get("windy-climb"), 40.0)
+    for axis in "xyz":
+        np.testing.assert_array_equal(c[f"wind_{axis}_mps"], c[f"twin_wind_{axis}_mps"])
+    assert np.std(c["wind_x_mps"]) > 0.1  # turbulence: the wind is not constant
 
 
 def test_a_tether_too_heavy_for_the_motors_is_flown_and_the_ceiling_is_reported() -> None:
@@ -116,7 +344,7 @@ def test_a_tether_too_heavy_for_the_motors_is_flown_and_the_ceiling_is_reported(
     ceiling = (4 * 9.6e-6 * 1300.0**2 / 9.81 - 2.0) / 5.0
     (notice,) = sim.notices()
     assert notice.startswith(f"cannot climb above h = {ceiling:.1f} m at omega_max = 1300 rad/s")
-    rows = sim.run(round(40.0 / 0.02))
+    rows = sim.run(round(40.0 / DT))
     c = {name: rows[:, i] for i, name in enumerate(sim.field_names)}
     assert np.isfinite(rows).all()
     assert c["alt"].max() < 1.1 * ceiling  # it climbs until thrust runs out, no further
@@ -135,11 +363,21 @@ def test_the_band_flag_and_fault_bit_say_when_the_band_sets_m() -> None:
     assert c["band_hit_roll"][late].all()
     ratio = c["M_roll"][late] / c["M_ideal_roll"][late]
     assert (ratio > 1.05).all()  # held above M* by the band's lower edge, M0 / 1.05
-    assert (c["fault"][late].astype(int) & 16).all()
+    assert (c["fault"][late].astype(int) & FAULT_BITS["band"]).all()
     # The fixed twin does not adapt: no band applies to it.
     assert not c["twin_band_hit_roll"].any()
     early = c["t_s"] < 1.0
     assert not c["band_hit_roll"][early].any()
+
+
+def test_flown_on_past_the_lesson_the_paper_yaw_m_reaches_the_band() -> None:
+    # What the paper lesson's text says happens after its 80 s: the band holds yaw's M.
+    c = _fly(scenarios.get("paper"), 130.0)
+    first = METRICS["first_fault_t_s"](c, {"bit": "band"})
+    assert lessons.get("paper").duration_s < first < 120.0
+    hit = np.flatnonzero(c["band_hit_yaw"])
+    assert c["t_s"][hit[0]] == first
+    assert not (c["fault"][c["t_s"] > 1.0].astype(int) & FAULT_ATTITUDE).any()
 
 
 def test_health_fields_are_the_estimators_own_numbers() -> None:

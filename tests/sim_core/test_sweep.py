@@ -201,7 +201,8 @@ def test_robustness_map_medians_ratio_boundary_and_spread() -> None:
                         ("noise_deg", (0.5, 1.0))), seeds=3)
     table = _synthetic(spec, np.random.default_rng(1))
     m = robustness_map(table, spec, "wind_speed_mps", "tether_density_kg_per_m", "roll")
-    assert m["x"] == {"name": "wind_speed_mps", "values": [0.0, 4.0]}
+    assert {k: m["x"][k] for k in ("name", "values", "title")} == {
+        "name": "wind_speed_mps", "values": [0.0, 4.0], "title": "Wind speed [m/s]"}
     assert m["y"]["values"] == [0.2, 1.0, 2.0]
     a = metric_cube(table, spec, "rms_error_roll", "adaptive")   # (3, 2, 2, 3)
     f = metric_cube(table, spec, "rms_error_roll", "fixed")
