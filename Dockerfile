@@ -46,8 +46,10 @@ RUN python3 -m venv /opt/venv \
     && pip install --no-cache-dir -r /opt/tetherlab/requirements.txt
 
 # What the lab never loads: test suites, headers and sources of compiled parts, pyarrow's Flight
-# and S3 libraries and Substrait module (the lab reads and writes local Parquet), uvloop (the server runs
-# asyncio's own loop, app.server.uvicorn_config), the symbol tables of llvmlite's and pyarrow's
+# and S3 libraries and its Substrait and ORC modules (the lab reads and writes local Parquet),
+# zstandard's cffi backend (it loads the C one), plotly's JupyterLab extension, fontTools'
+# optional compiled speed-ups (matplotlib needs it only to write PDF/PS fonts; its pure-Python
+# code is the same), uvloop (the server runs asyncio's own loop, app.server.uvicorn_config), the symbol tables of llvmlite's and pyarrow's
 # libraries (not of auditwheel-patched ones: strip breaks those). pyarrow ships its
 # libarrow_python three times (no symlinks in wheels): one file, two links.
 RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
@@ -57,7 +59,10 @@ RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['pure
     rm -rf "$sp"/pyarrow/include "$sp"/pyarrow/src "$sp"/pyarrow/*flight* "$sp"/pyarrow/*_s3* \
         "$sp"/pyarrow/_substrait* "$sp"/pyarrow/_pyarrow_cpp_tests* "$sp"/pyarrow/_azurefs* \
         "$sp"/pyarrow/_gcsfs* "$sp"/pyarrow/_hdfs* "$sp"/pyarrow/libarrow_python_parquet_encryption* \
-        "$sp"/pyarrow/_parquet_encryption* "$sp"/pyarrow/_dataset_parquet_encryption*; \
+        "$sp"/pyarrow/_parquet_encryption* "$sp"/pyarrow/_dataset_parquet_encryption* \
+        "$sp"/pyarrow/_orc* "$sp"/pyarrow/_dataset_orc* "$sp"/zstandard/_cffi* \
+        "$sp"/plotly/labextension; \
+    find "$sp"/fontTools -name '*.so' -delete; \
     strip --strip-unneeded "$sp"/llvmlite/binding/*.so "$sp"/pyarrow/*.so*; \
     for lib in "$sp"/pyarrow/libarrow_python; do \
         soname=$(objdump -p "$lib.so" | awk '$1 == "SONAME" { print $2 }'); \
@@ -86,6 +91,7 @@ RUN pip install --no-cache-dir --no-deps --editable /opt/tetherlab \
     && python -c "import pathlib, app; s = pathlib.Path(app.__file__).resolve().parent.parent / 'static'; assert (s / 'index.html').is_file(), s" \
     && tetherlab --help > /dev/null \
     && chmod -R a+rX /opt/tetherlab /opt/venv \
+    && chmod 0755 /usr/local/bin/tetherlab-entrypoint \
     && rm -rf /tmp/matplotlib
 
 # Stage 3: the runtime file system: the base without documentation, translations or apt lists,

@@ -145,8 +145,8 @@ class Lab:
         #: Number of the current layout of fields (bumped whenever the names change).
         self.schema_id = -1
         self._set_fields()
-        self._mark_restart("preset", f"preset {self.control.preset_name}, "
-                                     f"seed {self.control.sim.seed}")
+        self.marks.add("preset", self.control.source.t_s,  # (no one to tell yet)
+                       f"preset {self.control.preset_name}, seed {self.control.sim.seed}")
 
     # -- lifecycle ----------------------------------------------------------------------------
     async def start(self) -> None:
@@ -549,7 +549,7 @@ class Lab:
             rows.append(row)
         self._latest = row
         run = self.lesson
-        if run is not None and run.state == "running" and not run.ending \
+        if run is not None and run.state in ("running", "paused") and not run.ending \
                 and control.sim.t_s >= run.lesson.duration_s - 0.5 * control.sample_time_s:
             self._end_lesson(run)
         elif control.replay is not None and control.replay.done:

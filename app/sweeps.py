@@ -28,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import atexit
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -60,6 +61,10 @@ MAX_FLIGHTS: int = 2000
 MAX_DURATION_S: float = 120.0
 #: How often the server looks at the child's pipe.
 POLL_S: float = 0.1
+#: Simulated flight-seconds one chunk of a dashboard sweep flies at most (about 0.2 s of one
+#: core): the child answers a stop between chunks (a signal waits for the engine's call to
+#: return), and progress moves often.
+CHUNK_FLIGHT_S: float = 2000.0
 #: Niceness added to the child: the live loop goes first on a busy machine (on an idle one the
 #: child still has a core to itself).
 CHILD_NICE: int = 19
@@ -349,7 +354,8 @@ class SweepManager:
             raise ValueError(f"duration_s: must be at most {MAX_DURATION_S:g} s")
         if len(spec.grids) > 2:
             raise ValueError("axes: at most two")
-        return spec
+        chunk = max(1, min(spec.chunk_size, math.floor(CHUNK_FLIGHT_S / spec.duration_s)))
+        return dataclasses.replace(spec, chunk_flights=chunk)
 
     def start(self, spec: sweeps_core.SweepSpec, live: dict[str, Any] | None = None,
               request: Mapping[str, Any] | None = None) -> dict[str, Any]:

@@ -24,11 +24,14 @@ user left the camera. A new flight is known by its epoch (``update(frame, epoch)
 
 Control panel and access
 ------------------------
-The control panel is built per client (``client.gui``) when viser registers the client, i.e. after
-its first camera message, so each client gets its own ``disabled`` state. Viser tells a callback
-which client moved a control (``GuiEvent.client`` / ``client_id``); programmatic assignments (our own
-``apply_params``) arrive with ``client=None`` and are never submitted, which is what breaks the
-feedback loop. A change is submitted only if
+The panel starts minimised (the embedded view is small). Its texts (run state, the drawn frame's
+time, the lesson, health warnings) are the server's, built before any client connects, so the
+panel is never empty and viser never shows its own default panel in its place. The controls are
+built per client (``client.gui``) when viser registers the client, i.e. after its first camera
+message, so each client gets its own ``disabled`` state. Numbers show to their declared step.
+Viser tells a callback which client moved a control (``GuiEvent.client`` / ``client_id``);
+programmatic assignments (our own ``apply_params``) arrive with ``client=None`` and are never
+submitted, which is what breaks the feedback loop. A change is submitted only if
 
 1. ``can_control()`` (global, e.g. "the lab is read-only") is true, and
 2. ``client_can_control(ViewerClient)`` is true; without that hook the proxy's verdict is used: the
@@ -59,6 +62,7 @@ from app.view_camera import (
     UP_WORLD,
     ChaseCamera,
     chase_direction,
+    drawn_scale,
     low_pass_gain,
 )
 from app.viser_proxy import CONTROL_HEADER, RENDER_HEADER
@@ -71,9 +75,16 @@ logger = logging.getLogger(__name__)
 VISUAL_SCALE = 3.0
 """The airframe is drawn this many times its real size (0.25 m arms are invisible at 20 m)."""
 ARM_LENGTH_M = QuadParams().arm_length_m * VISUAL_SCALE
+ROTOR_RADIUS_M = 0.27
+ROTOR_HEIGHT_M = 0.02
+ROTOR_Z_M = 0.06
+QUAD_RADIUS_M = math.hypot(ARM_LENGTH_M + ROTOR_RADIUS_M, ROTOR_Z_M + ROTOR_HEIGHT_M / 2)
+"""Bounding sphere of the drawn airframe about its centre (the rotors' rims are farthest)."""
 TRAIL_POINTS = 500
 TRAIL_DT_S = 0.1
 """One trail point every 0.1 s of simulated time: 500 points show the last 50 s of path."""
+FRAME_LABEL_PERIOD_S = 0.2
+"""While the lab runs, the panel's frame time changes at most this often (wall-clock seconds)."""
 FOLLOW_LABEL = "Camera follows quad"
 FOLLOW_DEFAULT = True
 """Each client's camera follows the quad (see :mod:`app.view_camera`) until the user moves the
@@ -111,7 +122,9 @@ class Control:
     """One parameter's GUI input, derived from its :class:`sim_core.params.ParamSpec`.
 
     ``name`` is the flat parameter it submits, in SI units; the input shows ``value * scale`` in
-    ``unit`` (degrees for radians), and ``lo``, ``hi`` and ``step`` are in those display units.
+    ``unit`` (degrees for radians) rounded to ``step``, and ``lo``, ``hi`` and ``step`` are in
+    those display units (``lo`` and ``hi`` rounded outward to the step; a value from the input
+    is clamped to ``si_lo`` and ``si_hi``, the declared range in SI units).
     """
 
     name: str
@@ -125,12 +138,41 @@ class Control:
     options: tuple[str, ...] = ()
     scale: float = 1.0
     unit: str = ""
+    si_lo: float = -math.inf
+    si_hi: float = math.inf
 
     def to_display(self, value: Any) -> float:
-        return float(value) * self.scale
+        """``value`` (SI) as the input shows it: scaled, to the declared step (57.3, not
+        57.2957795)."""
+        return to_step(float(value) * self.scale, self.step)
 
     def from_display(self, value: Any) -> float:
-        return float(value) / self.scale
+        """The SI value of what the input shows, within the declared range (a value rounded to
+        the step may sit a fraction of a step beyond it)."""
+        return min(max(float(value) / self.scale, self.si_lo), self.si_hi)
+
+
+def step_decimals(step: float) -> int:
+    """Decimals that show every multiple of ``step`` exactly (0.1: 1; 0.05: 2; 10: 0)."""
+    if not (math.isfinite(step) and step > 0):
+        return 6
+    for decimals in range(10):
+        if abs(round(step, decimals) - step) <= 1e-9 * step:
+            return decimals
+    return 10
+
+
+def to_step(value: float, step: float, how: Callable[[float], float] = round) -> float:
+    """``value`` on the grid of ``step`` (``how``: round, math.floor or math.ceil), without the
+    float noise of the product (0.30000000000000004 is 0.3)."""
+    if not (math.isfinite(value) and math.isfinite(step) and step > 0):
+        return value
+    steps = value / step
+    if how is math.floor:
+        steps += 1e-9  # 2.9999999999 steps are 3, not 2
+    elif how is math.ceil:
+        steps -= 1e-9
+    return round(how(steps) * step, step_decimals(step))
 
 
 def control_from_spec(spec: ParamSpec) -> Control:
@@ -144,12 +186,14 @@ def control_from_spec(spec: ParamSpec) -> Control:
     if spec.kind == "choice":
         return Control(kind="dropdown", options=tuple(spec.choices or ()), **common)
     scale = float(spec.display_scale or 1.0)
-    lo = float(spec.lo) * scale if spec.lo is not None else -math.inf
-    hi = float(spec.hi) * scale if spec.hi is not None else math.inf
     step = float(spec.step) if spec.step else (1.0 if spec.kind == "integer" else 0.01)
+    si_lo = float(spec.lo) if spec.lo is not None else -math.inf
+    si_hi = float(spec.hi) if spec.hi is not None else math.inf
+    lo = to_step(si_lo * scale, step, math.floor) if math.isfinite(si_lo) else -math.inf
+    hi = to_step(si_hi * scale, step, math.ceil) if math.isfinite(si_hi) else math.inf
     slider = math.isfinite(lo) and math.isfinite(hi) and (hi - lo) / step <= MAX_SLIDER_STEPS
     return Control(kind="slider" if slider else "number", lo=lo, hi=hi, step=step, scale=scale,
-                   **common)
+                   si_lo=si_lo, si_hi=si_hi, **common)
 
 
 #: Every parameter the spec marks ``ui``, in the spec's order (nothing hand-written here).
@@ -220,22 +264,40 @@ class _Airframe:
                  opacity: float | None, rotors: bool = True) -> None:
         L = ARM_LENGTH_M
         self.root = scene.add_frame(root, show_axes=False, position=(0.0, 0.0, -100.0))
-        scene.add_box(f"{root}/body", color=body_color, opacity=opacity,
-                      dimensions=(0.3, 0.3, 0.1), cast_shadow=opacity is None)
+        #: Every part with its position at scale 1 (a frame's scale does not reach its children,
+        #: so :meth:`set_scale` scales each part and its offset).
+        self.parts: list[tuple[Any, tuple[float, float, float]]] = []
+        body = scene.add_box(f"{root}/body", color=body_color, opacity=opacity,
+                             dimensions=(0.3, 0.3, 0.1), cast_shadow=opacity is None)
+        self.parts.append((body, (0.0, 0.0, 0.0)))
         for i, (dx, dy) in ROTOR_DIRS_FLU.items():
             dims = (L, 0.05, 0.03) if dx else (0.05, L, 0.03)
-            scene.add_box(f"{root}/arm_{i}", color=body_color, opacity=opacity, dimensions=dims,
-                          position=(dx * L / 2, dy * L / 2, 0.0), cast_shadow=opacity is None)
+            at = (dx * L / 2, dy * L / 2, 0.0)
+            self.parts.append((scene.add_box(f"{root}/arm_{i}", color=body_color,
+                                             opacity=opacity, dimensions=dims, position=at,
+                                             cast_shadow=opacity is None), at))
         self.rotors: list[Any] = []
         if rotors:
             for i, (dx, dy) in ROTOR_DIRS_FLU.items():
+                at = (dx * L, dy * L, ROTOR_Z_M)
                 self.rotors.append(scene.add_cylinder(
-                    f"{root}/rotor_{i}", radius=0.27, height=0.02, color=rotor_color(0.0, 1.0),
-                    opacity=opacity, position=(dx * L, dy * L, 0.06),
+                    f"{root}/rotor_{i}", radius=ROTOR_RADIUS_M, height=ROTOR_HEIGHT_M,
+                    color=rotor_color(0.0, 1.0), opacity=opacity, position=at,
                     cast_shadow=opacity is None))
+                self.parts.append((self.rotors[-1], at))
+        self.scale = 1.0
         # The colours viser was last given: its setter casts a colour to an array before it
         # compares, tens of microseconds per rotor per frame even when nothing changed.
         self._colors: list[tuple[int, int, int] | None] = [None] * len(self.rotors)
+
+    def set_scale(self, scale: float) -> None:
+        """Draw the airframe ``scale`` times its size (about its centre)."""
+        if scale == self.scale:
+            return
+        self.scale = scale
+        for handle, (x, y, z) in self.parts:
+            handle.scale = scale
+            handle.position = (x * scale, y * scale, z * scale)
 
     def set_pose(self, x: float, y: float, z: float, roll: float, pitch: float,
                  yaw: float) -> bool:
@@ -263,12 +325,9 @@ class _Panel:
     client: viser.ClientHandle
     inputs: dict[str, Any] = field(default_factory=dict)
     buttons: dict[str, Any] = field(default_factory=dict)
-    status: Any = None
     follow: bool = FOLLOW_DEFAULT
     follow_box: Any = None
     chase: ChaseCamera = field(default_factory=ChaseCamera)
-    lesson: Any = None
-    health: Any = None
     allowed: bool = True
 
 
@@ -341,6 +400,13 @@ class View3D:
         self._last_trail_t = -math.inf
         #: The newest frame given to :meth:`update` (drawn for a client that arrives).
         self._newest: Mapping[str, float] | None = None
+        #: How many times its size the airframe is drawn beyond :data:`VISUAL_SCALE`
+        #: (:func:`app.view_camera.drawn_scale`).
+        self.drawn_scale = 1.0
+        #: The simulated time of the frame the scene shows (None before the first is drawn);
+        #: the panel shows it too ("Frame: t = ... s").
+        self.drawn_t_s: float | None = None
+        self._frame_label_wall_s = -math.inf
 
     # -- lifecycle ------------------------------------------------------------------------------
     @property
@@ -359,12 +425,49 @@ class View3D:
         server.gui.configure_theme(show_share_button=False, show_logo=False,
                                    control_width="small")
         server.request_share_url = _refuse_share_url  # type: ignore[method-assign]
+        # The embedded view is small: the panel starts folded away (its title bar stays, one
+        # click opens it); a placement viser replays to every client that connects later.
+        server.gui.main_panel.minimize()
         self._server = server
         self.port = server.get_port()
         self._build_scene(server)
+        self._build_shared_gui(server)
         server.on_client_connect(self._on_client_connect)
         server.on_client_disconnect(self._on_client_disconnect)
         return self.port
+
+    def _build_shared_gui(self, server: viser.ViserServer) -> None:
+        """The panel's texts every client sees alike (run state, lesson, health, the frame's
+        time), built once before any client connects.
+
+        Viser's client shows its own default panel while the panel holds nothing: with these
+        in it from the start, a client never sees that panel, neither before its own controls
+        are built (after its first camera message) nor while it reconnects.
+        """
+        gui = server.gui
+        self._status_md = gui.add_markdown(self._status_markdown(), order=0.0)
+        self._frame_md = gui.add_markdown(self._frame_markdown(), order=0.1)
+        self._lesson_md = gui.add_markdown(self._lesson_markdown(), order=0.2)
+        self._health_md = gui.add_markdown(self._health_markdown(), order=0.3)
+
+    def _frame_markdown(self) -> str:
+        t = self.drawn_t_s
+        return f"**Frame:** t = {t:.2f} s" if t is not None and math.isfinite(t) else \
+            "**Frame:** –"
+
+    def _show_frame_time(self, force: bool = False) -> None:
+        """The drawn frame's time in the panel: at once while the lab is not running (a paused
+        lab, the timeline's frame), at most :data:`FRAME_LABEL_PERIOD_S` apart while it runs."""
+        md = getattr(self, "_frame_md", None)
+        if md is None:
+            return
+        text = self._frame_markdown()
+        now = self._clock()
+        running = bool(self._state.get("running")) and not self._state.get("paused")
+        if text != md.content and (force or not running
+                                   or now - self._frame_label_wall_s >= FRAME_LABEL_PERIOD_S):
+            md.content = text
+            self._frame_label_wall_s = now
 
     def stop(self) -> None:
         """Stop the viser server (blocks up to a few seconds while its threads wind down)."""
@@ -385,7 +488,8 @@ class View3D:
         ax, ay, az = (float(v) for v in self._anchor)
         scene.add_icosphere("/anchor", radius=0.2, color=(40, 40, 40), position=(ax, ay, az))
         self._quad = _Airframe(scene, "/quad", body_color=(50, 50, 60), opacity=None)
-        scene.add_frame("/quad/axes", show_axes=True, axes_length=1.0, axes_radius=0.025)
+        self._axes = scene.add_frame("/quad/axes", show_axes=True, axes_length=1.0,
+                                     axes_radius=0.025)
         self._tether = scene.add_line_segments(
             "/tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
             colors=(230, 190, 40), thickness=0.03)
@@ -466,10 +570,9 @@ class View3D:
         flags = {n: g(n) > 0.5 for n in HEALTH_FIELDS}
         if flags != self._flags:
             self._flags = flags
-            text = self._health_markdown()
-            for panel in self._panels.values():
-                if panel.health is not None:
-                    panel.health.content = text
+            self._health_md.content = self._health_markdown()
+        self.drawn_t_s = g("t_s")
+        self._show_frame_time()
         return ok
 
     def _draw_newest(self) -> None:
@@ -515,6 +618,25 @@ class View3D:
             panels = [panel for panel in self._panels.values() if panel.follow]
             for panel in panels:
                 self._aim(panel, quad_world_m, gain)
+            self._rescale(panels)
+
+    def _rescale(self, panels: list[_Panel]) -> None:
+        """Draw the airframes large enough for the farthest following camera (the scene is shared;
+        a camera the user placed is left to the user)."""
+        scale = 1.0
+        for panel in panels:
+            try:
+                fov = float(panel.client.camera.fov)
+            except (AssertionError, ValueError, TypeError):
+                continue
+            scale = max(scale, drawn_scale(panel.chase.distance_m, fov, QUAD_RADIUS_M))
+        if not panels or scale == self._quad.scale:
+            return
+        # Rare (the scale moves in steps), so not grouped: the next frame's atomic() follows.
+        for airframe in (self._quad, self._twin, self._ghost):
+            airframe.set_scale(scale)
+        self._axes.scale = scale
+        self.drawn_scale = scale
 
     def _aim(self, panel: _Panel, target: np.ndarray, gain: float) -> None:
         """One client's camera onto ``target`` (called with the lock held)."""
@@ -614,13 +736,13 @@ class View3D:
             self.new_flight(epoch)
         with self._lock:
             self._state = dict(state)
-            text = self._status_markdown()
-            lesson = self._lesson_markdown()
-            for panel in self._panels.values():
-                if panel.status is not None:
-                    panel.status.content = text
-                if panel.lesson is not None and panel.lesson.content != lesson:
-                    panel.lesson.content = lesson
+            if self._server is not None:
+                text, lesson = self._status_markdown(), self._lesson_markdown()
+                if self._status_md.content != text:
+                    self._status_md.content = text
+                if self._lesson_md.content != lesson:
+                    self._lesson_md.content = lesson
+                self._show_frame_time(force=True)
         self.refresh_access()
 
     def _lesson_markdown(self) -> str:
@@ -732,9 +854,6 @@ class View3D:
                 # frames (its charts) stalled: paused, 0-1 frames a second with it, 13-25 without.
                 client.scene.configure_environment_map(hdri=None)
             gui = client.gui
-            panel.status = gui.add_markdown(self._status_markdown())
-            panel.lesson = gui.add_markdown(self._lesson_markdown())
-            panel.health = gui.add_markdown(self._health_markdown())
             panel.follow_box = gui.add_checkbox(
                 FOLLOW_LABEL, panel.follow,
                 hint="keep the quad in the middle of the view, tether and anchor in frame; "

@@ -25,10 +25,12 @@ import logging
 import secrets
 from collections.abc import Callable, Coroutine, Mapping
 from concurrent.futures import Future
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from .lab import Lab, LabUnavailableError
-from .view3d import View3D, ViewerClient
+
+if TYPE_CHECKING:  # viser is imported when the view starts, not with the application
+    from .view3d import ViewerClient
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +109,8 @@ class ViewBridge:
         self.subscriber: ViewSubscriber | None = None
         self.loop = loop
         self.proxy_secret = secrets.token_urlsafe(24)
+        from .view3d import View3D
+
         self.view = View3D(submit_params=self.submit_params,
                            submit_control=self.submit_control,
                            host=internal_host, port=internal_port,

@@ -40,10 +40,10 @@ import re
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 from urllib.parse import quote, urlsplit
 
 import fastapi
-import httpx
 import msgspec
 import websockets
 from fastapi import Request, WebSocket
@@ -51,6 +51,9 @@ from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.typing import Subprotocol
+
+if TYPE_CHECKING:  # httpx is imported on the first page request, not with the application
+    import httpx
 
 logger = logging.getLogger(__name__)
 
@@ -114,6 +117,8 @@ class UpstreamPages:
 
     def client(self) -> httpx.AsyncClient:
         """The shared client (created on first use, on the running loop)."""
+        import httpx
+
         if self._client is None or self._client.is_closed:
             self._client = httpx.AsyncClient(timeout=self.timeout_s, trust_env=False)
         return self._client
@@ -153,6 +158,8 @@ class UpstreamPages:
         return answer
 
     async def _fetch(self, url: str, encoding: str) -> CachedAnswer:
+        import httpx
+
         self.upstream_requests += 1
         async with self.client().stream("GET", url, headers={"accept-encoding": encoding}
                                         ) as upstream:
@@ -333,6 +340,8 @@ def make_viser_router(
             return Response("viser view unavailable", status_code=503, media_type="text/plain")
         encoding = "gzip" if "gzip" in request.headers.get("accept-encoding", "") else "identity"
         url = f"http://{upstream_host}:{port}/{quote(path, safe='/')}"
+        import httpx
+
         fetched = pages.upstream_requests
         try:
             answer = await pages.get(url, port, path, encoding)

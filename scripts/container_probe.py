@@ -280,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pid", type=int, help="server process: stop waiting if it exits")
     parser.add_argument("--ws-timeout", type=float, default=20.0, metavar="S",
                         help="seconds to wait for a frames message (default 20)")
+    parser.add_argument("--wait-only", action="store_true",
+                        help="only wait for /api/health (exit 0 once it answers 200)")
     args = parser.parse_args(argv)
 
     probe = Probe(args.base_url, args.token)
@@ -288,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
         print("container probe: 0 passed, 1 failed (server not reachable)", flush=True)
         return 2
     print(f"server healthy after {time.monotonic() - t0:.1f} s at {probe.base}", flush=True)
+    if args.wait_only:
+        return 0
 
     probe.check("health", probe.health)
     probe.check("dashboard", lambda: probe.html_page("/"))

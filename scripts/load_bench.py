@@ -40,11 +40,27 @@ Two more modes (issue 10):
   full (30,000 frames, one simulated minute per 6 s at x10) to the end; the real-time factor is
   measured from the simulated time. Targets: RSS growth <= 5 MB, real-time factor 10 +- 2 %.
 
+Three more (issue 19), each printing figures, never asserting them:
+
+* ``--flood``: token mode; a controller sends ``--flood-messages`` (default 10,000) valid ``set``
+  messages as fast as it can (``physics_substeps`` at its maximum, the noise changing), while an
+  observer counts the rows it receives in each second and the server's skipped ticks; printed:
+  the observer's rows per second (each second of the flood and the two after), the skipped
+  ticks, the controller's refused messages.
+* ``--warm-start``: ``tetherlab serve`` started ``--starts`` times (default 8) with numba's cache
+  warm, each timed from the process start to a healthy ``/api/health``; the median printed, and
+  the time of ``python -c "import app.main"`` alone.
+* ``--viser-pages``: 100 loads of ``/viser/`` (4 at a time) during the run; the real-time factor
+  (simulated seconds per wall second) and the skipped ticks over those loads.
+
 Usage::
 
     .venv/bin/python scripts/load_bench.py [--clients 1,10,50] [--stalled 3] [--seconds 10]
     .venv/bin/python scripts/load_bench.py --classroom [--viewers 200] [--seconds 10] [--pin]
     .venv/bin/python scripts/load_bench.py --soak [--soak-seconds 300]
+    .venv/bin/python scripts/load_bench.py --flood [--flood-messages 10000]
+    .venv/bin/python scripts/load_bench.py --warm-start [--starts 8]
+    .venv/bin/python scripts/load_bench.py --viser-pages
 """
 
 from __future__ import annotations
@@ -509,6 +525,126 @@ def soak(args: argparse.Namespace) -> int:
     return 0
 
 
+FLOOD_TOKEN = "load-bench-flood-token"
+
+
+def flood(args: argparse.Namespace) -> int:
+    """A controller's flood of valid ``set`` messages; an observer's rows per second printed."""
+    auth = {"Authorization": f"Bearer {FLOOD_TOKEN}"}
+    env = {"TETHERLAB_TOKEN": FLOOD_TOKEN, "TETHERLAB_VISER": "0"}
+    with served("flood", env, auth) as (_, base_url):
+        spec = get_json(base_url + "/api/spec")
+        top = next(p for p in spec if p["name"] == "physics_substeps")["max"]
+        url = ws_url(base_url)
+
+        async def scenario() -> tuple[list[int], int, float, int, int]:
+            async with connect(url, max_queue=None) as observer, \
+                    connect(url, max_queue=None, additional_headers=auth) as controller:
+                per_second: dict[int, int] = {}
+                t0 = time.monotonic()
+
+                async def observe() -> None:
+                    async for raw in observer:
+                        msg = orjson.loads(raw)
+                        if msg.get("type") == "frames":
+                            second = int(time.monotonic() - t0)
+                            per_second[second] = per_second.get(second, 0) + len(msg["rows"])
+
+                async def refusals() -> int:
+                    n = 0
+                    with contextlib.suppress(TimeoutError):
+                        async for raw in controller:
+                            msg = orjson.loads(raw)
+                            if msg.get("type") == "error":
+                                head = msg["error"].split(" ", 1)[0]
+                                n += int(head) if head.isdigit() else 1
+                    return n
+
+                watcher = asyncio.create_task(observe())
+                counter = asyncio.create_task(refusals())
+                await asyncio.sleep(1.0)
+                skipped0 = get_json(base_url + "/api/state")["skipped_ticks"]
+                f0 = time.monotonic()
+                for i in range(args.flood_messages):
+                    await controller.send(orjson.dumps({"type": "set", "params": {
+                        "physics_substeps": top, "noise_deg": 0.1 + (i % 50) * 0.01}}).decode())
+                    if i % 200 == 0:
+                        await asyncio.sleep(0)
+                sent_s = time.monotonic() - f0
+                await asyncio.sleep(3.0)
+                skipped = get_json(base_url + "/api/state")["skipped_ticks"] - skipped0
+                first, last = int(f0 - t0), int(time.monotonic() - t0) - 1
+                watcher.cancel()
+                await controller.close()
+                refused = await counter
+                rows = [per_second.get(s, 0) for s in range(first, last)]
+                return rows, skipped, sent_s, refused, top
+
+        rows, skipped, sent_s, refused, top = run(scenario())
+        print(f"flood: {args.flood_messages} set messages (physics_substeps = {top}) sent in "
+              f"{sent_s:.1f} s; {refused} refused by the rate limit")
+        print(f"observer rows per second, from the flood's start: {rows}")
+        print(f"skipped ticks during the flood and 3 s after: {skipped}")
+    return 0
+
+
+def warm_start(args: argparse.Namespace) -> int:
+    """Time ``tetherlab serve`` to a healthy /api/health, ``--starts`` times; medians printed."""
+    import subprocess
+
+    from app.server import REPO_ROOT, free_port, spawn, stop, wait_healthy
+
+    imports = []
+    for _ in range(args.starts):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import app.main"], cwd=REPO_ROOT, check=True)
+        imports.append(time.perf_counter() - t0)
+    times = []
+    for _ in range(args.starts):
+        port = free_port()
+        t0 = time.perf_counter()
+        proc = spawn(port)
+        try:
+            wait_healthy(f"http://127.0.0.1:{port}", proc, timeout_s=120.0)
+            times.append(time.perf_counter() - t0)
+        finally:
+            stop(proc)
+    print(f"python -c 'import app.main': median {statistics.median(imports):.2f} s "
+          f"(min {min(imports):.2f}, max {max(imports):.2f}) over {args.starts}")
+    print(f"tetherlab serve to a healthy /api/health: median {statistics.median(times):.2f} s "
+          f"(min {min(times):.2f}, max {max(times):.2f}) over {args.starts}; "
+          f"load average {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+def viser_pages(args: argparse.Namespace) -> int:
+    """100 loads of /viser/ during the run: the real-time factor and skipped ticks printed."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with served("viser-pages") as (_, base_url):
+        urllib.request.urlopen(base_url + "/viser/", timeout=30).read()  # the one upstream fetch
+        before = get_json(base_url + "/api/state")
+        w0 = time.monotonic()
+
+        def load(_: int) -> int:
+            req = urllib.request.Request(base_url + "/viser/",
+                                         headers={"Accept-Encoding": "gzip"})
+            with urllib.request.urlopen(req, timeout=30) as resp:
+                resp.read()
+                return resp.status
+
+        with ThreadPoolExecutor(4) as pool:
+            codes = list(pool.map(load, range(100)))
+        wall = time.monotonic() - w0
+        after = get_json(base_url + "/api/state")
+        factor = (after["t_s"] - before["t_s"]) / wall
+        print(f"viser pages: {codes.count(200)} of 100 loads answered 200 in {wall:.1f} s; "
+              f"real-time factor {factor:.3f}; skipped ticks "
+              f"{after['skipped_ticks'] - before['skipped_ticks']}; "
+              f"lateness p99 {after['lateness_p99_ms']:.1f} ms")
+    return 0
+
+
 def run(coro: Coroutine[Any, Any, T]) -> T:
     """Run ``coro`` on uvloop when it is installed: the clients' own loop costs this machine's
     CPU, which the server under test shares."""
@@ -535,6 +671,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--soak", action="store_true", help="speed x10 soak (RSS, real-time factor)")
     parser.add_argument("--soak-seconds", type=float, default=300.0, help="soak duration, s")
     parser.add_argument("--soak-clients", type=int, default=10, help="soak clients")
+    parser.add_argument("--flood", action="store_true",
+                        help="a controller's flood of set messages; an observer's rows/s")
+    parser.add_argument("--flood-messages", type=int, default=10_000, help="messages of --flood")
+    parser.add_argument("--warm-start", action="store_true",
+                        help="time tetherlab serve to a healthy /api/health (warm cache)")
+    parser.add_argument("--starts", type=int, default=8, help="starts of --warm-start")
+    parser.add_argument("--viser-pages", action="store_true",
+                        help="100 loads of /viser/: real-time factor and skipped ticks")
     parser.add_argument("--sleeper", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--sleeper-cpu", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -549,6 +693,12 @@ def main(argv: list[str] | None = None) -> int:
         return classroom(args)
     if args.soak:
         return soak(args)
+    if args.flood:
+        return flood(args)
+    if args.warm_start:
+        return warm_start(args)
+    if args.viser_pages:
+        return viser_pages(args)
     return levels(args)
 
 

@@ -54,8 +54,9 @@ async def current_lesson(lab: LabDep) -> Any:
     return lab.lesson_current()
 
 
-@router.get("/lessons/current/report.html", response_class=HTMLResponse,
-            responses={200: {"content": {"text/html": {}}, "description": "the report"},
+@router.get("/lessons/current/report.html", response_class=Response, response_model=None,
+            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}},
+                             "description": "the report"},
                        404: {"model": ErrorResponse, "description": "no lesson is done"},
                        **error_responses(403, 503)})
 async def lesson_report(lab: LabDep) -> Response:

@@ -571,6 +571,7 @@ def test_a_flood_of_sets_is_coalesced_and_limited_while_the_stream_goes_on(
                     "physics_substeps": top, "noise_deg": round(0.1 + (i % 50) * 0.01, 2)}}))
                 if i % 500 == 0:
                     await asyncio.sleep(0)  # let the observer read
+            await asyncio.sleep(2.5)  # the bucket refills: a polite client's next change
             await controller.send(json.dumps({"type": "set", "id": "last",
                                               "params": {"noise_deg": 0.77}}))
             refused = 0
@@ -596,7 +597,7 @@ def test_a_flood_of_sets_is_coalesced_and_limited_while_the_stream_goes_on(
                 elif msg["type"] == "params" and msg["params"]["noise_deg"] == 0.5:
                     break
             watcher.cancel()
-            return rows_during, refused, FLOOD + 1 - refused, final
+            return rows_during, refused, FLOOD + 2 - refused, final
 
     rows_during, refused, accepted, final = asyncio.run(scenario())
     assert final, "the controller's last change never arrived"

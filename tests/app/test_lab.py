@@ -366,3 +366,26 @@ def test_restarts_end_a_lesson_unless_they_restart_its_own_flight() -> None:
             await lab.stop()
 
     _run(scenario)
+
+
+def test_stepping_through_a_lesson_ends_it_on_its_last_frame(short_lesson: lessons.Lesson) -> None:
+    async def scenario() -> tuple[dict[str, Any], int]:
+        lab = Lab()
+        await lab.start()
+        try:
+            lab.run_lesson("short")
+            lab.run_control("pause")
+            n = round(short_lesson.duration_s / 0.02)
+            for _ in range(n - 1):
+                lab.run_control("step")
+            assert lab.lesson_current()["state"] == "paused"
+            lab.run_control("step")  # the last frame of the lesson
+            await _until_done(lab)
+            lab.run_control("step")  # the flight goes on; the lesson stays as it ended
+            return lab.lesson_current(), len(lab.history)
+        finally:
+            await lab.stop()
+
+    current, frames = _run(scenario)
+    assert current["state"] == "done" and frames == round(short_lesson.duration_s / 0.02) + 1
+    assert current["summary"]["duration_s"] == pytest.approx(short_lesson.duration_s)

@@ -242,7 +242,9 @@ def test_an_upload_over_the_cap_is_413_before_its_body(server: str) -> None:
                       f"Authorization: Bearer {TOKEN}\r\n"
                       "Content-Type: multipart/form-data; boundary=x\r\n"
                       f"Content-Length: {REPLAY_MAX_BYTES + 1}\r\n\r\n").encode())
-        reply = sock.recv(4096)
+        reply = b""
+        while chunk := sock.recv(4096):  # the answer closes the connection
+            reply += chunk
     assert reply.startswith(b"HTTP/1.1 413"), reply[:200]
     assert f"body: larger than {REPLAY_MAX_BYTES} bytes".encode() in reply
 

@@ -9,12 +9,15 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import time
 from collections.abc import Iterator, Mapping
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from viser_client import ViserTestClient
 from websockets.sync.client import connect
 from ws_helpers import ws_until
 
@@ -174,7 +177,7 @@ def test_moving_the_timeline_needs_the_token() -> None:
 @pytest.fixture(scope="module")
 def paused_server(serve: Any) -> Iterator[str]:
     """A fresh server as a teacher meets it: waiting, paused, with the default lesson."""
-    with serve("timeline", {"TETHERLAB_AUTOSTART": "0", "TETHERLAB_VISER": "0"}) as base:
+    with serve("timeline", {"TETHERLAB_AUTOSTART": "0"}) as base:
         yield base
 
 
@@ -199,3 +202,39 @@ def test_on_the_real_server_the_cursor_comes_and_goes_with_the_state(paused_serv
             in msg["marks"]
         http.post("/api/control", json={"action": "step"})
         ws_until(ws, lambda m: m["type"] == "state" and m["state"]["cursor_t_s"] is None)
+
+
+def _quad(client: ViserTestClient) -> np.ndarray | None:
+    quad = client.nodes.get("/quad")
+    return None if quad is None or quad.position is None else np.array(quad.position)
+
+
+def test_on_the_real_server_the_3d_view_shows_the_chosen_moment(paused_server: str) -> None:
+    base = paused_server
+    with httpx.Client(base_url=base, timeout=10) as http:
+        http.post("/api/preset", json={"name": "paper", "seed": 0})
+        http.patch("/api/params", json={"speed": 10})
+        http.post("/api/control", json={"action": "start"})
+        deadline = time.monotonic() + 120
+        while http.get("/api/state").json()["t_s"] < 20.0:  # the climb has begun
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        http.post("/api/control", json={"action": "pause"})
+        client = ViserTestClient(base.replace("http://", "ws://", 1) + "/viser")
+        try:
+            client.send_camera()
+            assert client.wait_for(lambda c: _quad(c) is not None, timeout=30)
+            shown = {}
+            for t in (1.0, 19.0, 1.0):
+                before = len(client.nodes["/quad"].positions)
+                r = http.post("/api/timeline", json={"t_s": t})
+                assert r.status_code == 200 and r.json()["cursor_t_s"] == pytest.approx(t)
+                assert client.wait_for(lambda c, n=before: len(c.nodes["/quad"].positions) > n)
+                position = _quad(client)
+                assert position is not None
+                if t in shown:
+                    assert np.array_equal(position, shown[t])  # the same moment, the same pose
+                shown[t] = position
+            assert np.linalg.norm(shown[19.0] - shown[1.0]) > 0.1  # another moment, elsewhere
+        finally:
+            client.close()

@@ -30,8 +30,10 @@ from app.view3d import (
     FOLLOW_LABEL,
     HEALTH_FIELDS,
     NODE_NAMES,
+    QUAD_RADIUS_M,
     View3D,
     rotor_color,
+    step_decimals,
 )
 from app.viser_proxy import (
     RENDER_COOKIE,
@@ -473,10 +475,20 @@ def test_controls_are_derived_from_the_spec() -> None:
             assert c.kind == "checkbox"
         else:
             assert c.kind in ("slider", "number")
-            assert math.isclose(c.lo, s.lo * s.display_scale)
-            assert math.isclose(c.hi, s.hi * s.display_scale)
+            # the range in display units, rounded outward to the step: it holds the declared one
+            lo, hi = s.lo * s.display_scale, s.hi * s.display_scale
+            assert lo - s.step < c.lo <= lo + 1e-9 and hi - 1e-9 <= c.hi < hi + s.step
+            for end in (c.lo, c.hi):
+                assert math.isclose(end / s.step, round(end / s.step), abs_tol=1e-9)
             assert c.step == s.step
-            assert math.isclose(c.from_display(c.to_display(s.default)), s.default)
+            # a value shows to its step, and an input at either end stays in the declared range
+            shown = c.to_display(s.default)
+            assert abs(shown - s.default * s.display_scale) <= s.step / 2 + 1e-12
+            assert shown == round(shown, step_decimals(s.step))
+            assert c.from_display(c.lo) >= s.lo and c.from_display(c.hi) <= s.hi
+    # 1 rad shown in degrees to the declared 0.1: 57.3, not 57.2957795
+    assert CONTROL_BY_NAME["roll_amp_rad"].to_display(1.0) == 57.3
+    assert CONTROL_BY_NAME["roll_amp_rad"].from_display(57.3) == pytest.approx(1.00007, abs=1e-5)
     assert "wind_dir_deg" not in CONTROL_BY_NAME
     assert CONTROL_BY_NAME["wind_dir_rad"].unit == "deg"
 
@@ -652,3 +664,68 @@ def test_busy_port_moves_to_next(recorder: Recorder) -> None:
             assert view.port != taken and view.port > 0
             r = httpx.get(f"http://127.0.0.1:{view.port}/")
             assert r.status_code == 200 and r.content == INDEX_HTML.read_bytes()
+
+
+def _markdown(c: ViserTestClient, needle: str) -> Gui | None:
+    return next((g for g in c.gui.values() if needle in str(g.props.get("_markdown", ""))), None)
+
+
+def test_the_panel_is_never_empty_and_starts_minimised(view: View3D, public_port: int) -> None:
+    # Before the client is registered (no camera message yet: no controls of its own), the
+    # panel already holds the lab's texts, so viser's own default panel never shows.
+    client = ViserTestClient(f"ws://127.0.0.1:{public_port}/viser/", record=True)
+    try:
+        assert client.wait_for(lambda c: _markdown(c, "**Run:**") and _markdown(c, "**Frame:**"))
+        assert client.gui_by_label(FOLLOW_LABEL) is None
+        collapsed = [m for m in client.raw if m.get("type") == "GuiSetPanelCollapsedMessage"]
+        assert collapsed and collapsed[-1]["collapsed"] is True, collapsed
+        # its own controls come once it is registered
+        client.send_camera()
+        assert client.wait_for(lambda c: c.gui_by_label(FOLLOW_LABEL) is not None)
+    finally:
+        client.close()
+
+
+def test_numbers_show_to_their_declared_step(view: View3D, public_port: int) -> None:
+    view.apply_params({"roll_amp_rad": 1.0, "yaw_setpoint_rad": math.pi / 6})
+    with connected(public_port) as client:
+        roll = wait_input(client, "roll_amp_rad")
+        assert roll.value == 57.3  # 1 rad to the declared 0.1 deg
+        yaw = wait_input(client, "yaw_setpoint_rad")
+        assert yaw.value == 30.0
+        view.apply_params({"roll_amp_rad": 0.5})
+        assert client.wait_for(lambda c: c.gui[roll.uuid].value == 28.6)
+
+
+def test_the_view_shows_and_exposes_the_time_of_the_frame_it_drew(
+        view: View3D, public_port: int, frames: list[dict[str, float]]) -> None:
+    with connected(public_port) as client:
+        wait_gui(client, FOLLOW_LABEL)
+        view.apply_state({"running": False, "paused": True})
+        # a recorded frame (the timeline's, while paused): drawn at once, with its time
+        view.update({**frames[30], "t_s": 12.34})
+        assert view.drawn_t_s == 12.34
+        assert client.wait_for(lambda c: _markdown(c, "t = 12.34 s"))
+        view.update({**frames[10], "t_s": 3.5})
+        assert client.wait_for(lambda c: _markdown(c, "t = 3.50 s"))
+
+
+def test_a_far_quad_is_drawn_larger_for_the_following_camera(
+        clocked: tuple[View3D, FakeClock, int], frames: list[dict[str, float]]) -> None:
+    view, clock, _ = clocked
+    # 300 m from the anchor on the camera's side: the camera backs off beyond the anchor
+    far = [dict(f, x_m=-300.0, y_m=300.0, z_m=10.0) for f in frames[:60]]
+    with following(clocked) as (client, _follow):
+        fly(view, clock, far)
+        assert client.wait_for(lambda c: float(c.nodes["/quad/body"].props.get("scale", 1.0))
+                               > 4.0), client.nodes["/quad/body"].props
+        scale = view.drawn_scale
+        # every part grows about the airframe's centre: the rotors move out with it
+        assert client.wait_for(lambda c: np.allclose(c.nodes["/quad/rotor_1"].position,
+                                                     (scale * 0.75, 0.0, scale * 0.06)))
+        assert client.wait_for(lambda c: np.linalg.norm(
+            c.camera["position"] - np.array((-300.0, 300.0, 10.0))) > 100.0)
+        distance = np.linalg.norm(client.camera["position"] - np.array((-300.0, 300.0, 10.0)))
+        share = math.tan(math.asin(scale * QUAD_RADIUS_M / distance)) / math.tan(
+            client.camera["fov"] / 2)
+        assert share >= 0.05, (share, scale, distance)

@@ -117,3 +117,85 @@ def test_chase_backs_off_at_once_and_closes_in_smoothly() -> None:
     given = ChaseCamera(direction=u)  # a fixed start direction, whatever the client reports
     given.aim(high, anchor, np.array((0.0, -5.0, 0.0)), np.zeros(3), 1.0, 4 / 3, gain=0.1)
     assert np.array_equal(given.direction, u)
+
+
+# -- the follow camera over the lessons' flights -------------------------------------------------
+
+FOV_RAD = math.radians(75.0)  # viser's default vertical field of view
+ASPECTS = (1.0, 1.5)  # the page's 3D box: clamp(420px, 28vw, 620px) wide, 420 px high
+
+
+def _lesson_flights() -> list[tuple[str, str, int, float]]:
+    from sim_core import lessons
+
+    return [(lesson.name, lesson.preset, lesson.seed, lesson.duration_s)
+            for lesson in lessons.LESSONS.values()]
+
+
+def _project(points: np.ndarray, cameras: np.ndarray, targets: np.ndarray) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray]:
+    """(right, up, depth) of each point seen from its camera looking at its target, +z up: image
+    coordinates at unit depth (the oracle, independent of the module's algebra); rows are
+    frames."""
+    forward = targets - cameras
+    forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right, axis=1, keepdims=True)
+    up = np.cross(right, forward)
+    rel = points - cameras
+    depth = np.einsum("ij,ij->i", rel, forward)
+    return (np.einsum("ij,ij->i", rel, right) / depth, np.einsum("ij,ij->i", rel, up) / depth,
+            depth)
+
+
+@pytest.mark.parametrize(("name", "preset", "seed", "duration_s"), _lesson_flights())
+def test_the_quad_keeps_five_percent_of_the_view_with_its_tether_and_anchor(
+        name: str, preset: str, seed: int, duration_s: float) -> None:
+    from app.view3d import INITIAL_CAMERA_M, INITIAL_LOOK_AT_M, QUAD_RADIUS_M
+    from app.view_camera import FOLLOW_PERIOD_S, MIN_QUAD_SHARE, drawn_scale
+    from sim_core import scenarios
+    from sim_core.simulation import Simulation
+
+    config = scenarios.get(preset)
+    sim = Simulation(config, seed=seed)
+    rows = sim.run(round(duration_s / config.sample_time_s))
+    ix = [sim.field_names.index(f) for f in ("x_m", "y_m", "z_m")]
+    quad = rows[:, ix]
+    n = len(quad)
+    anchor = np.array((config.tether.anchor_x_m, config.tether.anchor_y_m, 0.0))
+    every = max(1, round(FOLLOW_PERIOD_S / config.sample_time_s))  # the follow pace at speed 1
+    tan_v = math.tan(FOV_RAD / 2)
+    report = []
+    for aspect in ASPECTS:
+        chase = ChaseCamera(chase_direction(np.subtract(INITIAL_CAMERA_M, INITIAL_LOOK_AT_M)))
+        camera, look_at = np.array(INITIAL_CAMERA_M), np.array(INITIAL_LOOK_AT_M)
+        cams, looks, scales = [], [], []
+        for q in quad[::every]:  # the camera moves at each update and holds until the next
+            camera = chase.aim(q, anchor, camera, look_at, FOV_RAD, aspect,
+                               low_pass_gain(every * config.sample_time_s))
+            look_at = q.copy()
+            cams.append(camera)
+            looks.append(look_at)
+            scales.append(drawn_scale(chase.distance_m, FOV_RAD, QUAD_RADIUS_M))
+        held = np.arange(n) // every
+        cams_f, looks_f = np.array(cams)[held], np.array(looks)[held]
+        radius = np.array(scales)[held] * QUAD_RADIUS_M
+        # the quad's bounding sphere (drawn `scale` times larger) against the view's height:
+        # its top and bottom on the image's vertical
+        forward = looks_f - cams_f
+        forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+        up = np.cross(np.cross(forward, (0.0, 0.0, 1.0)), forward)
+        up /= np.linalg.norm(up, axis=1, keepdims=True)
+        top = _project(quad + radius[:, None] * up, cams_f, looks_f)[1]
+        bottom = _project(quad - radius[:, None] * up, cams_f, looks_f)[1]
+        share = (top - bottom) / (2 * tan_v)
+        worst = int(np.argmin(share))
+        assert share[worst] >= MIN_QUAD_SHARE, (name, aspect, worst, share[worst])
+        # the quad and the anchor in front of the camera and inside the frustum: the whole
+        # straight tether between them is then in view too (the frustum is convex)
+        for what, points in (("quad", quad), ("anchor", np.broadcast_to(anchor, quad.shape))):
+            x_img, y_img, depth = _project(points, cams_f, looks_f)
+            inside = (depth > 0) & (np.abs(y_img) <= tan_v) & (np.abs(x_img) <= aspect * tan_v)
+            assert inside.all(), (name, aspect, what, int(np.argmin(inside)))
+        report.append(f"aspect {aspect:g}: {share.min():.3f} (drawn up to x{max(scales):.2f})")
+    print(f"{name}: smallest quad share of the view's height, " + "; ".join(report))

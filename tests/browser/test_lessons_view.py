@@ -155,7 +155,7 @@ def test_the_lesson_ends_in_its_summary_card(finished: tuple[Any, str, list[str]
     assert errors == []
 
 
-# The roll chart at time t: the ink of its canvas in a column one pixel wide at t (the cursor is
+# The roll chart at time t: the dark ink of its canvas in a column 3 px wide at t (the cursor is
 # drawn there, across the plot) and in one a few pixels beside it.
 CURSOR_INK_JS = """(t) => {
   const gd = document.getElementById('chart-roll');
@@ -163,15 +163,24 @@ CURSOR_INK_JS = """(t) => {
   const cv = gd.querySelector('canvas.chart-lines');
   const ctx = cv.getContext('2d', {willReadFrequently: true});
   const s = cv.width / fl.width;
+  // The share of the plot's pixel rows with dark ink within 1.5 px of px.
   const column = (px) => {
-    const d = ctx.getImageData(Math.round(px * s), Math.round(ya._offset * s), 1,
-                               Math.round(ya._length * s)).data;
-    let dark = 0;
-    for (let j = 0; j < d.length; j += 4) dark += d[j + 3] > 200 && d[j] < 60 && d[j + 1] < 60;
-    return dark / (d.length / 4);
+    const w = Math.max(3, Math.round(3 * s));
+    const h = Math.round(ya._length * s);
+    const d = ctx.getImageData(Math.round((px - 1.5) * s), Math.round(ya._offset * s), w, h).data;
+    let rows = 0;
+    for (let y = 0; y < h; y++) {
+      let dark = false;
+      for (let x = 0; x < w; x++) {
+        const k = 4 * (y * w + x);
+        dark ||= d[k + 3] > 120 && d[k] < 90 && d[k + 1] < 90 && d[k + 2] < 90;
+      }
+      rows += dark;
+    }
+    return rows / h;
   };
   const px = xa._offset + xa.c2p(t);
-  return {at: column(px), beside: column(px + 6), range: xa.range.slice()};
+  return {at: column(px), beside: column(px + 8), range: xa.range.slice()};
 }"""
 
 
@@ -197,7 +206,7 @@ def test_scrubbing_the_timeline_shows_that_moment(finished: tuple[Any, str, list
              "the roll chart to draw the cursor")
     ink = page.evaluate(CURSOR_INK_JS, t)
     assert ink["range"][0] <= t <= ink["range"][1], ink
-    assert ink["at"] > 0.5 > ink["beside"], ink  # a line across the plot, at t only
+    assert ink["at"] > 0.9 and ink["beside"] < 0.5, ink  # a line across the plot, at t only
     # The legend shows the values at the cursor: the roll there, in degrees.
     shown = page.evaluate("""() => document.querySelector(
         '#chart-roll').closest('figure').querySelector('.key[data-field="roll"] b.v')
@@ -221,7 +230,7 @@ def test_scrubbing_the_timeline_shows_that_moment(finished: tuple[Any, str, list
         return decodeURIComponent(url.slice(url.indexOf(',') + 1)); }""")
     assert svg.startswith("<svg")
     assert svg.count('class="js-line"') >= 6  # M, M* and the twin's M of both channels
-    assert "fill: rgba(" in svg.replace("fill:rgba(", "fill: rgba(")  # the shaded band
+    assert "fill-opacity: 0.14" in svg  # the shaded band (charts.js draws it at alpha 0.14)
     assert 'class="shapelayer"' in svg and "rgb(17, 17, 17)" in svg  # the cursor
     assert errors == []
 

@@ -13,7 +13,10 @@ WebGL, waits for viser's canvas inside the ``#view3d`` iframe to render, and
   drawn: a small region of the picture, not all of it.
 
 Under SwiftShader the page fixes the view's pixel ratio (``?fixedDpr=``) and says so to the server
-(no shadows). No request may leave the loopback interface.
+(no shadows). No request may leave the loopback interface. The lab's panel starts minimised and
+holds the lab's texts from the start (never viser's default panel); paused, a time chosen on the
+timeline is the time of the frame the 3D view shows. The embedded view is saved as
+``/work/screens/view3d-embedded.png``.
 """
 
 from __future__ import annotations
@@ -310,3 +313,37 @@ def test_view3d_needs_nothing_external(scene: Scene) -> None:
     assert state == "ok"
     assert scene.page.locator("#view3d-fallback").is_hidden()
     assert scene.page.get_attribute("#view3d", "title") == "3D view"
+
+
+def _call(base: str, method: str, path: str, body: dict[str, Any]) -> Any:
+    import json
+    import urllib.request
+
+    req = urllib.request.Request(base + path, data=json.dumps(body).encode(), method=method,
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+#: The panel's text (mounted, shown or folded away).
+PANEL_TEXT_JS = "() => document.body.textContent"
+
+
+def test_view3d_panel_is_the_labs_and_shows_the_timelines_time(scene: Scene, live_server: str,
+                                                               reset_paper: Callable[[], Any]
+                                                               ) -> None:
+    frame = scene.frame
+    text = wait_for(lambda: (t := frame.evaluate(PANEL_TEXT_JS)) and "Run:" in t and t, 30,
+                    "the lab's panel", 0.25)
+    assert "Frame:" in text and "Getting started" not in text
+    scene.page.wait_for_timeout(2000)  # flying: a few seconds of history to scrub
+    _call(live_server, "POST", "/api/control", {"action": "pause"})
+    cursor = _call(live_server, "POST", "/api/timeline", {"t_s": 1.0})
+    chosen = cursor.get("cursor_t_s", 1.0)
+    wait_for(lambda: f"t = {chosen:.2f} s" in frame.evaluate(PANEL_TEXT_JS), 20,
+             f"the 3D view's frame at t = {chosen:.2f} s", 0.25)
+    SCREENS = Path("/work/screens")
+    SCREENS.mkdir(exist_ok=True)
+    scene.page.locator("#view3d-panel, .view3d-panel").first.screenshot(
+        path=str(SCREENS / "view3d-embedded.png"), timeout=60_000)
+    reset_paper()
