@@ -26,6 +26,7 @@ RUN python3 -c "import tomllib; f = open('/tmp/pyproject.toml', 'rb'); print('\n
 # Stage 2: the virtualenv, built and slimmed. The one stage with a build tool (binutils' strip);
 # only /opt/venv and /opt/tetherlab leave it.
 FROM ${BASE_IMAGE} AS build
+SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_COMPILE=1 \
     VIRTUAL_ENV=/opt/venv \
@@ -45,13 +46,14 @@ COPY --from=requirements /tmp/requirements.txt /opt/tetherlab/requirements.txt
 RUN python3 -m venv /opt/venv \
     && pip install --no-cache-dir -r /opt/tetherlab/requirements.txt
 
-# What the lab never loads: test suites, headers and sources of compiled parts, pyarrow's Flight
-# and S3 libraries and its Substrait and ORC modules (the lab reads and writes local Parquet),
-# zstandard's cffi backend (it loads the C one), plotly's JupyterLab extension, fontTools'
-# optional compiled speed-ups (matplotlib needs it only to write PDF/PS fonts; its pure-Python
-# code is the same), uvloop (the server runs asyncio's own loop, app.server.uvicorn_config), the symbol tables of llvmlite's and pyarrow's
-# libraries (not of auditwheel-patched ones: strip breaks those). pyarrow ships its
-# libarrow_python three times (no symlinks in wheels): one file, two links.
+# What the lab never loads: test suites, headers and sources of compiled parts; pyarrow's Flight
+# and S3 libraries and its Substrait and ORC modules (the lab reads and writes local Parquet);
+# zstandard's cffi backend (it loads the C one); plotly's JupyterLab extension; fontTools'
+# optional compiled speed-ups (matplotlib needs fontTools only to write PDF/PS fonts, and its
+# pure-Python code does the same); uvloop (the server runs asyncio's own loop, see
+# app.server.uvicorn_config); the symbol tables of llvmlite's and pyarrow's libraries (not of
+# auditwheel-patched ones: strip breaks those). pyarrow ships its libarrow_python three times
+# (wheels have no symlinks): one file, two links.
 RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
     pip uninstall -y -q uvloop; \
     find "$sp" -depth -type d \( -name tests -o -name __pycache__ \) -exec rm -rf {} +; \
@@ -64,10 +66,9 @@ RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['pure
         "$sp"/plotly/labextension; \
     find "$sp"/fontTools -name '*.so' -delete; \
     strip --strip-unneeded "$sp"/llvmlite/binding/*.so "$sp"/pyarrow/*.so*; \
-    for lib in "$sp"/pyarrow/libarrow_python; do \
-        soname=$(objdump -p "$lib.so" | awk '$1 == "SONAME" { print $2 }'); \
-        for f in "$lib".so*; do [ "$(basename "$f")" = "$soname" ] || ln -sf "$soname" "$f"; done; \
-    done; \
+    lib="$sp"/pyarrow/libarrow_python; \
+    soname=$(objdump -p "$lib.so" | awk '$1 == "SONAME" { print $2 }'); \
+    for f in "$lib".so*; do [ "$(basename "$f")" = "$soname" ] || ln -sf "$soname" "$f"; done; \
     python -c "import llvmlite.binding, pyarrow.parquet, pyarrow.dataset, scipy.linalg, pandas, numba, distributed, control, viser, plotly.graph_objects"; \
     find "$sp" -depth -type d -name __pycache__ -exec rm -rf {} +
 
@@ -108,6 +109,8 @@ RUN groupadd --system --gid 10001 --key SYS_GID_MAX=10001 tetherlab \
 
 # Stage 4: the image, one layer for the system and one for the lab.
 FROM scratch
+# The trimmed system as one layer: deleting files in a layer above the base would not shrink it.
+# hadolint ignore=DL3067
 COPY --from=runtime / /
 COPY --from=build /opt/venv /opt/venv
 COPY --from=build /opt/tetherlab /opt/tetherlab

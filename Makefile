@@ -9,6 +9,8 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	@# Compile the engine now (numba's cache), so the first `make serve` starts at once.
+	$(PY) -c "from app.server import prepare_engine; prepare_engine()"
 	touch $(STAMP)
 
 serve: $(STAMP)

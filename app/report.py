@@ -246,7 +246,8 @@ def build_figures(columns: Mapping[str, np.ndarray], *, twin: str = FIXED_LABEL,
     params = params or {}
     has_twin = all(f in columns for d in figure_defs.FIGURES for f in d.fields)
     labels = {"twin": f"twin ({twin})", "flight": flight_label(params)}
-    defs = sorted(figure_defs.figures(has_twin), key=_report_order)
+    columns = {**columns, **figure_defs.derived_columns(columns)}
+    defs = sorted(figure_defs.figures(has_twin, derived=True), key=_report_order)
     return [draw_figure(d, columns, labels, params) for d in defs]
 
 

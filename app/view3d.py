@@ -147,9 +147,14 @@ class Control:
         return to_step(float(value) * self.scale, self.step)
 
     def from_display(self, value: Any) -> float:
-        """The SI value of what the input shows, within the declared range (a value rounded to
-        the step may sit a fraction of a step beyond it)."""
-        return min(max(float(value) / self.scale, self.si_lo), self.si_hi)
+        """The SI value of what the input shows. A value within one step of the declared range
+        is brought inside it (the range's ends rounded to the step may sit a fraction of a step
+        beyond it); one further out is passed on as it is, for the validator to refuse."""
+        si = float(value) / self.scale
+        slack = self.step / self.scale
+        if self.si_lo - slack <= si <= self.si_hi + slack:
+            return min(max(si, self.si_lo), self.si_hi)
+        return si
 
 
 def step_decimals(step: float) -> int:
@@ -490,21 +495,23 @@ class View3D:
         self._quad = _Airframe(scene, "/quad", body_color=(50, 50, 60), opacity=None)
         self._axes = scene.add_frame("/quad/axes", show_axes=True, axes_length=1.0,
                                      axes_radius=0.025)
+        # Lines in screen pixels: the camera may stand hundreds of metres off, where a line a
+        # few centimetres thick would fall between the pixels.
         self._tether = scene.add_line_segments(
             "/tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
-            colors=(230, 190, 40), thickness=0.03)
+            colors=(230, 190, 40), thickness=3.0, thickness_units="screen")
         self._wind = scene.add_arrows(
             "/wind", points=np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]), colors=(60, 160, 255),
             shaft_radius=0.04, head_radius=0.12, head_length=0.25, visible=False)
         self._trail_h = scene.add_line_segments(
             "/trail", points=np.zeros((TRAIL_POINTS - 1, 2, 3), dtype=np.float32),
-            colors=(120, 120, 220), thickness=0.03)
+            colors=(120, 120, 220), thickness=1.5, thickness_units="screen")
         self._ghost = _Airframe(scene, "/ghost", body_color=(40, 200, 90), opacity=0.25,
                                 rotors=False)
         self._twin = _Airframe(scene, "/twin", body_color=(240, 140, 40), opacity=0.35)
         self._twin_tether = scene.add_line_segments(
             "/twin_tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
-            colors=(240, 140, 40), thickness=0.02, visible=False)
+            colors=(240, 140, 40), thickness=2.0, thickness_units="screen", visible=False)
         self._twin.root.visible = False
         self._ghost.root.visible = False
 
@@ -790,8 +797,16 @@ class View3D:
                 status = "paused"
             elif s.get("running"):
                 status = "running"
+            elif "running" in s:  # the lab's state: not running is paused (at t = 0: ready)
+                status = "paused"
             else:
                 status = "stopped" if s else "unknown"
+        lesson = s.get("lesson")
+        if isinstance(lesson, Mapping) and isinstance(lesson.get("name"), str):
+            status += f", lesson {_md(lesson['name'])} ({_md(str(lesson.get('state', '')))})"
+        cursor = s.get("cursor_t_s")
+        if isinstance(cursor, int | float) and math.isfinite(cursor):
+            status += f"; timeline at t = {cursor:.2f} s"
         return f"**Run:** {status}"
 
     # -- access ---------------------------------------------------------------------------------

@@ -40,9 +40,11 @@ MAX_DISTANCE_M = 3000.0
 """Farthest: beyond the longest lesson's drift from the anchor (about 460 m in 600 s)."""
 MIN_QUAD_SHARE = 0.05
 """The quad's bounding sphere is drawn at least this share of the view's height."""
-QUAD_SHARE_TARGET = 0.07
+QUAD_SHARE_TARGET = 0.10
 """What :func:`drawn_scale` aims for: above :data:`MIN_QUAD_SHARE` by a margin that covers the
-scale's steps and the distance moving between two camera updates."""
+scale's steps and the distance moving between two camera updates, and large enough that the
+airframe's own outline (a flat cross seen from 25 degrees up: about half its bounding sphere's
+height) still reads as a quad-rotor."""
 SCALE_STEP = 2.0 ** 0.25
 """The drawn scale changes in factors of this (a message per part only when it does)."""
 MIN_ELEVATION_RAD = math.radians(25.0)

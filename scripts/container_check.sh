@@ -387,7 +387,9 @@ step "6/8 run the image: writable layer, read-only, arbitrary uid"
 # this shell's own limits. Nothing of the machine's configuration changes.
 if ! podman run --rm --pull never --net none --entrypoint /bin/true "$IMAGE" >"$LOGS/run-probe.log" 2>&1; then
     export CONTAINERS_CONF="$LOGS/containers.conf"
-    nproc_soft=$(ulimit -Su); nproc_hard=$(ulimit -Hu); nofile_soft=$(ulimit -Sn); nofile_hard=$(ulimit -Hn)
+    # podman itself lowers its process limit to 32768 before starting the runtime.
+    nproc_hard=$(ulimit -Hu); [ "$nproc_hard" = unlimited ] || [ "$nproc_hard" -gt 32768 ] && nproc_hard=32768
+    nproc_soft=$nproc_hard; nofile_soft=$(ulimit -Sn); nofile_hard=$(ulimit -Hn)
     cat >"$CONTAINERS_CONF" <<CONF
 [containers]
 default_ulimits = ["nofile=$nofile_soft:$nofile_hard", "nproc=$nproc_soft:$nproc_hard"]

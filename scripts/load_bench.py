@@ -140,9 +140,9 @@ def proc_rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def get_json(url: str) -> dict:
+def get_json(url: str, timeout_s: float = 10.0) -> dict:
     """GET ``url`` and decode its JSON."""
-    with urllib.request.urlopen(url, timeout=10) as resp:
+    with urllib.request.urlopen(url, timeout=timeout_s) as resp:
         return json.loads(resp.read())
 
 
@@ -572,8 +572,10 @@ def flood(args: argparse.Namespace) -> int:
                         await asyncio.sleep(0)
                 sent_s = time.monotonic() - f0
                 await asyncio.sleep(3.0)
-                skipped = get_json(base_url + "/api/state")["skipped_ticks"] - skipped0
-                first, last = int(f0 - t0), int(time.monotonic() - t0) - 1
+                # A stalled loop answers late: wait for it rather than fail.
+                state = await asyncio.to_thread(get_json, base_url + "/api/state", 120.0)
+                skipped = state["skipped_ticks"] - skipped0
+                first, last = int(f0 - t0), int(time.monotonic() - t0)
                 watcher.cancel()
                 await controller.close()
                 refused = await counter

@@ -812,7 +812,8 @@ function main() {
     sendCursor();
   });
   const applyTimelineState = (s) => {
-    const paused = state.running === false;
+    const [t0, t1] = span();
+    const paused = state.running === false && t1 > t0; // nothing buffered yet: no timeline
     const had = !tlBox.hidden;
     tlBox.hidden = !paused;
     if (!paused) {
@@ -929,6 +930,7 @@ function main() {
     updateHealth();
     updateLessonProgress();
     if (!tlBox.hidden && cursor === null) updateTimelineRange();
+    else if (tlBox.hidden && state.running === false && store.count > 1) applyTimelineState({});
   };
 
   // --- estimator health: which channels' M the band holds, which identifications are frozen --

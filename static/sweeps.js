@@ -24,8 +24,10 @@ export const METRICS = {
 };
 // Viridis, five stops: low is dark blue, high is yellow (the linear maps).
 const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
-// The hatching of a cell that cannot climb to the altitude target.
-const HATCH = "repeating-linear-gradient(135deg, rgba(0, 0, 0, 0.45) 0 2px, transparent 2px 7px)";
+// The hatching of a cell that cannot climb to the altitude target: a light and a dark stripe, so
+// that it shows on the dark and the light ends of the scale alike.
+const HATCH = "repeating-linear-gradient(135deg, rgba(255, 255, 255, 0.7) 0 2px, " +
+  "rgba(0, 0, 0, 0.5) 2px 3.5px, transparent 3.5px 8px)";
 const LIVE = ""; // the scenario select's value for "the live flight"
 
 // Control requests carry the page's ?token= (a server started with TETHERLAB_TOKEN); the cookie

@@ -195,11 +195,8 @@ class SetCoalescer:
             self.reply({"type": "error", "error": "message: could not be handled"})
 
     def close(self) -> None:
-        """Drop what is pending (the connection is gone)."""
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
-        self.pending = {}
+        """The connection is gone: apply what it sent last (nothing is lost), stop the timer."""
+        self.flush()
 
 
 def check_set(lab: Lab, params: dict[str, Any]) -> None:

@@ -47,9 +47,8 @@ def test_the_served_openapi_is_the_generated_schema() -> None:
         spec = client.get("/openapi.json").json()
         body = spec["paths"]["/api/params"]["patch"]["requestBody"]
         served = body["content"]["application/json"]["schema"]["properties"]
-        # FastAPI leaves out ``"default": null``; everything else is the generated schema.
-        assert served == {name: {k: v for k, v in p.items() if not (k == "default" and v is None)}
-                          for name, p in _props().items()}
+        # Exactly the generated schema (app.main.exact_openapi: integers exact, nothing dropped).
+        assert served == _props()
         ok = spec["paths"]["/api/params"]["get"]["responses"]["200"]
         assert ok["content"]["application/json"]["schema"]["$ref"].endswith("/Params")
         # Answers are checked against their models.

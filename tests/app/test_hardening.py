@@ -547,6 +547,9 @@ def test_a_flood_of_sets_is_coalesced_and_limited_while_the_stream_goes_on(
     base = classroom.base_url
     top = next(p for p in httpx.get(base + "/api/spec").json()
                if p["name"] == "physics_substeps")["max"]
+    # A fresh lab waits paused at t = 0: run it, so there is a stream to keep.
+    assert httpx.post(base + "/api/control", json={"action": "start"},
+                      headers=classroom.auth).status_code == 200
 
     async def scenario() -> tuple[int, int, int, dict[str, Any]]:
         async with aconnect(_ws(base), open_timeout=5, max_queue=None) as observer, \
@@ -632,7 +635,11 @@ def test_sets_of_one_tick_are_applied_once_latest_value_winning() -> None:
         sets.add({"noise_deg": 0.3}, None)
         sets.flush()  # what a control message does before its action
         assert applied[-1] == {"noise_deg": 0.3} and len(applied) == 3
-        sets.close()
+        sets.add({"noise_deg": 0.4}, None)
+        sets.close()  # a change sent just before the client went away still counts
+        assert applied[-1] == {"noise_deg": 0.4} and len(applied) == 4
+        await asyncio.sleep(0.1)
+        assert len(applied) == 4
 
     asyncio.run(scenario())
 
@@ -739,3 +746,17 @@ def test_every_params_name_is_described_by_the_spec(live_server: str) -> None:
     alias = spec["wind_dir_deg"]
     assert alias["alias_of"] == "wind_dir_rad" and alias["unit"] == "deg" and alias["ui"] is False
     assert (alias["min"], alias["max"]) == (-180, 180)
+
+
+def test_importing_the_app_leaves_sweeps_reports_and_the_3d_view_for_later() -> None:
+    """A fast start: ``import app.main`` (and the CLI) loads neither Dask, Arrow, viser nor
+    httpx; each comes when its feature is first used."""
+    import subprocess
+    import sys
+
+    code = ("import sys, app.main, app.cli, app.server; print(','.join(sorted(m for m in "
+            "('distributed', 'dask', 'pyarrow', 'viser', 'httpx', 'plotly') if m in sys.modules)))")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "", out

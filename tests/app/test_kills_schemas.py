@@ -314,4 +314,9 @@ def test_presets_info_gives_every_lesson_its_description_and_what_to_watch() -> 
 
 def test_spec_info_is_every_declared_parameter() -> None:
     info = spec_info()
-    assert info == sim_params.spec_dicts() and len(info) == len(sim_params.SPEC) > 10
+    n = len(sim_params.SPEC)
+    assert info[:n] == sim_params.spec_dicts() and n > 10
+    # The other /api/params names follow, described but never shown as controls.
+    extra = info[n:]
+    assert {entry["name"] for entry in extra} == {"speed", *sim_params.DEGREE_ALIASES}
+    assert all(entry["ui"] is False for entry in extra)

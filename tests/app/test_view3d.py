@@ -645,7 +645,10 @@ def test_client_message_filter() -> None:
         return msgspec.msgpack.encode(m)
 
     update = enc({"type": "GuiUpdateMessage", "uuid": "u", "updates": {"value": 1.0}})
-    camera = enc({"type": "ViewerCameraMessage"})
+    pose = {"wxyz": [1.0, 0.0, 0.0, 0.0], "position": [3.0, 3.0, 3.0], "fov": 1.3, "near": 0.01,
+            "far": 1000.0, "image_height": 600, "image_width": 800, "look_at": [0.0, 0.0, 0.0],
+            "up_direction": [0.0, 0.0, 1.0]}
+    camera = enc({"type": "ViewerCameraMessage", **pose})
     assert client_message_allowed(update, can_control=True)
     assert not client_message_allowed(update, can_control=False)
     assert client_message_allowed(camera, can_control=False)
@@ -653,6 +656,10 @@ def test_client_message_filter() -> None:
     assert not client_message_allowed(enc({"type": "GuiUpdateMessage", "uuid": "u",
                                            "updates": {"update_cb": []}}), can_control=True)
     assert not client_message_allowed(b"\xc1 not msgpack", can_control=True)
+    # A message of the right type with a field of the wrong type or a field missing is dropped.
+    assert not client_message_allowed(enc({"type": "ViewerCameraMessage", **pose, "wxyz": "x"}),
+                                      can_control=False)
+    assert not client_message_allowed(enc({"type": "ViewerCameraMessage"}), can_control=False)
 
 
 def test_busy_port_moves_to_next(recorder: Recorder) -> None:

@@ -144,7 +144,11 @@ def test_the_default_sweep_maps_where_adaptation_pays_and_show_restores_its_form
         page.click("#sweep-start")
         # progress as flights done out of the total, while it runs
         statuses: set[str] = set()
-        while not page.locator("#sweep-heatmap .sweep-cell").count():
+        cells = x["count"] * y["count"]
+        # (the page may show an earlier sweep's map meanwhile: wait for this one's)
+        while not ((page.text_content("#sweep-status") or "").startswith(
+                f"done: {total} / {total}")
+                and page.locator("#sweep-heatmap .sweep-cell").count() == cells):
             statuses.add(page.text_content("#sweep-status") or "")
             assert time.monotonic() - t0 < 300, statuses
             time.sleep(0.05)

@@ -72,8 +72,22 @@ CANVAS_JS = """() => {
 }"""
 
 
-#: The 3D panel's "Camera follows quad" checkbox: "on", "off", or null while it is not there.
+#: The text of the 3D view's page (the panel's, once it is open).
+PANEL_TEXT_JS = "() => document.body.textContent"
+
+#: The lab's panel starts minimised: open it (its content mounts then); what it was before.
+EXPAND_JS = """() => {
+  const button = document.querySelector('[data-dock-minimize]');
+  if (!button) return null;
+  const was = button.getAttribute('aria-expanded');
+  if (was === 'false') button.click();
+  return was;
+}"""
+
+#: The 3D panel's "Camera follows quad" checkbox: "on", "off", or null while it is not there
+#: (the panel opened first).
 FOLLOW_JS = """() => {
+  document.querySelector('[data-dock-minimize][aria-expanded="false"]')?.click();
   const box = [...document.querySelectorAll('input[type=checkbox]')].find((el) =>
     (el.closest('label, .mantine-Checkbox-root, div')?.textContent || '').includes(
       'Camera follows quad') || (el.id && document.querySelector(`label[for="${el.id}"]`)
@@ -237,6 +251,24 @@ def sees(camera: dict[str, Any], point: Any, margin: float) -> bool:
     return depth > 0 and abs(rel @ up) <= depth * tan_v and abs(rel @ right) <= depth * tan_h
 
 
+def test_view3d_panel_starts_minimised_and_is_the_labs(scene: Scene) -> None:
+    # Before anything opens it: viser's tab of the lab's panel, folded away.
+    assert wait_for(lambda: scene.frame.evaluate(
+        "() => document.querySelector('[data-dock-minimize]')?.getAttribute('aria-expanded')"),
+        30, "the panel's fold control", 0.25) == "false"
+    assert "tetherlab" in scene.frame.evaluate(
+        "() => document.querySelector('[data-dock-tab]')?.textContent")
+    assert scene.frame.evaluate(EXPAND_JS) == "false"
+    text = wait_for(lambda: (t := scene.frame.evaluate(PANEL_TEXT_JS)) and "Run:" in t and t, 30,
+                    "the lab's panel", 0.25)
+    # the lab's texts, never viser's own default panel (in the page, folded away)
+    assert "Frame:" in text
+    wait_for(lambda: scene.frame.get_by_text("Run:", exact=False).first.is_visible(), 30,
+             "the lab's texts shown", 0.25)
+    for label in ("Orbit Origin Tool", "Dev Settings"):
+        assert not scene.frame.get_by_text(label, exact=True).first.is_visible(), label
+
+
 def test_view3d_camera_follows_the_quad(scene: Scene) -> None:
     assert wait_for(lambda: scene.frame.evaluate(FOLLOW_JS), 30, "the follow toggle", 0.25) == "on"
     # SwiftShader: the pixel ratio is fixed, and the server was told to leave shadows out.
@@ -325,17 +357,12 @@ def _call(base: str, method: str, path: str, body: dict[str, Any]) -> Any:
         return json.loads(resp.read())
 
 
-#: The panel's text (mounted, shown or folded away).
-PANEL_TEXT_JS = "() => document.body.textContent"
-
-
 def test_view3d_panel_is_the_labs_and_shows_the_timelines_time(scene: Scene, live_server: str,
                                                                reset_paper: Callable[[], Any]
                                                                ) -> None:
     frame = scene.frame
-    text = wait_for(lambda: (t := frame.evaluate(PANEL_TEXT_JS)) and "Run:" in t and t, 30,
-                    "the lab's panel", 0.25)
-    assert "Frame:" in text and "Getting started" not in text
+    frame.evaluate(EXPAND_JS)
+    wait_for(lambda: "Frame:" in frame.evaluate(PANEL_TEXT_JS), 30, "the lab's panel", 0.25)
     scene.page.wait_for_timeout(2000)  # flying: a few seconds of history to scrub
     _call(live_server, "POST", "/api/control", {"action": "pause"})
     cursor = _call(live_server, "POST", "/api/timeline", {"t_s": 1.0})

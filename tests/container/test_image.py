@@ -1,10 +1,14 @@
-"""The container image: built with podman from the Dockerfile and run from its rootfs.
+"""The container image: built with podman from the Dockerfile and run with ``podman run``.
 
 ``scripts/container_check.sh`` lints the Dockerfile, builds the image on a debootstrapped Debian
-base, checks its config (non-root user, only port 8000, a healthcheck), runs its command under
-chroot as the image's user and probes it from outside (health, dashboard, ``/ws`` frames,
-``/viser/``, token-protected control). It needs root, apt and the network to the package
-registries; a cold run takes a few minutes, a warm one seconds.
+base, checks its config (non-root user, only port 8000, a healthcheck), runs it with its writable
+layer, read-only with a tmpfs ``/tmp``, and read-only as an arbitrary uid, each until
+``/api/health`` answers and each with the engine loaded from the build's numba cache (never
+compiled at start), probes the first from outside (health, dashboard, ``/ws`` frames,
+``/viser/``, token-protected control), and brings up ``compose.yaml`` (dashboard, Dask scheduler,
+two workers) to run a sweep on that cluster. It prints each start's time; it asserts behaviour,
+not times. It needs root, apt and the network to the package registries; a cold run takes
+several minutes (the build compiles the engine), a warm one about a minute.
 
 It runs in CI (``CI`` set), when selected by marker (``pytest -m container``) or with
 ``TETHERLAB_CONTAINER_TEST=1``; a plain local ``pytest`` skips it, so a developer's test run does
@@ -76,3 +80,8 @@ def test_image_builds_and_serves(pytestconfig: pytest.Config) -> None:
         + _tail(output)
     )
     assert "container probe:" in output and "0 failed" in output, _tail(output)
+    for mode in ("writable", "read-only", "read-only-uid-123456"):
+        assert f"{mode}: healthy after" in output, _tail(output)
+    assert output.count("engine from the build's cache") == 3, _tail(output)
+    if os.environ.get("TETHERLAB_CHECK_COMPOSE", "1") != "0":
+        assert "the sweep ran on tcp://scheduler:8786" in output, _tail(output)
