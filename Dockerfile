@@ -46,30 +46,57 @@ COPY --from=requirements /tmp/requirements.txt /opt/tetherlab/requirements.txt
 RUN python3 -m venv /opt/venv \
     && pip install --no-cache-dir -r /opt/tetherlab/requirements.txt
 
-# What the lab never loads: test suites, headers and sources of compiled parts; pyarrow's Flight
-# and S3 libraries and its Substrait and ORC modules (the lab reads and writes local Parquet);
-# zstandard's cffi backend (it loads the C one); plotly's JupyterLab extension; fontTools'
-# optional compiled speed-ups (matplotlib needs fontTools only to write PDF/PS fonts, and its
-# pure-Python code does the same); uvloop (the server runs asyncio's own loop, see
-# app.server.uvicorn_config); the symbol tables of llvmlite's and pyarrow's libraries (not of
-# auditwheel-patched ones: strip breaks those). pyarrow ships its libarrow_python three times
-# (wheels have no symlinks): one file, two links.
+# What the lab never loads (its import paths traced: the server, the control view, sweeps on a
+# cluster, reports, the 3D view, a Dask worker): test suites, type stubs, headers and sources of
+# compiled parts; pyarrow's Flight, S3 and ORC modules (local Parquet only; every pyarrow module
+# links libarrow_substrait, so that library stays); scipy's io, odr, cluster, datasets, misc and
+# fftpack, and stats' UNU.RAN samplers; numpy's distutils and SIMD test module; numba's CUDA
+# target; Pillow's AVIF, WebP, colour-management, FreeType and math modules with the libraries
+# only they link (each plugin checks for its module; matplotlib draws text with its own
+# FreeType); matplotlib's fonts other than its default DejaVu Sans and its last-resort glyphs,
+# its sample data and Tk backend; plotly's JupyterLab extension, FigureWidget and its bundle
+# (they need anywidget);
+# dask's dataframe (it needs pandas, which the image goes without); pygments (rich highlights
+# code with it; the lab never asks) and tzdata (Python and dateutil read the system's zoneinfo);
+# the TypeScript sources of viser's client (it serves the built one); zstandard's cffi backend
+# (it loads the C one); fontTools' optional compiled speed-ups (matplotlib needs fontTools only
+# to write PDF/PS fonts, and its pure-Python code does the same); uvloop (the server runs
+# asyncio's own loop, see app.server.uvicorn_config); the symbol tables of every compiled module
+# and library, except the auditwheel-vendored ones in *.libs (strip breaks their patched
+# layout). pyarrow ships its libarrow_python three times and scipy the gfortran runtime numpy
+# also vendors (wheels have no symlinks): one file, links for the rest.
 RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
-    pip uninstall -y -q uvloop; \
+    pip uninstall -y -q uvloop pygments tzdata; \
     find "$sp" -depth -type d \( -name tests -o -name __pycache__ \) -exec rm -rf {} +; \
-    find "$sp" \( -name '*.pyx' -o -name '*.pxd' -o -name '*.pxi' -o -name '*.h' -o -name '*.hpp' -o -name '*.c' -o -name '*.cpp' \) -delete; \
+    find "$sp" \( -name '*.pyx' -o -name '*.pxd' -o -name '*.pxi' -o -name '*.pyi' -o -name '*.h' -o -name '*.hpp' -o -name '*.c' -o -name '*.cpp' \) -delete; \
     rm -rf "$sp"/pyarrow/include "$sp"/pyarrow/src "$sp"/pyarrow/*flight* "$sp"/pyarrow/*_s3* \
         "$sp"/pyarrow/_substrait* "$sp"/pyarrow/_pyarrow_cpp_tests* "$sp"/pyarrow/_azurefs* \
         "$sp"/pyarrow/_gcsfs* "$sp"/pyarrow/_hdfs* "$sp"/pyarrow/libarrow_python_parquet_encryption* \
         "$sp"/pyarrow/_parquet_encryption* "$sp"/pyarrow/_dataset_parquet_encryption* \
         "$sp"/pyarrow/_orc* "$sp"/pyarrow/_dataset_orc* "$sp"/zstandard/_cffi* \
-        "$sp"/plotly/labextension; \
+        "$sp"/scipy/io "$sp"/scipy/odr "$sp"/scipy/cluster "$sp"/scipy/datasets "$sp"/scipy/misc \
+        "$sp"/scipy/fftpack "$sp"/numpy/distutils "$sp"/PIL/_avif* \
+        "$sp"/pillow.libs/libavif* "$sp"/plotly/labextension "$sp"/plotly/package_data/widgetbundle.js \
+        "$sp"/viser/client/src "$sp"/viser/client/package-lock.json "$sp"/scipy/stats/_unuran \
+        "$sp"/numpy/_core/_simd.* "$sp"/numpy/_core/_multiarray_tests.* "$sp"/numba/cuda \
+        "$sp"/PIL/_webp.* "$sp"/PIL/_imagingcms.* "$sp"/PIL/_imagingft.* "$sp"/PIL/_imagingmath.* \
+        "$sp"/pillow.libs/libwebp* "$sp"/pillow.libs/libsharpyuv* "$sp"/pillow.libs/liblcms2* \
+        "$sp"/pillow.libs/libfreetype* "$sp"/pillow.libs/libharfbuzz* "$sp"/pillow.libs/libpng16* \
+        "$sp"/pillow.libs/libbrotli* "$sp"/matplotlib/mpl-data/sample_data \
+        "$sp"/matplotlib/backends/_tkagg.* \
+        "$sp"/plotly/graph_objs/_figurewidget.py "$sp"/plotly/basewidget.py "$sp"/dask/dataframe; \
+    find "$sp"/matplotlib/mpl-data/fonts -type f -not -name 'DejaVuSans*' -not -name 'LastResort*' -delete; \
     find "$sp"/fontTools -name '*.so' -delete; \
-    strip --strip-unneeded "$sp"/llvmlite/binding/*.so "$sp"/pyarrow/*.so*; \
+    find "$sp" -type f \( -name '*.so' -o -name '*.so.*' \) -not -path '*.libs/*' \
+        -exec strip --strip-unneeded {} +; \
     lib="$sp"/pyarrow/libarrow_python; \
     soname=$(objdump -p "$lib.so" | awk '$1 == "SONAME" { print $2 }'); \
     for f in "$lib".so*; do [ "$(basename "$f")" = "$soname" ] || ln -sf "$soname" "$f"; done; \
-    python -c "import llvmlite.binding, pyarrow.parquet, pyarrow.dataset, scipy.linalg, pandas, numba, distributed, control, viser, plotly.graph_objects"; \
+    for f in "$sp"/scipy.libs/*; do \
+        twin="$sp/numpy.libs/$(basename "$f")"; \
+        if [ -f "$twin" ] && cmp -s "$f" "$twin"; then ln -sf "../numpy.libs/$(basename "$f")" "$f"; fi; \
+    done; \
+    python -c "import llvmlite.binding, pyarrow.parquet, pyarrow.dataset, scipy.linalg, numba, distributed, viser, plotly.graph_objects, PIL.Image, zstandard, yaml, msgpack, io, control as ct; import matplotlib.pyplot as plt; ct.step_response(ct.feedback(ct.tf([1.0], [1.0, -1.8, 0.81], 0.02), 1)); plt.plot([0, 1]); plt.title('x'); b = io.BytesIO(); plt.savefig(b, format='png'); b.seek(0); PIL.Image.open(b).load()"; \
     find "$sp" -depth -type d -name __pycache__ -exec rm -rf {} +
 
 # The project, installed editable from /opt/tetherlab: the app finds its static files at
@@ -95,17 +122,35 @@ RUN pip install --no-cache-dir --no-deps --editable /opt/tetherlab \
     && chmod 0755 /usr/local/bin/tetherlab-entrypoint \
     && rm -rf /tmp/matplotlib
 
-# Stage 3: the runtime file system: the base without documentation, translations or apt lists,
-# and the unprivileged user (fixed uid/gid 10001, so volume permissions and Kubernetes'
-# runAsNonRoot can rely on the number; its home, the working directory, is the one place it can
-# write unless the container is read-only). An arbitrary uid (group 0) runs the image as well:
-# it writes only to /tmp.
+# Stage 3: the runtime file system: the unprivileged user (fixed uid/gid 10001, so volume
+# permissions and Kubernetes' runAsNonRoot can rely on the number; its home, the working
+# directory, is the one place it can write unless the container is read-only; an arbitrary uid
+# (group 0) runs the image as well and writes only to /tmp), then the base without
+# documentation, translations, apt's lists and the packages nothing in the image runs once the
+# user exists: apt and its TLS and crypto libraries, perl and debconf (the maintainer scripts'
+# tools), the account tools and PAM, e2fsprogs, util-linux, diffutils and the openssl command
+# (Python links libssl itself); venv's wheels, distutils and lib2to3; the standard library's
+# own tests, help topics and test modules; glibc's iconv modules (Python's codecs are its own). dpkg's status stays accurate, so scanners see what is installed.
 FROM ${BASE_IMAGE} AS runtime
 RUN groupadd --system --gid 10001 --key SYS_GID_MAX=10001 tetherlab \
     && useradd --system --uid 10001 --gid tetherlab --create-home --home-dir /home/tetherlab \
         --shell /usr/sbin/nologin --key SYS_UID_MAX=10001 tetherlab \
+    && dpkg --purge --force-remove-essential --force-depends \
+        apt libapt-pkg6.0 gpgv debian-archive-keyring libgnutls30 libp11-kit0 libidn2-0 \
+        libunistring2 libtasn1-6 libnettle8 libhogweed6 libseccomp2 libxxhash0 libsystemd0 \
+        libgcrypt20 libgpg-error0 liblz4-1 libudev1 e2fsprogs libss2 libext2fs2 login passwd \
+        libsemanage2 libsepol2 libsemanage-common util-linux bsdutils util-linux-extra diffutils \
+        python3-venv python3.11-venv python3-pip-whl python3-setuptools-whl python3-distutils \
+        python3-lib2to3 libpam-modules libpam-modules-bin libpam-runtime libpam0g openssl \
+        perl-base debconf >/dev/null 2>&1 \
+    && stdlib=$(python3 -c "import sysconfig; print(sysconfig.get_paths()['stdlib'])") \
+    && rm -rf "$stdlib"/test "$stdlib"/pydoc_data "$stdlib"/ensurepip "$stdlib"/idlelib \
+        "$stdlib"/lib-dynload/_test* "$stdlib"/lib-dynload/_ctypes_test* "$stdlib"/lib-dynload/xx* \
+        "$stdlib"/lib-dynload/_xx* \
     && rm -rf /usr/share/doc /usr/share/man /usr/share/info /usr/share/locale /usr/share/lintian \
-        /var/lib/apt/lists/* /var/cache/apt/* /var/cache/debconf/*-old /var/log/*
+        /usr/lib/x86_64-linux-gnu/gconv /var/lib/apt /var/cache/apt /var/cache/debconf \
+        /var/lib/dpkg/*-old /var/log/* \
+    && python3 -c "import ssl, hashlib, sqlite3, ctypes, lzma, bz2, zoneinfo, uuid; zoneinfo.ZoneInfo('UTC')"
 
 # Stage 4: the image, one layer for the system and one for the lab.
 FROM scratch

@@ -11,6 +11,7 @@ from __future__ import annotations
 import html
 import logging
 import math
+from collections import ChainMap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -246,7 +247,8 @@ def build_figures(columns: Mapping[str, np.ndarray], *, twin: str = FIXED_LABEL,
     params = params or {}
     has_twin = all(f in columns for d in figure_defs.FIGURES for f in d.fields)
     labels = {"twin": f"twin ({twin})", "flight": flight_label(params)}
-    columns = {**columns, **figure_defs.derived_columns(columns)}
+    # A view, not a copy: the figures read only the columns they draw.
+    columns = ChainMap(figure_defs.derived_columns(columns), columns)
     defs = sorted(figure_defs.figures(has_twin, derived=True), key=_report_order)
     return [draw_figure(d, columns, labels, params) for d in defs]
 

@@ -114,8 +114,13 @@ def to_dataframe(source: Simulation | Mapping[str, Any] | Sequence[str],
     ValueError
         Names and rows that do not match, a Simulation without a duration, columns of
         different lengths.
+    ImportError
+        pandas is not installed (it comes with the ``notebook`` extra).
     """
-    import pandas as pd
+    try:
+        import pandas as pd
+    except ImportError as exc:
+        raise ImportError("to_dataframe needs pandas: pip install 'tetherlab[notebook]'") from exc
 
     meta = _known_fields()
     if isinstance(source, Simulation):

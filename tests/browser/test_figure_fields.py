@@ -163,7 +163,7 @@ def test_report_names_only_schema_fields(twin: bool) -> None:
     columns = Recording(twin)
     figs = build_figures(columns)
     # One per definition the report can draw from the columns as they are.
-    assert sorted(f.anchor for f in figs) == sorted(f.id for f in figures(twin))
+    assert sorted(f.anchor for f in figs) == sorted(f.id for f in figures(twin, derived=True))
     missing = sorted(columns.read - set(field_names(twin)))
     assert missing == [], f"report.py names fields the schema lacks: {missing}"
     wanted = set().union(*(f.fields for f in figures(twin)))
