@@ -58,6 +58,8 @@ RUN python3 -m venv /opt/venv \
 # (they need anywidget);
 # dask's dataframe (it needs pandas, which the image goes without); pygments (rich highlights
 # code with it; the lab never asks) and tzdata (Python and dateutil read the system's zoneinfo);
+# trimesh and imageio (viser loads them only for meshes from files, images and renders, which
+# the 3D view does not use); plotly's JupyterLab extension in share/;
 # the TypeScript sources of viser's client (it serves the built one); zstandard's cffi backend
 # (it loads the C one); fontTools' optional compiled speed-ups (matplotlib needs fontTools only
 # to write PDF/PS fonts, and its pure-Python code does the same); uvloop (the server runs
@@ -66,8 +68,9 @@ RUN python3 -m venv /opt/venv \
 # layout). pyarrow ships its libarrow_python three times and scipy the gfortran runtime numpy
 # also vendors (wheels have no symlinks): one file, links for the rest.
 RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])"); \
-    pip uninstall -y -q uvloop pygments tzdata; \
-    find "$sp" -depth -type d \( -name tests -o -name __pycache__ \) -exec rm -rf {} +; \
+    pip uninstall -y -q uvloop pygments tzdata trimesh imageio; \
+    rm -rf /opt/venv/share; \
+    find "$sp" -depth -type d \( -name tests -o -name test -o -name __pycache__ \) -exec rm -rf {} +; \
     find "$sp" \( -name '*.pyx' -o -name '*.pxd' -o -name '*.pxi' -o -name '*.pyi' -o -name '*.h' -o -name '*.hpp' -o -name '*.c' -o -name '*.cpp' \) -delete; \
     rm -rf "$sp"/pyarrow/include "$sp"/pyarrow/src "$sp"/pyarrow/*flight* "$sp"/pyarrow/*_s3* \
         "$sp"/pyarrow/_substrait* "$sp"/pyarrow/_pyarrow_cpp_tests* "$sp"/pyarrow/_azurefs* \
@@ -101,7 +104,8 @@ RUN set -eu; sp=$(python -c "import sysconfig; print(sysconfig.get_paths()['pure
 
 # The project, installed editable from /opt/tetherlab: the app finds its static files at
 # Path(app.__file__).parent.parent / "static", which holds only while the packages are imported
-# from the source tree. Then the warm-up, as the server and the workers use the engine: numba
+# from the source tree. pip leaves the image, and with it the install records (RECORD: only pip
+# reads them). Then the warm-up, as the server and the workers use the engine: numba
 # compiles the PlackettRLS update, the estimator rows and the batch kernel into NUMBA_CACHE_DIR
 # (generic x86-64 code, NUMBA_CPU_NAME, so the cache fits any machine that runs the image), and
 # Python writes the bytecode of every module those imports reach.
@@ -112,6 +116,7 @@ COPY static/ /opt/tetherlab/static/
 COPY scripts/container_entrypoint.sh /usr/local/bin/tetherlab-entrypoint
 RUN pip install --no-cache-dir --no-deps --editable /opt/tetherlab \
     && pip uninstall -y -q pip setuptools wheel \
+    && rm -f /opt/venv/lib/python3.11/site-packages/*.dist-info/RECORD \
     && python -m compileall -q /opt/tetherlab/sim_core /opt/tetherlab/app \
     && python -c "from app.server import prepare_engine; prepare_engine()" \
     && python -c "from sim_core import Simulation, scenarios; from sim_core.params import apply_changes; from sim_core.batch import fly_metrics; [Simulation(apply_changes(scenarios.get('paper'), {'estimator': e})).run(3) for e in ('forgetting', 'window')]; fly_metrics([scenarios.get('paper')], [0], 0.1)" \
@@ -128,9 +133,11 @@ RUN pip install --no-cache-dir --no-deps --editable /opt/tetherlab \
 # (group 0) runs the image as well and writes only to /tmp), then the base without
 # documentation, translations, apt's lists and the packages nothing in the image runs once the
 # user exists: apt and its TLS and crypto libraries, perl and debconf (the maintainer scripts'
-# tools), the account tools and PAM, e2fsprogs, util-linux, diffutils and the openssl command
-# (Python links libssl itself); venv's wheels, distutils and lib2to3; the standard library's
-# own tests, help topics and test modules; glibc's iconv modules (Python's codecs are its own). dpkg's status stays accurate, so scanners see what is installed.
+# tools), the account tools, e2fsprogs, util-linux, diffutils and the openssl command
+# (Python links libssl itself); venv's wheels, distutils and lib2to3; Berkeley DB, Kerberos
+# and NIS, with the dbm.ndbm and nis modules that alone link them (dbm falls back to dbm.dumb);
+# the standard library's own tests, help topics and test modules; glibc's iconv modules
+# (Python's codecs are its own); the leap-second time zones. dpkg's status stays accurate, so scanners see what is installed.
 FROM ${BASE_IMAGE} AS runtime
 RUN groupadd --system --gid 10001 --key SYS_GID_MAX=10001 tetherlab \
     && useradd --system --uid 10001 --gid tetherlab --create-home --home-dir /home/tetherlab \
@@ -141,14 +148,14 @@ RUN groupadd --system --gid 10001 --key SYS_GID_MAX=10001 tetherlab \
         libgcrypt20 libgpg-error0 liblz4-1 libudev1 e2fsprogs libss2 libext2fs2 login passwd \
         libsemanage2 libsepol2 libsemanage-common util-linux bsdutils util-linux-extra diffutils \
         python3-venv python3.11-venv python3-pip-whl python3-setuptools-whl python3-distutils \
-        python3-lib2to3 libpam-modules libpam-modules-bin libpam-runtime libpam0g openssl \
-        perl-base debconf >/dev/null 2>&1 \
+        python3-lib2to3 openssl libdb5.3 libnsl2 libtirpc3 libtirpc-common libgssapi-krb5-2 \
+        libkrb5-3 libk5crypto3 libkrb5support0 libkeyutils1 perl-base debconf >/dev/null 2>&1 \
     && stdlib=$(python3 -c "import sysconfig; print(sysconfig.get_paths()['stdlib'])") \
     && rm -rf "$stdlib"/test "$stdlib"/pydoc_data "$stdlib"/ensurepip "$stdlib"/idlelib \
         "$stdlib"/lib-dynload/_test* "$stdlib"/lib-dynload/_ctypes_test* "$stdlib"/lib-dynload/xx* \
-        "$stdlib"/lib-dynload/_xx* \
+        "$stdlib"/lib-dynload/_xx* "$stdlib"/lib-dynload/nis.* "$stdlib"/lib-dynload/_dbm.* \
     && rm -rf /usr/share/doc /usr/share/man /usr/share/info /usr/share/locale /usr/share/lintian \
-        /usr/lib/x86_64-linux-gnu/gconv /var/lib/apt /var/cache/apt /var/cache/debconf \
+        /usr/lib/x86_64-linux-gnu/gconv /usr/share/zoneinfo/right /var/lib/apt /var/cache/apt /var/cache/debconf \
         /var/lib/dpkg/*-old /var/log/* \
     && python3 -c "import ssl, hashlib, sqlite3, ctypes, lzma, bz2, zoneinfo, uuid; zoneinfo.ZoneInfo('UTC')"
 

@@ -400,7 +400,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         write_csv(paths["telemetry.csv"], names, data)
         write_parquet(paths["telemetry.parquet"], names, data,
-                      Simulation(config, seed=args.seed).schema())
+                      Simulation(config, seed=args.seed).schema(),
+                      run={"scenario": args.scenario, "seed": args.seed, "params": params})
         paths["summary.json"].write_text(json.dumps(record, indent=2, allow_nan=False) + "\n",
                                          encoding="utf-8")
         description: dict[str, Any] = {

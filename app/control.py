@@ -71,6 +71,9 @@ class Replay:
         Per column ``{name, unit, meaning}`` (missing entries read as empty).
     name : str
         What the file is called (shown in the state).
+    run : mapping, optional
+        The recorded run, ``{"scenario", "seed", "params"}``, already validated
+        (:func:`sim_core.recording.read_run`); None when the file does not describe it.
 
     Raises
     ------
@@ -80,7 +83,7 @@ class Replay:
     """
 
     def __init__(self, names: Sequence[str], rows: Any, fields: Sequence[Mapping[str, Any]], *,
-                 name: str) -> None:
+                 name: str, run: Mapping[str, Any] | None = None) -> None:
         names = tuple(str(n) for n in names)
         if not names or len(names) > MAX_REPLAY_FIELDS:
             raise ValueError(f"file: must have 1 to {MAX_REPLAY_FIELDS} columns")
@@ -98,6 +101,7 @@ class Replay:
             raise ValueError("file: t_s must be finite and increase from row to row")
         meta = {str(f.get("name", "")): f for f in fields}
         self.name = safe_text(name)
+        self.run = run
         self.field_names = names
         self._schema = [{"name": n, "unit": safe_text(str(meta.get(n, {}).get("unit", ""))),
                          "meaning": safe_text(str(meta.get(n, {}).get("meaning", "")))}
@@ -208,7 +212,10 @@ class Control:
         return self.sim.config.sample_time_s
 
     def params(self) -> dict[str, Any]:
-        """Every flat parameter of the flight (``speed`` belongs to the pacer)."""
+        """Every flat parameter of the flight (``speed`` belongs to the pacer): during a replay,
+        the recorded flight's when the file describes them."""
+        if self.replay is not None and self.replay.run is not None:
+            return dict(self.replay.run["params"])
         return flat_params(self.sim.config)
 
     def apply(self, changes: Mapping[str, Any]) -> float | None:

@@ -186,6 +186,16 @@ class Lab:
         """The frame's fields as ``{name, unit, meaning}`` dictionaries."""
         return self.control.source.schema()
 
+    def run_description(self) -> dict[str, Any] | None:
+        """The run the buffered frames come from, for a recording's metadata: the live flight's
+        preset, seed and present parameters, or what the replayed file described (None if it
+        did not)."""
+        control = self.control
+        if control.replay is not None:
+            return control.replay.run
+        return {"scenario": control.preset_name, "seed": control.sim.seed,
+                "params": control.params()}
+
     def params(self) -> dict[str, Any]:
         """Every flat parameter of the flight, plus ``speed``."""
         return {**self.control.params(), "speed": self.pacer.speed}
@@ -222,8 +232,10 @@ class Lab:
             state = "running"
         else:
             state = "ready" if replay.position == 0 else "paused"
+        run = replay.run or {}
         return {"name": replay.name, "rows": len(replay), "t0_s": replay.t0_s,
-                "t1_s": replay.t1_s, "state": state}
+                "t1_s": replay.t1_s, "state": state, "scenario": run.get("scenario"),
+                "seed": run.get("seed")}
 
     def lesson_current(self) -> dict[str, Any]:
         """The lesson on the flight: name, title, t_s, duration_s, state; its summary once done."""

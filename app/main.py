@@ -16,7 +16,10 @@ Around the routes, outermost first:
 * :class:`BodySizeLimitMiddleware`: bodies over 64 KiB get 413, bodies not complete within
   :data:`BODY_TIMEOUT_S` get 408 and the connection is closed; an answer sent before its
   request's body was read (403 without the token) closes the connection too;
-* the token cookie (:class:`TokenCookieMiddleware`).
+* the token cookie (:class:`TokenCookieMiddleware`);
+* :class:`ViewStartGate`: the 3D view starts once the server answers (``/api/health`` says
+  ``"view": "starting"`` until it is ``"ready"``); a ``/viser/`` request meanwhile waits for it,
+  at most :data:`VIEW_START_WAIT_S`, instead of getting 503.
 
 A client that goes away mid-request is logged at debug level only; warnings under abuse are
 rate-limited (:class:`app.settings.RateLimitedLog`).
@@ -25,6 +28,7 @@ rate-limited (:class:`app.settings.RateLimitedLog`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import copy
 import logging
 import time
@@ -73,6 +77,9 @@ SWAGGER_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
 
 #: A request body must be complete this long after the request began, or it gets 408.
 BODY_TIMEOUT_S: float = 5.0
+#: Longest a ``/viser/`` request waits for the 3D view to start (then the proxy answers as it is:
+#: 503 while there is no view).
+VIEW_START_WAIT_S: float = 30.0
 
 #: Content-Security-Policy of the dashboard and every API answer: this origin only.
 CSP_DEFAULT = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
@@ -103,7 +110,7 @@ HOST_REFUSED_DETAIL = [{"loc": ["header", "host"], "msg": "host: not allowed",
 
 def csp_for(path: str) -> str:
     """The Content-Security-Policy of the answer to ``path``."""
-    if path == "/viser" or path.startswith("/viser/"):
+    if is_view_path(path):
         return CSP_VISER
     if path == "/docs":
         return CSP_DOCS
@@ -309,6 +316,38 @@ def token_cookie_header(token: str) -> bytes:
     morsel["httponly"] = True
     morsel["samesite"] = "Strict"
     return morsel.OutputString().encode("latin-1")
+
+
+def is_view_path(path: str) -> bool:
+    """True for the 3D view's page, assets and websocket (``/viser``, ``/viser/...``)."""
+    return path == "/viser" or path.startswith("/viser/")
+
+
+class ViewStartGate:
+    """Hold ``/viser/`` requests (HTTP and websocket) while the 3D view starts.
+
+    The lifespan starts the view in the background, so the server answers ``/api/health`` (and
+    the dashboard) without waiting for viser; ``app.state.view_started`` is set once the view runs
+    or failed to start. A request for the view meanwhile waits for it, at most
+    :data:`VIEW_START_WAIT_S`, and then goes on to the proxy (which answers 503 if there is no
+    view). Every other request passes at once.
+
+    Parameters
+    ----------
+    app : ASGI application
+        The wrapped application.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] in ("http", "websocket") and is_view_path(scope.get("path", "")):
+            started: asyncio.Event | None = getattr(scope["app"].state, "view_started", None)
+            if started is not None and not started.is_set():
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(started.wait(), VIEW_START_WAIT_S)
+        await self.app(scope, receive, send)
 
 
 class TokenCookieMiddleware:
@@ -517,13 +556,32 @@ def create_app(settings: Settings | None = None, *,
         lab.hub.set_limits(limits)
         app.state.lab = lab
         await lab.start()
-        bridge: ViewBridge | None = None
-        if settings.viser:
-            bridge = await start_view(lab, internal_port=settings.viser_port)
-        app.state.view = bridge
+        # The 3D view (importing viser, starting its server: a few tenths of a second) starts
+        # once the server answers; until then health says "starting" and ViewStartGate holds
+        # requests for it.
+        app.state.view_state = "starting" if settings.viser else "off"
+        started = app.state.view_started = asyncio.Event()
+
+        async def bring_up_view() -> None:
+            try:
+                bridge = await start_view(lab, internal_port=settings.viser_port)
+                app.state.view = bridge
+                app.state.view_state = "ready" if bridge is not None else "failed"
+            finally:
+                started.set()
+
+        view_task = asyncio.get_running_loop().create_task(bring_up_view(), name="view-start") \
+            if settings.viser else None
+        if view_task is None:
+            started.set()
         try:
             yield
         finally:
+            if view_task is not None:
+                # A view still starting finishes first, so that it is stopped, not orphaned.
+                with contextlib.suppress(Exception):
+                    await view_task
+            bridge = app.state.view
             app.state.view = None
             await viser_pages.aclose()
             await stop_view(lab, bridge)
@@ -557,9 +615,12 @@ def create_app(settings: Settings | None = None, *,
     app.state.settings = settings
     app.state.csv_downloads = 0
     app.state.view = None
+    app.state.view_state = "starting" if settings.viser else "off"
     app.state.warn = warn.warn
     app.state.viser_pages = viser_pages
     # add_middleware wraps: the last added runs first.
+    if settings.viser:
+        app.add_middleware(ViewStartGate)
     app.add_middleware(TokenCookieMiddleware, token=settings.token)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES,
                        own_limits=replay_routes.UPLOAD_PATHS)  # (lab) the replay's upload

@@ -351,6 +351,9 @@ class Health(BaseModel):
     t_s: float
     running: bool
     clients: int
+    # (deploy) the 3D view starts after the server answers: "starting" until it runs ("ready"),
+    # "failed" if viser could not start, "off" without it (TETHERLAB_VISER=0).
+    view: Literal["starting", "ready", "failed", "off"] = "off"
 
 
 # -- the live lab's lessons, timeline and replay (owner: app/lab.py) --------------------------
@@ -374,6 +377,9 @@ class ReplayBrief(BaseModel):
     t0_s: float
     t1_s: float
     state: Literal["ready", "running", "paused", "done"]
+    scenario: str | None = Field(None, description="the recorded run's preset, if the file "
+                                 "names one")
+    seed: int | None = Field(None, description="the recorded run's seed, if the file names it")
 
 
 class ClaimInfo(BaseModel):

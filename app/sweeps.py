@@ -2,7 +2,9 @@
 
 A sweep started from the dashboard runs in a separate process (``spawn``: the server runs
 threads), niced and on one core, so the 50 Hz loop keeps its thread, its process and its rate. The
-child flies the chunks with :func:`sim_core.sweep.run_local` and reports progress through a pipe;
+child flies the chunks with :func:`sim_core.sweep.run`: in itself, or, with
+``TETHERLAB_DASK_SCHEDULER`` set, as tasks on that Dask cluster (the child then only waits for
+them); the record's ``executor`` says which. It reports progress through a pipe;
 the server's event loop polls the pipe without ever blocking and publishes each step as a
 ``sweep`` message on the websocket (through the hub's ``publish``). Cancel terminates the child.
 
@@ -72,6 +74,12 @@ CHILD_NICE: int = 19
 ID_PATTERN = re.compile(r"[0-9]{8}T[0-9]{6}-[0-9]{3}")
 #: Environment variable naming the directory of finished sweeps.
 ROOT_ENV = "TETHERLAB_SWEEP_DIR"
+#: Environment variable naming the Dask scheduler the dashboard's sweeps run on.
+SCHEDULER_ENV = "TETHERLAB_DASK_SCHEDULER"
+#: What a scheduler address looks like (``tcp://HOST:PORT``, as ``tetherlab sweep --scheduler``).
+SCHEDULER_PATTERN = re.compile(r"[a-z+]+://[^\s/]+")
+#: The executor of a sweep flown in the dashboard's own child process.
+LOCAL_EXECUTOR = "dashboard, 1 process"
 #: A sweep's directory while it is written: ``<id>.partial-<server pid>``, renamed to ``<id>``.
 PARTIAL_SUFFIX = ".partial-"
 #: How often the child looks for its parent where the kernel cannot tell it (not Linux).
@@ -133,9 +141,11 @@ def _die_with_parent(parent_pid: int, partial: str) -> None:
     threading.Thread(target=watch, name="sweep-parent-watch", daemon=True).start()
 
 
-def _child(spec_dict: dict[str, Any], out: str, conn: Connection, parent_pid: int) -> None:
-    """The sweep's process: fly, write the results into ``out`` (the partial directory), rename
-    it to the sweep's id, report over ``conn``. A server gone (its pipe closed) ends it quietly."""
+def _child(spec_dict: dict[str, Any], out: str, conn: Connection, parent_pid: int,
+           scheduler: str | None = None) -> None:
+    """The sweep's process: fly (here, or on ``scheduler``'s cluster), write the results into
+    ``out`` (the partial directory), rename it to the sweep's id, report over ``conn``. A server
+    gone (its pipe closed) ends it quietly."""
     _die_with_parent(parent_pid, out)
     with contextlib.suppress(OSError):
         os.nice(CHILD_NICE)
@@ -148,13 +158,19 @@ def _child(spec_dict: dict[str, Any], out: str, conn: Connection, parent_pid: in
 
     try:
         spec = sweeps_core.SweepSpec.from_dict(spec_dict).validated()
-        t0 = time.perf_counter()
-        results = sweeps_core.run_local(
-            spec, workers=1, progress=lambda done, total: send("progress", done, total))
-        wall = time.perf_counter() - t0
+        try:
+            results, wall, executor = sweeps_core.run(
+                spec, scheduler=scheduler, workers=1,
+                progress=lambda done, total: send("progress", done, total))
+        except OSError as exc:
+            if not scheduler:
+                raise
+            # Not distributed's message: it repeats the address.
+            raise RuntimeError(f"sweep: cannot reach the Dask scheduler ({SCHEDULER_ENV}, "
+                               f"{type(exc).__name__})") from None
         partial = Path(out)
         sweeps_core.write_outputs(partial, spec, results, wall_s=wall,
-                                  executor="dashboard, 1 process")
+                                  executor=executor if scheduler else LOCAL_EXECUTOR)
         partial.rename(partial.parent / partial.name.partition(PARTIAL_SUFFIX)[0])
         send("done", wall)
     except Exception as exc:  # reported to the page; the traceback stays in the server log
@@ -288,14 +304,25 @@ class SweepManager:
         directory).
     max_flights : int
         The cap on a sweep's flights.
+    scheduler : str, optional
+        The Dask scheduler (``tcp://HOST:PORT``) the sweeps run on (default:
+        ``TETHERLAB_DASK_SCHEDULER``; empty or unset: in the child process). A malformed address
+        refuses every sweep, naming the variable, and never runs one elsewhere.
     """
 
     def __init__(self, publish: Publish, *, root: Path | None = None,
-                 max_flights: int = MAX_FLIGHTS) -> None:
+                 max_flights: int = MAX_FLIGHTS, scheduler: str | None = None) -> None:
         self._publish = publish
         configured = root or (Path(os.environ[ROOT_ENV]) if os.environ.get(ROOT_ENV) else None)
         self._root = configured
         self.max_flights = max_flights
+        address = (scheduler if scheduler is not None else os.environ.get(SCHEDULER_ENV, "")).strip()
+        self.scheduler: str | None = address or None
+        self._scheduler_error: str | None = None
+        if self.scheduler is not None and not SCHEDULER_PATTERN.fullmatch(self.scheduler):
+            self._scheduler_error = (f"{SCHEDULER_ENV}: must be an address like tcp://HOST:PORT "
+                                     "(the server's setting; sweeps cannot run until it is fixed)")
+            log.error("%s", self._scheduler_error)
         self._current: dict[str, Any] | None = None
         self._process: multiprocessing.process.BaseProcess | None = None
         self._conn: Connection | None = None
@@ -373,6 +400,8 @@ class SweepManager:
         """
         if self.running:
             raise SweepBusyError("sweep: one is running already (cancel it or wait)")
+        if self._scheduler_error is not None:
+            raise ValueError(self._scheduler_error)
         spec = self.check(spec)
         root = self.root
         self._serial = ((self._serial or 0) + 1) % 1000
@@ -383,7 +412,8 @@ class SweepManager:
             json.dumps({"live": live or {}, "request": dict(request or {})}), encoding="utf-8")
         ctx = multiprocessing.get_context("spawn")
         receive, send = ctx.Pipe(duplex=False)
-        process = ctx.Process(target=_child, args=(spec.to_dict(), str(out), send, os.getpid()),
+        process = ctx.Process(target=_child,
+                              args=(spec.to_dict(), str(out), send, os.getpid(), self.scheduler),
                               name=f"tetherlab-sweep-{sweep_id}", daemon=True)
         process.start()
         send.close()  # the child holds the only writing end: its exit ends the pipe
@@ -391,9 +421,9 @@ class SweepManager:
         self._current = {"id": sweep_id, "state": "running", "done": 0,
                          "total": spec.n_flights, "duration_s": spec.duration_s,
                          "started": time.time(), "elapsed_s": 0.0, "error": None,
-                         "spec": spec.to_dict(), "partial": out}
+                         "spec": spec.to_dict(), "executor": self.executor, "partial": out}
         self._task = asyncio.get_running_loop().create_task(self._follow(), name="sweep")
-        log.info("sweep %s started: %d flights", sweep_id, spec.n_flights)
+        log.info("sweep %s started: %d flights (%s)", sweep_id, spec.n_flights, self.executor)
         self._announce()
         return self.status()
 
@@ -413,6 +443,11 @@ class SweepManager:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+
+    @property
+    def executor(self) -> str:
+        """Where the next sweep flies, as its record's ``executor`` names it."""
+        return f"dask {self.scheduler}" if self.scheduler else LOCAL_EXECUTOR
 
     @property
     def running(self) -> bool:
@@ -514,7 +549,7 @@ class SweepManager:
         kept = json.loads(extra.read_text(encoding="utf-8")) if extra.is_file() else {}
         request = kept.get("request") or request_from_spec(record["spec"])
         return {"id": sweep_id, "spec": record["spec"], "flights": record["flights"],
-                "wall_time_s": record["wall_time_s"],
+                "executor": record.get("executor"), "wall_time_s": record["wall_time_s"],
                 "flight_s_per_s": record["flight_s_per_s"], "live": kept.get("live", {}),
                 "request": request, "command": cli_command(request),
                 "parquet": f"/api/sweeps/{sweep_id}/results.parquet"}

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import importlib
 import io
 import logging
 import secrets
@@ -185,9 +186,14 @@ def _log_failure(future: Future[None]) -> None:
 
 
 async def start_view(lab: Lab, *, internal_port: int = 0) -> ViewBridge | None:
-    """Start the 3D view and subscribe it to ``lab``; None (logged) if viser cannot start."""
-    bridge = ViewBridge(lab, asyncio.get_running_loop(), internal_port=internal_port)
+    """Start the 3D view and subscribe it to ``lab``; None (logged) if viser cannot start.
+
+    viser is imported, and its server started, in worker threads: the event loop keeps answering
+    and stepping the lab meanwhile.
+    """
     try:
+        await asyncio.to_thread(importlib.import_module, "app.view3d")
+        bridge = ViewBridge(lab, asyncio.get_running_loop(), internal_port=internal_port)
         port = await asyncio.to_thread(bridge.start)
     except Exception:
         log.exception("3D view: viser did not start; /viser/ is unavailable")

@@ -117,7 +117,8 @@ def server(app: str) -> Iterator[str]:
     port = free_port()
     cmd = [sys.executable, "-m", "uvicorn", app, "--factory", "--host", "127.0.0.1",
            "--port", str(port), "--log-level", "warning"]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+    # A fresh lab waits paused at t = 0; the bench measures a flight that runs.
+    env = {**os.environ, "TETHERLAB_AUTOSTART": "1", "PYTHONPATH": os.pathsep.join(
         p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env)
     try:

@@ -9,6 +9,7 @@ is and a reader still knows what each number means.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import lessons, scenarios
-from .params import SimConfig
+from .params import DEGREE_ALIASES, SimConfig, apply_changes, flat_params
 from .simulation import Simulation
 from .telemetry import TIME_FIELD, schema
 
@@ -26,6 +27,10 @@ if TYPE_CHECKING:
 #: Schema-level key marking a file as tetherlab telemetry (its value is the format's name).
 FORMAT_KEY = b"tetherlab"
 FORMAT_VALUE = b"telemetry"
+#: Schema metadata key of the run a recording comes from: JSON ``{"scenario", "seed", "params"}``.
+RUN_KEY = b"tetherlab.run"
+#: Largest run description read back (a file's metadata is untrusted input).
+MAX_RUN_BYTES = 1 << 16
 #: The name used in read errors: never the file's own name or content.
 _WHAT = "telemetry.parquet"
 
@@ -149,7 +154,8 @@ def to_dataframe(source: Simulation | Mapping[str, Any] | Sequence[str],
 
 
 def write_parquet(path: Any, names: Sequence[str], rows_2d: np.ndarray,
-                  fields_meta: Sequence[Mapping[str, str]]) -> None:
+                  fields_meta: Sequence[Mapping[str, str]],
+                  run: Mapping[str, Any] | None = None) -> None:
     """Write frames as telemetry.parquet: one float64 column per field, unit and meaning in
     each field's metadata.
 
@@ -164,6 +170,10 @@ def write_parquet(path: Any, names: Sequence[str], rows_2d: np.ndarray,
     fields_meta : sequence of Mapping
         ``{"name", "unit", "meaning"}`` per field in the same order
         (:meth:`Simulation.schema`).
+    run : Mapping, optional
+        The run the frames come from, ``{"scenario": str, "seed": int, "params": {flat name:
+        value}}`` (:func:`sim_core.params.flat_params`), kept in the schema metadata so that a
+        replay shows the recorded flight's parameters (:func:`read_run`).
 
     Raises
     ------
@@ -185,8 +195,11 @@ def write_parquet(path: Any, names: Sequence[str], rows_2d: np.ndarray,
                        metadata={b"unit": str(f.get("unit", "")).encode(),
                                  b"meaning": str(f.get("meaning", "")).encode()})
               for f in fields_meta]
+    metadata = {FORMAT_KEY: FORMAT_VALUE}
+    if run is not None:
+        metadata[RUN_KEY] = json.dumps(dict(run), allow_nan=False).encode()
     table = pa.Table.from_arrays([pa.array(rows[:, i]) for i in range(len(names))],
-                                 schema=pa.schema(fields, metadata={FORMAT_KEY: FORMAT_VALUE}))
+                                 schema=pa.schema(fields, metadata=metadata))
     pq.write_table(table, path)
 
 
@@ -250,3 +263,40 @@ def read_parquet(path_or_file: Any) -> tuple[tuple[str, ...], np.ndarray, list[d
 
 
 __all__ = ["FORMAT_KEY", "FORMAT_VALUE", "fly", "read_parquet", "to_dataframe", "write_parquet"]
+
+
+def read_run(path_or_file: Any) -> dict[str, Any] | None:
+    """The run a telemetry.parquet comes from (:func:`write_parquet`'s ``run``), checked.
+
+    Parameters
+    ----------
+    path_or_file : str, os.PathLike or a readable binary file
+
+    Returns
+    -------
+    dict or None
+        ``{"scenario": str | None, "seed": int | None, "params": {flat name: value}}`` with every
+        parameter validated as a change to the default configuration, or None when the file has
+        no run description or one that does not validate (a replay then shows no parameters).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.read_schema(path_or_file).metadata or {}
+    except (pa.ArrowException, OSError, ValueError, TypeError):
+        return None
+    raw = meta.get(RUN_KEY)
+    if raw is None or len(raw) > MAX_RUN_BYTES:
+        return None
+    try:
+        run = json.loads(raw)
+        params = {k: v for k, v in run["params"].items() if k not in DEGREE_ALIASES}
+        config = apply_changes(SimConfig(), params)
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return None
+    scenario, seed = run.get("scenario"), run.get("seed")
+    return {"scenario": scenario if scenario in scenarios.NAMES else None,
+            "seed": seed if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0
+            else None,
+            "params": flat_params(config)}

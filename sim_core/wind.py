@@ -24,7 +24,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_lyapunov
 
 from .params import TURBULENCE_LEVELS, WindParams
 
@@ -201,6 +200,10 @@ def dryden_discrete(sigma: float, L: float, V: float, dt: float, order: int) -> 
         A = np.array([[0.0, 1.0], [-1.0, -2.0]]) / tau
         B = np.array([[0.0], [1.0]]) / math.sqrt(tau)
         c_mil = math.sqrt(L / (math.pi * V)) / math.sqrt(tau) * np.array([[1.0, _SQRT3]])
+    # scipy.linalg takes a tenth of a second to import: this reference construction loads it when
+    # it is first used (the engine flies the closed forms of _coefficients), not with the server.
+    from scipy.linalg import expm, solve_discrete_lyapunov
+
     n = A.shape[0]
     phi = expm(A * dt)
     # Van Loan: the upper-right block of expm(M dt) is expm(-A dt) Qd, so Qd = Phi @ F12.

@@ -924,8 +924,12 @@ function main() {
     st.fault.textContent = ft;
     st.fault.classList.toggle("bad", ft !== "none");
     st.clients.textContent = state.clients === undefined ? "–" : String(state.clients);
-    const seed = state.seed !== undefined ? `, seed ${state.seed}` : "";
-    st.preset.textContent = `${state.preset ?? "–"}${seed}`;
+    // A replay shows the recorded run's preset and seed (when the file names them).
+    const shown = state.mode === "replay" && state.replay
+      ? { preset: state.replay.scenario ?? "recorded", seed: state.replay.seed }
+      : state;
+    const seed = shown.seed !== undefined && shown.seed !== null ? `, seed ${shown.seed}` : "";
+    st.preset.textContent = `${shown.preset ?? "–"}${seed}`;
     if (!st.mode.textContent || st.mode.textContent === "–") applyMode();
     updateHealth();
     updateLessonProgress();

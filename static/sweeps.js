@@ -147,7 +147,9 @@ class SweepsView {
     const [spec, live, presets, listing] = await Promise.all([
       api("GET", "/api/spec"), api("GET", "/api/params"), api("GET", "/api/presets"),
       api("GET", "/api/sweeps")]);
-    this.spec = spec.filter((p) => p.kind !== "boolean" || p.name !== "twin");
+    // Not axes: the twin switch, and what is not a flight parameter (`flight: false`, the speed).
+    this.spec = spec.filter((p) => p.flight !== false
+                                   && (p.kind !== "boolean" || p.name !== "twin"));
     this.live = live;
     this.scenario.add(new Option("the live flight", LIVE));
     for (const p of presets.presets) this.scenario.add(new Option(`preset ${p.name}`, p.name));

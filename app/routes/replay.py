@@ -157,17 +157,20 @@ def list_recordings(data_dir: Path, limit: int = MAX_LISTED_FILES) -> list[dict[
 
 def _load(source: str | os.PathLike[str] | BinaryIO, name: str) -> Replay:
     """Read and check a recording (in a worker thread)."""
-    from sim_core.recording import read_parquet  # pyarrow: only once a file comes
+    from sim_core.recording import read_parquet, read_run  # pyarrow: only once a file comes
 
     try:
         names, rows, fields = read_parquet(source)
+        if hasattr(source, "seek"):
+            source.seek(0)
+        run = read_run(source)
     except ValueError as exc:  # "telemetry.parquet: <which check failed>", never the content
         reason = str(exc).partition(": ")[2] or "not a readable telemetry Parquet file"
         raise ValueError(f"file: {reason}") from None
     except (OSError, KeyError, TypeError) as exc:
         raise ValueError("file: not a readable telemetry Parquet file "
                          f"({type(exc).__name__})") from None
-    return Replay(names, rows, fields, name=name)
+    return Replay(names, rows, fields, name=name, run=run)
 
 
 def _upload_name(upload: UploadFile) -> str:

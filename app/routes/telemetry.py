@@ -85,10 +85,11 @@ async def telemetry_csv(request: Request, lab: LabDep) -> Response:
                                       "Cache-Control": "no-store"})
 
 
-def _write_parquet(path: str, snap: Snapshot, fields: list[dict[str, str]]) -> None:
+def _write_parquet(path: str, snap: Snapshot, fields: list[dict[str, str]],
+                   run: dict[str, Any] | None) -> None:
     from sim_core.recording import write_parquet  # pyarrow: only once a file is asked for
 
-    write_parquet(path, snap.names, snap.array(), fields)
+    write_parquet(path, snap.names, snap.array(), fields, run)
 
 
 @router.get("/telemetry.parquet", response_class=FileResponse, response_model=None,
@@ -104,7 +105,7 @@ async def telemetry_parquet(request: Request, lab: LabDep) -> Response:
     active = getattr(state, "parquet_downloads", 0)
     if active >= MAX_PARQUET_DOWNLOADS:
         return _busy("telemetry.parquet")
-    snap, fields = lab.history.snapshot(), lab.schema()
+    snap, fields, run = lab.history.snapshot(), lab.schema(), lab.run_description()
     state.parquet_downloads = active + 1
 
     def done(path: str) -> None:
@@ -115,7 +116,7 @@ async def telemetry_parquet(request: Request, lab: LabDep) -> Response:
     fd, path = tempfile.mkstemp(prefix="tetherlab-", suffix=".parquet")
     os.close(fd)
     try:
-        await asyncio.to_thread(_write_parquet, path, snap, fields)
+        await asyncio.to_thread(_write_parquet, path, snap, fields, run)
     except BaseException:
         done(path)
         raise

@@ -346,8 +346,8 @@ def test_csv_header_and_rows_grow(client: TestClient) -> None:
 def test_health(client: TestClient) -> None:
     body = client.get("/api/health").json()
     assert body["status"] == "ok"
-    assert set(body) == {"status", "t_s", "running", "clients"}
-    assert body["clients"] == 0
+    assert set(body) == {"status", "t_s", "running", "clients", "view"}
+    assert body["clients"] == 0 and body["view"] == "off"  # (deploy) these apps have no 3D view
 
 
 def test_openapi_and_docs(client: TestClient) -> None:

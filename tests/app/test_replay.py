@@ -28,7 +28,7 @@ from app.control import REPLAY_REFUSED, Replay
 from app.lab import Lab, LabConflictError
 from app.routes.replay import REPLAY_MAX_BYTES, list_recordings, resolve_data_path
 from sim_core import lessons
-from sim_core.recording import read_parquet
+from sim_core.recording import read_parquet, read_run
 
 TOKEN = "replay-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -66,7 +66,8 @@ def test_the_lab_steps_the_files_rows_and_refuses_parameter_changes() -> None:
             state = lab.start_replay(Replay(names, rows, fields, name="r.parquet"))
             assert state["mode"] == "replay" and state["lesson"] is None
             assert state["replay"] == {"name": "r.parquet", "rows": 5, "t0_s": 0.0,
-                                       "t1_s": 0.08, "state": "ready"}
+                                       "t1_s": 0.08, "state": "ready", "scenario": None,
+                                       "seed": None}
             assert state["epoch"] == epoch + 1 and state["t_s"] == 0.0 and not state["running"]
             assert lab.field_names == names and lab.schema()[0] == fields[0]
             assert lab.schema()[1] == {"name": "x_m", "unit": "", "meaning": ""}
@@ -138,8 +139,9 @@ def test_paths_stay_inside_the_data_directory(tmp_path: Path) -> None:
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The data directory, holding ``paper/telemetry.parquet`` from ``tetherlab run``."""
     data = tmp_path_factory.mktemp("replay-data")
-    assert main(["run", "--scenario", "paper", "--duration", "2", "--out",
-                 str(data / "paper")]) == 0
+    # A tether other than the live default's: the replay must show the recorded parameters.
+    assert main(["run", "--scenario", "paper", "--duration", "2", "--density", "0.5", "--seed",
+                 "3", "--out", str(data / "paper")]) == 0
     return data
 
 
@@ -170,6 +172,12 @@ def test_a_recording_replays_over_the_websocket_row_for_row(server: str, recordi
         state = r.json()
         assert state["mode"] == "replay" and state["t_s"] == 0.0 and not state["running"]
         assert state["replay"]["rows"] == len(rows) == 100
+        # The recorded run's preset, seed and parameters, not the live flight's.
+        assert (state["replay"]["scenario"], state["replay"]["seed"]) == ("paper", 3)
+        recorded = http.get("/api/params").json()
+        assert recorded["tether_density_kg_per_m"] == 0.5
+        assert {k: v for k, v in recorded.items() if k != "speed"} == \
+            read_run(recording / "paper" / "telemetry.parquet")["params"]
         with connect(ws_url, additional_headers=AUTH) as ws:
             hello = json.loads(ws.recv(timeout=10))
             assert [f["name"] for f in hello["schema"]] == list(names)
@@ -196,10 +204,12 @@ def test_a_recording_replays_over_the_websocket_row_for_row(server: str, recordi
             "application/vnd.apache.parquet"
         again = read_parquet(io.BytesIO(r.content))
         assert again[0] == names and np.array_equal(again[1], rows, equal_nan=True)
+        assert read_run(io.BytesIO(r.content))["params"]["tether_density_kg_per_m"] == 0.5
         state = http.post("/api/control", json={"action": "reset"}, headers=AUTH).json()
         assert state["t_s"] == 0.0 and state["replay"]["state"] == "ready"
         state = http.post("/api/replay/stop", headers=AUTH).json()
         assert state["mode"] == "live" and state["lesson"]["state"] == "ready"
+        assert http.get("/api/params").json()["tether_density_kg_per_m"] == 0.2
         assert state["t_s"] == 0.0 and not state["running"]
         assert http.post("/api/replay/stop", headers=AUTH).status_code == 409
 

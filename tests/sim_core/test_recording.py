@@ -12,7 +12,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from sim_core import Simulation, lessons, scenarios, to_dataframe
-from sim_core.recording import fly, read_parquet, write_parquet
+from sim_core.params import apply_changes, flat_params
+from sim_core.recording import fly, read_parquet, read_run, write_parquet
 
 
 @pytest.fixture(scope="module")
@@ -162,3 +163,25 @@ def test_to_dataframe_from_columns_rows_and_a_simulation() -> None:
         to_dataframe(sim)
     with pytest.raises(ValueError, match=r"^rows: "):
         to_dataframe(names, rows[:, 1:])
+
+
+def test_the_run_travels_with_the_file_and_is_checked_on_the_way_back(tmp_path) -> None:
+    config = apply_changes(scenarios.get("heavy-tether"), {"wind_speed_mps": 3.0})
+    sim = Simulation(config, seed=4)
+    rows = sim.run(5)
+    run = {"scenario": "heavy-tether", "seed": 4, "params": flat_params(config)}
+    path = tmp_path / "t.parquet"
+    write_parquet(path, sim.field_names, rows, sim.schema(), run)
+    assert read_run(path) == {"scenario": "heavy-tether", "seed": 4,
+                              "params": flat_params(config)}
+    # Without a run, or with one that does not validate, nothing is read (never a half-run).
+    write_parquet(path, sim.field_names, rows, sim.schema())
+    assert read_run(path) is None
+    for bad in ({**run, "params": {**run["params"], "tether_density_kg_per_m": -1.0}},
+                {**run, "params": {"no_such_parameter": 1.0}}, {"scenario": "paper"}):
+        write_parquet(path, sim.field_names, rows, sim.schema(), bad)
+        assert read_run(path) is None, bad
+    write_parquet(path, sim.field_names, rows, sim.schema(),
+                  {**run, "scenario": "not-a-preset", "seed": -2})
+    got = read_run(path)
+    assert got is not None and got["scenario"] is None and got["seed"] is None
