@@ -521,9 +521,10 @@ def create_app(settings: Settings | None = None, *,
     """Build the application; its lifespan wires the :class:`~app.lab.Lab` and starts its loop.
 
     With ``settings.viser`` (the default) the lifespan also starts the viser 3D view on an internal
-    loopback port, subscribed to the lab's hub, and ``/viser/`` serves it. When ``settings.host``
-    is not a loopback address and no token is configured, a token is generated and logged
-    (``tetherlab serve`` generates and prints it before calling this).
+    loopback port, subscribed to the lab's hub, and ``/viser/`` serves it; it starts in the
+    background once the server answers (``/api/health``'s ``view``, :class:`ViewStartGate`).
+    When ``settings.host`` is not a loopback address and no token is configured, a token is
+    generated and logged (``tetherlab serve`` generates and prints it before calling this).
 
     Parameters
     ----------

@@ -147,8 +147,9 @@ class SweepsView {
     const [spec, live, presets, listing] = await Promise.all([
       api("GET", "/api/spec"), api("GET", "/api/params"), api("GET", "/api/presets"),
       api("GET", "/api/sweeps")]);
-    // Not axes: the twin switch, and what is not a flight parameter (`flight: false`, the speed).
-    this.spec = spec.filter((p) => p.flight !== false
+    // Not axes: the twin switch, what is not a flight parameter (`flight: false`, the speed),
+    // and a second name of a parameter (`alias_of`: wind_dir_deg is wind_dir_rad in degrees).
+    this.spec = spec.filter((p) => p.flight !== false && !p.alias_of
                                    && (p.kind !== "boolean" || p.name !== "twin"));
     this.live = live;
     this.scenario.add(new Option("the live flight", LIVE));

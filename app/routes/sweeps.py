@@ -94,6 +94,8 @@ class SweepRecord(BaseModel):
     id: str
     spec: dict[str, Any]
     flights: int
+    executor: str | None = Field(None, description="where the flights ran: the dashboard's own "
+                                 "process or a Dask scheduler (dask tcp://host:port)")
     wall_time_s: float
     flight_s_per_s: float | None
     live: dict[str, Any]

@@ -81,6 +81,10 @@ def test_a_dashboard_sweep_runs_on_the_configured_dask_cluster(
         final = wait_state(base, {"done", "failed", "cancelled"}, timeout_s=240.0)
         assert final["current"]["state"] == "done", final["current"]
         assert final["current"]["done"] == 4 == final["current"]["total"]
+        # The dashboard's list says where it ran.
+        status, listed = call(base, "GET", "/api/sweeps", None, AUTH)
+        assert status == 200
+        assert [s["executor"] for s in listed["sweeps"]] == [f"dask {cluster.address}"]
 
     record = json.loads((store / started["id"] / "sweep.json").read_text(encoding="utf-8"))
     assert record["executor"] == f"dask {cluster.address}"
