@@ -658,7 +658,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                    chunk_flights=chunk)
     except ValueError as exc:
         _fail(str(exc))
-    if args.scheduler is not None and not re.fullmatch(r"[a-z+]+://[^\s/]+", args.scheduler):
+    if args.scheduler is not None and not sweep.SCHEDULER_PATTERN.fullmatch(args.scheduler):
         _fail("--scheduler: must be an address like tcp://HOST:PORT")
     out: Path = _output_dir(args.out)
 

@@ -76,8 +76,6 @@ ID_PATTERN = re.compile(r"[0-9]{8}T[0-9]{6}-[0-9]{3}")
 ROOT_ENV = "TETHERLAB_SWEEP_DIR"
 #: Environment variable naming the Dask scheduler the dashboard's sweeps run on.
 SCHEDULER_ENV = "TETHERLAB_DASK_SCHEDULER"
-#: What a scheduler address looks like (``tcp://HOST:PORT``, as ``tetherlab sweep --scheduler``).
-SCHEDULER_PATTERN = re.compile(r"[a-z+]+://[^\s/]+")
 #: The executor of a sweep flown in the dashboard's own child process.
 LOCAL_EXECUTOR = "dashboard, 1 process"
 #: A sweep's directory while it is written: ``<id>.partial-<server pid>``, renamed to ``<id>``.
@@ -319,7 +317,7 @@ class SweepManager:
         address = (scheduler if scheduler is not None else os.environ.get(SCHEDULER_ENV, "")).strip()
         self.scheduler: str | None = address or None
         self._scheduler_error: str | None = None
-        if self.scheduler is not None and not SCHEDULER_PATTERN.fullmatch(self.scheduler):
+        if self.scheduler is not None and not sweeps_core.SCHEDULER_PATTERN.fullmatch(self.scheduler):
             self._scheduler_error = (f"{SCHEDULER_ENV}: must be an address like tcp://HOST:PORT "
                                      "(the server's setting; sweeps cannot run until it is fixed)")
             log.error("%s", self._scheduler_error)

@@ -687,6 +687,11 @@ def write_outputs(out: Path, spec: SweepSpec, results: Results, *, wall_s: float
     return paths
 
 
+#: What a Dask scheduler address looks like (``tcp://HOST:PORT``): checked before a sweep is
+#: sent to one (``tetherlab sweep --scheduler``, the dashboard's ``TETHERLAB_DASK_SCHEDULER``).
+SCHEDULER_PATTERN = re.compile(r"[a-z+]+://[^\s/]+")
+
+
 def run(spec: SweepSpec, *, scheduler: str | None = None, workers: int | None = None,
         progress: Progress | None = None) -> tuple[Results, float, str]:
     """Fly ``spec`` locally or on ``scheduler``; ``(results, wall seconds, executor)``."""
