@@ -25,6 +25,7 @@ import numpy as np
 
 from sim_core import SimConfig, Simulation, scenarios
 from sim_core.params import flat_params
+from sim_core.recording import run_config
 
 from .schemas import SEED_MAX, Action, check_speed, safe_text, without_echo
 
@@ -102,6 +103,8 @@ class Replay:
         meta = {str(f.get("name", "")): f for f in fields}
         self.name = safe_text(name)
         self.run = run
+        #: The recorded flight's configuration (None when the file does not describe its run).
+        self.config = run_config(run) if run is not None else None
         self.field_names = names
         self._schema = [{"name": n, "unit": safe_text(str(meta.get(n, {}).get("unit", ""))),
                          "meaning": safe_text(str(meta.get(n, {}).get("meaning", "")))}

@@ -291,8 +291,7 @@ def read_run(path_or_file: Any) -> dict[str, Any] | None:
         return None
     try:
         run = json.loads(raw)
-        params = {k: v for k, v in run["params"].items() if k not in DEGREE_ALIASES}
-        config = apply_changes(SimConfig(), params)
+        config = run_config(run)
     except (ValueError, TypeError, KeyError, AttributeError):
         return None
     scenario, seed = run.get("scenario"), run.get("seed")
@@ -300,3 +299,15 @@ def read_run(path_or_file: Any) -> dict[str, Any] | None:
             "seed": seed if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0
             else None,
             "params": flat_params(config)}
+
+
+def run_config(run: Mapping[str, Any]) -> SimConfig:
+    """The configuration a run description's flat ``params`` give (:func:`read_run`).
+
+    Raises
+    ------
+    ValueError, TypeError, KeyError, AttributeError
+        Parameters that do not validate as changes to the default configuration.
+    """
+    params = {k: v for k, v in run["params"].items() if k not in DEGREE_ALIASES}
+    return apply_changes(SimConfig(), params)

@@ -122,7 +122,11 @@ class _ControlView:
     def inputs(self) -> tuple[tuple[Any, ...], dict[str, float], SimConfig]:
         """The cache key, the frame's fields and the config, read on the loop's thread."""
         lab, tap = self.lab, self.tap
-        epoch, config = lab.control.epoch, lab.control.sim.config
+        # A replay is analysed with the recorded flight's gains and vehicle when the file names
+        # them.
+        replay = lab.control.replay
+        recorded = replay.config if replay is not None else None
+        epoch, config = lab.control.epoch, recorded or lab.control.sim.config
         frame = tap.frame
         if tap.epoch == epoch and frame is not None and all(f in frame for f in FRAME_FIELDS):
             values = {f: float(frame[f]) for f in FRAME_FIELDS}

@@ -178,6 +178,10 @@ def test_a_recording_replays_over_the_websocket_row_for_row(server: str, recordi
         assert recorded["tether_density_kg_per_m"] == 0.5
         assert {k: v for k, v in recorded.items() if k != "speed"} == \
             read_run(recording / "paper" / "telemetry.parquet")["params"]
+        # The control view analyses the recorded flight.
+        view = http.get("/api/control_view")
+        assert view.status_code == 200 and set(view.json()["channels"]) == {
+            "roll", "pitch", "yaw", "alt"}
         with connect(ws_url, additional_headers=AUTH) as ws:
             hello = json.loads(ws.recv(timeout=10))
             assert [f["name"] for f in hello["schema"]] == list(names)

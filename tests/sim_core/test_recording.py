@@ -13,7 +13,7 @@ import pytest
 
 from sim_core import Simulation, lessons, scenarios, to_dataframe
 from sim_core.params import apply_changes, flat_params
-from sim_core.recording import fly, read_parquet, read_run, write_parquet
+from sim_core.recording import fly, read_parquet, read_run, run_config, write_parquet
 
 
 @pytest.fixture(scope="module")
@@ -174,6 +174,7 @@ def test_the_run_travels_with_the_file_and_is_checked_on_the_way_back(tmp_path) 
     write_parquet(path, sim.field_names, rows, sim.schema(), run)
     assert read_run(path) == {"scenario": "heavy-tether", "seed": 4,
                               "params": flat_params(config)}
+    assert run_config(read_run(path)) == config  # the recorded flight's configuration again
     # Without a run, or with one that does not validate, nothing is read (never a half-run).
     write_parquet(path, sim.field_names, rows, sim.schema())
     assert read_run(path) is None
