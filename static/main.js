@@ -761,10 +761,12 @@ function main() {
     }));
   };
   const updateTimelineRange = () => {
+    // The range is the buffered flight; a step is one frame (the state's sample time).
     const [t0, t1] = span();
+    const dt = Number.isFinite(state.sample_time_s) ? state.sample_time_s : null;
     slider.min = String(t0);
-    slider.max = String(Math.max(t1, t0 + 0.02));
-    slider.step = String(state.sample_time_s || 0.02);
+    slider.max = String(Math.max(t1, t0 + (dt ?? 0)));
+    slider.step = dt !== null ? String(dt) : "any";
     $("#timeline-t0").textContent = `${fmt(t0, 1)} s`;
     $("#timeline-t1").textContent = `${fmt(t1, 1)} s`;
     if (cursor === null) slider.value = String(t1);

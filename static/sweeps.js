@@ -165,6 +165,15 @@ class SweepsView {
         $(`#sweep-${which}-values`).value = p ? defaultValues(p, this.live) : "";
       });
     }
+    // The number boxes' ranges are the server's (the request model's constraints).
+    for (const [name, id] of [["seeds", "#sweep-seeds"], ["duration_s", "#sweep-duration"]]) {
+      const limit = listing.limits?.[name];
+      if (!limit) continue;
+      const input = $(id);
+      input.min = String(limit.min);
+      input.max = String(limit.max);
+      input.step = limit.step !== undefined ? String(limit.step) : "any";
+    }
     this.defaultRequest = listing.default;
     this.fillForm(listing.default);
     this.list(listing.sweeps);

@@ -112,6 +112,22 @@ class SweepList(BaseModel):
     sweeps: list[SweepRecord]
     default: dict[str, Any]
     default_command: str
+    limits: dict[str, dict[str, float]] = Field(
+        description="the form's number ranges, from the request model: seeds and duration_s, "
+                    "each {min, max, step} (step only for integers)")
+
+
+def form_limits() -> dict[str, dict[str, float]]:
+    """The ranges of the form's numbers, read off :class:`SweepRequest`'s own constraints."""
+    props = SweepRequest.model_json_schema()["properties"]
+    out: dict[str, dict[str, float]] = {}
+    for name in ("seeds", "duration_s"):
+        p = props[name]
+        limit = {"min": p.get("minimum", p.get("exclusiveMinimum")), "max": p["maximum"]}
+        if p.get("type") == "integer":
+            limit["step"] = 1
+        out[name] = limit
+    return out
 
 
 def _inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
@@ -159,7 +175,7 @@ def _refusal(exc: Exception) -> OrjsonResponse:
 async def list_sweeps(sweeps: SweepsDep) -> Any:
     """The running (or last) sweep and every finished one, newest first."""
     return {"current": sweeps.status(), "sweeps": sweeps.finished(), "default": DEFAULT_REQUEST,
-            "default_command": cli_command(DEFAULT_REQUEST)}
+            "default_command": cli_command(DEFAULT_REQUEST), "limits": form_limits()}
 
 
 @router.post("/sweeps", response_model=SweepStatus, status_code=202,

@@ -265,6 +265,20 @@ def test_the_default_sweep_is_density_by_motor_limit_on_the_heavy_tether(server:
     assert listing["default_command"].startswith("tetherlab sweep --scenario heavy-tether ")
 
 
+def test_the_forms_ranges_are_those_the_request_is_checked_against(server: str) -> None:
+    limits = call(server, "GET", "/api/sweeps")[1]["limits"]
+    assert limits["seeds"]["step"] == 1 and "step" not in limits["duration_s"]
+    base = {**DEFAULT_REQUEST, "axes": DEFAULT_REQUEST["axes"][:1]}
+    for name, limit in limits.items():
+        # the published ends are accepted, a step beyond the top is refused naming the field
+        SweepRequest.model_validate({**base, name: limit["max"]})
+        beyond = limit["max"] + 1
+        status, answer = call(server, "POST", "/api/sweeps", {**base, name: beyond}, AUTH)
+        assert status == 422 and answer["detail"][0]["loc"][-1] == name, answer
+        assert str(beyond) not in str(answer)
+    assert SweepRequest.model_validate({**base, "seeds": limits["seeds"]["min"]}).seeds == 1
+
+
 def test_a_sweep_from_a_preset_keeps_its_form(server: str) -> None:
     body = {"scenario": "heavy-tether",
             "axes": [{"name": "tether_density_kg_per_m", "values": [0.5, 2.5]},

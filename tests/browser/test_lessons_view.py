@@ -195,6 +195,12 @@ def test_scrubbing_the_timeline_shows_that_moment(finished: tuple[Any, str, list
     assert page.locator("#timeline").is_visible()
     timeline = rest(base, "GET", "/api/timeline")
     assert timeline["t1_s"] > 70
+    # The slider spans the buffered flight, one frame a step.
+    lo, hi, step = page.eval_on_selector(
+        "#timeline-slider", "e => [Number(e.min), Number(e.max), Number(e.step)]")
+    state = rest(base, "GET", "/api/state")
+    assert (lo, step) == (timeline["t0_s"], state["sample_time_s"])
+    assert hi == pytest.approx(timeline["t1_s"], abs=state["sample_time_s"])
     # The lesson's marks are ticks with their text as a tooltip.
     titles = page.evaluate("[...document.querySelectorAll('#timeline-marks .tick')]"
                            ".map((t) => t.title)")

@@ -132,7 +132,15 @@ def test_the_default_sweep_maps_where_adaptation_pays_and_show_restores_its_form
         page.goto(base_url + "/")
         page.wait_for_function("() => document.querySelector('#sweep-scenario').value !== ''",
                                timeout=15000)
-        default = rest(base_url, "GET", "/api/sweeps")["default"]
+        listing = rest(base_url, "GET", "/api/sweeps")
+        default = listing["default"]
+        # the number boxes' ranges are the server's, not the page's own
+        for sel, name in (("#sweep-seeds", "seeds"), ("#sweep-duration", "duration_s")):
+            limit = listing["limits"][name]
+            shown = page.eval_on_selector(sel, "e => [Number(e.min), Number(e.max), e.step]")
+            step = limit.get("step")
+            assert shown[:2] == [limit["min"], limit["max"]], sel
+            assert (float(shown[2]) == step) if step is not None else shown[2] == "any", sel
         x, y = default["axes"]
         form = {"#sweep-scenario": "heavy-tether", "#sweep-x": x["name"], "#sweep-y": y["name"],
                 "#sweep-x-values": f"{x['start']:g}:{x['stop']:g}:{x['count']}",
