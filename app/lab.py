@@ -39,7 +39,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,8 +126,8 @@ class Lab:
         self.lesson: LessonRun | None = None
         if default and not running and preset is None and seed in (None, default.seed):
             self.lesson = LessonRun(default)
-        #: Time of the frame the timeline shows while paused (None: the live end).
-        self.cursor_t_s: float | None = None
+        # The buffered row the timeline shows while paused (None: the newest frame).
+        self._cursor_row: Sequence[float] | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self.pacer = Pacer(self._step, self.control.sample_time_s,
                            after_tick=self._after_tick, idle=self._idle, on_error=self._fail,
@@ -185,6 +185,18 @@ class Lab:
     def schema(self) -> list[dict[str, str]]:
         """The frame's fields as ``{name, unit, meaning}`` dictionaries."""
         return self.control.source.schema()
+
+    @property
+    def cursor_t_s(self) -> float | None:
+        """Time of the frame the timeline shows (None: live, the newest frame)."""
+        row = self._cursor_row
+        return None if row is None else float(row[self._fields.index("t_s")])
+
+    def shown_frame(self) -> dict[str, float] | None:
+        """The frame the lab shows now, by field name: the timeline's chosen one while paused,
+        else the newest (None before the flight's first step)."""
+        row = self._cursor_row if self._cursor_row is not None else self._latest
+        return None if row is None else dict(zip(self._fields, row, strict=False))
 
     def run_description(self) -> dict[str, Any] | None:
         """The run the buffered frames come from, for a recording's metadata: the live flight's
@@ -301,7 +313,7 @@ class Lab:
         if action == "start":
             if not self.pacer.running and not at_end:
                 self.error = None
-                self.cursor_t_s = None
+                self._cursor_row = None
                 self._lesson_goes("running")
                 self.pacer.start()
         elif action == "pause":
@@ -312,7 +324,7 @@ class Lab:
         elif action == "step":
             self.pacer.pause()
             self._flush_frames()
-            self.cursor_t_s = None
+            self._cursor_row = None
             if not at_end:
                 self._lesson_goes("paused")
                 try:
@@ -428,7 +440,7 @@ class Lab:
                              f"{span[1]:g} s")
         row = snap.nearest(t)
         assert row is not None
-        self.cursor_t_s = row[self._fields.index("t_s")]
+        self._cursor_row = row
         if self.hub.has_subscribers:
             self.hub.publish("frame", dict(zip(self._fields, row, strict=False)))
         self.hub.mark("state")
@@ -477,7 +489,7 @@ class Lab:
         self._latest = None
         self.error = None
         self.lesson = None
-        self.cursor_t_s = None
+        self._cursor_row = None
         old = self.schema_id
         self._set_fields()
         if self.schema_id != old:  # queued before any row of the new layout

@@ -2,9 +2,8 @@
 
 Per channel, three loops (:mod:`sim_core.loop_analysis`): the designed one (loop gain ratio
 g = 1), the adaptive flight's at the frame (g = M/M*) and the fixed gain's at the frame's mass
-(g = M0/M*). The frame is the one the lab last published to its local subscribers (the newest
-step, or the timeline's cursor while paused): the route subscribes to the lab's hub once, on the
-first request, and keeps the newest frame. Before the first step of a flight (a fresh or reset
+(g = M0/M*). The frame is the one the lab shows (:meth:`app.lab.Lab.shown_frame`: the newest
+step, or the timeline's cursor while paused). Before the first step of a flight (a fresh or reset
 lab waits at t = 0) there is no frame yet; the view is then made from the simulation's state.
 
 One analysis serves every viewer: it is cached for its frame and, while the flight runs, reused
@@ -92,27 +91,11 @@ class ControlViewResponse(BaseModel):
     channels: ChannelsModel
 
 
-class _FrameTap:
-    """A hub subscriber that keeps the newest frame and the flight (epoch) it belongs to."""
-
-    def __init__(self, lab: Lab) -> None:
-        self._lab = lab
-        self.frame: Mapping[str, float] | None = None
-        self.epoch = -1
-
-    def deliver(self, kind: str, message: Mapping[str, Any]) -> None:
-        if kind == "frame":  # the hub's own dictionary, never modified: kept as it is
-            self.frame = message
-            self.epoch = self._lab.control.epoch
-
-
 class _ControlView:
-    """The tap, the cached answer and the lock of one lab."""
+    """The cached answer and the lock of one lab."""
 
     def __init__(self, lab: Lab) -> None:
         self.lab = lab
-        self.tap = _FrameTap(lab)
-        lab.subscribe(self.tap)
         self.lock = asyncio.Lock()
         self.key: tuple[Any, ...] | None = None
         self.body = b""
@@ -121,14 +104,14 @@ class _ControlView:
 
     def inputs(self) -> tuple[tuple[Any, ...], dict[str, float], SimConfig]:
         """The cache key, the frame's fields and the config, read on the loop's thread."""
-        lab, tap = self.lab, self.tap
+        lab = self.lab
         # A replay is analysed with the recorded flight's gains and vehicle when the file names
         # them.
         replay = lab.control.replay
         recorded = replay.config if replay is not None else None
         epoch, config = lab.control.epoch, recorded or lab.control.sim.config
-        frame = tap.frame
-        if tap.epoch == epoch and frame is not None and all(f in frame for f in FRAME_FIELDS):
+        frame = lab.shown_frame()  # the newest, or the timeline's chosen one
+        if frame is not None and all(f in frame for f in FRAME_FIELDS):
             values = {f: float(frame[f]) for f in FRAME_FIELDS}
         else:
             values = _initial_frame(lab)
