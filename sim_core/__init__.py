@@ -21,7 +21,7 @@ from .params import (
     apply_changes,
     flat_params,
 )
-from .quadrotor import MIX, hover_speed_radps, linear_gains, mix_with_priority, quad_dynamics
+from .quadrotor import MIX, derivative, hover_speed_radps, linear_gains, mix
 from .recording import to_dataframe
 from .simulation import FlightView, Simulation
 from .telemetry import field_names, schema, schema_dicts
@@ -41,6 +41,7 @@ __all__ = [
     "WindParams",
     "apply_changes",
     "closed_loop_polynomial",
+    "derivative",
     "double_integrator_zoh",
     "field_names",
     "flat_params",
@@ -48,9 +49,8 @@ __all__ = [
     "hover_speed_radps",
     "lessons",
     "linear_gains",
-    "mix_with_priority",
+    "mix",
     "pid_coefficients",
-    "quad_dynamics",
     "recording",
     "rls_update",
     "scenarios",

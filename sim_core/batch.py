@@ -14,25 +14,25 @@ from dataclasses import replace
 
 import numpy as np
 
-from .engine import (
+from . import engine
+from .layout import AC, ACCUMULATORS, FRAME, IP
+from .params import CHANNELS, SimConfig
+from .rows import (
     dither_amplitudes,
     environment_state,
-    kernel,
     log_compile_once,
     member_params,
     noise_amplitudes,
     random_streams,
-    slot_to_field,
     stack_flights,
     wind_tables,
 )
-from .params import CHANNELS, SimConfig
 from .summary import TRANSIENT_S
 from .telemetry import FLIGHT_INDEX
 
 log = logging.getLogger(__name__)
 
-N_FLIGHT_FIELDS = len(FLIGHT_INDEX)
+N_FLIGHT_FIELDS = FRAME.size
 
 #: The two rows of a member, in order: the adaptive flight, then its fixed-gain twin.
 CONTROLS: tuple[str, str] = ("adaptive", "fixed")
@@ -202,13 +202,11 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
     ``identify_fixed`` runs the fixed-gain twin's estimator too (its estimates feed no metric,
     only the frames).
     """
-    bk = kernel()
     log_compile_once()
     n_members = len(configs)
     out = _empty_columns(2 * n_members)
     n_rec_steps = -(-n_steps // record_every) if record else 0
     frames = np.full((record, 2, n_rec_steps, N_FLIGHT_FIELDS), np.nan)
-    slot_field = slot_to_field()
     medians = np.empty((0, 4))
     for a in range(0, n_members, chunk_members):
         b = min(a + chunk_members, n_members)
@@ -217,17 +215,17 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
         fl = stack_flights([c if i == 0 else c.twin_config() for c in cfgs for i in (0, 1)],
                            identify=True if identify_fixed else None)
         fp, ip, sf, si, theta, P, bx, by = fl
-        ip[:, bk.IP_MEMBER] = np.arange(F) // 2
+        ip[:, IP.member] = np.arange(F) // 2
         tables: dict[tuple[str, float, float], int] = {}
         mp = np.stack([member_params(c, tables) for c in cfgs])
         table_arr = wind_tables(tables)
         me = environment_state(M)
         draws = [_MemberDraws(c, s) for c, s in zip(cfgs, seeds[a:b], strict=True)]
-        ac = np.zeros((F, bk.N_AC))
-        ac[:, bk.AC_MASS] = np.nan  # until a frame says otherwise
+        ac = np.zeros((F, ACCUMULATORS.size))
+        ac[:, AC.mass_kg] = np.nan  # until a frame says otherwise
         hist = np.empty((F, n_steps, 4))
         n_rec = max(0, min(record - a, M)) * 2
-        rec = np.full((max(n_rec, 1), n_rec_steps if n_rec else 1, bk.N_REC), np.nan)
+        rec = np.full((max(n_rec, 1), n_rec_steps if n_rec else 1, FRAME.size), np.nan)
         B = min(block_steps, max(n_steps, 1))
         noise, normals = np.zeros((M, B, 4)), np.zeros((M, B, 5))
         dither = np.zeros((M, B, 4))
@@ -236,17 +234,16 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
             n = min(B, n_steps - k0)
             for m, d in enumerate(draws):
                 d.fill(k0, n, noise[m], normals[m], dither[m])
-            bk.environment_block(k0, n, mp, me, table_arr, normals, dither, refs, wind)
-            bk.flights_block(k0, n, fp, ip, sf, si, theta, P, bx, by, refs, noise, wind, ac, hist,
-                             TRANSIENT_S, rec, record_every if n_rec else 0, 0)
+            engine.fly_block(k0, n, mp, me, table_arr, normals, dither, refs, wind, fp, ip, sf, si,
+                             theta, P, bx, by, noise, ac, hist, TRANSIENT_S, rec,
+                             record_every if n_rec else 0, 0)
         med = np.empty((F, 4))
-        bk.medians(hist, n_steps, med)
+        engine.medians(hist, n_steps, med)
         medians = np.vstack([medians, med])
         del hist
         _fill_engine_rows(out, 2 * a, ac)
         if n_rec:
-            frames[a:a + n_rec // 2, :, :, slot_field] = rec[:n_rec].reshape(
-                n_rec // 2, 2, n_rec_steps, bk.N_REC)
+            frames[a:a + n_rec // 2] = rec[:n_rec].reshape(n_rec // 2, 2, n_rec_steps, FRAME.size)
     for c, ch in enumerate(CHANNELS):
         out[f"median_M_rel_error_{ch}"][:] = medians[:, c]
     return out, frames
@@ -254,17 +251,16 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
 
 def _fill_engine_rows(out: dict[str, np.ndarray], start: int, ac: np.ndarray) -> None:
     """Metric columns of a chunk's flights from the kernel's accumulators."""
-    bk = kernel()
     rows = slice(start, start + ac.shape[0])
-    count = ac[:, bk.AC_COUNT]
+    count = ac[:, AC.count]
     with np.errstate(divide="ignore", invalid="ignore"):
         for c, ch in enumerate(CHANNELS):
-            rms = np.sqrt(ac[:, bk.AC_SUMSQ + c] / count)
+            rms = np.sqrt(ac[:, AC.sumsq + c] / count)
             out[f"rms_error_{ch}"][rows] = np.where(np.isfinite(rms), rms, np.nan)
-    out["fault_frames"][rows] = ac[:, bk.AC_FAULT].astype(np.int64)
-    out["saturated_frames"][rows] = ac[:, bk.AC_SAT].astype(np.int64)
-    out["diverged"][rows] = ac[:, bk.AC_DIVERGED] != 0.0
-    mass = ac[:, bk.AC_MASS]
+    out["fault_frames"][rows] = ac[:, AC.fault_frames].astype(np.int64)
+    out["saturated_frames"][rows] = ac[:, AC.saturated_frames].astype(np.int64)
+    out["diverged"][rows] = ac[:, AC.diverged] != 0.0
+    mass = ac[:, AC.mass_kg]
     out["final_mass_kg"][rows] = np.where(np.isfinite(mass), mass, np.nan)
 
 

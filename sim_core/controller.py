@@ -4,14 +4,18 @@ The controller is designed once for G(s) = 1/s^2 (eq. 21); the plant's gain is a
 multiplier M in u = Gc M, with M = (T^2/2) / b1_hat from the identified model (the paper's
 0.0002 / b1 at T = 0.02 s). The ideal value is M* = 1/K at the current mass.
 
-This module designs the controller (its polynomial and derivative filter); the engine's compiled
-kernel (:mod:`sim_core.batch_kernel`) runs it every step, with the adaptive gain.
+This module designs the controller (its polynomial and derivative filter), and its compiled
+:func:`pid_a` and :func:`adaptive_M` are the engine's control step.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ._jit import jit
+from .layout import FP, SF
 from .params import PIDAGains
 
 
@@ -37,9 +41,8 @@ def derivative_filter(omega_radps: float, zeta: float, T_s: float) -> tuple[np.n
 
 
 def pid_coefficients(gains: PIDAGains, T_s: float) -> tuple[float, ...]:
-    """The derivative filter as 8 plain floats: F (row-major), G, w^2 and 2 zeta w.
-
-    The engine's controller reads them in this order (``batch_kernel.FP_PID``).
+    """The derivative filter as 8 plain floats: F (row-major), G, w^2 and 2 zeta w, the fields
+    ``pid_F``, ``pid_G``, ``pid_w2`` and ``pid_2zw`` of :data:`sim_core.layout.FLIGHT_PARAMS`.
     """
     Phi, Gamma = derivative_filter(gains.deriv_filter_radps, gains.deriv_filter_zeta, T_s)
     w = gains.deriv_filter_radps
@@ -47,3 +50,49 @@ def pid_coefficients(gains: PIDAGains, T_s: float) -> tuple[float, ...]:
             float(Gamma[0]), float(Gamma[1]), w * w, 2.0 * gains.deriv_filter_zeta * w)
 
 
+
+
+@jit
+def pid_a(sf: np.ndarray, fp: np.ndarray, c: int, e: float, hold: bool) -> float:
+    """Channel ``c``'s PID-A output Gc (eq. 23) for the error ``e``, one sample on.
+
+    The derivative filter (Tustin, :func:`derivative_filter`) gives e_f, its rate and its
+    acceleration; the integral holds while ``hold`` (anti-windup: the channel's input was
+    clipped and the error would drive it further) and stays within the integral limit. The
+    state is the flight's row ``sf`` (:data:`sim_core.layout.FLIGHT_STATE`).
+    """
+    ef_old, ed_old = sf[SF.e_f + c], sf[SF.e_dot + c]
+    drive = sf[SF.e_prev + c] + e
+    F, G = FP.pid_F, FP.pid_G
+    ef = fp[F] * ef_old + fp[F + 1] * ed_old + fp[G] * drive
+    ed = fp[F + 2] * ef_old + fp[F + 3] * ed_old + fp[G + 1] * drive
+    edd = fp[FP.pid_w2] * (e - ef) - fp[FP.pid_2zw] * ed
+    integral = sf[SF.integral + c] if hold else sf[SF.integral + c] + fp[FP.T_s] * e
+    lim = fp[FP.integral_limit]
+    integral = min(max(integral, -lim), lim)
+    sf[SF.e_f + c], sf[SF.e_dot + c], sf[SF.e_ddot + c] = ef, ed, edd
+    sf[SF.integral + c] = integral
+    sf[SF.e_prev + c] = e
+    return fp[FP.Kp] * e + fp[FP.Ki] * integral + fp[FP.Kd] * ed + fp[FP.Ka] * edd
+
+
+@jit
+def adaptive_M(b_hat: float, M_prev: float, M_nom: float, fp: np.ndarray) -> tuple[float, bool]:
+    """The adaptive gain M = (T^2/2) / b_hat, and whether the band set it.
+
+    A non-positive or non-finite estimate keeps the previous M; the slew limit bounds the change
+    per sample to M_slew_per_s T |M|; the band (M_band, the last resort) keeps M within
+    [M_nom / band, M_nom band].
+    """
+    T = fp[FP.T_s]
+    M = 0.5 * T * T / b_hat if 0.0 < b_hat < np.inf else M_prev
+    if not math.isfinite(M):
+        M = M_prev
+    slew = fp[FP.M_slew_per_s] * T
+    if slew < np.inf:
+        step = slew * abs(M_prev)
+        M = min(max(M, M_prev - step), M_prev + step)
+    band = fp[FP.M_band]
+    M = min(max(M, M_nom / band), M_nom * band)
+    at_bound = M_nom / band * (1 + 1e-12) >= M or M_nom * band * (1 - 1e-12) <= M
+    return M, at_bound and band > 1.0

@@ -1,382 +1,429 @@
-"""The engine's rows: a flight's parameters and state as the compiled kernel holds them.
+"""The engine: N flights stepped through the compiled loop, one line per concern.
 
-:mod:`sim_core.batch_kernel` steps flights held as rows of arrays (its ``FP_*``, ``IP_*``, ``SF_*``
-and ``SI_*`` layouts). This module derives a flight's parameter rows from a :class:`SimConfig`
-(every constant that follows from the parameters alone), builds its initial state, and rebuilds
-the estimator's state when its method or structure changes mid-run. The batch
-(:mod:`sim_core.batch`) and the live simulation (:mod:`sim_core.simulation`, a batch of two) build
-their rows here, so one derivation serves both.
+Each step of a flight measures its outputs, identifies (:mod:`sim_core.estimator_rows`), adapts
+M and runs PID-A (:mod:`sim_core.controller`), mixes (:mod:`sim_core.quadrotor`), advances the
+plant (:mod:`sim_core.linear_plant`, or :mod:`sim_core.quadrotor` through
+:mod:`sim_core.integrators`), then counts its faults and metrics and records its frame. The
+environment (:mod:`sim_core.references`, :mod:`sim_core.wind`) is stepped per member, ahead of
+the flights that share it. Every row is one of :mod:`sim_core.layout`'s declarations, so a
+batch mixes plants, estimators, model structures, densities, winds and seeds freely. The live
+simulation (:class:`sim_core.simulation.Simulation`, its flight and twin a batch of two) and the
+sweeps (:mod:`sim_core.batch`) step their flights here.
+
+The random draws are made in numpy by the caller (each member's own Generators); the filtering
+(Dryden, dither hold) and everything else happen here. A plain Python flight
+(tests/sim_core/reference_sim.py) is the oracle the tests hold this loop to.
 """
 
 from __future__ import annotations
 
-import functools
-import logging
 import math
-from types import ModuleType
-from typing import Any, NamedTuple
 
 import numpy as np
 
-from .controller import pid_coefficients
-from .estimator import efra_steady_p, prefilter_coefficients
-from .linear_plant import model_b1
-from .params import CHANNELS, SimConfig
-from .quadrotor import gain_coefficients, linear_gains, static_plant_constants
-from .telemetry import FLIGHT_INDEX
-from .wind import (
-    ALT_BUCKET_M,
-    ALT_TOLERANCE_M,
-    FT_M,
-    H_MAX_FT,
-    H_MIN_FT,
-    _coefficients,
-    airspeed_for_turbulence,
+from ._jit import jit
+from .controller import adaptive_M, pid_a
+from .estimator_rows import (
+    WINDOW,
+    bound,
+    estimate,
+    physical,
+    prefilter,
+    prefilter_start,
+    regression,
+    work_size,
 )
+from .integrators import rk4
+from .layout import AC, FP, FR, FRAME_CH, IP, MP, SF, SI, Layout
+from .linear_plant import linear_step
+from .quadrotor import mix
+from .references import references
+from .telemetry import FAULT_ATTITUDE, FAULT_BAND, FAULT_GROUND, FAULT_NAN, FAULT_SATURATION
+from .tether import carried_mass_kg, straight_length_m
+from .wind import wind_step
 
-log = logging.getLogger(__name__)
-
-#: Normalised initial estimates: arx4 (-a1, -a2, b1/b0, b2/b0) = (2, -1, 1, 1); known-a (1, 1).
-THETA0_ARX4 = np.array([2.0, -1.0, 1.0, 1.0])
-THETA0_KNOWN_A = np.array([1.0, 1.0])
-
-def kernel() -> ModuleType:
-    """:mod:`sim_core.batch_kernel`, imported (and compiled or loaded from cache) on first use."""
-    from . import batch_kernel
-
-    return batch_kernel
-
-
-def log_compile_once() -> None:
-    """Say so when the kernel is about to be compiled or loaded (the first call of a process)."""
-    bk = kernel()
-    if not bk.flights_block.signatures:
-        log.info("engine: preparing the compiled kernel (the first run after an install "
-                 "compiles it, up to about 30 s; later runs load it from numba's cache)")
+#: A flight's scratch space within a step (floats; the flags are 0 or 1).
+SCRATCH = Layout("scratch", [
+    ("y_true", 4), ("y_meas", 4), ("K", 4), ("y_id", 4), ("u_id", 4), ("x", 4), ("gain", 4),
+    ("theta_phys", 16), ("u_cmd", 4), ("omega", 4), ("u", 4), ("active", 4), ("clipped", 4),
+    ("band_hit", 4), ("geometry", 6), ("wind", 3), ("rk4", 60), ("work", work_size(4)),
+])
+W, N_SCRATCH = SCRATCH.at, SCRATCH.size
+HALF_PI = math.pi / 2
 
 
-@functools.lru_cache(maxsize=1)
-def slot_to_field() -> np.ndarray:
-    """For each slot of a kernel frame, the offset of its field in telemetry's flight block."""
-    bk = kernel()
-    names = list(bk.FLIGHT_SLOTS)
-    for ch in CHANNELS:
-        for slot in bk.CH_SLOTS:
-            names.append({"y": ch, "ref": f"{ch}_ref", "meas": f"{ch}_meas",
-                          "u": f"u_{ch}"}.get(slot, f"{slot}_{ch}"))
-    out = np.array([FLIGHT_INDEX[n] for n in names], dtype=np.int64)
-    out.setflags(write=False)
-    return out
+@jit
+def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarray,
+                      normals: np.ndarray, dither: np.ndarray, refs_out: np.ndarray,
+                      wind_out: np.ndarray) -> None:
+    """References (with dither) and wind of every member for steps k0 .. k0 + n - 1.
 
-
-def n_params(config: SimConfig) -> int:
-    """Parameters per channel of the configured model structure: 4 (arx4) or 2 (known-a)."""
-    return 4 if config.estimator.model_structure == "arx4" else 2
-
-
-def hold_steps(cutoff_radps: float, T_s: float) -> int:
-    """Steps a channel stays frozen after saturation or ground contact.
-
-    Samples touched by either break the linear model; with the prefilter their effect lingers for
-    a few filter time constants.
+    ``normals`` (M, n, 5) are each member's wind draws (unused without turbulence), ``dither``
+    (M, n, 4) the PRBS values; writes ``refs_out`` (M, n, 4) and ``wind_out`` (M, n, 3).
     """
-    return 2 + (math.ceil(4.0 / (cutoff_radps * T_s)) if cutoff_radps > 0 else 0)
+    for m in range(mp.shape[0]):
+        for j in range(n):
+            t = (k0 + j) * mp[m, MP.T_s]
+            references(mp[m], t, refs_out[m, j])
+            h = max(refs_out[m, j, 3], 0.0)  # the wind sees the reference altitude, undithered
+            for c in range(4):
+                refs_out[m, j, c] += dither[m, j, c]
+            wind_step(mp[m], me[m], tables, t, h, normals[m, j], wind_out[m, j])
 
 
-def estimator_key(config: SimConfig) -> tuple[Any, ...]:
-    """The settings an estimator's state is built for; a change rebuilds the state."""
-    e = config.estimator
-    return (e.estimator, e.model_structure, e.window_length, e.prefilter_radps,
-            e.nlms_step if e.estimator == "nlms" else None)
-
-
-def nominal_M(config: SimConfig) -> np.ndarray:
-    """(4,) 1/K per channel at the tetherless mass m0: the fixed-gain flight's M."""
-    quad = config.quad
-    return 1.0 / linear_gains(quad.mass0_kg, quad, gain_coefficients(quad))
-
-
-def normalisation(config: SimConfig) -> np.ndarray:
-    """(4,) b0 per channel: the model's b1 at the tetherless mass, by which b is normalised.
-
-    The regression runs on (-a1, -a2, b1/b0, b2/b0), so that one P0, Q or EFRA bound fits every
-    channel (b is ~1e-4 in rad, ~2e-6 in m).
-    """
-    return model_b1(1.0 / nominal_M(config), config.sample_time_s)
-
-
-def noise_amplitudes(config: SimConfig) -> np.ndarray:
-    """(4,) the uniform sensor noise's amplitude per channel: +-noise_deg in rad on the angles,
-    +-noise_alt_m on the altitude."""
-    return np.array([math.radians(config.noise_deg)] * 3 + [config.noise_alt_m])
-
-
-def dither_amplitudes(config: SimConfig) -> np.ndarray:
-    """(4,) the PRBS dither's amplitude per channel: amp_rad on the angles, alt_m on the
-    altitude."""
-    d = config.dither
-    return np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
-
-
-def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator,
-                                       np.random.Generator]:
-    """The sensor noise, wind and dither generators of a flight seeded ``seed``, in that order,
-    spawned from one :class:`numpy.random.SeedSequence` (the live lab and a batch member alike)."""
-    noise_ss, wind_ss, dither_ss = np.random.SeedSequence(int(seed)).spawn(3)
-    return (np.random.default_rng(noise_ss), np.random.default_rng(wind_ss),
-            np.random.default_rng(dither_ss))
-
-
-def kalman_covariances(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The Kalman estimator's Q (n,) and R (4,), as filterpy names them.
-
-    R, the equation-error variance: kalman_r times the (uniform) sensor noise variance, floored
-    so a noiseless run does not divide by zero. Q: the parameters' random walk per step, in
-    normalised units.
-    """
-    est = config.estimator
-    R = est.kalman_r * np.maximum(noise_amplitudes(config), 1e-5) ** 2 / 3.0
-    q = np.array([est.kalman_q_a] * 2 + [est.kalman_q_b] * 2) ** 2 * config.sample_time_s
-    return (q if est.model_structure == "arx4" else q[2:]), R
-
-
-class FlightRows(NamedTuple):
-    """One flight's rows: parameters ``fp`` (N_FP,), ``ip`` (N_IP,) and the initial state."""
-
-    fp: np.ndarray
-    ip: np.ndarray
-    sf: np.ndarray
-    theta: np.ndarray  # (4, 4), normalised, first n columns used
-    P: np.ndarray  # (4, 4, 4), first n x n used
-
-
-def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The parameter rows of a flight of ``config``: every constant of its step.
+@jit
+def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray,
+                  si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray,
+                  by: np.ndarray, refs: np.ndarray, noise: np.ndarray, wind: np.ndarray,
+                  ac: np.ndarray, hist: np.ndarray, transient_s: float, rec: np.ndarray,
+                  rec_every: int, k_base: int) -> None:
+    """Step every flight through steps k0 .. k0 + n - 1.
 
     Parameters
     ----------
-    config : SimConfig
-        The flight's parameters. It is adaptive when ``config.estimator.adaptive`` is (a
-        fixed-gain twin flies :meth:`SimConfig.twin_config`).
-
-    Returns
-    -------
-    fp : numpy.ndarray, shape (N_FP,)
-        Float parameters in SI units, at the ``batch_kernel.FP_*`` offsets.
-    ip : numpy.ndarray of int64, shape (N_IP,)
-        Integer parameters and codes at the ``IP_*`` offsets; ``IP_MEMBER`` and ``IP_IDENTIFY``
-        are left at 0 for the caller.
+    fp, ip : (F, FLIGHT_PARAMS.size) float, (F, FLIGHT_CODES.size) int
+        Per-flight parameters; ``ip[f, IP.member]`` is the row of the member's environment in
+        ``refs`` (M, n, 4), ``noise`` (M, n, 4, already scaled) and ``wind`` (M, n, 3).
+    sf, si, theta, P, bx, by : state
+        (F, FLIGHT_STATE.size), (F, FLIGHT_FLAGS.size), (F, 4, 4), (F, 4, 4, 4), window buffers
+        (F, 4, L, 4), (F, 4, L).
+    ac, hist : metrics
+        Accumulators (F, ACCUMULATORS.size); ``hist`` (F, steps, 4) takes |M/M* - 1| at each
+        step k, in ``hist[f, k - k_base]``.
+    rec, rec_every, k_base : frames
+        The first ``rec.shape[0]`` flights write their frame (:data:`sim_core.layout.FRAME`)
+        every ``rec_every`` steps to ``rec[f, (k - k_base) // rec_every]``; ``rec_every = 0``
+        records nothing. A batch passes ``k_base = 0`` with arrays for the whole run; the live
+        simulation steps one step at a time with ``k_base = k0``.
     """
-    bk = kernel()
-    q, est, gains, T = config.quad, config.estimator, config.gains, config.sample_time_s
-    M_nominal = nominal_M(config)
-    kalman_Q, kalman_R = kalman_covariances(config)
-    fp = np.zeros(bk.N_FP)
-    fp[bk.FP_T] = T
-    fp[bk.FP_M0], fp[bk.FP_G], fp[bk.FP_FOUR_B] = q.mass0_kg, q.g_mps2, 4.0 * q.thrust_coeff_N_s2
-    fp[bk.FP_RHO] = config.tether.density_kg_per_m
-    fp[bk.FP_ANCHOR_X], fp[bk.FP_ANCHOR_Y] = config.tether.anchor_x_m, config.tether.anchor_y_m
-    fp[bk.FP_GAIN_COEF:bk.FP_GAIN_COEF + 4] = gain_coefficients(q)
-    fp[bk.FP_M_NOM:bk.FP_M_NOM + 4] = M_nominal
-    fp[bk.FP_B0:bk.FP_B0 + 4] = normalisation(config)
-    fp[bk.FP_OMEGA_MIN], fp[bk.FP_OMEGA_MAX] = q.omega_min_radps, q.omega_max_radps
-    fp[bk.FP_DRAG] = 0.5 * q.air_density_kg_per_m3 * q.drag_area_m2
-    tether = config.tether
-    fp[bk.FP_STATIC:bk.FP_STATIC + 13] = static_plant_constants(
-        q, tether.density_kg_per_m, (tether.anchor_x_m, -tether.anchor_y_m))
-    fp[bk.FP_FORGET], fp[bk.FP_TMAX] = est.forgetting, est.covariance_trace_max
-    fp[bk.FP_TMIN] = est.covariance_trace_max * 1e-14
-    fp[bk.FP_TWO] = 2.0
-    fp[bk.FP_ALPHA], fp[bk.FP_BETA], fp[bk.FP_DELTA] = est.efra_alpha, est.efra_beta, est.efra_delta
-    fp[bk.FP_MU], fp[bk.FP_P0] = est.nlms_step, est.p0
-    fp[bk.FP_KQ:bk.FP_KQ + len(kalman_Q)] = kalman_Q
-    fp[bk.FP_KR:bk.FP_KR + 4] = kalman_R
-    fp[bk.FP_BAND], fp[bk.FP_ADAPT_AFTER] = est.M_band, est.adapt_after_s
-    fp[bk.FP_SLEW] = est.M_slew_per_s
-    fp[bk.FP_PID:bk.FP_PID + 8] = pid_coefficients(gains, T)
-    fp[bk.FP_KP], fp[bk.FP_KI], fp[bk.FP_KD] = gains.Kp, gains.Ki, gains.Kd
-    fp[bk.FP_KA], fp[bk.FP_ILIM] = gains.Ka, gains.integral_limit
-    pf = prefilter_coefficients(est.prefilter_radps, T)
-    if pf is not None:
-        fp[bk.FP_PF:bk.FP_PF + 5] = pf
-    ip = np.zeros(bk.N_IP, dtype=np.int64)
-    ip[bk.IP_PLANT] = 0 if config.plant == "linear" else 1
-    ip[bk.IP_KIND] = bk.KINDS.index(est.estimator)
-    ip[bk.IP_N] = n_params(config)
-    ip[bk.IP_GAIN_SRC] = 0 if est.gain_source == "b1" else 1
-    ip[bk.IP_ADAPTIVE] = int(est.adaptive)
-    ip[bk.IP_PREFILTER] = int(pf is not None)
-    ip[bk.IP_HOLD] = hold_steps(est.prefilter_radps, T)
-    ip[bk.IP_NSUB] = config.physics_substeps
-    ip[bk.IP_WINDOW] = est.window_length if est.estimator == "window" else 0
-    return fp, ip
+    n_rec = rec.shape[0] if rec_every > 0 else 0
+    w = np.empty(N_SCRATCH)
+    for f in range(fp.shape[0]):
+        m = ip[f, IP.member]
+        _fly(k0, n, fp[f], ip[f], sf[f], si[f], theta[f], P[f], bx[f], by[f], refs[m], noise[m],
+             wind[m], ac[f], hist[f], transient_s, rec[f] if f < n_rec else rec[0],
+             rec_every if f < n_rec else 0, k_base, w)
 
 
-def estimator_state(config: SimConfig, theta_phys: np.ndarray, sf: np.ndarray,
-                    theta: np.ndarray, P: np.ndarray) -> None:
-    """A fresh estimator state for ``config``, starting from the physical ``theta_phys`` (4, 4).
+@jit
+def fly_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarray,
+              normals: np.ndarray, dither: np.ndarray, refs: np.ndarray, wind: np.ndarray,
+              fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray, theta: np.ndarray,
+              P: np.ndarray, bx: np.ndarray, by: np.ndarray, noise: np.ndarray, ac: np.ndarray,
+              hist: np.ndarray, transient_s: float, rec: np.ndarray, rec_every: int,
+              k_base: int) -> None:
+    """The environment, then the flights, of steps k0 .. k0 + n - 1: one compiled call (see
+    :func:`environment_block` and :func:`flights_block` for the arguments)."""
+    environment_block(k0, n, mp, me, tables, normals, dither, refs, wind)
+    flights_block(k0, n, fp, ip, sf, si, theta, P, bx, by, refs, noise, wind, ac, hist,
+                  transient_s, rec, rec_every, k_base)
 
-    ``theta_phys`` is (-a1, -a2, b1, b2) per channel. Writes the normalised estimate to ``theta``
-    (4, 4) and the window prior and zero residual to ``sf``, and sets ``P`` (4, 4, 4) to its
-    initial value; a channel with a non-finite estimate starts from the double integrator's.
-    """
-    bk = kernel()
-    est = config.estimator
-    b0 = normalisation(config)
-    n = n_params(config)
-    if n == 4:
-        theta_n = theta_phys / np.stack([np.ones(4), np.ones(4), b0, b0], axis=1)
+
+@jit
+def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray,
+         theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray, refs: np.ndarray,
+         noise: np.ndarray, wind: np.ndarray, ac: np.ndarray, hist: np.ndarray,
+         transient_s: float, rec: np.ndarray, rec_every: int, k_base: int,
+         w: np.ndarray) -> None:
+    """One flight through ``n_steps`` steps, one line per concern."""
+    for j in range(n_steps):
+        k = k0 + j
+        finite, mass, length, omega_h = _sense(fp, ip, sf, noise[j], w)
+        _identify(k, fp, ip, sf, si, theta, P, bx, by, finite, w)
+        band = _adapt(k, fp, ip, sf, w)
+        _control(fp, sf, si, refs[j], finite, w)
+        saturated = _mix(fp, ip, sf, finite, omega_h, w)
+        ground = _advance(fp, ip, sf, wind[j], mass, w)
+        fault = _faults(finite, saturated, ground, band, w)
+        _carry(ip, sf, si, ground, w)
+        _count(k, k - k_base, fp, sf, refs[j], fault, mass, transient_s, ac, hist, w)
+        if rec_every > 0 and (k - k_base) % rec_every == 0:
+            _record(rec[(k - k_base) // rec_every], fp, ip, sf, theta, P, refs[j], wind[j],
+                    mass, length, fault, w)
+
+
+@jit
+def _sense(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, noise: np.ndarray,
+           w: np.ndarray) -> tuple[bool, float, float, float]:
+    """The outputs, the geometry, the mass and the gains at the start of the step, and the
+    measurement; returns (finite, mass, tether length, hover speed)."""
+    y, geo = w[W.y_true:W.y_true + 4], w[W.geometry:W.geometry + 6]
+    if ip[IP.plant] == 0:
+        for c in range(4):
+            y[c] = sf[SF.y + c]
+        geo[0], geo[1], geo[2] = sf[SF.horiz], -sf[SF.horiz + 1], sf[SF.y + 3]
+        geo[3], geo[4], geo[5] = sf[SF.horiz + 2], -sf[SF.horiz + 3], sf[SF.ydot + 3]
     else:
-        theta_n = theta_phys[:, 2:] / b0[:, None]
-    bad = ~np.isfinite(theta_n).all(axis=1)
-    theta_n[bad] = THETA0_ARX4 if n == 4 else THETA0_KNOWN_A
-    if est.estimator == "efra":
-        p_init = min(est.p0, efra_steady_p(est.forgetting, est.efra_beta, est.efra_delta))
-    elif est.estimator == "nlms":
-        p_init = est.nlms_step
+        x = sf[SF.x:SF.x + 12]
+        y[0], y[1], y[2], y[3] = x[6], x[7], x[8], -x[2]
+        geo[0], geo[1], geo[2], geo[3], geo[4], geo[5] = x[0], -x[1], -x[2], x[3], -x[4], -x[5]
+    length = straight_length_m(geo[0] - fp[FP.anchor_x_m], geo[1] - fp[FP.anchor_y_m], geo[2])
+    # The linear plant's mass follows the height (eq. 24 over the anchor), the nonlinear one the
+    # tether's length.
+    mass = carried_mass_kg(fp[FP.m0_kg], fp[FP.rho_kg_per_m],
+                           geo[2] if ip[IP.plant] == 0 else length)
+    omega_h = math.sqrt(mass * fp[FP.g_mps2] / (4.0 * fp[FP.thrust_coeff]))
+    for c in range(4):
+        w[W.K + c] = fp[FP.gain_coef + c] * omega_h / (mass if c == 3 else 1.0)
+        w[W.y_meas + c] = y[c] + noise[c]
+    finite = math.isfinite(y[0] + y[1] + y[2] + y[3])
+    if finite and ip[IP.plant] != 0:
+        finite = math.isfinite(np.sum(sf[SF.x:SF.x + 12]))
+    return finite, mass, length, omega_h
+
+
+@jit
+def _identify(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray,
+              theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray, finite: bool,
+              w: np.ndarray) -> None:
+    """Eq. 15's regressors on the prefiltered data, the estimator's update of every active
+    channel, and the physical estimate."""
+    n, kind = ip[IP.n_params], ip[IP.estimator]
+    z1, z2 = sf[SF.pf_z1:SF.pf_z1 + 8], sf[SF.pf_z2:SF.pf_z2 + 8]
+    pf = fp[FP.prefilter:FP.prefilter + 5]
+    filtered = finite and ip[IP.prefilter] != 0
+    if filtered and si[SI.pf_started] == 0:
+        for c in range(4):
+            prefilter_start(pf, z1, z2, c, w[W.y_meas + c])
+            prefilter_start(pf, z1, z2, 4 + c, sf[SF.u_last + c])
+        si[SI.pf_started] = 1
+    X = sf[SF.regressors:SF.regressors + 16].reshape((4, 4))
+    any_active = False
+    for c in range(4):
+        y, u = w[W.y_meas + c], sf[SF.u_last + c]
+        w[W.y_id + c] = prefilter(pf, z1, z2, c, y) if filtered else y
+        w[W.u_id + c] = prefilter(pf, z1, z2, 4 + c, u) if filtered else u
+        X[c, 3], X[c, 2] = X[c, 2], w[W.u_id + c]
+        active = finite and si[SI.freeze + c] == 0 and k >= 2
+        w[W.active + c] = active
+        any_active = any_active or active
+    if any_active and ip[IP.identify] != 0:
+        x, gain, work = w[W.x:W.x + 4], w[W.gain:W.gain + 4], w[W.work:W.work + work_size(4)]
+        prior = sf[SF.prior:SF.prior + 16].reshape((4, 4))
+        for c in range(4):
+            yn = regression(X, c, n, fp[FP.b0 + c], w[W.y_id + c], x)
+            window = (bx, by, ip[IP.window], si[SI.window_pos + c], prior[c])
+            res, pos = estimate(kind, theta, P, c, n, x, yn, w[W.active + c] != 0.0, fp, window,
+                                gain, work)
+            if kind == WINDOW:
+                si[SI.window_pos + c] = pos
+            sf[SF.residual + c] = res
+        bound(kind, P, n, fp, work)
+    for c in range(4):
+        X[c, 1], X[c, 0] = X[c, 0], w[W.y_id + c]
+        physical(theta, c, n, fp[FP.b0 + c], w[W.theta_phys + 4 * c:W.theta_phys + 4 * c + 4])
+
+
+@jit
+def _adapt(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, w: np.ndarray) -> bool:
+    """The adaptive gain M of every channel from the estimate; returns whether the band set
+    any."""
+    any_band = False
+    adapting = ip[IP.adaptive] != 0 and k * fp[FP.T_s] >= fp[FP.adapt_after_s]
+    for c in range(4):
+        th = W.theta_phys + 4 * c
+        M, hit = sf[SF.M + c], False
+        if adapting:
+            b_hat = w[th + 2] if ip[IP.gain_source] == 0 else 0.5 * (w[th + 2] + w[th + 3])
+            M, hit = adaptive_M(b_hat, M, fp[FP.M_nom + c], fp)
+        sf[SF.M + c] = M if adapting else fp[FP.M_nom + c]
+        w[W.band_hit + c] = hit
+        any_band = any_band or hit
+    return any_band
+
+
+@jit
+def _control(fp: np.ndarray, sf: np.ndarray, si: np.ndarray, refs: np.ndarray, finite: bool,
+             w: np.ndarray) -> None:
+    """PID-A, eq. 23: u = Gc M on every channel, with the anti-windup hold."""
+    if si[SI.pid_started] == 0:
+        for c in range(4):
+            e = refs[c] - w[W.y_meas + c] if finite else 0.0
+            sf[SF.e_f + c], sf[SF.e_prev + c] = e, e
+        si[SI.pid_started] = 1
+    total = 0.0
+    for c in range(4):
+        e = refs[c] - w[W.y_meas + c] if finite else 0.0
+        hold = si[SI.clipped + c] != 0 and np.sign(e) == np.sign(sf[SF.u_last + c])
+        w[W.u_cmd + c] = pid_a(sf, fp, c, e, hold) * sf[SF.M + c]
+        total += w[W.u_cmd + c]
+    if not math.isfinite(total):
+        for c in range(4):
+            w[W.u_cmd + c] = 0.0
+
+
+@jit
+def _mix(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, finite: bool, omega_h: float,
+         w: np.ndarray) -> bool:
+    """The rotor speeds within the motor limits; returns whether anything saturated.
+
+    The linear plant trims at the true mass's hover speed; the nonlinear one at the hover speed
+    of the mass the measured height implies, tilted.
+    """
+    lo, hi = fp[FP.omega_min_radps], fp[FP.omega_max_radps]
+    if ip[IP.plant] == 0:
+        trim = omega_h
     else:
-        p_init = est.p0
-    theta[:] = 0.0
-    theta[:, :n] = theta_n
-    P[:] = 0.0
-    P[:, :n, :n] = np.stack([p_init * np.eye(n) for _ in range(4)])
-    prior = np.zeros((4, 4))
-    prior[:, :n] = theta_n
-    sf[bk.SF_PRIOR:bk.SF_PRIOR + 16] = prior.ravel()
-    sf[bk.SF_RES:bk.SF_RES + 4] = 0.0
+        ym = w[W.y_meas:W.y_meas + 4]
+        tilt = max(math.cos(ym[0]) * math.cos(ym[1]), 0.5) if finite else 1.0
+        m_est = carried_mass_kg(fp[FP.m0_kg], fp[FP.rho_kg_per_m], ym[3] if finite else 0.0)
+        trim = math.sqrt(m_est * fp[FP.g_mps2] / (4.0 * fp[FP.thrust_coeff]) / tilt)
+    u_cmd, om, u = w[W.u_cmd:W.u_cmd + 4], w[W.omega:W.omega + 4], w[W.u:W.u + 4]
+    saturated = mix(trim, u_cmd, lo, hi, om, u) or not (lo <= trim <= hi)
+    if saturated:  # the inputs the clipped speeds realise (MIX inverted)
+        u[0], u[1] = om[3] - om[1], om[0] - om[2]
+        u[2], u[3] = (om[0] + om[2]) - (om[1] + om[3]), (om[0] + om[1] + om[2] + om[3]) - 4 * trim
+    for c in range(4):
+        w[W.clipped + c] = saturated and abs(u[c] - u_cmd[c]) > 1e-9 * (1.0 + abs(u_cmd[c]))
+    return saturated
 
 
-def initial_theta(config: SimConfig) -> np.ndarray:
-    """The physical estimate a flight starts from: the double integrator at m0, (2, -1, b0, b0)."""
-    return np.stack([np.array([2.0, -1.0, b, b]) for b in normalisation(config)])
+@jit
+def _advance(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, wind: np.ndarray, mass: float,
+             w: np.ndarray) -> bool:
+    """The plant over the step with the inputs held; returns whether it is on the ground."""
+    T, rel = fp[FP.T_s], w[W.wind:W.wind + 3]
+    if ip[IP.plant] == 0:
+        for i in range(3):
+            rel[i] = wind[i] - w[W.geometry + 3 + i]
+        drag = fp[FP.half_rho_cda] * math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2) / mass
+        return linear_step(sf, w[W.K:W.K + 4], w[W.u:W.u + 4], fp[FP.g_mps2], T, drag, rel)
+    x = sf[SF.x:SF.x + 12]
+    rel[0], rel[1], rel[2] = wind[0], -wind[1], -wind[2]  # the wind, NED
+    n_sub = ip[IP.substeps]
+    if not rk4(x, w[W.omega:W.omega + 4], fp, rel, T / n_sub, n_sub, w[W.rk4:W.rk4 + 60]):
+        x[:] = np.nan
+    if x[2] > 0.0:
+        x[2], x[5] = 0.0, min(x[5], 0.0)
+        return True
+    return False
 
 
-@functools.lru_cache(maxsize=4096)
-def flight_rows(config: SimConfig) -> FlightRows:
-    """Parameters and initial state (at rest, M at its nominal value) of a flight of ``config``.
+@jit
+def _faults(finite: bool, saturated: bool, ground: bool, band: bool, w: np.ndarray) -> int:
+    """The step's fault bits (:data:`sim_core.telemetry.FAULT_BITS`)."""
+    upset = abs(w[W.y_true]) > HALF_PI or abs(w[W.y_true + 1]) > HALF_PI
+    return ((0 if finite else FAULT_NAN) | (FAULT_SATURATION if saturated else 0)
+            | (FAULT_GROUND if ground else 0) | (FAULT_ATTITUDE if upset else 0)
+            | (FAULT_BAND if band else 0))
 
-    Cached: the arrays are shared, so copy them before writing.
+
+@jit
+def _carry(ip: np.ndarray, sf: np.ndarray, si: np.ndarray, ground: bool, w: np.ndarray) -> None:
+    """What the next step needs: the freezes, flags, inputs and rotor speeds."""
+    for c in range(4):
+        clipped = w[W.clipped + c] != 0.0
+        si[SI.freeze + c] = ip[IP.hold_steps] if clipped else max(si[SI.freeze + c] - 1, 0)
+        si[SI.clipped + c] = clipped
+        si[SI.band + c] = w[W.band_hit + c] != 0.0
+        sf[SF.u_last + c] = w[W.u + c]
+        sf[SF.omega + c] = w[W.omega + c]
+    if ground:  # touching the ground breaks the altitude model
+        si[SI.freeze + 3] = ip[IP.hold_steps]
+
+
+@jit
+def _count(k: int, row: int, fp: np.ndarray, sf: np.ndarray, refs: np.ndarray, fault: int,
+           mass: float, transient_s: float, ac: np.ndarray, hist: np.ndarray,
+           w: np.ndarray) -> None:
+    """The metrics: tracking error after the transient, |M/M* - 1|, faults, the final mass."""
+    if k * fp[FP.T_s] > transient_s:
+        for c in range(4):
+            ac[AC.sumsq + c] += (w[W.y_true + c] - refs[c]) ** 2
+        ac[AC.count] += 1.0
+    for c in range(4):
+        hist[row, c] = abs(sf[SF.M + c] * w[W.K + c] - 1.0)
+    ac[AC.fault_frames] += fault != 0
+    ac[AC.saturated_frames] += (fault & FAULT_SATURATION) != 0
+    if fault & (FAULT_NAN | FAULT_ATTITUDE):
+        ac[AC.diverged] = 1.0
+    ac[AC.mass_kg] = mass
+
+
+@jit
+def _record(r: np.ndarray, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, theta: np.ndarray,
+            P: np.ndarray, refs: np.ndarray, wind: np.ndarray, mass: float, length: float,
+            fault: int, w: np.ndarray) -> None:
+    """The step's frame, telemetry's flight fields by name."""
+    rho = fp[FP.rho_kg_per_m]
+    r[FR.mass_kg], r[FR.tether_length_m], r[FR.tether_density_kg_per_m] = mass, length, rho
+    r[FR.tether_force_N], r[FR.fault] = rho * fp[FP.g_mps2] * length, fault
+    for i in range(4):
+        r[FR.omega_1_radps + i] = w[W.omega + i]
+    for i in range(6):
+        r[FR.x_m + i] = w[W.geometry + i]  # x y z vx vy vz
+    for i in range(3):
+        r[FR.wind_x_mps + i] = wind[i]
+    T, n = fp[FP.T_s], ip[IP.n_params]
+    for c in range(4):
+        th = W.theta_phys + 4 * c
+        r[FRAME_CH.y[c]], r[FRAME_CH.ref[c]] = w[W.y_true + c], refs[c]
+        r[FRAME_CH.meas[c]], r[FRAME_CH.u[c]] = w[W.y_meas + c], w[W.u + c]
+        r[FRAME_CH.a1[c]], r[FRAME_CH.a2[c]] = -w[th], -w[th + 1]
+        r[FRAME_CH.b1[c]], r[FRAME_CH.b2[c]] = w[th + 2], w[th + 3]
+        r[FRAME_CH.b1_model[c]] = w[W.K + c] * (T * T / 2.0)
+        r[FRAME_CH.M[c]], r[FRAME_CH.M_ideal[c]] = sf[SF.M + c], 1.0 / w[W.K + c]
+        r[FRAME_CH.trace_P[c]] = np.trace(P[c, :n, :n])
+        r[FRAME_CH.residual[c]] = sf[SF.residual + c]
+        r[FRAME_CH.band_hit[c]] = w[W.band_hit + c]
+        r[FRAME_CH.frozen[c]] = 1.0 - w[W.active + c]
+
+
+@jit
+def _select(a: np.ndarray, n: int, k: int) -> float:
+    """The ``k``-th smallest of the finite ``a[:n]`` (0-based), by Hoare's quickselect.
+
+    ``a[:n]`` is reordered in place so that ``a[:k] <= a[k] <= a[k + 1:n]``.
     """
-    bk = kernel()
-    fp, ip = flight_params(config)
-    sf = np.zeros(bk.N_SF)
-    sf[bk.SF_M:bk.SF_M + 4] = fp[bk.FP_M_NOM:bk.FP_M_NOM + 4]
-    theta, P = np.zeros((4, 4)), np.zeros((4, 4, 4))
-    estimator_state(config, initial_theta(config), sf, theta, P)
-    for a in (fp, ip, sf, theta, P):
-        a.setflags(write=False)  # shared by every flight of this config
-    return FlightRows(fp, ip, sf, theta, P)
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
 
 
-class FlightArrays(NamedTuple):
-    """The engine's arrays of F flights: parameters, then state (see :func:`stack_flights`)."""
+@jit
+def medians(hist: np.ndarray, n_steps: int, out: np.ndarray) -> None:
+    """Median over the finite entries of ``hist[f, :n_steps, c]`` into ``out[f, c]`` (NaN if none).
 
-    fp: np.ndarray  # (F, N_FP)
-    ip: np.ndarray  # (F, N_IP)
-    sf: np.ndarray  # (F, N_SF)
-    si: np.ndarray  # (F, N_SI)
-    theta: np.ndarray  # (F, 4, 4)
-    P: np.ndarray  # (F, 4, 4, 4)
-    bx: np.ndarray  # (F, 4, L, 4) window buffers
-    by: np.ndarray  # (F, 4, L)
-
-
-def stack_flights(configs: list[SimConfig], *, identify: bool | None = None) -> FlightArrays:
-    """Fresh arrays of flights of ``configs`` (one row each), at rest, for the kernel.
-
-    Parameters
-    ----------
-    configs : list of SimConfig
-        One per flight.
-    identify : bool, optional
-        Whether every flight runs its estimator; by default only the adaptive ones do (a
-        fixed-gain flight's estimates feed no metric).
+    numpy's median: the middle value, or the mean ``(a + b) / 2`` of the two. (Its numba
+    implementation took 2.6 s of the cold compile.)
     """
-    bk = kernel()
-    rows = [flight_rows(c) for c in configs]
-    ip = np.stack([r.ip for r in rows])
-    ip[:, bk.IP_IDENTIFY] = ip[:, bk.IP_ADAPTIVE] if identify is None else int(identify)
-    L = max(1, *(int(r.ip[bk.IP_WINDOW]) for r in rows)) if rows else 1
-    F = len(rows)
-    return FlightArrays(
-        fp=np.stack([r.fp for r in rows]), ip=ip, sf=np.stack([r.sf for r in rows]),
-        si=np.zeros((F, bk.N_SI), dtype=np.int64), theta=np.stack([r.theta for r in rows]),
-        P=np.stack([r.P for r in rows]), bx=np.zeros((F, 4, L, 4)), by=np.zeros((F, 4, L)))
+    buf = np.empty(n_steps)
+    for f in range(hist.shape[0]):
+        for c in range(hist.shape[2]):
+            m = 0
+            for k in range(n_steps):
+                v = hist[f, k, c]
+                if math.isfinite(v):
+                    buf[m] = v
+                    m += 1
+            if m == 0:
+                out[f, c] = np.nan
+                continue
+            upper = _select(buf, m, m // 2)
+            if m % 2 == 1:
+                out[f, c] = upper
+                continue
+            lower = buf[0]  # the largest of the m // 2 values below the upper middle
+            for k in range(1, m // 2):
+                lower = max(lower, buf[k])
+            out[f, c] = (lower + upper) / 2.0
 
 
-def environment_state(members: int) -> np.ndarray:
-    """The environment's state (members, N_ME) at t = 0: filters at rest, no coefficients yet."""
-    bk = kernel()
-    me = np.zeros((members, bk.N_ME))
-    me[:, bk.ME_ALT_REF] = np.nan  # forces the first coefficient computation
-    return me
-
-
-@functools.lru_cache(maxsize=64)
-def wind_table(level: str, airspeed_mps: float, dt_s: float) -> np.ndarray:
-    """Dryden coefficients at every altitude bucket the wind model can use, (buckets, 21)."""
-    n = round(H_MAX_FT * FT_M / ALT_BUCKET_M) + 1
-    return np.array([_coefficients(level, b * ALT_BUCKET_M, airspeed_mps, dt_s)
-                     for b in range(n)])
-
-
-def member_params(config: SimConfig, tables: dict[tuple[str, float, float], int], *,
-                  filter_always: bool = False) -> np.ndarray:
-    """Environment parameters (N_MP,) of one member; registers its wind table in ``tables``.
-
-    Without turbulence a batch member's Dryden filter need not run. ``filter_always`` runs it
-    (with a zero output) all the same, as the live wind does, so that turbulence switched on
-    mid-flight starts stationary.
-    """
-    bk = kernel()
-    r, w = config.refs, config.wind
-    mp = np.zeros(bk.N_MP)
-    mp[bk.MP_T] = config.sample_time_s
-    mp[bk.MP_REFS:bk.MP_REFS + 14] = (
-        r.roll_amp_rad, r.roll_freq_radps, r.roll_phase_rad, r.roll_offset_rad,
-        r.pitch_amp_rad, r.pitch_freq_radps, r.pitch_phase_rad, r.pitch_offset_rad,
-        r.yaw_amp_rad, r.yaw_freq_radps, r.yaw_phase_rad, r.yaw_setpoint_rad,
-        r.alt_target_m, r.alt_climb_time_s)
-    c, s = math.cos(w.dir_rad), math.sin(w.dir_rad)
-    mp[bk.MP_MX], mp[bk.MP_MY], mp[bk.MP_COS], mp[bk.MP_SIN] = w.speed_mps * c, w.speed_mps * s, c, s
-    mp[bk.MP_GUST_A], mp[bk.MP_GUST_START] = w.gust_amplitude_mps, w.gust_start_s
-    mp[bk.MP_GUST_LEN] = w.gust_length_s
-    if w.turbulence != "none" or filter_always:
-        key = (w.turbulence, airspeed_for_turbulence(w), config.sample_time_s)
-        mp[bk.MP_TURB] = 1.0
-        mp[bk.MP_TABLE] = tables.setdefault(key, len(tables))
-    mp[bk.MP_HMIN], mp[bk.MP_HMAX] = H_MIN_FT * FT_M, H_MAX_FT * FT_M
-    mp[bk.MP_TOL], mp[bk.MP_BUCKET] = ALT_TOLERANCE_M, ALT_BUCKET_M
-    return mp
-
-
-def wind_tables(tables: dict[tuple[str, float, float], int]) -> np.ndarray:
-    """The registered tables stacked in their index order, (tables, buckets, 21)."""
-    if not tables:
-        return np.zeros((1, 1, 21))
-    return np.stack([wind_table(*key) for key in tables])  # indices were given in this order
-
-
-__all__ = [
-    "FlightArrays",
-    "FlightRows",
-    "dither_amplitudes",
-    "environment_state",
-    "estimator_key",
-    "estimator_state",
-    "flight_params",
-    "flight_rows",
-    "hold_steps",
-    "initial_theta",
-    "kalman_covariances",
-    "kernel",
-    "member_params",
-    "n_params",
-    "noise_amplitudes",
-    "nominal_M",
-    "normalisation",
-    "random_streams",
-    "slot_to_field",
-    "stack_flights",
-    "wind_tables",
-]
+__all__ = ["SCRATCH", "environment_block", "flights_block", "fly_block", "medians"]

@@ -26,6 +26,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import estimator_rows as rows
+from .estimator_rows import TRACE_BOUNDED
 from .params import EstimatorParams
 
 
@@ -37,16 +39,6 @@ class Step(NamedTuple):
     gain: np.ndarray  # (c, n) K
     residual: np.ndarray  # (c,) a-priori residual Y(k) - X_k^T theta_{k-1}
 
-
-def _rows():  # the compiled module
-    """The compiled per-row maths (:mod:`sim_core.rls_kernel`), imported on first use.
-
-    The batch engine's kernel calls the same row functions, so a channel updated here and the
-    same channel of a batch flight give the same bits.
-    """
-    from . import rls_kernel
-
-    return rls_kernel
 
 
 def _prepare(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
@@ -66,7 +58,6 @@ def _update(kind: str, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.nd
             active: np.ndarray, Q: np.ndarray | float = 0.0, R: np.ndarray | float = 1.0,
             **par: float) -> Step:
     """One update of a recursive estimator over the leading axis, by the compiled row maths."""
-    rows = _rows()
     th, Pn, X, y, act, K, res = _prepare(theta, P, X, y, active)
     c, n = th.shape
     values = {"forgetting": 1.0, "trace_max": math.inf, "alpha": 0.0, "beta": 0.0,
@@ -120,7 +111,7 @@ def bound_trace(P: np.ndarray, trace_max: float, p_min: float = 0.0) -> np.ndarr
     often, not every step. ``p_min`` floors the eigenvalues against rounding.
     """
     out = np.array(P, dtype=float)
-    _rows().bound_trace_batch(out, float(trace_max), float(p_min))
+    rows.bound_trace_batch(out, float(trace_max), float(p_min))
     return out
 
 
@@ -244,12 +235,10 @@ def window_step(
     by = np.array(buffer.y, dtype=float)
     pos = np.array(buffer.pos, dtype=np.int64)
     prior = np.ascontiguousarray(np.broadcast_to(np.asarray(theta_prior, dtype=float), th.shape))
-    _rows().window_rows(th, Pn, X, y, act, bx, by, pos, prior, float(p0), K, res)
+    rows.window_rows(th, Pn, X, y, act, bx, by, pos, prior, float(p0), K, res)
     return Step(th, Pn, K, res), WindowBuffer(bx, by, pos)
 
 
-#: The members whose covariance gets the trace bound of :func:`bound_trace` after each update.
-TRACE_BOUNDED: frozenset[str] = frozenset({"rls", "forgetting", "kalman"})
 
 
 def estimator_update(
@@ -327,12 +316,6 @@ def rls_update(
     return raw.theta[0], raw.P[0], raw.gain[0], float(raw.residual[0]), True
 
 
-def _kernel():  # a numba dispatcher
-    """The compiled single-channel update, imported (and compiled or loaded) on first use."""
-    from .rls_kernel import rls_update_inplace
-
-    return rls_update_inplace
-
 
 class PlackettRLS:
     """Plackett's recursive least squares estimator (eqs. 18-19), one channel.
@@ -363,7 +346,7 @@ class PlackettRLS:
     Notes
     -----
     The update is the maths of :func:`rls_step` (true Joseph form), compiled for one channel
-    (:mod:`sim_core.rls_kernel`), which makes it cheap enough to call per sample; numba is imported
+    (:mod:`sim_core.estimator_rows`), which makes it cheap enough to call per sample; numba is imported
     on first use only, so the simulation never waits for it.
     """
 
@@ -392,7 +375,7 @@ class PlackettRLS:
             raise ValueError(f"theta0: must have shape ({n_params},)")
         self.P = p0 * np.eye(n_params)
         self.gain = np.zeros(n_params)  # written in place by every update
-        self._update = _kernel()
+        self._update = rows.rls_update_inplace
         self.residual = 0.0
         self.n_updates = 0
         self.n_rejected = 0

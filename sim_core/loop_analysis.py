@@ -37,10 +37,10 @@ import control as ct
 import numpy as np
 
 from .controller import pid_coefficients
-from .engine import nominal_M
 from .linear_plant import double_integrator_zoh
 from .params import CHANNELS, PIDAGains, SimConfig
 from .quadrotor import gain_coefficients, linear_gains
+from .rows import nominal_M
 
 #: Length of the step responses, s: the integral's slow closed-loop pole (about -0.75 1/s at the
 #: design) has settled to within 2 % by then.
@@ -271,7 +271,7 @@ def frame_gain_ratios(frame: Mapping[str, float], config: SimConfig) -> dict[str
     """Per channel the loop gain ratios of a telemetry frame: designed, adaptive and fixed.
 
     adaptive = M_<ch>/M_ideal_<ch> (the flight's multiplier against M* = 1/K at the frame's mass);
-    fixed = M0/M_ideal_<ch> with M0 the fixed gain of ``config`` (:func:`sim_core.engine.nominal_M`).
+    fixed = M0/M_ideal_<ch> with M0 the fixed gain of ``config`` (:func:`sim_core.rows.nominal_M`).
     """
     M0 = nominal_M(config)
     out: dict[str, dict[str, float]] = {}

@@ -5,20 +5,21 @@ Frames: world NED, body FRD, as in the paper. Rotor 1 is at the front (+x body),
 
 The translational equations are integrated in the world frame: that is eq. 1 rotated out of the
 body frame, and it keeps the external forces (tether, wind drag) in the frame where they are known.
-:func:`quad_dynamics` and :func:`mix_with_priority` call the engine's compiled functions, so there
-is one implementation of each.
+:func:`derivative` and :func:`mix` are the engine's compiled steps of this concern, called from
+Python as they are.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from types import ModuleType
-from typing import NamedTuple
 
 import numpy as np
 
+from ._jit import jit
+from .layout import FP
 from .params import QuadParams
+from .tether import carried_mass_kg, straight_pull_N
 
 # Rotor-speed deviation of each rotor (rows 1..4) per unit channel input (columns roll, pitch,
 # yaw, altitude). The paper's linear plants (eqs. 3-6) leave the split of a channel input between
@@ -93,17 +94,83 @@ def linear_gains(
     return np.array([c0 * omega, c1 * omega, c2 * omega, c3 * omega / mass_kg])
 
 
-def _kernel() -> ModuleType:
-    """:mod:`sim_core.batch_kernel`, whose compiled mixer and dynamics these functions call."""
-    from .engine import kernel  # engine derives its rows from this module's functions
+@jit
+def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray,
+               wind_ned_mps: np.ndarray, out: np.ndarray, oo: int) -> bool:
+    """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``, written to
+    ``out[oo:oo + 12]``.
 
-    return kernel()
+    Parameters
+    ----------
+    src : numpy.ndarray
+        Holds the state x at ``src[so:so + 12]``: north, east, down position (m), NED velocity
+        (m/s), roll, pitch, yaw (rad), body rates p, q, r (rad/s).
+    omega_radps : numpy.ndarray, shape (4,)
+        Rotor speeds (rad/s), held over the step.
+    fp : numpy.ndarray, shape (FLIGHT_PARAMS.size,)
+        The flight's parameters (:data:`sim_core.layout.FLIGHT_PARAMS`).
+    wind_ned_mps : numpy.ndarray, shape (3,)
+        The wind velocity, NED.
+
+    Returns
+    -------
+    bool
+        False for an infinite attitude or a pitch of exactly +-90 degrees, where eq. 2 has no
+        derivative.
+
+    Notes
+    -----
+    Eqs. 1, 2, 8 and 9 with the gyroscopic term; the straight tether's pull and mass
+    (:mod:`sim_core.tether`); wind drag 0.5 rho_air C_d A |v_rel| v_rel on the air-relative
+    velocity.
+    """
+    phi, theta, psi = src[so + 6], src[so + 7], src[so + 8]
+    if math.isinf(phi) or math.isinf(theta) or math.isinf(psi):
+        return False
+    ct = math.cos(theta)
+    if ct == 0.0:
+        return False
+    b, d, L = fp[FP.thrust_coeff], fp[FP.torque_coeff], fp[FP.arm_m]
+    Ixx, Iyy, Izz, Ir = fp[FP.Ixx], fp[FP.Iyy], fp[FP.Izz], fp[FP.Ir]
+    m0, g, rho = fp[FP.m0_kg], fp[FP.g_mps2], fp[FP.rho_kg_per_m]
+    w1, w2, w3, w4 = omega_radps[0], omega_radps[1], omega_radps[2], omega_radps[3]
+    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    U1 = b * (s1 + s2 + s3 + s4)  # eq. 8
+    U2 = L * b * (s4 - s2)
+    U3 = L * b * (s1 - s3)
+    U4 = d * (s1 + s3 - s2 - s4)
+    rotor_sum = w2 + w4 - w1 - w3
+    cf, sf = math.cos(phi), math.sin(phi)
+    st = math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    # The anchor is given in the world frame (x north, y west): east is -y.
+    dn, de, dd = src[so] - fp[FP.anchor_x_m], src[so + 1] + fp[FP.anchor_y_m], src[so + 2]
+    mass = carried_mass_kg(m0, rho, math.sqrt(dn * dn + de * de + dd * dd))
+    ftn, fte, ftd = straight_pull_N(rho, g, dn, de, dd)
+    vn, ve, vd = src[so + 3], src[so + 4], src[so + 5]
+    rvn, rve, rvd = wind_ned_mps[0] - vn, wind_ned_mps[1] - ve, wind_ned_mps[2] - vd
+    drag = fp[FP.half_rho_cda] * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
+    inv_m = 1.0 / mass
+    out[oo], out[oo + 1], out[oo + 2] = vn, ve, vd
+    out[oo + 3] = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) * inv_m  # eq. 1
+    out[oo + 4] = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) * inv_m
+    out[oo + 5] = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
+    sq_cr = sf * src[so + 10] + cf * src[so + 11]
+    pr, qr, rr = src[so + 9], src[so + 10], src[so + 11]
+    out[oo + 6] = pr + st / ct * sq_cr  # eq. 2
+    out[oo + 7] = cf * qr - sf * rr
+    out[oo + 8] = sq_cr / ct
+    out[oo + 9] = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx  # eq. 9
+    out[oo + 10] = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
+    out[oo + 11] = ((Ixx - Iyy) * pr * qr + U4) / Izz
+    return True
 
 
-def mix_with_priority(
-    omega_trim: float, u: np.ndarray, lo: float, hi: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor speeds for channel inputs ``u``, desaturated in priority order.
+@jit
+def mix(trim_radps: float, u: np.ndarray, lo_radps: float, hi_radps: float,
+        omega_radps: np.ndarray, applied: np.ndarray) -> bool:
+    """Rotor speeds for channel inputs ``u``, desaturated in priority order; returns whether
+    ``u`` had to give.
 
     Roll and pitch keep the vehicle upright, so they are served first, then altitude, then yaw:
     each is scaled down just enough to fit in what the rotors have left, instead of clipping rotor
@@ -111,120 +178,74 @@ def mix_with_priority(
     the motor limit (a tether too heavy) first moves the collective, sacrificing altitude, so that
     roll and pitch keep their authority.
 
-    The engine's own mixer (compiled, in :mod:`sim_core.batch_kernel`), callable from Python.
-
     Parameters
     ----------
-    omega_trim : float
+    trim_radps : float
         Hover trim speed of every rotor, rad/s.
     u : numpy.ndarray, shape (4,)
         Channel inputs (roll, pitch, yaw, altitude), rad/s of rotor speed.
-    lo, hi : float
+    lo_radps, hi_radps : float
         Motor limits, rad/s.
-
-    Returns
-    -------
-    omega : numpy.ndarray, shape (4,)
-        Rotor speeds within [lo, hi].
-    u_applied : numpy.ndarray, shape (4,)
-        The channel inputs those speeds realise (``u`` itself where nothing had to give).
+    omega_radps : numpy.ndarray, shape (4,)
+        Written: the rotor speeds, within the limits.
+    applied : numpy.ndarray, shape (4,)
+        Written: the channel inputs those speeds realise (``u`` where nothing had to give).
     """
-    u_in = np.ascontiguousarray(u, dtype=float)
-    omega, applied = np.empty(4), np.empty(4)
-    if _kernel()._mix(float(omega_trim), u_in, float(lo), float(hi), omega, applied,
-                      np.empty(16)):
-        return omega, applied
-    return omega, u
+    for i in range(4):
+        acc = trim_radps
+        for c in range(4):
+            acc += MIX[i, c] * u[c]
+        omega_radps[i] = acc
+    if min(omega_radps[0], omega_radps[1], omega_radps[2], omega_radps[3]) >= lo_radps and \
+            max(omega_radps[0], omega_radps[1], omega_radps[2], omega_radps[3]) <= hi_radps:
+        for c in range(4):
+            applied[c] = u[c]
+        return False
+    amin, amax = np.inf, -np.inf
+    for i in range(4):
+        att = MIX[i, 0] * u[0] + MIX[i, 1] * u[1]
+        amin, amax = min(amin, att), max(amax, att)
+    lo_b, hi_b = lo_radps - amin, hi_radps - amax
+    collective = min(max(trim_radps, lo_b), hi_b) if lo_b <= hi_b else 0.5 * (lo_radps + hi_radps)
+    for i in range(4):
+        omega_radps[i] = collective
+    s_rp = _fit(0, u, omega_radps, lo_radps, hi_radps)  # priority: roll and pitch,
+    s_alt = _fit(1, u, omega_radps, lo_radps, hi_radps)  # then altitude,
+    s_yaw = _fit(2, u, omega_radps, lo_radps, hi_radps)  # then yaw
+    applied[0], applied[1] = u[0] * s_rp, u[1] * s_rp
+    applied[2], applied[3] = u[2] * s_yaw, u[3] * s_alt + 4.0 * (collective - trim_radps)
+    return s_rp != 1.0 or s_alt != 1.0 or s_yaw != 1.0 or collective != trim_radps
 
 
-class PlantConstants(NamedTuple):
-    """Plain floats for the dynamics' inner loop (a NamedTuple of floats unpacks fastest)."""
-
-    m0_kg: float
-    g_mps2: float
-    b: float
-    d: float
-    L_m: float
-    Ixx: float
-    Iyy: float
-    Izz: float
-    Ir: float
-    rho_kg_per_m: float
-    anchor_n_m: float
-    anchor_e_m: float
-    half_rho_air_cda: float
-    wind_n_mps: float
-    wind_e_mps: float
-    wind_d_mps: float
+@jit
+def _group_deviation(group: int, i: int, u: np.ndarray) -> float:
+    """Rotor ``i``'s speed deviation from the channels of priority ``group`` (0 roll and pitch,
+    1 altitude, 2 yaw)."""
+    if group == 0:
+        return MIX[i, 0] * u[0] + MIX[i, 1] * u[1]
+    if group == 1:
+        return MIX[i, 3] * u[3]
+    return MIX[i, 2] * u[2]
 
 
-def quad_dynamics(
-    t: float, x: Sequence[float], omega_radps: Sequence[float], p: PlantConstants
-) -> list[float]:
-    """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``.
-
-    The engine's own rigid-body dynamics (compiled, in :mod:`sim_core.batch_kernel`), callable
-    from Python.
-
-    Parameters
-    ----------
-    t : float
-        Time (s); the dynamics are time-invariant, it is there for the integrator's contract.
-    x : sequence of 12 floats
-        North, east, down position (m); NED velocity (m/s); roll, pitch, yaw (rad);
-        body rates p, q, r (rad/s).
-    omega_radps : sequence of 4 floats
-        Rotor speeds (rad/s), held over the step.
-    p : PlantConstants
-
-    Returns
-    -------
-    list of 12 floats
-        The derivative of ``x``.
-
-    Raises
-    ------
-    ValueError
-        For an infinite attitude angle, or a pitch of exactly +-90 degrees (eq. 2 is singular).
-
-    Notes
-    -----
-    Eqs. 1, 2, 8 and 9 with the gyroscopic term. The tether is straight, from the anchor on the
-    ground to the quad; the quad carries its whole weight rho g l, which pulls along the tether
-    toward the anchor, and the paid-out tether moves with the quad, so the translational mass is
-    m = m0 + rho l (eq. 24 with l = h over the anchor). Wind drag is 0.5 rho_air C_d A |v_rel|
-    v_rel on the air-relative velocity.
-    """
-    state = np.array(x, dtype=float)
-    out = np.empty(12)
-    constants = np.array(p[:13], dtype=float)
-    if not _kernel()._dynamics(state, 0, np.array(omega_radps, dtype=float), constants,
-                               float(p[13]), float(p[14]), float(p[15]), out, 0):
-        raise ValueError("x: the attitude is infinite or the pitch is +-90 degrees")
-    return out.tolist()
+@jit
+def _fit(group: int, u: np.ndarray, omega_radps: np.ndarray, lo_radps: float,
+         hi_radps: float) -> float:
+    """The largest scale in [0, 1] of ``group``'s deviations that the rotors ``omega_radps``
+    still have room for; adds the scaled deviations to them (clipped) and returns the scale."""
+    g = 1.0
+    for i in range(4):
+        v = _group_deviation(group, i, u)
+        if v > 0.0:
+            g = min(g, (hi_radps - omega_radps[i]) / v)
+        elif v < 0.0:
+            g = min(g, (lo_radps - omega_radps[i]) / v)
+    g = max(g, 0.0)
+    for i in range(4):
+        omega_radps[i] = min(max(omega_radps[i] + g * _group_deviation(group, i, u), lo_radps),
+                             hi_radps)
+    return g
 
 
-def static_plant_constants(
-    quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float]
-) -> tuple[float, ...]:
-    """The parts of :class:`PlantConstants` that change only with the parameters (all but wind)."""
-    return (
-        quad.mass0_kg, quad.g_mps2, quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2,
-        quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
-        rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
-        0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
-    )
-
-
-def plant_constants(
-    quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float],
-    wind_ned_mps: Sequence[float],
-) -> PlantConstants:
-    """Bundle the parameters of :func:`quad_dynamics` for one control step."""
-    return with_wind(static_plant_constants(quad, rho_kg_per_m, anchor_ne_m), wind_ned_mps)
-
-
-def with_wind(static: tuple[float, ...], wind_ned_mps: Sequence[float]) -> PlantConstants:
-    """:class:`PlantConstants` from :func:`static_plant_constants` and this step's wind (NED)."""
-    w_n, w_e, w_d = wind_ned_mps
-    return PlantConstants._make((*static, float(w_n), float(w_e), float(w_d)))
+__all__ = ["MIX", "body_wrench", "derivative", "gain_coefficients", "hover_speed_radps",
+           "linear_gains", "mix"]

@@ -1,7 +1,7 @@
 """The live simulation: one adaptive flight and, optionally, its twin, as a batch of two.
 
-The flights are rows of the engine's arrays (:mod:`sim_core.engine`), stepped by the compiled
-kernel (:mod:`sim_core.batch_kernel`), the same code that flies a sweep's thousands of members.
+The flights are rows of the engine's arrays (:mod:`sim_core.rows`), stepped by the compiled
+engine (:mod:`sim_core.engine`), the same code that flies a sweep's thousands of members.
 The environment (references, wind, sensor noise, dither) is drawn once per step and handed to
 both rows, so the adaptive flight and its twin meet identical disturbances. Parameter changes
 arrive through :meth:`Simulation.set_params` and are applied between steps: the state carries
@@ -18,35 +18,36 @@ from typing import Any
 
 import numpy as np
 
-from .engine import (
+from . import engine
+from .layout import ACCUMULATORS, FLIGHT_FLAGS, FLIGHT_PARAMS, FLIGHT_STATE, FRAME, IP, ME, SI
+from .params import SimConfig, apply_changes, climb_limit_m, flat_params, validate
+from .rotations import euler_rate_matrix
+from .rows import (
     dither_amplitudes,
     environment_state,
     estimator_key,
     estimator_state,
     flight_params,
-    kernel,
     log_compile_once,
     member_params,
     n_params,
     noise_amplitudes,
     random_streams,
-    slot_to_field,
     stack_flights,
     wind_tables,
 )
-from .params import SimConfig, apply_changes, climb_limit_m, flat_params, validate
-from .rotations import euler_rate_matrix
 from .summary import TRANSIENT_S
-from .telemetry import FLIGHT_INDEX, field_names, schema_dicts
+from .telemetry import field_names, schema_dicts
 from .wind import DRAWS_PER_STEP
 
 log = logging.getLogger(__name__)
 
-NOISE_BLOCK = 256
+#: Steps of random draws made at a time (the streams are the same as drawn one by one).
+DRAW_BLOCK = 256
 _A_KNOWN = np.tile([2.0, -1.0], (4, 1))  # (-a1, -a2) of the double integrator, per channel
 #: The attributes holding the flights' rows (one per flight, in the kernel's layouts).
 _ROW_ARRAYS = ("_fp", "_ip", "_sf", "_si", "_theta", "_P", "_bx", "_by")
-N_FLIGHT_FIELDS = len(FLIGHT_INDEX)
+N_FLIGHT_FIELDS = FRAME.size
 
 
 @dataclass
@@ -73,7 +74,6 @@ class FlightView:
 
     def __init__(self, sim: Simulation, row: int) -> None:
         self._sim, self._row = sim, row
-        self._bk = kernel()
 
     @property
     def config(self) -> SimConfig:
@@ -89,7 +89,7 @@ class FlightView:
     @property
     def adaptive(self) -> bool:
         """Whether M adapts (else it stays at its nominal value)."""
-        return bool(self._sim._ip[self._row, self._bk.IP_ADAPTIVE])
+        return bool(self._sim._ip[self._row, IP.adaptive])
 
     @property
     def theta_n(self) -> np.ndarray:
@@ -101,28 +101,28 @@ class FlightView:
         """(4, n, n) the estimator's covariance per channel (NLMS: its step matrix)."""
         return self._sim._P[self._row, :, :self.n, :self.n]
 
-    def _sf(self, offset: int, size: int) -> np.ndarray:
-        return self._sim._sf[self._row, offset:offset + size]
+    def _sf(self, field: str) -> np.ndarray:
+        return FLIGHT_STATE.view(self._sim._sf[self._row], field)
 
     @property
     def M(self) -> np.ndarray:
         """(4,) the gain multiplier per channel."""
-        return self._sf(self._bk.SF_M, 4)
+        return self._sf("M")
 
     @property
     def residual(self) -> np.ndarray:
         """(4,) the last a-priori residual per channel."""
-        return self._sf(self._bk.SF_RES, 4)
+        return self._sf("residual")
 
     @property
     def x(self) -> np.ndarray:
-        """(12,) the nonlinear plant's NED state (see :func:`sim_core.quadrotor.quad_dynamics`)."""
-        return self._sf(self._bk.SF_X, 12)
+        """(12,) the nonlinear plant's NED state (see :func:`sim_core.quadrotor.derivative`)."""
+        return self._sf("x")
 
     @property
     def y(self) -> np.ndarray:
         """(4,) the linear plant's outputs: roll, pitch, yaw (rad), altitude (m)."""
-        return self._sf(self._bk.SF_Y, 4)
+        return self._sf("y")
 
     @y.setter
     def y(self, value: np.ndarray) -> None:
@@ -131,25 +131,25 @@ class FlightView:
     @property
     def kalman_Q(self) -> np.ndarray:
         """(n,) the Kalman estimator's random walk per step, normalised units."""
-        return self._fp(self._bk.FP_KQ, self.n)
+        return self._fp("kalman_q")[:self.n]
 
     @property
     def kalman_R(self) -> np.ndarray:
         """(4,) the Kalman estimator's equation-error variance per channel."""
-        return self._fp(self._bk.FP_KR, 4)
+        return self._fp("kalman_r")
 
     @property
     def M_nominal(self) -> np.ndarray:
         """(4,) 1/K at the tetherless mass: the fixed-gain flight's M."""
-        return self._fp(self._bk.FP_M_NOM, 4)
+        return self._fp("M_nom")
 
     @property
     def hold_steps(self) -> int:
         """Steps a channel's identification stays frozen after saturation or ground contact."""
-        return int(self._sim._ip[self._row, self._bk.IP_HOLD])
+        return int(self._sim._ip[self._row, IP.hold_steps])
 
-    def _fp(self, offset: int, size: int) -> np.ndarray:
-        return self._sim._fp[self._row, offset:offset + size]
+    def _fp(self, field: str) -> np.ndarray:
+        return FLIGHT_PARAMS.view(self._sim._fp[self._row], field)
 
     def outputs(self) -> np.ndarray:
         """True roll, pitch, yaw (rad) and altitude (m)."""
@@ -215,7 +215,6 @@ class Simulation:
         if seed is not None:
             self.seed = int(seed)
         log_compile_once()
-        self._bk = kernel()  # held: the step below runs 50 times a second
         self._draws = StepDraws(self.seed)
         self._set_noise_scale()
         self.k = 0
@@ -270,7 +269,7 @@ class Simulation:
         self._set_noise_scale()
         self._set_environment()
         if new.wind != old.wind:
-            self._me[0, kernel().ME_ALT_REF] = np.nan  # new coefficients at the next step
+            self._me[0, ME.alt_ref_m] = np.nan  # new coefficients at the next step
         self._configure(0, new)
         if new.twin and len(self._rows) == 1:
             # The twin starts from the adaptive flight's present state (its own copy of it),
@@ -303,23 +302,19 @@ class Simulation:
 
     def step_row(self) -> list[float]:
         """Like :meth:`step`, as a list in :attr:`field_names` order (no dictionary)."""
-        bk = self._bk
         k = self.k
         if self._changed:  # a new estimator key can only come with a change
             self._changed = False
             for r in range(len(self._rows)):
                 self._rebuild_estimator(r)
-        draws = self._draws
-        self._normals[0, 0] = draws.wind_rng.standard_normal(DRAWS_PER_STEP)
-        self._dither[0, 0] = draws.dither(self._config)
-        self._noise[0, 0] = draws.noise() * self._noise_scale
-        bk.environment_block(k, 1, self._mp, self._me, self._tables, self._normals,
-                             self._dither, self._refs, self._wind)
-        bk.flights_block(k, 1, self._fp, self._ip, self._sf, self._si, self._theta, self._P,
-                         self._bx, self._by, self._refs, self._noise, self._wind, self._ac,
+        self._draws.fill(self._normals[0, 0], self._noise[0, 0], self._dither[0, 0],
+                         self._noise_scale, self._dither_amps, self._dither_period)
+        engine.fly_block(k, 1, self._mp, self._me, self._tables, self._normals, self._dither,
+                         self._refs, self._wind, self._fp, self._ip, self._sf, self._si,
+                         self._theta, self._P, self._bx, self._by, self._noise, self._ac,
                          self._hist, TRANSIENT_S, self._rec, 1, k)
         self._frame[0] = self.t_s
-        self._frame[self._frame_index] = self._rec[:, 0].ravel()
+        self._frame[1:] = self._rec[:, 0].ravel()
         self.k += 1
         self.t_s = self.k * self._config.sample_time_s
         return self._frame.tolist()
@@ -331,18 +326,15 @@ class Simulation:
     # -- internals ----------------------------------------------------------------------------
     def _buffers(self) -> None:
         """The kernel's per-step inputs and outputs, sized for the present rows."""
-        bk = kernel()
         F = len(self._rows)
         self._normals = np.zeros((1, 1, DRAWS_PER_STEP))
         self._dither = np.zeros((1, 1, 4))
         self._noise = np.zeros((1, 1, 4))
         self._refs, self._wind = np.empty((1, 1, 4)), np.empty((1, 1, 3))
-        self._ac = np.zeros((F, bk.N_AC))
+        self._ac = np.zeros((F, ACCUMULATORS.size))
         self._hist = np.empty((F, 1, 4))
-        self._rec = np.full((F, 1, bk.N_REC), np.nan)
+        self._rec = np.full((F, 1, FRAME.size), np.nan)
         self._frame = np.empty(1 + F * N_FLIGHT_FIELDS)
-        self._frame_index = np.concatenate(
-            [1 + f * N_FLIGHT_FIELDS + slot_to_field() for f in range(F)])
 
     def _set_environment(self) -> None:
         """References and wind settings of the present config, as the kernel's member row."""
@@ -355,19 +347,17 @@ class Simulation:
 
     def _configure(self, r: int, config: SimConfig) -> None:
         """Row ``r`` takes ``config``: new parameter rows, the state carried over."""
-        bk = kernel()
         row = self._rows[r]
         if config.plant != row.config.plant:
             self._switch_plant(r, config.plant)
         fp, ip = flight_params(config)
-        ip[bk.IP_IDENTIFY] = 1
+        ip[IP.identify] = 1
         self._fp[r], self._ip[r] = fp, ip
         row.config = config
 
     def _rebuild_estimator(self, r: int) -> None:
         """A new estimator method, structure or prefilter (set between the last step and this
         one) starts from the present estimate, so M moves on bumplessly, with a fresh P."""
-        bk = kernel()
         row = self._rows[r]
         key = estimator_key(row.config)
         if key == row.key:
@@ -376,11 +366,11 @@ class Simulation:
         est = row.config.estimator
         if est.prefilter_radps != row.cutoff_radps:
             row.cutoff_radps = est.prefilter_radps
-            self._si[r, bk.SI_PF_STARTED] = 0  # starts again at its next sample
+            self._si[r, SI.pf_started] = 0  # starts again at its next sample
         estimator_state(row.config, self._physical_estimate(r), self._sf[r], self._theta[r],
                         self._P[r])
         row.n = n_params(row.config)
-        L = int(self._ip[r, bk.IP_WINDOW])
+        L = int(self._ip[r, IP.window])
         if self._bx.shape[2] < L:
             grown = np.zeros((len(self._rows), 4, L, 4))
             grown[:, :, :self._bx.shape[2]] = self._bx
@@ -389,13 +379,12 @@ class Simulation:
             grown_y[:, :, :self._by.shape[2]] = self._by
             self._by = grown_y
         self._bx[r], self._by[r] = 0.0, 0.0
-        self._si[r, bk.SI_POS:bk.SI_POS + 4] = 0
+        FLIGHT_FLAGS.view(self._si[r], "window_pos")[:] = 0
 
     def _physical_estimate(self, r: int) -> np.ndarray:
         """Row ``r``'s estimate (-a1, -a2, b1, b2) per channel, (4, 4): the normalised state of
         the structure it was built for, times the present normalisation b0."""
-        bk = kernel()
-        b0 = self._fp[r, bk.FP_B0:bk.FP_B0 + 4]
+        b0 = FLIGHT_PARAMS.view(self._fp[r], "b0")
         theta_n = self._theta[r]
         if self._rows[r].n == 4:
             return theta_n * np.stack([np.ones(4), np.ones(4), b0, b0], axis=1)
@@ -403,10 +392,9 @@ class Simulation:
 
     def _switch_plant(self, r: int, plant: str) -> None:
         """Carry row ``r``'s state across a plant change, so a switch mid-flight is continuous."""
-        bk = kernel()
         sf = self._sf[r]
-        y, ydot = sf[bk.SF_Y:bk.SF_Y + 4], sf[bk.SF_YDOT:bk.SF_YDOT + 4]
-        horiz, x = sf[bk.SF_HORIZ:bk.SF_HORIZ + 4], sf[bk.SF_X:bk.SF_X + 12]
+        y, ydot = FLIGHT_STATE.view(sf, "y"), FLIGHT_STATE.view(sf, "ydot")
+        horiz, x = FLIGHT_STATE.view(sf, "horiz"), FLIGHT_STATE.view(sf, "x")
         # A diverged state has no counterpart (the trigonometry of inf raises): it stays
         # diverged, and the flight reports its NaN fault.
         if plant == "nonlinear" and not (np.isfinite(y).all() and np.isfinite(ydot).all()
@@ -429,40 +417,53 @@ class Simulation:
     def _set_noise_scale(self) -> None:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
         self._noise_scale = noise_amplitudes(self._config)
+        self._dither_amps = dither_amplitudes(self._config)
+        cfg = self._config
+        self._dither_period = max(1, round(cfg.dither.period_s / cfg.sample_time_s))
 
 
 class StepDraws:
     """The live lab's random draws, one step at a time: sensor noise, the wind filter's white
-    noise and the PRBS dither, from the three streams of one seed (:func:`engine.random_streams`).
+    noise and the PRBS dither, from the three streams of one seed (:func:`rows.random_streams`).
 
-    The dither's period and amplitudes are read from the config at every step, so a change
-    takes effect at the next sign; the signs are drawn whatever the amplitude, so switching the
-    dither on does not shift any other random stream.
+    Each stream is drawn :data:`DRAW_BLOCK` rows at a time, which gives the same values as
+    drawing them one by one. The dither's period and amplitudes are the caller's, read at every
+    step, so a change takes effect at the next sign; the signs are drawn whatever the amplitude,
+    so switching the dither on does not shift any other random stream.
     """
 
     def __init__(self, seed: int) -> None:
-        self._noise_rng, self.wind_rng, self._dither_rng = random_streams(seed)
-        self._noise_block = np.empty((0, 4))
-        self._noise_pos = 0
+        self._noise_rng, self._wind_rng, self._dither_rng = random_streams(seed)
+        self._blocks = [np.empty((0, 4)), np.empty((0, DRAWS_PER_STEP)), np.empty((0, 4))]
+        self._pos = [0, 0, 0]
         self._dither_sign = np.zeros(4)
         self._dither_left = 0
 
-    def noise(self) -> np.ndarray:
-        """(4,) uniform white noise in [-1, 1); drawn in blocks, the same stream as one by one."""
-        if self._noise_pos >= len(self._noise_block):
-            self._noise_block = self._noise_rng.uniform(-1.0, 1.0, size=(NOISE_BLOCK, 4))
-            self._noise_pos = 0
-        v = self._noise_block[self._noise_pos]
-        self._noise_pos += 1
-        return v
+    def _next(self, i: int) -> np.ndarray:
+        """The next row of stream ``i`` (0 noise, 1 wind, 2 dither)."""
+        if self._pos[i] >= len(self._blocks[i]):
+            if i == 0:
+                self._blocks[0] = self._noise_rng.uniform(-1.0, 1.0, size=(DRAW_BLOCK, 4))
+            elif i == 1:
+                self._blocks[1] = self._wind_rng.standard_normal((DRAW_BLOCK, DRAWS_PER_STEP))
+            else:
+                self._blocks[2] = self._dither_rng.random((DRAW_BLOCK, 4))
+            self._pos[i] = 0
+        self._pos[i] += 1
+        return self._blocks[i][self._pos[i] - 1]
 
-    def dither(self, config: SimConfig) -> np.ndarray:
-        """(4,) this step's dither: a random +-1 per channel, held for ``dither_period_s``."""
+    def fill(self, normals: np.ndarray, noise: np.ndarray, dither: np.ndarray,
+             noise_scale: np.ndarray, dither_amps: np.ndarray, dither_period: int) -> None:
+        """This step's draws into ``normals`` (5,), ``noise`` (4,, scaled by ``noise_scale``) and
+        ``dither`` (4,): a random +-1 per channel, held for ``dither_period`` steps, times
+        ``dither_amps``."""
+        normals[:] = self._next(1)
+        np.multiply(self._next(0), noise_scale, out=noise)
         if self._dither_left <= 0:
-            self._dither_sign = np.where(self._dither_rng.random(4) < 0.5, -1.0, 1.0)
-            self._dither_left = max(1, round(config.dither.period_s / config.sample_time_s))
+            self._dither_sign = np.where(self._next(2) < 0.5, -1.0, 1.0)
+            self._dither_left = dither_period
         self._dither_left -= 1
-        return self._dither_sign * dither_amplitudes(config)
+        np.multiply(self._dither_sign, dither_amps, out=dither)
 
 
 __all__ = ["FlightView", "Simulation", "StepDraws"]

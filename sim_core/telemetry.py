@@ -29,6 +29,38 @@ FAULT_BITS: dict[str, int] = {
 }
 
 
+#: The fields each channel has: (key, name template, unit template, meaning template). The key
+#: names the field in the engine's frame (:data:`sim_core.layout.FRAME_CH`).
+CHANNEL_FIELDS: tuple[tuple[str, str, str, str], ...] = (
+    ("y", "{ch}", "{unit}", "true {ch}"),
+    ("ref", "{ch}_ref", "{unit}", "{ch} reference (eqs. 25-28)"),
+    ("meas", "{ch}_meas", "{unit}", "measured {ch}, with sensor noise"),
+    ("u", "u_{ch}", "{input}", "{ch} channel input: rotor-speed deviation, u = Gc M"),
+    ("a1", "a1_{ch}", "1", "identified a1 of the {ch} ARX model (eq. 14)"),
+    ("a2", "a2_{ch}", "1", "identified a2 of the {ch} ARX model (eq. 14)"),
+    ("b1", "b1_{ch}", "{unit}/({input})", "identified b1 of the {ch} ARX model"),
+    ("b2", "b2_{ch}", "{unit}/({input})", "identified b2 of the {ch} ARX model"),
+    ("b1_model", "b1_model_{ch}", "{unit}/({input})",
+     "linearised-model b1 = K T^2/2 of {ch} at the current mass (eqs. 3-6, 22)"),
+    ("M", "M_{ch}", "({input})/{unit}/s^2", "adaptive gain M of {ch} in use"),
+    ("M_ideal", "M_ideal_{ch}", "({input})/{unit}/s^2",
+     "ideal gain M* = 1/K of {ch} at the true current mass"),
+    ("trace_P", "trace_P_{ch}", "1",
+     "trace of the {ch} estimator's covariance (normalised parameters)"),
+    ("residual", "residual_{ch}", "{unit}", "a-priori residual of the {ch} estimator"),
+    ("band_hit", "band_hit_{ch}", "bool",
+     "1 when the safety band, not the estimate, sets M of {ch}"),
+    ("frozen", "frozen_{ch}", "bool",
+     "1 when {ch} identification is frozen (saturation, ground contact)"),
+)
+CHANNEL_FIELD_KEYS: tuple[str, ...] = tuple(f[0] for f in CHANNEL_FIELDS)
+
+
+def channel_field_name(key: str, channel: str) -> str:
+    """The telemetry name of channel field ``key`` (e.g. ``ref``) of ``channel``."""
+    return next(t for k, t, _, _ in CHANNEL_FIELDS if k == key).format(ch=channel)
+
+
 @dataclass(frozen=True)
 class Field:
     """One telemetry signal."""
@@ -47,28 +79,10 @@ def _flight_fields() -> list[Field]:
     ]
     for ch in CHANNELS:
         unit = CHANNEL_UNITS[ch]
-        out += [
-            Field(ch, unit, f"true {ch}"),
-            Field(f"{ch}_ref", unit, f"{ch} reference (eqs. 25-28)"),
-            Field(f"{ch}_meas", unit, f"measured {ch}, with sensor noise"),
-            Field(f"u_{ch}", INPUT_UNIT, f"{ch} channel input: rotor-speed deviation, u = Gc M"),
-            Field(f"a1_{ch}", "1", f"identified a1 of the {ch} ARX model (eq. 14)"),
-            Field(f"a2_{ch}", "1", f"identified a2 of the {ch} ARX model (eq. 14)"),
-            Field(f"b1_{ch}", f"{unit}/({INPUT_UNIT})", f"identified b1 of the {ch} ARX model"),
-            Field(f"b2_{ch}", f"{unit}/({INPUT_UNIT})", f"identified b2 of the {ch} ARX model"),
-            Field(f"b1_model_{ch}", f"{unit}/({INPUT_UNIT})",
-                  f"linearised-model b1 = K T^2/2 of {ch} at the current mass (eqs. 3-6, 22)"),
-            Field(f"M_{ch}", f"({INPUT_UNIT})/{unit}/s^2", f"adaptive gain M of {ch} in use"),
-            Field(f"M_ideal_{ch}", f"({INPUT_UNIT})/{unit}/s^2",
-                  f"ideal gain M* = 1/K of {ch} at the true current mass"),
-            Field(f"trace_P_{ch}", "1",
-                  f"trace of the {ch} estimator's covariance (normalised parameters)"),
-            Field(f"residual_{ch}", unit, f"a-priori residual of the {ch} estimator"),
-            Field(f"band_hit_{ch}", "bool",
-                  f"1 when the safety band, not the estimate, sets M of {ch}"),
-            Field(f"frozen_{ch}", "bool",
-                  f"1 when {ch} identification is frozen (saturation, ground contact)"),
-        ]
+        for _key, template, field_unit, meaning in CHANNEL_FIELDS:
+            out.append(Field(template.format(ch=ch),
+                             field_unit.format(unit=unit, input=INPUT_UNIT),
+                             meaning.format(ch=ch)))
     out += [Field(f"omega_{i}_radps", "rad/s", f"rotor {i} speed") for i in range(1, 5)]
     out += [
         Field("x_m", "m", "position x, world frame (x north, y west, z up)"),

@@ -11,8 +11,8 @@ standard deviation of every component equals the requested sigma at any sample t
 white noise by a dt-dependent guess instead, as some simulators do, gets it wrong by orders of
 magnitude.
 
-This module derives the filters' coefficients from the parameters; the engine's compiled kernel
-(:func:`sim_core.batch_kernel.environment_block`) runs them, with the mean wind and the gust.
+This module derives the filters' coefficients from the parameters, and its compiled
+:func:`wind_step` is the engine's wind: the mean wind, the filters and the gust.
 Random stream: every step draws exactly :data:`DRAWS_PER_STEP` standard normals, in the order
 (u, v1, v2, w1, w2), whatever the turbulence level. Switching the level therefore never shifts the
 stream, and a run is reproducible from its seed alone.
@@ -25,6 +25,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._jit import jit
+from .layout import DR, ME, MP
 from .params import TURBULENCE_LEVELS, WindParams
 
 FT_M = 0.3048
@@ -260,8 +262,9 @@ def _tail(x: float, k: int) -> float:
 def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs:
     """Flatten the three filters into the floats that the engine's wind step uses, in closed form.
 
-    Layout: u (phi, l, c), then v and w each as (p00, p01, p10, p11, l00, l10, l11, c0, c1), where
-    p is ``phi``, l the lower Cholesky factor and c the output row; 21 floats in all.
+    Layout: :data:`sim_core.layout.DRYDEN`, u (phi, l, c), then v and w each as (p00, p01, p10,
+    p11, l00, l10, l11, c0, c1), where p is ``phi``, l the lower Cholesky factor and c the output
+    row.
 
     In the normalised realisation of :func:`dryden_discrete` everything depends on r = dt V / L
     alone, and exactly: order 1 has phi = e^-r, stationary covariance 1/2 and so
@@ -293,3 +296,63 @@ def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs
     return tuple(out)
 
 
+
+
+@jit
+def dryden_step(cf: np.ndarray, st: np.ndarray, normals: np.ndarray) -> tuple[float, float, float]:
+    """The turbulence (u, v, w) of the filters' state, then one step of the filters.
+
+    ``cf`` is one altitude's coefficients (:data:`sim_core.layout.DRYDEN`), ``st`` a member's
+    environment state (:data:`sim_core.layout.MEMBER_STATE`, advanced in place), ``normals`` (5,)
+    the step's unit normal draws (u, v twice, w twice).
+    """
+    xu, xv1, xv2, xw1, xw2 = st[ME.xu], st[ME.xv1], st[ME.xv2], st[ME.xw1], st[ME.xw2]
+    tu = cf[DR.u_c] * xu
+    tv = cf[DR.v_c] * xv1 + cf[DR.v_c + 1] * xv2
+    tw = cf[DR.w_c] * xw1 + cf[DR.w_c + 1] * xw2
+    v, w = DR.v_phi, DR.w_phi
+    st[ME.xu] = cf[DR.u_phi] * xu + cf[DR.u_l] * normals[0]
+    st[ME.xv1] = cf[v] * xv1 + cf[v + 1] * xv2 + cf[DR.v_l] * normals[1]
+    st[ME.xv2] = cf[v + 2] * xv1 + cf[v + 3] * xv2 + (
+        cf[DR.v_l + 1] * normals[1] + cf[DR.v_l + 2] * normals[2])
+    st[ME.xw1] = cf[w] * xw1 + cf[w + 1] * xw2 + cf[DR.w_l] * normals[3]
+    st[ME.xw2] = cf[w + 2] * xw1 + cf[w + 3] * xw2 + (
+        cf[DR.w_l + 1] * normals[3] + cf[DR.w_l + 2] * normals[4])
+    return tu, tv, tw
+
+
+@jit
+def gust_mps(amplitude_mps: float, start_s: float, length_s: float, t_s: float) -> float:
+    """The 1-cosine gust's speed at ``t_s``: A/2 (1 - cos(2 pi (t - start) / length)) during
+    the gust, 0 outside it."""
+    if length_s <= 0.0 or t_s < start_s or t_s > start_s + length_s:
+        return 0.0
+    return 0.5 * amplitude_mps * (1.0 - math.cos(2.0 * math.pi * (t_s - start_s) / length_s))
+
+
+@jit
+def wind_step(mp: np.ndarray, st: np.ndarray, tables: np.ndarray, t_s: float, h_m: float,
+              normals: np.ndarray, out: np.ndarray) -> None:
+    """One member's wind at ``t_s`` into ``out`` (3,), world frame (x north, y west, z up).
+
+    The mean wind, the Dryden turbulence at height ``h_m`` (the coefficients of the nearest
+    altitude bucket, changed only when the height leaves the current bucket's tolerance) and the
+    gust along the mean wind's direction. ``mp`` and ``st`` are the member's rows
+    (:data:`sim_core.layout.MEMBER_PARAMS`, :data:`sim_core.layout.MEMBER_STATE`), ``tables``
+    (tables, buckets, DRYDEN.size) the coefficient tables.
+    """
+    c, s = mp[MP.wind_cos], mp[MP.wind_sin]
+    turb_x = turb_y = turb_z = 0.0
+    if mp[MP.turbulence] != 0.0:
+        tol, bucket_m = mp[MP.alt_tolerance_m], mp[MP.alt_bucket_m]
+        if not abs(h_m - st[ME.alt_ref_m]) <= tol:  # also when alt_ref is NaN (a reset)
+            clamped = min(max(h_m, mp[MP.h_min_m]), mp[MP.h_max_m])
+            if not abs(clamped - st[ME.alt_ref_m]) <= tol:
+                st[ME.bucket] = np.rint(clamped / bucket_m)
+                st[ME.alt_ref_m] = st[ME.bucket] * bucket_m
+        tu, tv, turb_z = dryden_step(tables[int(mp[MP.table]), int(st[ME.bucket])], st, normals)
+        turb_x, turb_y = tu * c - tv * s, tu * s + tv * c
+    g = gust_mps(mp[MP.gust_amplitude_mps], mp[MP.gust_start_s], mp[MP.gust_length_s], t_s)
+    out[0] = mp[MP.wind_x_mps] + turb_x + g * c
+    out[1] = mp[MP.wind_y_mps] + turb_y + g * s
+    out[2] = turb_z

@@ -1,26 +1,27 @@
 """The plain Python models behind the reference flight (tests only).
 
-The engine computes all of this in its compiled kernel (:mod:`sim_core.batch_kernel`): the mixer,
+The engine computes all of this in its compiled modules (:mod:`sim_core.engine`): the mixer,
 the rigid-body dynamics and their RK4, PID-A and the adaptive gain, the linear plant, the
 references, the identification prefilter, the wind (Dryden filter and gust) and the tether.
 These are the same models written plainly, one function or class per concern, so that the tests
 can check them against closed forms and published constants, and
-:mod:`reference_sim` can fly with them: the engine must give their bits.
-``quad_dynamics`` and ``mix_with_priority`` in :mod:`sim_core.quadrotor` are the engine's own
-compiled functions; the copies here are their plain references.
+:mod:`reference_sim` can fly with them: the engine must agree with them within the tolerance
+its tests state. ``quad_dynamics`` and ``mix_with_priority`` here are the plain references of
+:func:`sim_core.quadrotor.derivative` and :func:`sim_core.quadrotor.mix`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from sim_core.controller import derivative_filter, pid_coefficients
 from sim_core.estimator import prefilter_coefficients
-from sim_core.params import PIDAGains, References, WindParams
-from sim_core.quadrotor import MIX, PlantConstants
+from sim_core.params import PIDAGains, QuadParams, References, WindParams
+from sim_core.quadrotor import MIX
 from sim_core.wind import (
     ALT_BUCKET_M,
     ALT_TOLERANCE_M,
@@ -34,6 +35,55 @@ from sim_core.wind import (
     _Coeffs,
     airspeed_for_turbulence,
 )
+
+
+class PlantConstants(NamedTuple):
+    """Plain floats for the dynamics' inner loop (a NamedTuple of floats unpacks fastest)."""
+
+    m0_kg: float
+    g_mps2: float
+    b: float
+    d: float
+    L_m: float
+    Ixx: float
+    Iyy: float
+    Izz: float
+    Ir: float
+    rho_kg_per_m: float
+    anchor_n_m: float
+    anchor_e_m: float
+    half_rho_air_cda: float
+    wind_n_mps: float
+    wind_e_mps: float
+    wind_d_mps: float
+
+
+
+def static_plant_constants(
+    quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float]
+) -> tuple[float, ...]:
+    """The parts of :class:`PlantConstants` that change only with the parameters (all but wind)."""
+    return (
+        quad.mass0_kg, quad.g_mps2, quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2,
+        quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
+        rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
+        0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
+    )
+
+
+def plant_constants(
+    quad: QuadParams, rho_kg_per_m: float, anchor_ne_m: tuple[float, float],
+    wind_ned_mps: Sequence[float],
+) -> PlantConstants:
+    """Bundle the parameters of :func:`quad_dynamics` for one control step."""
+    return with_wind(static_plant_constants(quad, rho_kg_per_m, anchor_ne_m), wind_ned_mps)
+
+
+def with_wind(static: tuple[float, ...], wind_ned_mps: Sequence[float]) -> PlantConstants:
+    """:class:`PlantConstants` from :func:`static_plant_constants` and this step's wind (NED)."""
+    w_n, w_e, w_d = wind_ned_mps
+    return PlantConstants._make((*static, float(w_n), float(w_e), float(w_d)))
+
 
 #: f(t, x, u, p) -> xdot, on plain float sequences.
 Dynamics = Callable[[float, Sequence[float], Sequence[float], object], list[float]]

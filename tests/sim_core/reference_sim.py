@@ -28,9 +28,11 @@ from reference_models import (
     mix_with_priority,
     quad_dynamics,
     reference_values,
+    static_plant_constants,
     step_channels,
     tether_force_N,
     tether_length_m,
+    with_wind,
 )
 
 from sim_core.batch import (
@@ -39,7 +41,6 @@ from sim_core.batch import (
     _empty_columns,
     member_config,
 )
-from sim_core.engine import noise_amplitudes
 from sim_core.estimator import (
     WindowBuffer,
     efra_steady_p,
@@ -52,11 +53,9 @@ from sim_core.quadrotor import (
     gain_coefficients,
     hover_speed_radps,
     linear_gains,
-    static_plant_constants,
-    with_wind,
 )
 from sim_core.rotations import euler_rate_matrix
-from sim_core.simulation import StepDraws
+from sim_core.rows import dither_amplitudes, noise_amplitudes, random_streams
 from sim_core.summary import summarize
 from sim_core.telemetry import (
     FAULT_ATTITUDE,
@@ -357,7 +356,7 @@ class ReferenceFlight:
         else:
             tilt = max(math.cos(y_meas[0]) * math.cos(y_meas[1]), 0.5) if finite else 1.0
             m_est = carried_mass_kg(quad.mass0_kg, rho, float(y_meas[3]) if finite else 0.0)
-            omega_trim = hover_speed_radps(m_est, quad) / math.sqrt(tilt)
+            omega_trim = math.sqrt(m_est * quad.g_mps2 / (4.0 * quad.thrust_coeff_N_s2) / tilt)
         lo, hi = quad.omega_min_radps, quad.omega_max_radps
         omega, u = mix_with_priority(omega_trim, u_cmd, lo, hi)
         # The mixer hands back u_cmd itself when nothing had to give. A trim beyond the motor
@@ -454,6 +453,26 @@ class ReferenceFlight:
         out += rec
 
 
+class _StepDraws:
+    """The three random streams of one seed, drawn one step at a time (the engine draws them in
+    blocks: the values must be the same)."""
+
+    def __init__(self, seed: int) -> None:
+        self._noise_rng, self.wind_rng, self._dither_rng = random_streams(seed)
+        self._sign = np.zeros(4)
+        self._left = 0
+
+    def noise(self) -> np.ndarray:
+        return self._noise_rng.uniform(-1.0, 1.0, size=4)
+
+    def dither(self, config: SimConfig) -> np.ndarray:
+        if self._left <= 0:
+            self._sign = np.where(self._dither_rng.random(4) < 0.5, -1.0, 1.0)
+            self._left = max(1, round(config.dither.period_s / config.sample_time_s))
+        self._left -= 1
+        return self._sign * dither_amplitudes(config)
+
+
 class ReferenceSimulation:
     """The reference of :class:`sim_core.Simulation`: ``step_row()`` returns one telemetry frame.
 
@@ -485,7 +504,7 @@ class ReferenceSimulation:
         if seed is not None:
             self.seed = int(seed)
         # The random streams are the engine's own (they are the environment, not the physics).
-        self._draws = StepDraws(self.seed)
+        self._draws = _StepDraws(self.seed)
         self.wind = Wind(self._config.wind, self._config.sample_time_s, self._draws.wind_rng)
         self._set_noise_scale()
         self.k = 0

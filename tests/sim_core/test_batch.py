@@ -1,10 +1,10 @@
 """The batch engine against the single flight: every member of a mixed batch is its own flight.
 
-The reference is the plain Python flight of ``reference_sim`` (:class:`ReferenceSimulation`, the
-engine as it was before the kernel), run member by member and summarised by
+The reference is the plain Python flight of ``reference_sim`` (:class:`ReferenceSimulation`),
+run member by member and summarised by
 :func:`sim_core.summary.summarize` (``fly_metrics_reference``). The engine
-(:mod:`sim_core.batch_kernel`) must give the same figures and, step by step, the same frames, to
-1e-9 relative (it is bit-for-bit by construction; the tolerance is the requirement).
+(:mod:`sim_core.engine`) must give the same figures and, step by step, the same frames, to
+1e-9 relative (the same maths, which the compiled code may order differently in the last bits).
 """
 
 from __future__ import annotations
@@ -173,7 +173,7 @@ def test_members_with_different_sample_times_are_refused() -> None:
 
 
 def test_the_kernels_median_is_numpys_over_the_finite_entries() -> None:
-    from sim_core import batch_kernel as bk
+    from sim_core import engine as bk
 
     rng = np.random.default_rng(5)
     for trial in range(200):

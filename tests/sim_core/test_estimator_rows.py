@@ -1,6 +1,6 @@
-"""The compiled estimator rows (sim_core.rls_kernel) against a plain numpy reference.
+"""The compiled estimator rows (sim_core.estimator_rows) against a plain numpy reference.
 
-sim_core.estimator's batch functions and the batch engine's kernel both run the compiled row
+sim_core.estimator's batch functions and the engine both run the compiled row
 functions. The plain reference below is the family written with numpy over the leading axis
 (the form estimator.py had before the rows were compiled): every method, on closed-loop data
 with frozen and non-finite channels, must agree with it to 1e-9 relative.

@@ -4,7 +4,7 @@ The ``*_row`` functions are the whole family: Plackett's RLS with forgetting (tr
 trace bound), the random-walk Kalman filter, EFRA, NLMS, the sliding-window least squares, and
 the directional trace bound of exponential forgetting. :mod:`sim_core.estimator`'s batch
 functions call them over their leading axis, :class:`sim_core.estimator.PlackettRLS` calls
-:func:`rls_update_inplace`, and the batch engine's kernel (:mod:`sim_core.batch_kernel`) calls the
+:func:`rls_update_inplace`, and the engine (:mod:`sim_core.engine`) calls the
 same functions for every channel of every flight, so a channel gives the same bits wherever it is
 updated. The loops fix the order of every sum. numba compiles them once (cached on disk).
 
@@ -15,28 +15,30 @@ Y(k) - X_k^T theta_{k-1}. Rows are addressed by index, not by slicing, and ``wor
 space of at least :func:`work_size` (n) floats passed in: the hot loop of the batch kernel then
 creates no array at all.
 
-numba's cache tracks a function's own file only: the batch kernel's cached machine code holds
-these rows compiled in, so after an edit here remove ``sim_core/__pycache__/batch_kernel.*.nb?``
-(tests/sim_core/test_batch.py fails on a stale kernel: it compares it with Simulation, which
-calls the rows afresh).
+The engine's identification step (:func:`identify`: the prefilter, the regressors, the row
+update of the flight's method, its trace bound) and the one dispatch from a method to its row
+function (:func:`estimate`) are here too.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ._jit import jit
+from .layout import FP
+from .params import ESTIMATORS
 
 # Layout of ``work`` for n parameters: three vectors of n, then matrices of n x n at
 # 3 n + i n^2 (element (a, b) of matrix i at 3 n + i n^2 + a n + b).
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def work_size(n: int) -> int:
     """Scratch floats a row update of ``n`` parameters needs."""
     return 3 * n + 4 * n * n
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> float:
     """Y(k) - X_k^T theta_{k-1} of row r."""
     acc = 0.0
@@ -45,7 +47,7 @@ def _residual(theta: np.ndarray, r: int, n: int, x: np.ndarray, y: float) -> flo
     return y - acc
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -> float:
     """P x of row r into work[0:n]; returns x^T P x."""
     xPx = 0.0
@@ -58,7 +60,7 @@ def _p_times_x(P: np.ndarray, r: int, n: int, x: np.ndarray, work: np.ndarray) -
     return xPx
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
             work: np.ndarray) -> None:
     """(I - K x^T) P (I - K x^T)^T of row r into matrix 0 of ``work``, upper triangle (j >= i)
@@ -86,7 +88,7 @@ def _joseph(P: np.ndarray, r: int, n: int, x: np.ndarray, K: np.ndarray,
             work[J + i * n + j] -= Mxi * K[j]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, t_off: int,
             p_off: int, active: bool) -> bool:
     """Copy the new estimate (work[t_off:], and the upper triangle of work[p_off:] as n x n,
@@ -108,7 +110,7 @@ def _accept(theta: np.ndarray, P: np.ndarray, r: int, n: int, work: np.ndarray, 
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
          active: bool, forgetting: float, trace_max: float, K: np.ndarray,
          work: np.ndarray) -> tuple[float, bool]:
@@ -133,7 +135,7 @@ def _rls(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: flo
     return residual, _accept(theta, P, r, n, work, T, J, active)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
             active: bool, forgetting: float, trace_max: float, K: np.ndarray,
             work: np.ndarray) -> float:
@@ -141,7 +143,7 @@ def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: 
     return _rls(theta, P, r, n, x, y, active, forgetting, trace_max, K, work)[0]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float,
                        forgetting: float, trace_max: float, K: np.ndarray) -> tuple[float, bool]:
     """One RLS update of ``theta`` (n,) and ``P`` (n, n) in place; the gain goes to ``K`` (n,).
@@ -154,7 +156,7 @@ def rls_update_inplace(theta: np.ndarray, P: np.ndarray, x: np.ndarray, y: float
                 trace_max, K, np.empty(work_size(n)))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
                active: bool, Q: np.ndarray, R: float, K: np.ndarray, work: np.ndarray) -> float:
     """Kalman filter for random-walk parameters: Joseph measurement update, then P + Q (n,)."""
@@ -173,7 +175,7 @@ def kalman_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, 
     return residual
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
              active: bool, forgetting: float, alpha: float, beta: float, delta: float,
              K: np.ndarray, work: np.ndarray) -> float:
@@ -198,7 +200,7 @@ def efra_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y:
     return residual
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def nlms_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
              active: bool, mu: float, eps: float, K: np.ndarray, work: np.ndarray) -> float:
     """Normalised gradient: theta += mu X e / (eps + X^T X); P is the step matrix."""
@@ -217,7 +219,7 @@ def nlms_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y:
     return residual
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _cholesky(A: np.ndarray, L: np.ndarray, n: int) -> bool:
     """Lower Cholesky factor of the symmetric n x n A into L; False when A is not positive
     definite."""
@@ -238,7 +240,7 @@ def _cholesky(A: np.ndarray, L: np.ndarray, n: int) -> bool:
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _positive_definite(P: np.ndarray, r: int, n: int, work: np.ndarray) -> bool:
     """Whether row r of P is positive definite: the pivots of its LDL^T factorisation are > 0
     (the test a Cholesky factorisation makes, without its square roots)."""
@@ -258,7 +260,7 @@ def _positive_definite(P: np.ndarray, r: int, n: int, work: np.ndarray) -> bool:
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def window_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: float,
                active: bool, bx: np.ndarray, by: np.ndarray, N: int, pos: int,
                theta_prior: np.ndarray, p0: float, K: np.ndarray,
@@ -329,7 +331,7 @@ def window_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, 
     return residual, pos
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _over(P: np.ndarray, r: int, n: int, trace_max: float, p_min: float) -> bool:
     """Whether row r's trace passes the bound or its smallest diagonal entry the floor."""
     trace = 0.0
@@ -342,7 +344,7 @@ def _over(P: np.ndarray, r: int, n: int, trace_max: float, p_min: float) -> bool
     return trace > trace_max or (p_min > 0.0 and low < p_min * n)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def bound_trace_rows(P: np.ndarray, n: int, trace_max: float, p_min: float,
                      work: np.ndarray) -> None:
     """The windup bound of exponential forgetting over the rows of ``P`` (first n x n), in place.
@@ -391,7 +393,7 @@ ROW_RLS, ROW_KALMAN, ROW_EFRA, ROW_NLMS = 0, 1, 2, 3
 N_ROW_PAR = 7
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray,
                y: float, active: bool, par: np.ndarray, Q: np.ndarray, R: float, K: np.ndarray,
                work: np.ndarray) -> float:
@@ -411,7 +413,7 @@ def update_row(kind: int, theta: np.ndarray, P: np.ndarray, r: int, n: int, x: n
     return nlms_row(theta, P, r, n, x, y, active, par[5], par[6], K, work)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def update_rows(kind: int, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                 active: np.ndarray, par: np.ndarray, Q: np.ndarray, R: np.ndarray,
                 K: np.ndarray, residual: np.ndarray) -> None:
@@ -424,7 +426,7 @@ def update_rows(kind: int, theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: n
                                  K[r], work)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def window_rows(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                 active: np.ndarray, bx: np.ndarray, by: np.ndarray, pos: np.ndarray,
                 theta_prior: np.ndarray, p0: float, K: np.ndarray, residual: np.ndarray) -> None:
@@ -437,8 +439,103 @@ def window_rows(theta: np.ndarray, P: np.ndarray, X: np.ndarray, y: np.ndarray,
                                          by.shape[1], pos[r], theta_prior[r], p0, K[r], work)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def bound_trace_batch(P: np.ndarray, trace_max: float, p_min: float) -> None:
     """:func:`bound_trace_rows` over a whole (c, n, n) stack, with its own scratch space."""
     n = P.shape[1]
     bound_trace_rows(P, n, trace_max, p_min, np.empty(work_size(n)))
+
+
+# ------------------------------------------------------------------------------------------------
+# The engine's identification step: one dispatch from a method (its index in ESTIMATORS) to its
+# row function.
+# ------------------------------------------------------------------------------------------------
+RLS, FORGETTING, EFRA, KALMAN, WINDOW, NLMS = (ESTIMATORS.index(k) for k in (
+    "rls", "forgetting", "efra", "kalman", "window", "nlms"))
+#: The methods whose covariance gets the trace bound after each update: the windup bound on
+#: unexcited directions (it binds under forgetting and for the Kalman filter's random walk) and
+#: a floor far below any variance the data can produce, against rounding.
+TRACE_BOUNDED: frozenset[str] = frozenset({"rls", "forgetting", "kalman"})
+_BOUNDED = tuple(k in TRACE_BOUNDED for k in ESTIMATORS)
+NLMS_EPS = 1e-9  # the NLMS step's regularisation of X^T X
+
+
+@jit
+def estimate(kind: int, theta: np.ndarray, P: np.ndarray, c: int, n: int, x: np.ndarray,
+             y: float, active: bool, fp: np.ndarray, window: tuple, K: np.ndarray,
+             work: np.ndarray) -> tuple[float, int]:
+    """Row ``c``'s update by method ``kind`` (an index of ``ESTIMATORS``) with the flight's
+    parameters ``fp``; returns the residual and the window's next write slot.
+
+    ``window`` is (bx, by, length, pos, prior) for the sliding window, ignored otherwise.
+    """
+    if kind == WINDOW:
+        bx, by, length, pos, prior = window
+        return window_row(theta, P, c, n, x, y, active, bx, by, length, pos, prior, fp[FP.p0],
+                          K, work)
+    if kind in (RLS, FORGETTING):
+        lam = 1.0 if kind == RLS else fp[FP.forgetting]
+        if n == 4:  # the paper's case with n a constant: LLVM unrolls the row's loops
+            return rls_row(theta, P, c, 4, x, y, active, lam, np.inf, K, work), 0
+        return rls_row(theta, P, c, n, x, y, active, lam, np.inf, K, work), 0
+    if kind == KALMAN:
+        return kalman_row(theta, P, c, n, x, y, active, fp[FP.kalman_q:FP.kalman_q + n],
+                          fp[FP.kalman_r + c], K, work), 0
+    if kind == EFRA:
+        return efra_row(theta, P, c, n, x, y, active, fp[FP.forgetting], fp[FP.efra_alpha],
+                        fp[FP.efra_beta], fp[FP.efra_delta], K, work), 0
+    return nlms_row(theta, P, c, n, x, y, active, fp[FP.nlms_step], NLMS_EPS, K, work), 0
+
+
+@jit
+def prefilter(pf: np.ndarray, z1: np.ndarray, z2: np.ndarray, i: int, v: float) -> float:
+    """One step of the identification prefilter (second order, transposed direct form II) of
+    signal ``i``; ``pf`` is (b0, b1, b2, a1, a2), ``z1``, ``z2`` the states."""
+    out = pf[0] * v + z1[i]
+    z1[i] = pf[1] * v - pf[3] * out + z2[i]
+    z2[i] = pf[2] * v - pf[4] * out
+    return out
+
+
+@jit
+def prefilter_start(pf: np.ndarray, z1: np.ndarray, z2: np.ndarray, i: int, v: float) -> None:
+    """Signal ``i``'s prefilter states at rest at the value ``v`` (a unit DC gain)."""
+    z1[i] = v * (1.0 - pf[0])
+    z2[i] = v * (pf[2] - pf[4])
+
+
+@jit
+def regression(X: np.ndarray, c: int, n: int, b0: float, y: float, x: np.ndarray) -> float:
+    """Channel ``c``'s normalised regressor into ``x`` and its target.
+
+    ``X[c]`` holds (y(k-1), y(k-2), u(k-1), u(k-2)). arx4 (n = 4) regresses y(k) on all four,
+    the inputs scaled by b0 (theta = (-a1, -a2, b1/b0, b2/b0)); known-a (n = 2) regresses
+    y(k) - 2 y(k-1) + y(k-2) on the inputs alone.
+    """
+    if n == 4:
+        x[0], x[1] = X[c, 0], X[c, 1]
+        x[2], x[3] = X[c, 2] * b0, X[c, 3] * b0
+        return y
+    x[0], x[1] = X[c, 2] * b0, X[c, 3] * b0
+    return y - 2.0 * X[c, 0] + X[c, 1]
+
+
+@jit
+def physical(theta: np.ndarray, c: int, n: int, b0: float, out: np.ndarray) -> None:
+    """Channel ``c``'s physical (-a1, -a2, b1, b2) from the normalised estimate into ``out``."""
+    if n == 4:
+        out[0], out[1] = theta[c, 0], theta[c, 1]
+        out[2], out[3] = theta[c, 2] * b0, theta[c, 3] * b0
+    else:
+        out[0], out[1] = 2.0, -1.0
+        out[2], out[3] = theta[c, 0] * b0, theta[c, 1] * b0
+
+
+@jit
+def bound(kind: int, P: np.ndarray, n: int, fp: np.ndarray, work: np.ndarray) -> None:
+    """The trace bound of the methods in :data:`TRACE_BOUNDED`, on every channel."""
+    if _BOUNDED[kind]:
+        if n == 4:  # a constant n again, for the same reason
+            bound_trace_rows(P, 4, fp[FP.trace_max], fp[FP.trace_min], work)
+        else:
+            bound_trace_rows(P, n, fp[FP.trace_max], fp[FP.trace_min], work)
