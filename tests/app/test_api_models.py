@@ -9,7 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
 
-from app.control import live_config
+from app.control import Control, live_config
 from app.main import create_app
 from app.models import Params, ParamsPatch, SetMessage, params_patch_openapi
 from app.schemas import SPEED_MAX, SPEED_MIN
@@ -115,3 +115,19 @@ def test_set_message_model() -> None:
     assert msg.params.noise_deg == 1.0  # type: ignore[attr-defined]
     with pytest.raises(ValidationError):
         SetMessage.model_validate({"type": "set", "params": {"noise_deg": math.inf}})
+
+
+def test_the_patch_body_is_required_json_with_its_example_beside_the_schema() -> None:
+    """The documented body of ``PATCH /api/params`` is required, JSON, carries its example
+    outside the schema, and that example is a change the live flight accepts."""
+    body = params_patch_openapi()["requestBody"]
+    assert body["required"] is True
+    assert list(body["content"]) == ["application/json"]
+    content = body["content"]["application/json"]
+    schema = ParamsPatch.model_json_schema()
+    example = schema.pop("example")
+    assert content == {"schema": schema, "example": example}
+    assert "example" not in content["schema"]
+    control = Control()
+    control.apply(content["example"])
+    assert {k: control.params()[k] for k in example} == example

@@ -319,3 +319,96 @@ def test_bound_trace_resets_only_the_unexcited_directions() -> None:
     # A matrix made indefinite by rounding is repaired up to the floor.
     bad = (V * np.array([-1e-9, 1.0, 10.0])) @ V.T
     assert np.linalg.eigvalsh(bound_trace(bad[None], 1e3, 1e-8)[0]).min() >= 1e-8 * (1 - 1e-6)
+
+
+# -- inputs of any real type; EFRA's level and the window's residual --------------------------------
+def _integer_samples(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer regressors and integer outputs of y = x . (1, -2, 3)."""
+    X = np.random.default_rng(11).integers(-5, 6, size=(n, 3))
+    return X, X @ np.array([1, -2, 3])
+
+
+def _plackett(theta0: object, to_x: object, to_y: object) -> list[np.ndarray]:
+    X, Y = _integer_samples(60)
+    rls = PlackettRLS(3, theta0=theta0, forgetting=0.98)
+    assert rls.theta.dtype == np.float64  # a float estimate from the start, never truncated
+    for x, y in zip(X, Y, strict=True):
+        rls.update(to_x(x), to_y(y))  # type: ignore[operator]
+    return [rls.theta, rls.P]
+
+
+def _batch(step: str, X: np.ndarray, Q: object = 0.25) -> list[np.ndarray]:
+    rng = np.random.default_rng(7)
+    c, n = 3, 4
+    theta, P = rng.normal(size=(c, n)), np.stack([np.eye(n) * 10.0] * c)
+    y, act = rng.normal(size=c), np.ones(c, dtype=bool)
+    if step == "rls":
+        out = rls_step(theta, P, X, y, act, 0.99)
+    elif step == "nlms":
+        out = nlms_step(theta, P, X, y, act, 0.5)
+    else:
+        out = kalman_step(theta, P, X, y, act, Q, 2.0)
+    return [out.theta, out.P, out.residual]
+
+
+_X_BATCH = (np.random.default_rng(8).normal(size=(3, 4)) * 1e3).astype(np.float32)
+
+
+def _plackett_pair(theta0: object, to_x: object, to_y: object) -> tuple[object, object]:
+    """PlackettRLS fed as given, and fed the float64 values of the same inputs."""
+    return (lambda: _plackett(theta0, to_x, to_y),
+            lambda: _plackett(np.asarray(theta0, dtype=float),
+                              lambda x: np.asarray(to_x(x), dtype=float),  # type: ignore[operator]
+                              lambda y: float(to_y(y))))  # type: ignore[operator]
+
+
+#: Entry point -> (its result for inputs of another real type, its result for their float64
+#: values). Integers, float32 and long double are all read as doubles: the same bits.
+_AS_DOUBLE = {
+    "PlackettRLS, integer lists": _plackett_pair([1, 0, -2], lambda x: [int(v) for v in x], int),
+    "PlackettRLS, integer arrays": _plackett_pair(np.array([1, 0, -2]), np.asarray, np.int64),
+    "PlackettRLS, float32 regressors": _plackett_pair(
+        [1.0, 0.0, -2.0], lambda x: (x * 0.1).astype(np.float32), float),
+    "rls_step, float32 regressors": (
+        lambda: _batch("rls", _X_BATCH), lambda: _batch("rls", _X_BATCH.astype(float))),
+    "nlms_step, float32 regressors": (
+        lambda: _batch("nlms", _X_BATCH), lambda: _batch("nlms", _X_BATCH.astype(float))),
+    "kalman_step, long double Q": (
+        lambda: _batch("kalman", _X_BATCH.astype(float), np.longdouble(0.25)),
+        lambda: _batch("kalman", _X_BATCH.astype(float))),
+    "kalman_step, float32 Q": (
+        lambda: _batch("kalman", _X_BATCH.astype(float), np.float32(0.25)),
+        lambda: _batch("kalman", _X_BATCH.astype(float))),
+    "kalman_step, float32 Q per parameter": (
+        lambda: _batch("kalman", _X_BATCH.astype(float), np.full(4, 0.25, dtype=np.float32)),
+        lambda: _batch("kalman", _X_BATCH.astype(float))),
+}
+
+
+@pytest.mark.parametrize("entry", sorted(_AS_DOUBLE))
+def test_any_real_input_is_read_as_double(entry: str) -> None:
+    given, as_double = _AS_DOUBLE[entry]
+    for got, want in zip(given(), as_double(), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize(("forgetting", "beta", "delta"), [
+    (0.9, 1e-6, 1e-4), (0.99, 1e-3, 1e-2), (1.0, 1e-6, 1e-4), (0.5, 0.0, 1.0)])
+def test_efras_level_without_excitation_is_the_positive_root(forgetting: float, beta: float,
+                                                             delta: float) -> None:
+    """delta p^2 - eta p - beta = 0 with eta = 1/lambda - 1; no delta, no level."""
+    p = efra_steady_p(forgetting, beta, delta)
+    eta = 1.0 / forgetting - 1.0
+    assert p >= 0.0
+    assert delta * p * p - eta * p - beta == pytest.approx(0.0, abs=1e-12 * max(1.0, p * p))
+    assert efra_steady_p(forgetting, beta, 0.0) == math.inf
+
+
+def test_the_window_estimator_reports_the_a_priori_residual() -> None:
+    theta, P = np.array([[1.0, 2.0]]), 100.0 * np.eye(2)[None]
+    buf = window_buffer(1, 2, 5)
+    X, y = np.array([[1.0, 1.0]]), np.array([5.0])
+    step, buf = window_step(theta, P, X, y, np.array([True]), buf, np.zeros(2), 100.0)
+    assert step.residual.shape == (1,) and step.residual[0] == 5.0 - 3.0
+    step, _ = window_step(step.theta, step.P, X, y, np.array([True]), buf, np.zeros(2), 100.0)
+    assert step.residual[0] == pytest.approx(5.0 - float(X[0] @ step.theta[0]), abs=0.5)

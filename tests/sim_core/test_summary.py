@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from sim_core import Simulation, scenarios
 from sim_core.params import CHANNELS, SimConfig
 from sim_core.summary import fault_counts, rms, summarize
 from sim_core.telemetry import FAULT_BITS, field_names
@@ -142,3 +143,61 @@ def test_twin_block_only_with_fixed_columns() -> None:
 def test_rms_helper() -> None:
     assert rms(np.array([3.0, -3.0, 3.0])) == pytest.approx(3.0)
     assert rms(np.array([])) is None
+
+
+# -- edges: one sample, integers, an empty run, and the twin's block of a real flight ------------
+def test_rms_of_one_sample_and_of_integers() -> None:
+    assert rms(np.array([3.0])) == 3.0
+    assert rms(np.array([-2.0])) == 2.0
+    assert rms(np.array([], dtype=float)) is None
+    big = np.array([2**32, -(2**32)], dtype=np.int64)  # squares overflow int64
+    assert rms(big) == pytest.approx(2.0**32, rel=1e-12)
+
+
+def test_fault_counts_of_integer_and_nan_columns() -> None:
+    ints = fault_counts(np.array([0, 1, 3, 1], dtype=np.int64))
+    floats = fault_counts(np.array([0.0, 1.0, 3.0, 1.0]))
+    assert ints == floats
+    assert fault_counts(np.array([math.nan, 1.0])) == fault_counts(np.array([0.0, 1.0]))
+
+
+def _flown_columns(sim: Simulation, rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {n: rows[:, i] for i, n in enumerate(sim.field_names)}
+
+
+def test_summary_of_a_one_frame_run_has_its_final_values() -> None:
+    sim = Simulation(scenarios.get("paper"), seed=0)
+    cols = _flown_columns(sim, sim.run(1))
+    out = summarize(cols, sim.config)
+    assert out["final_mass_kg"] == pytest.approx(float(cols["mass_kg"][0]))
+    assert out["roll"]["final_M"] == pytest.approx(float(cols["M_roll"][0]))
+    assert out["duration_s"] == pytest.approx(sim.config.sample_time_s)
+
+
+def test_summary_of_an_empty_run() -> None:
+    sim = Simulation(scenarios.get("paper"), seed=0)
+    cols = {n: np.array([], dtype=float) for n in sim.field_names}
+    out = summarize(cols, sim.config)
+    assert out["duration_s"] == 0.0
+    assert out["final_mass_kg"] is None and out["roll"]["rms_error"] is None
+    assert out["roll"]["median_M_rel_error"] is None
+
+
+def test_twin_block_is_the_main_block_of_the_same_columns() -> None:
+    config = scenarios.get("paper")
+    sim = Simulation(config, seed=0)
+    rows = sim.run(400)  # 8 s: some frames inside the 5 s transient, some after
+    cols = _flown_columns(sim, rows)
+    main = {n: c for n, c in cols.items() if not n.startswith("twin_")}
+    both = {**main, **{"twin_" + n: c for n, c in main.items() if n != "t_s"}}
+    out = summarize(both, sim.config)
+    alone = summarize(main, sim.config)
+    assert "fixed" in out and "fixed" not in alone
+    fixed = out.pop("fixed")
+    assert out == alone
+    for key, block in fixed.items():
+        assert block == alone[key], key
+    # The transient is left out of the tracking error.
+    t = main["t_s"]
+    err = main["roll"] - main["roll_ref"]
+    assert out["roll"]["rms_error"] == pytest.approx(float(np.sqrt(np.mean(err[t > 5.0] ** 2))))
