@@ -4,7 +4,8 @@ fly as the plain Python reference (``reference_sim.ReferenceSimulation``) does.
 Within :data:`TOLERANCE` of each field's range, frame by frame, for every preset, across every
 kind of mid-run change a student can make (estimator method, structure, prefilter, window, plant
 switch both ways, the twin on, off and on again, its control, wind, turbulence, noise, dither,
-vehicle, tether, gains), across random sequences of changes drawn from the parameter declarations, and over a simulated hour.
+vehicle, tether, gains), across random sequences of changes drawn from the parameter
+declarations, and over a simulated hour.
 """
 
 from __future__ import annotations
