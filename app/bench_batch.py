@@ -24,8 +24,6 @@ from sim_core.params import SimConfig, apply_changes
 #: Members and simulated seconds per timed batch: large N fly shorter, to keep the bench short.
 PLAN: tuple[tuple[int, float], ...] = ((1, 80.0), (100, 80.0), (1000, 20.0), (10000, 10.0))
 RSS_MEMBERS, RSS_DURATION_S = 10_000, 80.0
-#: The peer figure of issue 8 (RotorPy's batched torch engine, one core, N = 100).
-ROTORPY_FLIGHT_S_PER_S = 119.0
 
 
 def cases() -> list[tuple[str, SimConfig]]:
@@ -89,8 +87,6 @@ def run(emit: Callable[[str], None] = print, plan: Sequence[tuple[int, float]] =
                  f"flight; wall {wall:.2f} s)")
             if n == 1:
                 emit(f"  single flight: {per_wall:,.0f}x real time, with its twin")
-    emit(f"for comparison (issue 8): RotorPy batched torch, N = 100: "
-         f"{ROTORPY_FLIGHT_S_PER_S:.0f} flight-s/s")
     if rss:
         r = peak_rss_mib()
         figures["rss"] = r

@@ -52,7 +52,7 @@ EQUIVALENTS = ROOT / "tests" / "mutation_equivalents.txt"
 SAMPLE = ROOT / "build" / "mutation-sample.txt"
 MUTMUT = Path(sys.executable).with_name("mutmut")
 LINE = re.compile(r"^\s*(\S+): (.+?)\s*$")
-SCOPE = ("sim_core/ (but rls_kernel, batch, batch_kernel, sweep), app/routes/deps.py, "
+SCOPE = ("sim_core/ (but the compiled functions, batch, sweep), app/routes/deps.py, "
          "app/settings.py, app/schemas.py, app/models.py, app/control.py")
 
 #: Functions called only at import, by mutmut function name -> where and what checks the result.

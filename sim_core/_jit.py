@@ -48,4 +48,11 @@ def jit(fn):
     return njit(cache=True, nogil=True, error_model="numpy")(fn)
 
 
-__all__ = ["SOURCES", "cache_dir", "jit", "source_hash"]
+def jit_inline(fn):
+    """:func:`jit`, inlined into its callers by numba itself: a step of the engine's loop. Each
+    call of a compiled function that takes arrays costs their reference counts (atomic
+    operations), which LLVM's inlining leaves in place; numba's does not."""
+    return njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+
+
+__all__ = ["SOURCES", "cache_dir", "jit", "jit_inline", "source_hash"]

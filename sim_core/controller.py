@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit_inline
 from .layout import FP, SF
 from .params import PIDAGains
 
@@ -52,7 +52,7 @@ def pid_coefficients(gains: PIDAGains, T_s: float) -> tuple[float, ...]:
 
 
 
-@jit
+@jit_inline
 def pid_a(sf: np.ndarray, fp: np.ndarray, c: int, e: float, hold: bool) -> float:
     """Channel ``c``'s PID-A output Gc (eq. 23) for the error ``e``, one sample on.
 
@@ -76,7 +76,7 @@ def pid_a(sf: np.ndarray, fp: np.ndarray, c: int, e: float, hold: bool) -> float
     return fp[FP.Kp] * e + fp[FP.Ki] * integral + fp[FP.Kd] * ed + fp[FP.Ka] * edd
 
 
-@jit
+@jit_inline
 def adaptive_M(b_hat: float, M_prev: float, M_nom: float, fp: np.ndarray) -> tuple[float, bool]:
     """The adaptive gain M = (T^2/2) / b_hat, and whether the band set it.
 

@@ -21,10 +21,9 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, jit_inline
 from .controller import adaptive_M, pid_a
 from .estimator_rows import (
-    WINDOW,
     bound,
     estimate,
     physical,
@@ -42,11 +41,13 @@ from .telemetry import FAULT_ATTITUDE, FAULT_BAND, FAULT_GROUND, FAULT_NAN, FAUL
 from .tether import carried_mass_kg, straight_length_m
 from .wind import wind_step
 
-#: A flight's scratch space within a step (floats; the flags are 0 or 1).
+#: A flight's scalars within a step, by name (the flags are 0 or 1). The vectors that compiled
+#: functions take as arrays (the gains K, the inputs, the rotor speeds, the estimator's and the
+#: integrator's scratch) are arrays of their own, made once per call: a slice taken every step
+#: costs a reference count, which was a third of a step.
 SCRATCH = Layout("scratch", [
-    ("y_true", 4), ("y_meas", 4), ("K", 4), ("y_id", 4), ("u_id", 4), ("x", 4), ("gain", 4),
-    ("theta_phys", 16), ("u_cmd", 4), ("omega", 4), ("u", 4), ("active", 4), ("clipped", 4),
-    ("band_hit", 4), ("geometry", 6), ("wind", 3), ("rk4", 60), ("work", work_size(4)),
+    ("y_true", 4), ("y_meas", 4), ("y_id", 4), ("u_id", 4), ("theta_phys", 16), ("active", 4),
+    ("clipped", 4), ("band_hit", 4), ("geometry", 6),
 ])
 W, N_SCRATCH = SCRATCH.at, SCRATCH.size
 HALF_PI = math.pi / 2
@@ -62,13 +63,15 @@ def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: n
     (M, n, 4) the PRBS values; writes ``refs_out`` (M, n, 4) and ``wind_out`` (M, n, 3).
     """
     for m in range(mp.shape[0]):
+        p, st, refs, winds, draws = mp[m], me[m], refs_out[m], wind_out[m], normals[m]
+        table = tables[int(p[MP.table])]
         for j in range(n):
-            t = (k0 + j) * mp[m, MP.T_s]
-            references(mp[m], t, refs_out[m, j])
-            h = max(refs_out[m, j, 3], 0.0)  # the wind sees the reference altitude, undithered
+            t = (k0 + j) * p[MP.T_s]
+            references(p, t, refs, j)
+            h = max(refs[j, 3], 0.0)  # the wind sees the reference altitude, undithered
             for c in range(4):
-                refs_out[m, j, c] += dither[m, j, c]
-            wind_step(mp[m], me[m], tables, t, h, normals[m, j], wind_out[m, j])
+                refs[j, c] += dither[m, j, c]
+            wind_step(p, st, table, t, h, draws, winds, j)
 
 
 @jit
@@ -98,11 +101,13 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
     """
     n_rec = rec.shape[0] if rec_every > 0 else 0
     w = np.empty(N_SCRATCH)
+    bufs = (np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(3), np.empty(4),
+            np.empty(4), np.empty(work_size(4)), np.empty(60))
     for f in range(fp.shape[0]):
         m = ip[f, IP.member]
         _fly(k0, n, fp[f], ip[f], sf[f], si[f], theta[f], P[f], bx[f], by[f], refs[m], noise[m],
              wind[m], ac[f], hist[f], transient_s, rec[f] if f < n_rec else rec[0],
-             rec_every if f < n_rec else 0, k_base, w)
+             rec_every if f < n_rec else 0, k_base, w, bufs)
 
 
 @jit
@@ -123,98 +128,96 @@ def fly_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarra
 def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray,
          theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray, refs: np.ndarray,
          noise: np.ndarray, wind: np.ndarray, ac: np.ndarray, hist: np.ndarray,
-         transient_s: float, rec: np.ndarray, rec_every: int, k_base: int,
-         w: np.ndarray) -> None:
+         transient_s: float, rec: np.ndarray, rec_every: int, k_base: int, w: np.ndarray,
+         bufs: tuple) -> None:
     """One flight through ``n_steps`` steps, one line per concern."""
+    K, u_cmd, omega, u, rel, xr, gain, work, ws = bufs
+    x = sf[SF.x:SF.x + 12]
     for j in range(n_steps):
         k = k0 + j
-        finite, mass, length, omega_h = _sense(fp, ip, sf, noise[j], w)
-        _identify(k, fp, ip, sf, si, theta, P, bx, by, finite, w)
+        finite, mass, length, omega_h = _sense(fp, ip, sf, x, noise, j, w, K)
+        _identify(k, fp, ip, sf, si, theta, P, bx, by, finite, w, xr, gain, work)
         band = _adapt(k, fp, ip, sf, w)
-        _control(fp, sf, si, refs[j], finite, w)
-        saturated = _mix(fp, ip, sf, finite, omega_h, w)
-        ground = _advance(fp, ip, sf, wind[j], mass, w)
+        _control(fp, sf, si, refs, j, finite, w, u_cmd)
+        saturated = _mix(fp, ip, finite, omega_h, w, u_cmd, omega, u)
+        ground = _advance(fp, ip, sf, x, wind, j, mass, w, K, omega, u, rel, ws)
         fault = _faults(finite, saturated, ground, band, w)
-        _carry(ip, sf, si, ground, w)
-        _count(k, k - k_base, fp, sf, refs[j], fault, mass, transient_s, ac, hist, w)
+        _carry(ip, sf, si, ground, w, omega, u)
+        _count(k, k - k_base, fp, sf, refs, j, fault, mass, transient_s, ac, hist, w, K)
         if rec_every > 0 and (k - k_base) % rec_every == 0:
-            _record(rec[(k - k_base) // rec_every], fp, ip, sf, theta, P, refs[j], wind[j],
-                    mass, length, fault, w)
+            _record(rec[(k - k_base) // rec_every], fp, ip, sf, P, refs, wind, j, mass, length,
+                    fault, w, K, omega, u)
 
 
-@jit
-def _sense(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, noise: np.ndarray,
-           w: np.ndarray) -> tuple[bool, float, float, float]:
-    """The outputs, the geometry, the mass and the gains at the start of the step, and the
+@jit_inline
+def _sense(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, noise: np.ndarray,
+           j: int, w: np.ndarray, K: np.ndarray) -> tuple[bool, float, float, float]:
+    """The outputs, the geometry, the mass and the gains ``K`` at the start of the step, and the
     measurement; returns (finite, mass, tether length, hover speed)."""
-    y, geo = w[W.y_true:W.y_true + 4], w[W.geometry:W.geometry + 6]
+    y, geo = W.y_true, W.geometry
     if ip[IP.plant] == 0:
         for c in range(4):
-            y[c] = sf[SF.y + c]
-        geo[0], geo[1], geo[2] = sf[SF.horiz], -sf[SF.horiz + 1], sf[SF.y + 3]
-        geo[3], geo[4], geo[5] = sf[SF.horiz + 2], -sf[SF.horiz + 3], sf[SF.ydot + 3]
+            w[y + c] = sf[SF.y + c]
+        w[geo], w[geo + 1], w[geo + 2] = sf[SF.horiz], -sf[SF.horiz + 1], sf[SF.y + 3]
+        w[geo + 3], w[geo + 4], w[geo + 5] = sf[SF.horiz + 2], -sf[SF.horiz + 3], sf[SF.ydot + 3]
     else:
-        x = sf[SF.x:SF.x + 12]
-        y[0], y[1], y[2], y[3] = x[6], x[7], x[8], -x[2]
-        geo[0], geo[1], geo[2], geo[3], geo[4], geo[5] = x[0], -x[1], -x[2], x[3], -x[4], -x[5]
-    length = straight_length_m(geo[0] - fp[FP.anchor_x_m], geo[1] - fp[FP.anchor_y_m], geo[2])
+        w[y], w[y + 1], w[y + 2], w[y + 3] = x[6], x[7], x[8], -x[2]
+        for i in range(6):  # x y z vx vy vz in the world frame (x north, y west, z up)
+            w[geo + i] = x[i] if i % 3 == 0 else -x[i]
+    length = straight_length_m(w[geo] - fp[FP.anchor_x_m], w[geo + 1] - fp[FP.anchor_y_m],
+                               w[geo + 2])
     # The linear plant's mass follows the height (eq. 24 over the anchor), the nonlinear one the
     # tether's length.
     mass = carried_mass_kg(fp[FP.m0_kg], fp[FP.rho_kg_per_m],
-                           geo[2] if ip[IP.plant] == 0 else length)
+                           w[geo + 2] if ip[IP.plant] == 0 else length)
     omega_h = math.sqrt(mass * fp[FP.g_mps2] / (4.0 * fp[FP.thrust_coeff]))
+    total = 0.0
     for c in range(4):
-        w[W.K + c] = fp[FP.gain_coef + c] * omega_h / (mass if c == 3 else 1.0)
-        w[W.y_meas + c] = y[c] + noise[c]
-    finite = math.isfinite(y[0] + y[1] + y[2] + y[3])
-    if finite and ip[IP.plant] != 0:
-        finite = math.isfinite(np.sum(sf[SF.x:SF.x + 12]))
-    return finite, mass, length, omega_h
+        K[c] = fp[FP.gain_coef + c] * omega_h / (mass if c == 3 else 1.0)
+        w[W.y_meas + c] = w[y + c] + noise[j, c]
+        total += w[y + c]
+    if ip[IP.plant] != 0:
+        for i in range(12):
+            total += x[i]
+    return math.isfinite(total), mass, length, omega_h
 
 
-@jit
+@jit_inline
 def _identify(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray,
               theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray, finite: bool,
-              w: np.ndarray) -> None:
+              w: np.ndarray, xr: np.ndarray, gain: np.ndarray, work: np.ndarray) -> None:
     """Eq. 15's regressors on the prefiltered data, the estimator's update of every active
     channel, and the physical estimate."""
     n, kind = ip[IP.n_params], ip[IP.estimator]
-    z1, z2 = sf[SF.pf_z1:SF.pf_z1 + 8], sf[SF.pf_z2:SF.pf_z2 + 8]
-    pf = fp[FP.prefilter:FP.prefilter + 5]
     filtered = finite and ip[IP.prefilter] != 0
     if filtered and si[SI.pf_started] == 0:
         for c in range(4):
-            prefilter_start(pf, z1, z2, c, w[W.y_meas + c])
-            prefilter_start(pf, z1, z2, 4 + c, sf[SF.u_last + c])
+            prefilter_start(fp, sf, c, w[W.y_meas + c])
+            prefilter_start(fp, sf, 4 + c, sf[SF.u_last + c])
         si[SI.pf_started] = 1
-    X = sf[SF.regressors:SF.regressors + 16].reshape((4, 4))
     any_active = False
     for c in range(4):
+        X = SF.regressors + 4 * c  # y(k-1), y(k-2), u(k-1), u(k-2)
         y, u = w[W.y_meas + c], sf[SF.u_last + c]
-        w[W.y_id + c] = prefilter(pf, z1, z2, c, y) if filtered else y
-        w[W.u_id + c] = prefilter(pf, z1, z2, 4 + c, u) if filtered else u
-        X[c, 3], X[c, 2] = X[c, 2], w[W.u_id + c]
+        w[W.y_id + c] = prefilter(fp, sf, c, y) if filtered else y
+        w[W.u_id + c] = prefilter(fp, sf, 4 + c, u) if filtered else u
+        sf[X + 3], sf[X + 2] = sf[X + 2], w[W.u_id + c]
         active = finite and si[SI.freeze + c] == 0 and k >= 2
         w[W.active + c] = active
         any_active = any_active or active
     if any_active and ip[IP.identify] != 0:
-        x, gain, work = w[W.x:W.x + 4], w[W.gain:W.gain + 4], w[W.work:W.work + work_size(4)]
-        prior = sf[SF.prior:SF.prior + 16].reshape((4, 4))
         for c in range(4):
-            yn = regression(X, c, n, fp[FP.b0 + c], w[W.y_id + c], x)
-            window = (bx, by, ip[IP.window], si[SI.window_pos + c], prior[c])
-            res, pos = estimate(kind, theta, P, c, n, x, yn, w[W.active + c] != 0.0, fp, window,
-                                gain, work)
-            if kind == WINDOW:
-                si[SI.window_pos + c] = pos
-            sf[SF.residual + c] = res
+            yn = regression(sf, c, n, fp[FP.b0 + c], w[W.y_id + c], xr)
+            sf[SF.residual + c] = estimate(kind, theta, P, c, n, xr, yn, w[W.active + c] != 0.0,
+                                           fp, sf, si, bx, by, ip[IP.window], gain, work)
         bound(kind, P, n, fp, work)
     for c in range(4):
-        X[c, 1], X[c, 0] = X[c, 0], w[W.y_id + c]
-        physical(theta, c, n, fp[FP.b0 + c], w[W.theta_phys + 4 * c:W.theta_phys + 4 * c + 4])
+        X = SF.regressors + 4 * c
+        sf[X + 1], sf[X] = sf[X], w[W.y_id + c]
+        physical(theta, c, n, fp[FP.b0 + c], w, W.theta_phys + 4 * c)
 
 
-@jit
+@jit_inline
 def _adapt(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, w: np.ndarray) -> bool:
     """The adaptive gain M of every channel from the estimate; returns whether the band set
     any."""
@@ -232,29 +235,28 @@ def _adapt(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, w: np.ndarray
     return any_band
 
 
-@jit
-def _control(fp: np.ndarray, sf: np.ndarray, si: np.ndarray, refs: np.ndarray, finite: bool,
-             w: np.ndarray) -> None:
+@jit_inline
+def _control(fp: np.ndarray, sf: np.ndarray, si: np.ndarray, refs: np.ndarray, j: int,
+             finite: bool, w: np.ndarray, u_cmd: np.ndarray) -> None:
     """PID-A, eq. 23: u = Gc M on every channel, with the anti-windup hold."""
     if si[SI.pid_started] == 0:
         for c in range(4):
-            e = refs[c] - w[W.y_meas + c] if finite else 0.0
+            e = refs[j, c] - w[W.y_meas + c] if finite else 0.0
             sf[SF.e_f + c], sf[SF.e_prev + c] = e, e
         si[SI.pid_started] = 1
     total = 0.0
     for c in range(4):
-        e = refs[c] - w[W.y_meas + c] if finite else 0.0
+        e = refs[j, c] - w[W.y_meas + c] if finite else 0.0
         hold = si[SI.clipped + c] != 0 and np.sign(e) == np.sign(sf[SF.u_last + c])
-        w[W.u_cmd + c] = pid_a(sf, fp, c, e, hold) * sf[SF.M + c]
-        total += w[W.u_cmd + c]
+        u_cmd[c] = pid_a(sf, fp, c, e, hold) * sf[SF.M + c]
+        total += u_cmd[c]
     if not math.isfinite(total):
-        for c in range(4):
-            w[W.u_cmd + c] = 0.0
+        u_cmd[:] = 0.0
 
 
-@jit
-def _mix(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, finite: bool, omega_h: float,
-         w: np.ndarray) -> bool:
+@jit_inline
+def _mix(fp: np.ndarray, ip: np.ndarray, finite: bool, omega_h: float, w: np.ndarray,
+         u_cmd: np.ndarray, omega: np.ndarray, u: np.ndarray) -> bool:
     """The rotor speeds within the motor limits; returns whether anything saturated.
 
     The linear plant trims at the true mass's hover speed; the nonlinear one at the hover speed
@@ -264,34 +266,34 @@ def _mix(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, finite: bool, omega_h: 
     if ip[IP.plant] == 0:
         trim = omega_h
     else:
-        ym = w[W.y_meas:W.y_meas + 4]
-        tilt = max(math.cos(ym[0]) * math.cos(ym[1]), 0.5) if finite else 1.0
-        m_est = carried_mass_kg(fp[FP.m0_kg], fp[FP.rho_kg_per_m], ym[3] if finite else 0.0)
+        ym = W.y_meas
+        tilt = max(math.cos(w[ym]) * math.cos(w[ym + 1]), 0.5) if finite else 1.0
+        m_est = carried_mass_kg(fp[FP.m0_kg], fp[FP.rho_kg_per_m], w[ym + 3] if finite else 0.0)
         trim = math.sqrt(m_est * fp[FP.g_mps2] / (4.0 * fp[FP.thrust_coeff]) / tilt)
-    u_cmd, om, u = w[W.u_cmd:W.u_cmd + 4], w[W.omega:W.omega + 4], w[W.u:W.u + 4]
-    saturated = mix(trim, u_cmd, lo, hi, om, u) or not (lo <= trim <= hi)
+    saturated = mix(trim, u_cmd, lo, hi, omega, u) or not (lo <= trim <= hi)
     if saturated:  # the inputs the clipped speeds realise (MIX inverted)
-        u[0], u[1] = om[3] - om[1], om[0] - om[2]
-        u[2], u[3] = (om[0] + om[2]) - (om[1] + om[3]), (om[0] + om[1] + om[2] + om[3]) - 4 * trim
+        u[0], u[1] = omega[3] - omega[1], omega[0] - omega[2]
+        u[2] = (omega[0] + omega[2]) - (omega[1] + omega[3])
+        u[3] = (omega[0] + omega[1] + omega[2] + omega[3]) - 4.0 * trim
     for c in range(4):
         w[W.clipped + c] = saturated and abs(u[c] - u_cmd[c]) > 1e-9 * (1.0 + abs(u_cmd[c]))
     return saturated
 
 
-@jit
-def _advance(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, wind: np.ndarray, mass: float,
-             w: np.ndarray) -> bool:
+@jit_inline
+def _advance(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, wind: np.ndarray,
+             j: int, mass: float, w: np.ndarray, K: np.ndarray, omega: np.ndarray,
+             u: np.ndarray, rel: np.ndarray, ws: np.ndarray) -> bool:
     """The plant over the step with the inputs held; returns whether it is on the ground."""
-    T, rel = fp[FP.T_s], w[W.wind:W.wind + 3]
+    T = fp[FP.T_s]
     if ip[IP.plant] == 0:
         for i in range(3):
-            rel[i] = wind[i] - w[W.geometry + 3 + i]
+            rel[i] = wind[j, i] - w[W.geometry + 3 + i]
         drag = fp[FP.half_rho_cda] * math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2) / mass
-        return linear_step(sf, w[W.K:W.K + 4], w[W.u:W.u + 4], fp[FP.g_mps2], T, drag, rel)
-    x = sf[SF.x:SF.x + 12]
-    rel[0], rel[1], rel[2] = wind[0], -wind[1], -wind[2]  # the wind, NED
+        return linear_step(sf, K, u, fp[FP.g_mps2], T, drag, rel)
+    rel[0], rel[1], rel[2] = wind[j, 0], -wind[j, 1], -wind[j, 2]  # the wind, NED
     n_sub = ip[IP.substeps]
-    if not rk4(x, w[W.omega:W.omega + 4], fp, rel, T / n_sub, n_sub, w[W.rk4:W.rk4 + 60]):
+    if not rk4(x, omega, fp, rel, T / n_sub, n_sub, ws):
         x[:] = np.nan
     if x[2] > 0.0:
         x[2], x[5] = 0.0, min(x[5], 0.0)
@@ -299,7 +301,7 @@ def _advance(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, wind: np.ndarray, m
     return False
 
 
-@jit
+@jit_inline
 def _faults(finite: bool, saturated: bool, ground: bool, band: bool, w: np.ndarray) -> int:
     """The step's fault bits (:data:`sim_core.telemetry.FAULT_BITS`)."""
     upset = abs(w[W.y_true]) > HALF_PI or abs(w[W.y_true + 1]) > HALF_PI
@@ -308,31 +310,32 @@ def _faults(finite: bool, saturated: bool, ground: bool, band: bool, w: np.ndarr
             | (FAULT_BAND if band else 0))
 
 
-@jit
-def _carry(ip: np.ndarray, sf: np.ndarray, si: np.ndarray, ground: bool, w: np.ndarray) -> None:
+@jit_inline
+def _carry(ip: np.ndarray, sf: np.ndarray, si: np.ndarray, ground: bool, w: np.ndarray,
+           omega: np.ndarray, u: np.ndarray) -> None:
     """What the next step needs: the freezes, flags, inputs and rotor speeds."""
     for c in range(4):
         clipped = w[W.clipped + c] != 0.0
         si[SI.freeze + c] = ip[IP.hold_steps] if clipped else max(si[SI.freeze + c] - 1, 0)
         si[SI.clipped + c] = clipped
         si[SI.band + c] = w[W.band_hit + c] != 0.0
-        sf[SF.u_last + c] = w[W.u + c]
-        sf[SF.omega + c] = w[W.omega + c]
+        sf[SF.u_last + c] = u[c]
+        sf[SF.omega + c] = omega[c]
     if ground:  # touching the ground breaks the altitude model
         si[SI.freeze + 3] = ip[IP.hold_steps]
 
 
-@jit
-def _count(k: int, row: int, fp: np.ndarray, sf: np.ndarray, refs: np.ndarray, fault: int,
-           mass: float, transient_s: float, ac: np.ndarray, hist: np.ndarray,
-           w: np.ndarray) -> None:
+@jit_inline
+def _count(k: int, row: int, fp: np.ndarray, sf: np.ndarray, refs: np.ndarray, j: int,
+           fault: int, mass: float, transient_s: float, ac: np.ndarray, hist: np.ndarray,
+           w: np.ndarray, K: np.ndarray) -> None:
     """The metrics: tracking error after the transient, |M/M* - 1|, faults, the final mass."""
     if k * fp[FP.T_s] > transient_s:
         for c in range(4):
-            ac[AC.sumsq + c] += (w[W.y_true + c] - refs[c]) ** 2
+            ac[AC.sumsq + c] += (w[W.y_true + c] - refs[j, c]) ** 2
         ac[AC.count] += 1.0
     for c in range(4):
-        hist[row, c] = abs(sf[SF.M + c] * w[W.K + c] - 1.0)
+        hist[row, c] = abs(sf[SF.M + c] * K[c] - 1.0)
     ac[AC.fault_frames] += fault != 0
     ac[AC.saturated_frames] += (fault & FAULT_SATURATION) != 0
     if fault & (FAULT_NAN | FAULT_ATTITUDE):
@@ -341,30 +344,32 @@ def _count(k: int, row: int, fp: np.ndarray, sf: np.ndarray, refs: np.ndarray, f
 
 
 @jit
-def _record(r: np.ndarray, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, theta: np.ndarray,
-            P: np.ndarray, refs: np.ndarray, wind: np.ndarray, mass: float, length: float,
-            fault: int, w: np.ndarray) -> None:
+def _record(r: np.ndarray, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, P: np.ndarray,
+            refs: np.ndarray, wind: np.ndarray, j: int, mass: float, length: float, fault: int,
+            w: np.ndarray, K: np.ndarray, omega: np.ndarray, u: np.ndarray) -> None:
     """The step's frame, telemetry's flight fields by name."""
     rho = fp[FP.rho_kg_per_m]
     r[FR.mass_kg], r[FR.tether_length_m], r[FR.tether_density_kg_per_m] = mass, length, rho
     r[FR.tether_force_N], r[FR.fault] = rho * fp[FP.g_mps2] * length, fault
     for i in range(4):
-        r[FR.omega_1_radps + i] = w[W.omega + i]
+        r[FR.omega_1_radps + i] = omega[i]
     for i in range(6):
         r[FR.x_m + i] = w[W.geometry + i]  # x y z vx vy vz
     for i in range(3):
-        r[FR.wind_x_mps + i] = wind[i]
+        r[FR.wind_x_mps + i] = wind[j, i]
     T, n = fp[FP.T_s], ip[IP.n_params]
     for c in range(4):
         th = W.theta_phys + 4 * c
-        r[FRAME_CH.y[c]], r[FRAME_CH.ref[c]] = w[W.y_true + c], refs[c]
-        r[FRAME_CH.meas[c]], r[FRAME_CH.u[c]] = w[W.y_meas + c], w[W.u + c]
+        r[FRAME_CH.y[c]], r[FRAME_CH.ref[c]] = w[W.y_true + c], refs[j, c]
+        r[FRAME_CH.meas[c]], r[FRAME_CH.u[c]] = w[W.y_meas + c], u[c]
         r[FRAME_CH.a1[c]], r[FRAME_CH.a2[c]] = -w[th], -w[th + 1]
         r[FRAME_CH.b1[c]], r[FRAME_CH.b2[c]] = w[th + 2], w[th + 3]
-        r[FRAME_CH.b1_model[c]] = w[W.K + c] * (T * T / 2.0)
-        r[FRAME_CH.M[c]], r[FRAME_CH.M_ideal[c]] = sf[SF.M + c], 1.0 / w[W.K + c]
-        r[FRAME_CH.trace_P[c]] = np.trace(P[c, :n, :n])
-        r[FRAME_CH.residual[c]] = sf[SF.residual + c]
+        r[FRAME_CH.b1_model[c]] = K[c] * (T * T / 2.0)
+        r[FRAME_CH.M[c]], r[FRAME_CH.M_ideal[c]] = sf[SF.M + c], 1.0 / K[c]
+        trace = 0.0
+        for i in range(n):
+            trace += P[c, i, i]
+        r[FRAME_CH.trace_P[c]], r[FRAME_CH.residual[c]] = trace, sf[SF.residual + c]
         r[FRAME_CH.band_hit[c]] = w[W.band_hit + c]
         r[FRAME_CH.frozen[c]] = 1.0 - w[W.active + c]
 

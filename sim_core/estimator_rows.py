@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import jit
-from .layout import FP
+from ._jit import jit, jit_inline
+from .layout import FP, SF, SI
 from .params import ESTIMATORS
 
 # Layout of ``work`` for n parameters: three vectors of n, then matrices of n x n at
@@ -460,78 +460,85 @@ _BOUNDED = tuple(k in TRACE_BOUNDED for k in ESTIMATORS)
 NLMS_EPS = 1e-9  # the NLMS step's regularisation of X^T X
 
 
-@jit
+@jit_inline
 def estimate(kind: int, theta: np.ndarray, P: np.ndarray, c: int, n: int, x: np.ndarray,
-             y: float, active: bool, fp: np.ndarray, window: tuple, K: np.ndarray,
-             work: np.ndarray) -> tuple[float, int]:
+             y: float, active: bool, fp: np.ndarray, sf: np.ndarray, si: np.ndarray,
+             bx: np.ndarray, by: np.ndarray, length: int, K: np.ndarray,
+             work: np.ndarray) -> float:
     """Row ``c``'s update by method ``kind`` (an index of ``ESTIMATORS``) with the flight's
-    parameters ``fp``; returns the residual and the window's next write slot.
+    parameters ``fp``; returns the residual.
 
-    ``window`` is (bx, by, length, pos, prior) for the sliding window, ignored otherwise.
+    The sliding window (``length`` samples in ``bx``, ``by``) takes its prior from the flight's
+    state ``sf`` and keeps its write slot in its flags ``si``.
     """
     if kind == WINDOW:
-        bx, by, length, pos, prior = window
-        return window_row(theta, P, c, n, x, y, active, bx, by, length, pos, prior, fp[FP.p0],
-                          K, work)
+        prior = sf[SF.prior + 4 * c:SF.prior + 4 * c + n]
+        res, si[SI.window_pos + c] = window_row(theta, P, c, n, x, y, active, bx, by, length,
+                                                si[SI.window_pos + c], prior, fp[FP.p0], K, work)
+        return res
     if kind in (RLS, FORGETTING):
         lam = 1.0 if kind == RLS else fp[FP.forgetting]
         if n == 4:  # the paper's case with n a constant: LLVM unrolls the row's loops
-            return rls_row(theta, P, c, 4, x, y, active, lam, np.inf, K, work), 0
-        return rls_row(theta, P, c, n, x, y, active, lam, np.inf, K, work), 0
+            return rls_row(theta, P, c, 4, x, y, active, lam, np.inf, K, work)
+        return rls_row(theta, P, c, n, x, y, active, lam, np.inf, K, work)
     if kind == KALMAN:
         return kalman_row(theta, P, c, n, x, y, active, fp[FP.kalman_q:FP.kalman_q + n],
-                          fp[FP.kalman_r + c], K, work), 0
+                          fp[FP.kalman_r + c], K, work)
     if kind == EFRA:
         return efra_row(theta, P, c, n, x, y, active, fp[FP.forgetting], fp[FP.efra_alpha],
-                        fp[FP.efra_beta], fp[FP.efra_delta], K, work), 0
-    return nlms_row(theta, P, c, n, x, y, active, fp[FP.nlms_step], NLMS_EPS, K, work), 0
+                        fp[FP.efra_beta], fp[FP.efra_delta], K, work)
+    return nlms_row(theta, P, c, n, x, y, active, fp[FP.nlms_step], NLMS_EPS, K, work)
 
 
-@jit
-def prefilter(pf: np.ndarray, z1: np.ndarray, z2: np.ndarray, i: int, v: float) -> float:
-    """One step of the identification prefilter (second order, transposed direct form II) of
-    signal ``i``; ``pf`` is (b0, b1, b2, a1, a2), ``z1``, ``z2`` the states."""
-    out = pf[0] * v + z1[i]
-    z1[i] = pf[1] * v - pf[3] * out + z2[i]
-    z2[i] = pf[2] * v - pf[4] * out
+@jit_inline
+def prefilter(fp: np.ndarray, sf: np.ndarray, i: int, v: float) -> float:
+    """One step of the identification prefilter (second order, transposed direct form II,
+    ``fp``'s (b0, b1, b2, a1, a2)) of signal ``i`` (the 4 outputs, then the 4 inputs), its
+    states in ``sf``."""
+    f, z1, z2 = FP.prefilter, SF.pf_z1 + i, SF.pf_z2 + i
+    out = fp[f] * v + sf[z1]
+    sf[z1] = fp[f + 1] * v - fp[f + 3] * out + sf[z2]
+    sf[z2] = fp[f + 2] * v - fp[f + 4] * out
     return out
 
 
-@jit
-def prefilter_start(pf: np.ndarray, z1: np.ndarray, z2: np.ndarray, i: int, v: float) -> None:
+@jit_inline
+def prefilter_start(fp: np.ndarray, sf: np.ndarray, i: int, v: float) -> None:
     """Signal ``i``'s prefilter states at rest at the value ``v`` (a unit DC gain)."""
-    z1[i] = v * (1.0 - pf[0])
-    z2[i] = v * (pf[2] - pf[4])
+    sf[SF.pf_z1 + i] = v * (1.0 - fp[FP.prefilter])
+    sf[SF.pf_z2 + i] = v * (fp[FP.prefilter + 2] - fp[FP.prefilter + 4])
 
 
-@jit
-def regression(X: np.ndarray, c: int, n: int, b0: float, y: float, x: np.ndarray) -> float:
+@jit_inline
+def regression(sf: np.ndarray, c: int, n: int, b0: float, y: float, x: np.ndarray) -> float:
     """Channel ``c``'s normalised regressor into ``x`` and its target.
 
-    ``X[c]`` holds (y(k-1), y(k-2), u(k-1), u(k-2)). arx4 (n = 4) regresses y(k) on all four,
-    the inputs scaled by b0 (theta = (-a1, -a2, b1/b0, b2/b0)); known-a (n = 2) regresses
-    y(k) - 2 y(k-1) + y(k-2) on the inputs alone.
+    The flight's ``regressors`` hold (y(k-1), y(k-2), u(k-1), u(k-2)) per channel. arx4 (n = 4)
+    regresses y(k) on all four, the inputs scaled by b0 (theta = (-a1, -a2, b1/b0, b2/b0));
+    known-a (n = 2) regresses y(k) - 2 y(k-1) + y(k-2) on the inputs alone.
     """
+    X = SF.regressors + 4 * c
     if n == 4:
-        x[0], x[1] = X[c, 0], X[c, 1]
-        x[2], x[3] = X[c, 2] * b0, X[c, 3] * b0
+        x[0], x[1] = sf[X], sf[X + 1]
+        x[2], x[3] = sf[X + 2] * b0, sf[X + 3] * b0
         return y
-    x[0], x[1] = X[c, 2] * b0, X[c, 3] * b0
-    return y - 2.0 * X[c, 0] + X[c, 1]
+    x[0], x[1] = sf[X + 2] * b0, sf[X + 3] * b0
+    return y - 2.0 * sf[X] + sf[X + 1]
 
 
-@jit
-def physical(theta: np.ndarray, c: int, n: int, b0: float, out: np.ndarray) -> None:
-    """Channel ``c``'s physical (-a1, -a2, b1, b2) from the normalised estimate into ``out``."""
+@jit_inline
+def physical(theta: np.ndarray, c: int, n: int, b0: float, out: np.ndarray, o: int) -> None:
+    """Channel ``c``'s physical (-a1, -a2, b1, b2) from the normalised estimate into
+    ``out[o:o + 4]``."""
     if n == 4:
-        out[0], out[1] = theta[c, 0], theta[c, 1]
-        out[2], out[3] = theta[c, 2] * b0, theta[c, 3] * b0
+        out[o], out[o + 1] = theta[c, 0], theta[c, 1]
+        out[o + 2], out[o + 3] = theta[c, 2] * b0, theta[c, 3] * b0
     else:
-        out[0], out[1] = 2.0, -1.0
-        out[2], out[3] = theta[c, 0] * b0, theta[c, 1] * b0
+        out[o], out[o + 1] = 2.0, -1.0
+        out[o + 2], out[o + 3] = theta[c, 0] * b0, theta[c, 1] * b0
 
 
-@jit
+@jit_inline
 def bound(kind: int, P: np.ndarray, n: int, fp: np.ndarray, work: np.ndarray) -> None:
     """The trace bound of the methods in :data:`TRACE_BOUNDED`, on every channel."""
     if _BOUNDED[kind]:

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit_inline
 from .layout import SF
 
 
@@ -45,7 +45,7 @@ def model_b1(gains: np.ndarray, T_s: float) -> np.ndarray:
 
 
 
-@jit
+@jit_inline
 def linear_step(sf: np.ndarray, K: np.ndarray, u: np.ndarray, g_mps2: float, T_s: float,
                 drag_per_mps: float, rel_wind_mps: np.ndarray) -> bool:
     """One exact ZOH step of the four double integrators and the horizontal drift, in place.

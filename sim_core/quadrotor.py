@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, jit_inline
 from .layout import FP
 from .params import QuadParams
 from .tether import carried_mass_kg, straight_pull_N
@@ -166,7 +166,7 @@ def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray
     return True
 
 
-@jit
+@jit_inline
 def mix(trim_radps: float, u: np.ndarray, lo_radps: float, hi_radps: float,
         omega_radps: np.ndarray, applied: np.ndarray) -> bool:
     """Rotor speeds for channel inputs ``u``, desaturated in priority order; returns whether

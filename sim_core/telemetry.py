@@ -8,6 +8,7 @@ The time column is shared.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 from .params import CHANNELS
@@ -105,6 +106,7 @@ TIME_FIELD = Field("t_s", "s", "simulated time")
 TWIN_PREFIX = "twin_"
 
 
+@functools.lru_cache(maxsize=32)
 def schema(twin: bool = True, twin_label: str = "fixed gain") -> tuple[Field, ...]:
     """All fields of a frame, in column order; the twin's come last with the ``twin_`` prefix.
 
@@ -120,6 +122,7 @@ def schema(twin: bool = True, twin_label: str = "fixed gain") -> tuple[Field, ..
     return out
 
 
+@functools.lru_cache(maxsize=2)
 def field_names(twin: bool = True) -> tuple[str, ...]:
     """Column names in frame order."""
     return tuple(f.name for f in schema(twin))

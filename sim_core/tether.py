@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 
-from ._jit import jit
+from ._jit import jit_inline
 
 
-@jit
+@jit_inline
 def straight_length_m(dx_m: float, dy_m: float, h_m: float) -> float:
     """Length of the straight tether from the anchor to a quad ``dx_m``, ``dy_m`` away
     horizontally at height ``h_m`` (a quad below ground level counts as on the ground)."""
@@ -21,13 +21,13 @@ def straight_length_m(dx_m: float, dy_m: float, h_m: float) -> float:
     return math.sqrt(dx_m * dx_m + dy_m * dy_m + h * h)
 
 
-@jit
+@jit_inline
 def carried_mass_kg(m0_kg: float, rho_kg_per_m: float, length_m: float) -> float:
     """Eq. 24: the quad's mass m0 and the tether's paid out ``length_m`` (m = m0 + rho l)."""
     return m0_kg + rho_kg_per_m * max(length_m, 0.0)
 
 
-@jit
+@jit_inline
 def straight_pull_N(rho_kg_per_m: float, g_mps2: float, dx_m: float, dy_m: float,
                     dz_m: float) -> tuple[float, float, float]:
     """The straight tether's force on the quad at ``(dx, dy, dz)`` from the anchor (any

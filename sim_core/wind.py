@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, jit_inline
 from .layout import DR, ME, MP
 from .params import TURBULENCE_LEVELS, WindParams
 
@@ -298,26 +298,27 @@ def _coefficients(level: str, altitude_m: float, V: float, dt: float) -> _Coeffs
 
 
 
-@jit
-def dryden_step(cf: np.ndarray, st: np.ndarray, normals: np.ndarray) -> tuple[float, float, float]:
+@jit_inline
+def dryden_step(cf: np.ndarray, st: np.ndarray, normals: np.ndarray,
+                j: int) -> tuple[float, float, float]:
     """The turbulence (u, v, w) of the filters' state, then one step of the filters.
 
     ``cf`` is one altitude's coefficients (:data:`sim_core.layout.DRYDEN`), ``st`` a member's
-    environment state (:data:`sim_core.layout.MEMBER_STATE`, advanced in place), ``normals`` (5,)
-    the step's unit normal draws (u, v twice, w twice).
+    environment state (:data:`sim_core.layout.MEMBER_STATE`, advanced in place), ``normals[j]``
+    (5,) the step's unit normal draws (u, v twice, w twice).
     """
     xu, xv1, xv2, xw1, xw2 = st[ME.xu], st[ME.xv1], st[ME.xv2], st[ME.xw1], st[ME.xw2]
     tu = cf[DR.u_c] * xu
     tv = cf[DR.v_c] * xv1 + cf[DR.v_c + 1] * xv2
     tw = cf[DR.w_c] * xw1 + cf[DR.w_c + 1] * xw2
     v, w = DR.v_phi, DR.w_phi
-    st[ME.xu] = cf[DR.u_phi] * xu + cf[DR.u_l] * normals[0]
-    st[ME.xv1] = cf[v] * xv1 + cf[v + 1] * xv2 + cf[DR.v_l] * normals[1]
-    st[ME.xv2] = cf[v + 2] * xv1 + cf[v + 3] * xv2 + (
-        cf[DR.v_l + 1] * normals[1] + cf[DR.v_l + 2] * normals[2])
-    st[ME.xw1] = cf[w] * xw1 + cf[w + 1] * xw2 + cf[DR.w_l] * normals[3]
-    st[ME.xw2] = cf[w + 2] * xw1 + cf[w + 3] * xw2 + (
-        cf[DR.w_l + 1] * normals[3] + cf[DR.w_l + 2] * normals[4])
+    n0, n1, n2, n3, n4 = (normals[j, 0], normals[j, 1], normals[j, 2], normals[j, 3],
+                          normals[j, 4])
+    st[ME.xu] = cf[DR.u_phi] * xu + cf[DR.u_l] * n0
+    st[ME.xv1] = cf[v] * xv1 + cf[v + 1] * xv2 + cf[DR.v_l] * n1
+    st[ME.xv2] = cf[v + 2] * xv1 + cf[v + 3] * xv2 + (cf[DR.v_l + 1] * n1 + cf[DR.v_l + 2] * n2)
+    st[ME.xw1] = cf[w] * xw1 + cf[w + 1] * xw2 + cf[DR.w_l] * n3
+    st[ME.xw2] = cf[w + 2] * xw1 + cf[w + 3] * xw2 + (cf[DR.w_l + 1] * n3 + cf[DR.w_l + 2] * n4)
     return tu, tv, tw
 
 
@@ -330,16 +331,16 @@ def gust_mps(amplitude_mps: float, start_s: float, length_s: float, t_s: float) 
     return 0.5 * amplitude_mps * (1.0 - math.cos(2.0 * math.pi * (t_s - start_s) / length_s))
 
 
-@jit
-def wind_step(mp: np.ndarray, st: np.ndarray, tables: np.ndarray, t_s: float, h_m: float,
-              normals: np.ndarray, out: np.ndarray) -> None:
-    """One member's wind at ``t_s`` into ``out`` (3,), world frame (x north, y west, z up).
+@jit_inline
+def wind_step(mp: np.ndarray, st: np.ndarray, table: np.ndarray, t_s: float, h_m: float,
+              normals: np.ndarray, out: np.ndarray, j: int) -> None:
+    """One member's wind at ``t_s`` into ``out[j]`` (3,), world frame (x north, y west, z up).
 
     The mean wind, the Dryden turbulence at height ``h_m`` (the coefficients of the nearest
-    altitude bucket, changed only when the height leaves the current bucket's tolerance) and the
-    gust along the mean wind's direction. ``mp`` and ``st`` are the member's rows
-    (:data:`sim_core.layout.MEMBER_PARAMS`, :data:`sim_core.layout.MEMBER_STATE`), ``tables``
-    (tables, buckets, DRYDEN.size) the coefficient tables.
+    altitude bucket of ``table`` (buckets, DRYDEN.size), changed only when the height leaves the
+    current bucket's tolerance) and the gust along the mean wind's direction. ``mp`` and ``st``
+    are the member's rows (:data:`sim_core.layout.MEMBER_PARAMS`,
+    :data:`sim_core.layout.MEMBER_STATE`), ``normals[j]`` the step's draws.
     """
     c, s = mp[MP.wind_cos], mp[MP.wind_sin]
     turb_x = turb_y = turb_z = 0.0
@@ -350,9 +351,9 @@ def wind_step(mp: np.ndarray, st: np.ndarray, tables: np.ndarray, t_s: float, h_
             if not abs(clamped - st[ME.alt_ref_m]) <= tol:
                 st[ME.bucket] = np.rint(clamped / bucket_m)
                 st[ME.alt_ref_m] = st[ME.bucket] * bucket_m
-        tu, tv, turb_z = dryden_step(tables[int(mp[MP.table]), int(st[ME.bucket])], st, normals)
+        tu, tv, turb_z = dryden_step(table[int(st[ME.bucket])], st, normals, j)
         turb_x, turb_y = tu * c - tv * s, tu * s + tv * c
     g = gust_mps(mp[MP.gust_amplitude_mps], mp[MP.gust_start_s], mp[MP.gust_length_s], t_s)
-    out[0] = mp[MP.wind_x_mps] + turb_x + g * c
-    out[1] = mp[MP.wind_y_mps] + turb_y + g * s
-    out[2] = turb_z
+    out[j, 0] = mp[MP.wind_x_mps] + turb_x + g * c
+    out[j, 1] = mp[MP.wind_y_mps] + turb_y + g * s
+    out[j, 2] = turb_z

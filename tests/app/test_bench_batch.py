@@ -20,7 +20,6 @@ def test_the_batch_bench_prints_throughput_for_both_scenarios_and_each_n() -> No
             assert re.search(rf"{re.escape(name)}, N = {n}, 0.5 s: [\d,]+ flight-s per wall s",
                              text)
     assert re.search(r"single flight: [\d,]+x real time", text)
-    assert "RotorPy" in text
     assert len(figures["throughput"]) == 4
     assert all(f["flight_s_per_s"] > 0 for f in figures["throughput"])
 
