@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from compiled import mix_with_priority
 from reference_models import (
     PIDA,
     Wind,
@@ -28,7 +29,7 @@ from reference_models import (
 from scipy.linalg import solve_discrete_lyapunov
 
 from sim_core.params import PIDAGains, QuadParams, References, WindParams
-from sim_core.quadrotor import MIX, hover_speed_radps, linear_gains, mix_with_priority
+from sim_core.quadrotor import MIX, hover_speed_radps, linear_gains
 from sim_core.rotations import R_world_body
 from sim_core.wind import airspeed_for_turbulence, dryden_discrete
 

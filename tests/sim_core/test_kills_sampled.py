@@ -21,9 +21,10 @@ import math
 import numpy as np
 
 from sim_core import SimConfig, Simulation
-from sim_core.engine import THETA0_ARX4, estimator_state, kernel, normalisation
 from sim_core.estimator import kalman_step, nlms_step, rls_step
+from sim_core.layout import FLIGHT_STATE
 from sim_core.params import CHANNELS, apply_changes
+from sim_core.rows import THETA0_ARX4, estimator_state, normalisation
 from sim_core.telemetry import FAULT_NAN
 
 
@@ -75,7 +76,7 @@ def test_rebuilt_estimator_keeps_finite_channels_and_restarts_only_the_rest() ->
     b0 = normalisation(cfg)
     theta = np.stack([np.array([1.5, -0.6, 2.0 * b, 0.5 * b]) for b in b0])
     theta[2, 1] = math.nan
-    sf, theta_n, P = np.zeros(kernel().N_SF), np.zeros((4, 4)), np.zeros((4, 4, 4))
+    sf, theta_n, P = np.zeros(FLIGHT_STATE.size), np.zeros((4, 4)), np.zeros((4, 4, 4))
     estimator_state(cfg, theta.copy(), sf, theta_n, P)
     scale = np.stack([np.ones(4), np.ones(4), b0, b0], axis=1)
     for c in (0, 1, 3):

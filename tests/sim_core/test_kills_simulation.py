@@ -15,7 +15,7 @@ from reference_models import reference_values
 
 from sim_core import SimConfig, Simulation, scenarios
 from sim_core.params import CHANNELS, apply_changes, climb_limit_m
-from sim_core.simulation import NOISE_BLOCK
+from sim_core.simulation import DRAW_BLOCK as NOISE_BLOCK
 
 
 def _cfg(**changes: object) -> SimConfig:

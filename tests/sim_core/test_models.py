@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import scipy.signal
+from compiled import mix_with_priority, plant_constants, quad_dynamics
 from reference_models import carried_mass_kg, integrate
 
 from sim_core import (
@@ -15,9 +16,8 @@ from sim_core import (
     double_integrator_zoh,
     hover_speed_radps,
     linear_gains,
-    quad_dynamics,
 )
-from sim_core.quadrotor import body_wrench, mix_with_priority, plant_constants
+from sim_core.quadrotor import body_wrench
 from sim_core.rotations import (
     R_from_quat_wxyz,
     R_world_body,
@@ -167,7 +167,7 @@ def test_euler_kinematics_eq2_track_the_rotation_matrix():
 
 def test_a_moved_collective_is_reported_as_altitude_input_given_up() -> None:
     """Near the motor limit roll is served by lowering the collective: the mixer must say so."""
-    from sim_core.quadrotor import mix_with_priority
+    from compiled import mix_with_priority
 
     trim = 1299.8
     u = np.array([1.0, 0.0, 0.0, 0.0])

@@ -1,10 +1,10 @@
-"""The plants against closed forms derived by hand, not against the code's own formulas.
+"""The nonlinear plant against closed forms derived by hand, not against the code's own formulas.
 
-* the linear plant's step is the exact ZOH of a double integrator with the acceleration held;
-* the nonlinear dynamics are Newton-Euler written out in vectors: translational forces rotated by
-  R_world_body, Euler rates by eq. 2, and the body-rate derivative
-  I w' = M - w x (I w + h_r) with the rotors' angular momentum h_r = Ir Omega_r e_z, where each
-  rotor's spin direction is the opposite of the yaw reaction torque it puts on the body (eq. 8).
+The dynamics are Newton-Euler written out in vectors: translational forces rotated by
+R_world_body, Euler rates by eq. 2, and the body-rate derivative I w' = M - w x (I w + h_r) with the
+rotors' angular momentum h_r = Ir Omega_r e_z, where each rotor's spin direction is the opposite
+of the yaw reaction torque it puts on the body (eq. 8). The linearised gains at hover (eqs. 3-6)
+follow from three different inertias.
 """
 
 from __future__ import annotations
@@ -14,63 +14,19 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from reference_models import integrate, rk4_step, step_channels
+from compiled import plant_constants, quad_dynamics
 
-from sim_core.linear_plant import double_integrator_zoh
 from sim_core.params import QuadParams
 from sim_core.quadrotor import (
     body_wrench,
     hover_speed_radps,
-    plant_constants,
-    quad_dynamics,
+    linear_gains,
 )
 
 # A vehicle with three different inertias and a large rotor inertia, so that no term of the
 # body-rate equation can stand in for another one.
 QUAD = replace(QuadParams(), Ixx_kg_m2=7.1e-3, Iyy_kg_m2=11.3e-3, Izz_kg_m2=19.7e-3,
                Ir_kg_m2=3.3e-4, arm_length_m=0.23, mass0_kg=2.3)
-
-
-# -- linear plant ---------------------------------------------------------------------------------
-@pytest.mark.parametrize("T", [0.02, 0.005, 0.3])
-def test_step_channels_is_the_zoh_of_a_double_integrator(T: float) -> None:
-    rng = np.random.default_rng(11)
-    y, v, a = rng.normal(size=(3, 6)) * [[3.0], [2.0], [5.0]]
-    y1, v1 = step_channels(y, v, a, T)
-    np.testing.assert_allclose(y1, y + T * v + T * T / 2 * a, rtol=1e-13, atol=1e-13)
-    np.testing.assert_allclose(v1, v + T * a, rtol=1e-13, atol=1e-13)
-    # Scalars work the same way (the linear plant steps its horizontal position with floats).
-    ys, vs = step_channels(float(y[0]), float(v[0]), float(a[0]), T)
-    assert ys == pytest.approx(y1[0], rel=1e-14) and vs == pytest.approx(v1[0], rel=1e-14)
-
-
-def test_constant_acceleration_lands_on_the_parabola_after_many_steps() -> None:
-    T, n = 0.02, 500
-    y, v, a = np.array([1.0, -2.0]), np.array([0.5, 3.0]), np.array([-0.7, 0.25])
-    yk, vk = y.copy(), v.copy()
-    for _ in range(n):
-        yk, vk = step_channels(yk, vk, a, T)
-    t = n * T
-    np.testing.assert_allclose(yk, y + v * t + a * t * t / 2, rtol=1e-11)
-    np.testing.assert_allclose(vk, v + a * t, rtol=1e-11)
-
-
-def test_stepped_plant_obeys_the_arx_model_of_eq_22() -> None:
-    """y(k) = 2 y(k-1) - y(k-2) + b1 u(k-1) + b2 u(k-2) with (a1, a2, b1, b2) of the ZOH helper."""
-    T, K = 0.02, 0.37
-    a1, a2, b1, b2 = double_integrator_zoh(K, T)
-    assert (a1, a2) == pytest.approx((-2.0, 1.0), abs=1e-12)
-    assert b1 == pytest.approx(K * T * T / 2, rel=1e-12) and b2 == pytest.approx(b1, rel=1e-12)
-    rng = np.random.default_rng(5)
-    u = rng.normal(size=200) * 40.0
-    y, v = np.zeros(1), np.zeros(1)
-    ys = [0.0]
-    for uk in u:
-        y, v = step_channels(y, v, np.array([K * uk]), T)
-        ys.append(float(y[0]))
-    ys_arr = np.array(ys)
-    pred = -a1 * ys_arr[1:-1] - a2 * ys_arr[:-2] + b1 * u[1:] + b2 * u[:-1]
-    np.testing.assert_allclose(ys_arr[2:], pred, rtol=1e-9, atol=1e-12)
 
 
 # -- nonlinear dynamics: a reference written out in vectors ----------------------------------------
@@ -217,35 +173,11 @@ def test_hover_is_an_equilibrium_and_the_tether_pulls_toward_the_anchor() -> Non
     np.testing.assert_allclose(quad_dynamics(0.0, x0, [hover] * 4, p), np.zeros(12), atol=1e-12)
 
 
-# -- the integrator ------------------------------------------------------------------------------
-def _harmonic(t: float, x: list[float], u: list[float], p: object) -> list[float]:
-    return [x[1], -x[0] + u[0] + math.cos(t)]
-
-
-def test_rk4_is_fourth_order_and_uses_the_time_argument() -> None:
-    # x'' + x = cos t from rest: x = t sin(t) / 2 (a forcing that depends on t).
-    def solve(n: int) -> float:
-        return integrate(_harmonic, 0.0, [0.0, 0.0], [0.0], None, 2.0 / n, n)[0]
-
-    exact = 1.0 * math.sin(2.0)
-    errors = [abs(solve(n) - exact) for n in (20, 40, 80)]
-    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
-    assert all(3.8 < o < 4.2 for o in orders), orders
-    assert errors[-1] < 1e-7
-
-
-def test_rk4_step_matches_the_classical_tableau() -> None:
-    def f(t: float, x: list[float], u: list[float], p: object) -> list[float]:
-        return [x[0] * t + u[0], x[0] - x[1] * x[1]]
-
-    t, x, u, h = 0.3, [1.2, -0.4], [0.5], 0.1
-    k1 = np.array(f(t, x, u, None))
-    k2 = np.array(f(t + h / 2, list(np.array(x) + h / 2 * k1), u, None))
-    k3 = np.array(f(t + h / 2, list(np.array(x) + h / 2 * k2), u, None))
-    k4 = np.array(f(t + h, list(np.array(x) + h * k3), u, None))
-    want = np.array(x) + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    np.testing.assert_allclose(rk4_step(f, t, x, u, None, h), want, rtol=1e-14)
-    # integrate() advances the time argument step by step.
-    two = integrate(f, t, x, u, None, h, 2)
-    np.testing.assert_allclose(two, rk4_step(f, t + h, rk4_step(f, t, x, u, None, h), u, None, h),
-                               rtol=1e-14)
+def test_linear_gains_are_eqs_3_to_6_with_three_inertias() -> None:
+    quad = replace(QuadParams(), Ixx_kg_m2=7e-3, Iyy_kg_m2=1.1e-2, Izz_kg_m2=2e-2)
+    m = 3.1
+    w = hover_speed_radps(m, quad)
+    b, d, L = quad.thrust_coeff_N_s2, quad.torque_coeff_N_m_s2, quad.arm_length_m
+    want = [2 * b * L * w / quad.Ixx_kg_m2, 2 * b * L * w / quad.Iyy_kg_m2,
+            2 * d * w / quad.Izz_kg_m2, 2 * b * w / m]
+    np.testing.assert_allclose(linear_gains(m, quad), want, rtol=1e-12)

@@ -1,7 +1,8 @@
 """PID-A against closed forms: the derivative filter is the exact Tustin image of its continuous
 filter (so on a ramp its derivative converges to the slope and is not a sample late), the integral
 is the clamped running sum that holds exactly where asked (anti-windup), the output is eq. 23, and
-the adaptive gain is M = (T^2/2) / b_hat inside its band and slew limit."""
+the adaptive gain is M = (T^2/2) / b_hat inside its band and slew limit. A fresh or reset
+controller has no derivative and no integral."""
 
 from __future__ import annotations
 
@@ -163,6 +164,16 @@ def test_constant_error_after_the_start_is_proportional_plus_integral() -> None:
         out = ctrl.update(e, np.zeros(4, dtype=bool))
         integral = np.clip(k * T * e, -g.integral_limit, g.integral_limit)
         np.testing.assert_allclose(out, g.Kp * e + g.Ki * integral, rtol=1e-12, atol=1e-12)
+
+
+def test_a_fresh_or_reset_pida_has_zero_derivatives_and_integral() -> None:
+    ctrl = PIDA(PIDAGains(), T)
+    for arr in (ctrl.edot, ctrl.eddot, ctrl.integral):
+        assert arr.tolist() == [0.0] * 4
+    ctrl.update(np.ones(4), np.zeros(4, dtype=bool))
+    ctrl.reset()
+    for arr in (ctrl.edot, ctrl.eddot, ctrl.integral):
+        assert arr.tolist() == [0.0] * 4
 
 
 def test_reset_returns_to_the_fresh_state_and_configure_is_bumpless() -> None:

@@ -1,0 +1,64 @@
+"""The linear plant against closed forms: its step is the exact ZOH of a double integrator with
+the acceleration held, so the sampled plant is exactly the ARX model of eq. 22; its horizontal
+motion follows the small-tilt linearisation of the thrust direction."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from reference_models import horizontal_accel_ned, step_channels
+
+from sim_core.linear_plant import double_integrator_zoh
+from sim_core.rotations import R_world_body
+
+
+@pytest.mark.parametrize("T", [0.02, 0.005, 0.3])
+def test_step_channels_is_the_zoh_of_a_double_integrator(T: float) -> None:
+    rng = np.random.default_rng(11)
+    y, v, a = rng.normal(size=(3, 6)) * [[3.0], [2.0], [5.0]]
+    y1, v1 = step_channels(y, v, a, T)
+    np.testing.assert_allclose(y1, y + T * v + T * T / 2 * a, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(v1, v + T * a, rtol=1e-13, atol=1e-13)
+    # Scalars work the same way (the linear plant steps its horizontal position with floats).
+    ys, vs = step_channels(float(y[0]), float(v[0]), float(a[0]), T)
+    assert ys == pytest.approx(y1[0], rel=1e-14) and vs == pytest.approx(v1[0], rel=1e-14)
+
+
+def test_constant_acceleration_lands_on_the_parabola_after_many_steps() -> None:
+    T, n = 0.02, 500
+    y, v, a = np.array([1.0, -2.0]), np.array([0.5, 3.0]), np.array([-0.7, 0.25])
+    yk, vk = y.copy(), v.copy()
+    for _ in range(n):
+        yk, vk = step_channels(yk, vk, a, T)
+    t = n * T
+    np.testing.assert_allclose(yk, y + v * t + a * t * t / 2, rtol=1e-11)
+    np.testing.assert_allclose(vk, v + a * t, rtol=1e-11)
+
+
+def test_stepped_plant_obeys_the_arx_model_of_eq_22() -> None:
+    """y(k) = 2 y(k-1) - y(k-2) + b1 u(k-1) + b2 u(k-2) with (a1, a2, b1, b2) of the ZOH helper."""
+    T, K = 0.02, 0.37
+    a1, a2, b1, b2 = double_integrator_zoh(K, T)
+    assert (a1, a2) == pytest.approx((-2.0, 1.0), abs=1e-12)
+    assert b1 == pytest.approx(K * T * T / 2, rel=1e-12) and b2 == pytest.approx(b1, rel=1e-12)
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=200) * 40.0
+    y, v = np.zeros(1), np.zeros(1)
+    ys = [0.0]
+    for uk in u:
+        y, v = step_channels(y, v, np.array([K * uk]), T)
+        ys.append(float(y[0]))
+    ys_arr = np.array(ys)
+    pred = -a1 * ys_arr[1:-1] - a2 * ys_arr[:-2] + b1 * u[1:] + b2 * u[:-1]
+    np.testing.assert_allclose(ys_arr[2:], pred, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("psi", [0.0, 0.7, -2.2, math.pi])
+def test_small_tilt_acceleration_is_the_linearised_thrust_direction(psi: float) -> None:
+    g = 9.81
+    for phi, theta in ((1e-5, 0.0), (0.0, 1e-5), (-7e-6, 4e-6)):
+        exact = R_world_body(phi, theta, psi) @ np.array([0.0, 0.0, -g])
+        got = horizontal_accel_ned(phi, theta, psi, g)
+        np.testing.assert_allclose(got, exact[:2], rtol=1e-4, atol=1e-12)
