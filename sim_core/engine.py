@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from ._jit import jit, jit_inline
 from .controller import adaptive_M, pid_a
@@ -33,7 +34,7 @@ from .estimator_rows import (
     work_size,
 )
 from .integrators import rk4
-from .layout import AC, FP, FR, FRAME_CH, IP, MP, SF, SI, Layout
+from .layout import AC, FLIGHT_CODES, FLIGHT_PARAMS, FP, FR, FRAME_CH, IP, MP, SF, SI, Layout
 from .linear_plant import linear_step
 from .quadrotor import mix
 from .references import references
@@ -50,6 +51,7 @@ SCRATCH = Layout("scratch", [
     ("clipped", 4), ("band_hit", 4), ("geometry", 6),
 ])
 W, N_SCRATCH = SCRATCH.at, SCRATCH.size
+N_FP, N_IP = FLIGHT_PARAMS.size, FLIGHT_CODES.size
 HALF_PI = math.pi / 2
 
 
@@ -133,19 +135,22 @@ def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, 
     """One flight through ``n_steps`` steps, one line per concern."""
     K, u_cmd, omega, u, rel, xr, gain, work, ws = bufs
     x = sf[SF.x:SF.x + 12]
+    # The parameters as tuples: values the compiler keeps in registers, where array elements must
+    # be reloaded after every store to the state (the arrays may alias).
+    p, q = to_fixed_tuple(fp, N_FP), to_fixed_tuple(ip, N_IP)
     for j in range(n_steps):
         k = k0 + j
-        finite, mass, length, omega_h = _sense(fp, ip, sf, x, noise, j, w, K)
-        _identify(k, fp, ip, sf, si, theta, P, bx, by, finite, w, xr, gain, work)
-        band = _adapt(k, fp, ip, sf, w)
-        _control(fp, sf, si, refs, j, finite, w, u_cmd)
-        saturated = _mix(fp, ip, finite, omega_h, w, u_cmd, omega, u)
-        ground = _advance(fp, ip, sf, x, wind, j, mass, w, K, omega, u, rel, ws)
+        finite, mass, length, omega_h = _sense(p, q, sf, x, noise, j, w, K)
+        _identify(k, p, fp, q, sf, si, theta, P, bx, by, finite, w, xr, gain, work)
+        band = _adapt(k, p, q, sf, w)
+        _control(p, sf, si, refs, j, finite, w, u_cmd)
+        saturated = _mix(p, q, finite, omega_h, w, u_cmd, omega, u)
+        ground = _advance(p, q, sf, x, wind, j, mass, w, K, omega, u, rel, ws)
         fault = _faults(finite, saturated, ground, band, w)
-        _carry(ip, sf, si, ground, w, omega, u)
-        _count(k, k - k_base, fp, sf, refs, j, fault, mass, transient_s, ac, hist, w, K)
+        _carry(q, sf, si, ground, w, omega, u)
+        _count(k, k - k_base, p, sf, refs, j, fault, mass, transient_s, ac, hist, w, K)
         if rec_every > 0 and (k - k_base) % rec_every == 0:
-            _record(rec[(k - k_base) // rec_every], fp, ip, sf, P, refs, wind, j, mass, length,
+            _record(rec[(k - k_base) // rec_every], p, q, sf, P, refs, wind, j, mass, length,
                     fault, w, K, omega, u)
 
 
@@ -183,7 +188,7 @@ def _sense(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, noise:
 
 
 @jit_inline
-def _identify(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray,
+def _identify(k: int, p: tuple, fp: np.ndarray, ip: tuple, sf: np.ndarray, si: np.ndarray,
               theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray, finite: bool,
               w: np.ndarray, xr: np.ndarray, gain: np.ndarray, work: np.ndarray) -> None:
     """Eq. 15's regressors on the prefiltered data, the estimator's update of every active
@@ -192,29 +197,29 @@ def _identify(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.nda
     filtered = finite and ip[IP.prefilter] != 0
     if filtered and si[SI.pf_started] == 0:
         for c in range(4):
-            prefilter_start(fp, sf, c, w[W.y_meas + c])
-            prefilter_start(fp, sf, 4 + c, sf[SF.u_last + c])
+            prefilter_start(p, sf, c, w[W.y_meas + c])
+            prefilter_start(p, sf, 4 + c, sf[SF.u_last + c])
         si[SI.pf_started] = 1
     any_active = False
     for c in range(4):
         X = SF.regressors + 4 * c  # y(k-1), y(k-2), u(k-1), u(k-2)
         y, u = w[W.y_meas + c], sf[SF.u_last + c]
-        w[W.y_id + c] = prefilter(fp, sf, c, y) if filtered else y
-        w[W.u_id + c] = prefilter(fp, sf, 4 + c, u) if filtered else u
+        w[W.y_id + c] = prefilter(p, sf, c, y) if filtered else y
+        w[W.u_id + c] = prefilter(p, sf, 4 + c, u) if filtered else u
         sf[X + 3], sf[X + 2] = sf[X + 2], w[W.u_id + c]
         active = finite and si[SI.freeze + c] == 0 and k >= 2
         w[W.active + c] = active
         any_active = any_active or active
     if any_active and ip[IP.identify] != 0:
         for c in range(4):
-            yn = regression(sf, c, n, fp[FP.b0 + c], w[W.y_id + c], xr)
+            yn = regression(sf, c, n, p[FP.b0 + c], w[W.y_id + c], xr)
             sf[SF.residual + c] = estimate(kind, theta, P, c, n, xr, yn, w[W.active + c] != 0.0,
                                            fp, sf, si, bx, by, ip[IP.window], gain, work)
-        bound(kind, P, n, fp, work)
+        bound(kind, P, n, p, work)
     for c in range(4):
         X = SF.regressors + 4 * c
         sf[X + 1], sf[X] = sf[X], w[W.y_id + c]
-        physical(theta, c, n, fp[FP.b0 + c], w, W.theta_phys + 4 * c)
+        physical(theta, c, n, p[FP.b0 + c], w, W.theta_phys + 4 * c)
 
 
 @jit_inline

@@ -22,6 +22,8 @@ function (:func:`estimate`) are here too.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._jit import jit, jit_inline
@@ -141,6 +143,77 @@ def rls_row(theta: np.ndarray, P: np.ndarray, r: int, n: int, x: np.ndarray, y: 
             work: np.ndarray) -> float:
     """Plackett's RLS with forgetting lambda, true Joseph form and the bound trace(P) <= max."""
     return _rls(theta, P, r, n, x, y, active, forgetting, trace_max, K, work)[0]
+
+
+@jit_inline
+def _dot4(a0: float, a1: float, a2: float, a3: float, b0: float, b1: float, b2: float,
+          b3: float) -> float:
+    """a . b summed in index order from 0.0, as the loops of :func:`_rls` sum it."""
+    return (((0.0 + a0 * b0) + a1 * b1) + a2 * b2) + a3 * b3
+
+
+@jit_inline
+def _joseph_entry(P: np.ndarray, r: int, i: int, j: int, Ki: float, Pxj: float) -> float:
+    """Entry (i, j) of (I - K x^T) P: P_ij - K_i (P x)_j."""
+    return P[r, i, j] - Ki * Pxj
+
+
+@jit
+def rls4_row(theta: np.ndarray, P: np.ndarray, r: int, x: np.ndarray, y: float, active: bool,
+             forgetting: float, K: np.ndarray) -> float:
+    """:func:`rls_row` for n = 4 without a trace bound, every intermediate a local value.
+
+    The same operations in the same order as :func:`_rls` (so the same result), with nothing
+    written to memory before the update is accepted: the compiler keeps the 4x4 update in
+    registers instead of storing and reloading scratch space the state arrays might alias.
+    """
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    residual = y - _dot4(x0, x1, x2, x3, theta[r, 0], theta[r, 1], theta[r, 2], theta[r, 3])
+    Px = (_dot4(P[r, 0, 0], P[r, 0, 1], P[r, 0, 2], P[r, 0, 3], x0, x1, x2, x3),
+          _dot4(P[r, 1, 0], P[r, 1, 1], P[r, 1, 2], P[r, 1, 3], x0, x1, x2, x3),
+          _dot4(P[r, 2, 0], P[r, 2, 1], P[r, 2, 2], P[r, 2, 3], x0, x1, x2, x3),
+          _dot4(P[r, 3, 0], P[r, 3, 1], P[r, 3, 2], P[r, 3, 3], x0, x1, x2, x3))
+    inv = 1.0 / (forgetting + _dot4(x0, x1, x2, x3, Px[0], Px[1], Px[2], Px[3]))
+    k = (Px[0] * inv, Px[1] * inv, Px[2] * inv, Px[3] * inv)  # eq. 19's gain
+    t = (theta[r, 0] + k[0] * residual, theta[r, 1] + k[1] * residual,
+         theta[r, 2] + k[2] * residual, theta[r, 3] + k[3] * residual)
+    for i in range(4):
+        K[i] = k[i]
+    inv_lam = 1.0 / forgetting
+    r0 = _updated_row(P, r, 0, k, Px, x0, x1, x2, x3, inv_lam)
+    r1 = _updated_row(P, r, 1, k, Px, x0, x1, x2, x3, inv_lam)
+    r2 = _updated_row(P, r, 2, k, Px, x0, x1, x2, x3, inv_lam)
+    r3 = _updated_row(P, r, 3, k, Px, x0, x1, x2, x3, inv_lam)
+    finite = True
+    for v in (t[0], t[1], t[2], t[3], r0[0], r0[1], r0[2], r0[3], r1[1], r1[2], r1[3], r2[2],
+              r2[3], r3[3]):
+        finite = finite and math.isfinite(v)
+    if not (active and finite):
+        return residual
+    for i in range(4):
+        theta[r, i] = t[i]
+    P[r, 0, 0], P[r, 1, 1], P[r, 2, 2], P[r, 3, 3] = r0[0], r1[1], r2[2], r3[3]
+    P[r, 0, 1] = P[r, 1, 0] = r0[1]
+    P[r, 0, 2] = P[r, 2, 0] = r0[2]
+    P[r, 0, 3] = P[r, 3, 0] = r0[3]
+    P[r, 1, 2] = P[r, 2, 1] = r1[2]
+    P[r, 1, 3] = P[r, 3, 1] = r1[3]
+    P[r, 2, 3] = P[r, 3, 2] = r2[3]
+    return residual
+
+
+@jit_inline
+def _updated_row(P: np.ndarray, r: int, i: int, k: tuple, Px: tuple, x0: float, x1: float,
+                 x2: float, x3: float, inv_lam: float) -> tuple:
+    """Row i of (I - K x^T) P (I - K x^T)^T / lambda + K K^T (entries j >= i are the result):
+    M = (I - K x^T) P row by row, then M - (M x) K^T, as :func:`_joseph` evaluates them."""
+    m0 = _joseph_entry(P, r, i, 0, k[i], Px[0])
+    m1 = _joseph_entry(P, r, i, 1, k[i], Px[1])
+    m2 = _joseph_entry(P, r, i, 2, k[i], Px[2])
+    m3 = _joseph_entry(P, r, i, 3, k[i], Px[3])
+    mx = _dot4(m0, m1, m2, m3, x0, x1, x2, x3)
+    return ((m0 - mx * k[0]) * inv_lam + k[i] * k[0], (m1 - mx * k[1]) * inv_lam + k[i] * k[1],
+            (m2 - mx * k[2]) * inv_lam + k[i] * k[2], (m3 - mx * k[3]) * inv_lam + k[i] * k[3])
 
 
 @jit
@@ -478,8 +551,8 @@ def estimate(kind: int, theta: np.ndarray, P: np.ndarray, c: int, n: int, x: np.
         return res
     if kind in (RLS, FORGETTING):
         lam = 1.0 if kind == RLS else fp[FP.forgetting]
-        if n == 4:  # the paper's case with n a constant: LLVM unrolls the row's loops
-            return rls_row(theta, P, c, 4, x, y, active, lam, np.inf, K, work)
+        if n == 4:  # the paper's case, in registers
+            return rls4_row(theta, P, c, x, y, active, lam, K)
         return rls_row(theta, P, c, n, x, y, active, lam, np.inf, K, work)
     if kind == KALMAN:
         return kalman_row(theta, P, c, n, x, y, active, fp[FP.kalman_q:FP.kalman_q + n],

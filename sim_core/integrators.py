@@ -10,18 +10,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit_inline
+from .layout import FLIGHT_STATE
 from .quadrotor import derivative as f
 
+#: The state's size, a constant so that the compiler unrolls the stage loops.
+N = FLIGHT_STATE.sizes.x
 
-@jit
+
+@jit_inline
 def rk4(x: np.ndarray, u: np.ndarray, p: np.ndarray, w: np.ndarray, h_s: float, n_sub: int,
         ws: np.ndarray) -> bool:
-    """``n_sub`` classical RK4 steps of the dynamics of size ``h_s`` on ``x`` (n,), in place.
+    """``n_sub`` classical RK4 steps of the dynamics of size ``h_s`` on ``x``, in place.
 
     Parameters
     ----------
-    x : numpy.ndarray, shape (n,)
+    x : numpy.ndarray, shape (12,)
         The state; advanced in place.
     u, p, w : numpy.ndarray
         Passed to ``f``: the input held over the steps, the parameters, the environment.
@@ -30,15 +34,14 @@ def rk4(x: np.ndarray, u: np.ndarray, p: np.ndarray, w: np.ndarray, h_s: float, 
     n_sub : int
         The number of steps.
     ws : numpy.ndarray, shape (>= 5 n,)
-        Scratch space: the stages k1..k4 at 0, n, 2n, 3n, the stage state at 4n.
+        Scratch space: the stages k1..k4 at 0, n, 2n, 3n, the stage state at 4n (n = 12).
 
     Returns
     -------
     bool
         False where ``f`` has no derivative (``x`` is then partly advanced).
     """
-    n = x.shape[0]
-    s = 4 * n
+    n, s = N, 4 * N
     for _ in range(n_sub):
         for stage in range(4):
             # One call site with the offsets known at run time: four call sites of constant

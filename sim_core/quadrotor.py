@@ -94,7 +94,7 @@ def linear_gains(
     return np.array([c0 * omega, c1 * omega, c2 * omega, c3 * omega / mass_kg])
 
 
-@jit
+@jit_inline
 def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray,
                wind_ned_mps: np.ndarray, out: np.ndarray, oo: int) -> bool:
     """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``, written to

@@ -199,3 +199,29 @@ def test_compiled_trace_bound_equals_the_numpy_reference() -> None:
         P = _sym((V * w[:, None, :]) @ V.transpose(0, 2, 1))
         np.testing.assert_allclose(bound_trace(P, 1e6, 1e-8), ref_bound_trace(P, 1e6, 1e-8),
                                    rtol=1e-9, atol=1e-9 * np.abs(P).max())
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.995])
+def test_the_four_parameter_rls_row_is_the_general_row(forgetting: float) -> None:
+    """The engine's register-held RLS of four parameters gives the general row's result bit for
+    bit (the same operations in the same order), including what an inactive row and a
+    non-finite sample leave untouched."""
+    from sim_core.estimator_rows import rls4_row, rls_row, work_size
+
+    rng = np.random.default_rng(3)
+    theta = rng.normal(size=(4, 4))
+    A = rng.normal(size=(4, 4, 4))
+    P = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(4)
+    th_a, P_a, th_b, P_b = theta.copy(), P.copy(), theta.copy(), P.copy()
+    K_a, K_b, work = np.empty(4), np.empty(4), np.empty(work_size(4))
+    for step in range(400):
+        x, y = rng.normal(size=4), float(rng.normal())
+        if step == 200:
+            x[1] = np.inf  # rejected: nothing changes
+        r, active = step % 4, step % 7 != 0
+        res_a = rls_row(th_a, P_a, r, 4, x, y, active, forgetting, np.inf, K_a, work)
+        res_b = rls4_row(th_b, P_b, r, x, y, active, forgetting, K_b)
+        assert res_a == res_b or (np.isnan(res_a) and np.isnan(res_b))
+    np.testing.assert_array_equal(th_a, th_b)
+    np.testing.assert_array_equal(P_a, P_b)
+    assert not np.array_equal(th_a, theta)  # the rows did move
