@@ -8,14 +8,14 @@ surviving mutant runs every test mutmut chose for it, a killed one runs until th
   few tests that spawn a server or an interpreter): mutmut maps mutants to tests by the calls it
   records *in the test process*, so those tests are never chosen for a mutant; they would only
   lengthen the stats and clean runs, and make them flaky on a loaded machine. Their in-process
-  counterparts (``tests/app/test_api.py``, ``tests/app/test_kills_access.py``) stay.
+  counterparts (``tests/app/test_api.py``, ``tests/app/test_deps.py``, ``tests/app/test_middleware.py``)
+  stay.
 * Deselects the slow tests (``TOO_LONG_*``, and any marked ``slow``) and the modules of code
   outside the scope (``OUT_OF_SCOPE_MODULES``); ``make test`` still runs them all.
 * An engine mutant (``sim_core.*``) is judged by the engine's tests (``tests/sim_core``) only:
   the app's tests fly the same engine more slowly and would only lengthen every survivor.
 * Orders the rest so a killed mutant costs little: mutmut stops at the first failure (``-x``), so
-  the targeted ``test_kills_*`` files run first, then the engine's tests, then the app's, each group
-  in mutmut's order (fastest first).
+  the engine's tests run first, then the app's, each group in mutmut's order (fastest first).
 * In the fork server's collection (mutmut's warm-up) it flies every estimator once, so numba's
   compiled code is inherited by each mutant's process instead of compiled (or read from the
   cache, seconds) again in each; and every session freezes the imported heap
@@ -49,19 +49,13 @@ OUT_OF_PROCESS_TESTS = frozenset({
 
 def _rank(nodeid: str) -> int:
     path = nodeid.split("::", 1)[0]
-    name = path.rsplit("/", 1)[-1]
-    if name.startswith("test_kills_"):
-        return 0
-    if "tests/sim_core/" in path:
-        return 1
-    return 2
+    return 0 if "tests/sim_core/" in path else 1
 
 
 #: Test modules too long to run once per mutant: the one-hour session (a mutant of the simulation
 #: selects it and times out) and the lessons, each flying 20-60 s of a scenario (8 tests, about 22 s
-#: of the 36 s a surviving engine mutant would cost). The short simulation tests and the
-#: ``test_kills_*`` files hold the same properties at a fraction of the time; ``make test`` still
-#: runs them all.
+#: of the 36 s a surviving engine mutant would cost). The short per-module tests hold the same
+#: properties at a fraction of the time; ``make test`` still runs them all.
 TOO_LONG_MODULES = frozenset({"test_long_session.py", "test_lessons.py"})
 #: Test modules of code outside the mutation scope: the parameter sweeps (sim_core/batch.py and
 #: sim_core/sweep.py: chunks in worker processes or on Dask workers, which mutmut cannot attribute)
@@ -73,15 +67,15 @@ OUT_OF_SCOPE_MODULES = frozenset({"test_sweep.py", "test_sweep_cli.py", "test_sw
                                   "test_hub.py", "test_pacer.py", "test_history.py",
                                   "test_cli_report.py"})
 #: Property tests of the API (hypothesis, 150-200 examples each, each building an app and
-#: flying it): a minute per mutant under the trampolines; ``test_kills_schemas.py`` and
-#: ``test_kills_control.py`` check the same refusals case by case.
+#: flying it): a minute per mutant under the trampolines; ``test_schemas.py`` and
+#: ``test_control.py`` check the same refusals case by case.
 TOO_LONG_MODULES = TOO_LONG_MODULES | {"test_fuzz.py"}
 #: Test modules whose every test runs the code in a server process of its own.
 OUT_OF_PROCESS_MODULES = frozenset({"test_serve_signal.py", "test_sweeps_api.py",
                                     "test_live_server.py"})
 #: Single tests too long to run once per mutant (seconds each, under the trampolines several times
 #: that): the million-update RLS run; the 18 poor-excitation runs of 20 000 updates per estimator
-#: (22 s, held by ``test_kills_params.py``'s collinear-data bounds and the estimator kill tests);
+#: (22 s, held by ``test_plackett_rls.py``'s collinear-data bounds and the estimators' tests);
 #: the real-time pacing check (it measures wall-clock time, which a loaded machine breaks) and the
 #: report of a long run.
 TOO_LONG_TESTS = frozenset({
