@@ -21,7 +21,7 @@ HERE = Path(__file__).resolve().parent
 SOURCES: tuple[str, ...] = (
     "_jit.py", "layout.py", "telemetry.py", "params.py", "quadrotor.py", "integrators.py",
     "tether.py", "references.py", "wind.py", "controller.py", "linear_plant.py",
-    "estimator_rows.py", "engine.py")
+    "estimator_rows.py", "cable.py", "engine.py")
 
 
 def source_hash() -> str:

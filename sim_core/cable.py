@@ -48,25 +48,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from ._jit import jit
-from .layout import Layout
-
-#: A cable's float parameters (SI units).
-CABLE_PARAMS = Layout("cable_params", [
-    ("density_kg_per_m", 1),  # mass per unstretched metre
-    ("diameter_m", 1),  # drag diameter
-    ("Cd_normal", 1),  # cross-flow drag coefficient, on the projected area d l0
-    ("Cd_tangential", 1),  # axial skin-friction coefficient, on the wetted area pi d l0
-    ("EA_N", 1),  # axial stiffness
-    ("damping_ratio", 1),  # zeta of the segments' odd-even axial mode (MoorDyn's -BA)
-    ("air_density_kg_per_m3", 1),
-    ("g_mps2", 1),
-    ("friction_coeff", 1),  # Coulomb friction of a node on the ground
-    ("winch_speed_mps", 1),  # the winch's pay-out and reel-in speed limit
-    ("winch_slack", 1),  # paid-out length over the straight anchor-quad distance, minus 1
-    ("min_length_m", 1),  # the winch never reels in below this
-    ("anchor_x_m", 1), ("anchor_y_m", 1),  # the winch, on the ground (z = 0)
-])
-CP = CABLE_PARAMS.at
+from .layout import CABLE_PARAMS, CP, Layout
 
 #: Defaults of :data:`CABLE_PARAMS` and their sources (docs/cable.md discusses each).
 CABLE_DEFAULTS: dict[str, float] = {

@@ -77,12 +77,13 @@ def pid_a(sf: np.ndarray, fp: np.ndarray, c: int, e: float, hold: bool) -> float
 
 
 @jit_inline
-def adaptive_M(b_hat: float, M_prev: float, M_nom: float, fp: np.ndarray) -> tuple[float, bool]:
-    """The adaptive gain M = (T^2/2) / b_hat, and whether the band set it.
+def adaptive_M(b_hat: float, M_prev: float, c: int, fp: np.ndarray) -> tuple[float, bool]:
+    """Channel ``c``'s adaptive gain M = (T^2/2) / b_hat, and whether the band set it.
 
     A non-positive or non-finite estimate keeps the previous M; the slew limit bounds the change
-    per sample to M_slew_per_s T |M|; the band (M_band, the last resort) keeps M within
-    [M_nom / band, M_nom band].
+    per sample to M_slew_per_s T |M|; the band (the last resort) keeps M within
+    [M_min, M_max], the M* of the physically possible masses widened by M_band
+    (:func:`sim_core.rows.M_limits`).
     """
     T = fp[FP.T_s]
     M = 0.5 * T * T / b_hat if 0.0 < b_hat < np.inf else M_prev
@@ -92,7 +93,6 @@ def adaptive_M(b_hat: float, M_prev: float, M_nom: float, fp: np.ndarray) -> tup
     if slew < np.inf:
         step = slew * abs(M_prev)
         M = min(max(M, M_prev - step), M_prev + step)
-    band = fp[FP.M_band]
-    M = min(max(M, M_nom / band), M_nom * band)
-    at_bound = M_nom / band * (1 + 1e-12) >= M or M_nom * band * (1 - 1e-12) <= M
-    return M, at_bound and band > 1.0
+    lo, hi = fp[FP.M_min + c], fp[FP.M_max + c]
+    M = min(max(M, lo), hi)
+    return M, lo * (1 + 1e-12) >= M or hi * (1 - 1e-12) <= M

@@ -23,6 +23,7 @@ import numpy as np
 from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from ._jit import jit, jit_inline
+from .cable import CABLE_WORK, attached_mass_kg, cable_step
 from .controller import adaptive_M, pid_a
 from .estimator_rows import (
     bound,
@@ -34,7 +35,23 @@ from .estimator_rows import (
     work_size,
 )
 from .integrators import rk4
-from .layout import AC, FLIGHT_CODES, FLIGHT_PARAMS, FP, FR, FRAME_CH, IP, MP, SF, SI, Layout
+from .layout import (
+    AC,
+    CABLE_PARAMS,
+    FLIGHT_CODES,
+    FLIGHT_PARAMS,
+    FP,
+    FR,
+    FRAME_CH,
+    IP,
+    MAX_CABLE_NODES,
+    MP,
+    PI,
+    PLANT_INPUT,
+    SF,
+    SI,
+    Layout,
+)
 from .linear_plant import linear_step
 from .quadrotor import mix
 from .references import references
@@ -49,9 +66,12 @@ from .wind import wind_step
 SCRATCH = Layout("scratch", [
     ("y_true", 4), ("y_meas", 4), ("y_id", 4), ("u_id", 4), ("theta_phys", 16), ("active", 4),
     ("clipped", 4), ("band_hit", 4), ("geometry", 6),
+    ("tether_N", 1),  # the tether's pull on the quad at the start of the step
+    ("invalid", 1),  # 1 when the rotors are too far from the trim for the linear model
 ])
 W, N_SCRATCH = SCRATCH.at, SCRATCH.size
 N_FP, N_IP = FLIGHT_PARAMS.size, FLIGHT_CODES.size
+N_PI, N_CW, N_CP = PLANT_INPUT.size, CABLE_WORK.size, CABLE_PARAMS.size
 HALF_PI = math.pi / 2
 
 
@@ -103,8 +123,9 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
     """
     n_rec = rec.shape[0] if rec_every > 0 else 0
     w = np.empty(N_SCRATCH)
-    bufs = (np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(3), np.empty(4),
-            np.empty(4), np.empty(work_size(4)), np.empty(60))
+    bufs = (np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(N_PI),
+            np.empty(4), np.empty(4), np.empty(work_size(4)), np.empty(60), np.empty(9),
+            np.zeros((MAX_CABLE_NODES + 1, N_CW)))
     for f in range(fp.shape[0]):
         m = ip[f, IP.member]
         _fly(k0, n, fp[f], ip[f], sf[f], si[f], theta[f], P[f], bx[f], by[f], refs[m], noise[m],
@@ -133,8 +154,11 @@ def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, 
          transient_s: float, rec: np.ndarray, rec_every: int, k_base: int, w: np.ndarray,
          bufs: tuple) -> None:
     """One flight through ``n_steps`` steps, one line per concern."""
-    K, u_cmd, omega, u, rel, xr, gain, work, ws = bufs
+    K, u_cmd, omega, u, env, xr, gain, work, ws, att, cwork = bufs
     x = sf[SF.x:SF.x + 12]
+    cable = (sf[SF.cable_pos:SF.cable_pos + 3 * (MAX_CABLE_NODES + 1)].reshape((-1, 3)),
+             sf[SF.cable_vel:SF.cable_vel + 3 * (MAX_CABLE_NODES + 1)].reshape((-1, 3)),
+             fp[FP.cable:FP.cable + N_CP], att, cwork)
     # The parameters as tuples: values the compiler keeps in registers, where array elements must
     # be reloaded after every store to the state (the arrays may alias).
     p, q = to_fixed_tuple(fp, N_FP), to_fixed_tuple(ip, N_IP)
@@ -145,7 +169,7 @@ def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, 
         band = _adapt(k, p, q, sf, w)
         _control(p, sf, si, refs, j, finite, w, u_cmd)
         saturated = _mix(p, q, finite, omega_h, w, u_cmd, omega, u)
-        ground = _advance(p, q, sf, x, wind, j, mass, w, K, omega, u, rel, ws)
+        ground = _advance(p, q, sf, x, wind, j, mass, w, K, omega, u, env, ws, cable)
         fault = _faults(finite, saturated, ground, band, w)
         _carry(q, sf, si, ground, w, omega, u)
         _count(k, k - k_base, p, sf, refs, j, fault, mass, transient_s, ac, hist, w, K)
@@ -157,25 +181,34 @@ def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, 
 @jit_inline
 def _sense(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, noise: np.ndarray,
            j: int, w: np.ndarray, K: np.ndarray) -> tuple[bool, float, float, float]:
-    """The outputs, the geometry, the mass and the gains ``K`` at the start of the step, and the
-    measurement; returns (finite, mass, tether length, hover speed)."""
+    """The outputs, the geometry, the tether, the mass and the gains ``K`` at the start of the
+    step, and the measurement; returns (finite, mass, tether length, hover speed).
+
+    The mass is the weight the rotors carry over g: m0 + rho h under the paper's law, with the
+    cable m0 and its pull's vertical part.
+    """
     y, geo = W.y_true, W.geometry
-    if ip[IP.plant] == 0:
+    g, m0, rho = fp[FP.g_mps2], fp[FP.m0_kg], fp[FP.rho_kg_per_m]
+    if ip[IP.plant] == 0:  # held over the anchor (the SISO plants have no horizontal motion)
         for c in range(4):
             w[y + c] = sf[SF.y + c]
-        w[geo], w[geo + 1], w[geo + 2] = sf[SF.horiz], -sf[SF.horiz + 1], sf[SF.y + 3]
-        w[geo + 3], w[geo + 4], w[geo + 5] = sf[SF.horiz + 2], -sf[SF.horiz + 3], sf[SF.ydot + 3]
+        w[geo], w[geo + 1], w[geo + 2] = fp[FP.anchor_x_m], fp[FP.anchor_y_m], sf[SF.y + 3]
+        w[geo + 3], w[geo + 4], w[geo + 5] = 0.0, 0.0, sf[SF.ydot + 3]
     else:
         w[y], w[y + 1], w[y + 2], w[y + 3] = x[6], x[7], x[8], -x[2]
         for i in range(6):  # x y z vx vy vz in the world frame (x north, y west, z up)
             w[geo + i] = x[i] if i % 3 == 0 else -x[i]
-    length = straight_length_m(w[geo] - fp[FP.anchor_x_m], w[geo + 1] - fp[FP.anchor_y_m],
-                               w[geo + 2])
-    # The linear plant's mass follows the height (eq. 24 over the anchor), the nonlinear one the
-    # tether's length.
-    mass = carried_mass_kg(fp[FP.m0_kg], fp[FP.rho_kg_per_m],
-                           w[geo + 2] if ip[IP.plant] == 0 else length)
-    omega_h = math.sqrt(mass * fp[FP.g_mps2] / (4.0 * fp[FP.thrust_coeff]))
+    if ip[IP.tether_model] == 0:
+        length = straight_length_m(w[geo] - fp[FP.anchor_x_m], w[geo + 1] - fp[FP.anchor_y_m],
+                                   w[geo + 2])
+        mass = carried_mass_kg(m0, rho, length)
+        w[W.tether_N] = rho * g * length
+    else:
+        length = sf[SF.paid_out_m]
+        f = SF.tether_force_N
+        mass = m0 + max(sf[f + 2], 0.0) / g
+        w[W.tether_N] = math.sqrt(sf[f] ** 2 + sf[f + 1] ** 2 + sf[f + 2] ** 2)
+    omega_h = math.sqrt(mass * g / (4.0 * fp[FP.thrust_coeff]))
     total = 0.0
     for c in range(4):
         K[c] = fp[FP.gain_coef + c] * omega_h / (mass if c == 3 else 1.0)
@@ -233,7 +266,7 @@ def _adapt(k: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, w: np.ndarray
         M, hit = sf[SF.M + c], False
         if adapting:
             b_hat = w[th + 2] if ip[IP.gain_source] == 0 else 0.5 * (w[th + 2] + w[th + 3])
-            M, hit = adaptive_M(b_hat, M, fp[FP.M_nom + c], fp)
+            M, hit = adaptive_M(b_hat, M, c, fp)
         sf[SF.M + c] = M if adapting else fp[FP.M_nom + c]
         w[W.band_hit + c] = hit
         any_band = any_band or hit
@@ -282,28 +315,90 @@ def _mix(fp: np.ndarray, ip: np.ndarray, finite: bool, omega_h: float, w: np.nda
         u[3] = (omega[0] + omega[1] + omega[2] + omega[3]) - 4.0 * trim
     for c in range(4):
         w[W.clipped + c] = saturated and abs(u[c] - u_cmd[c]) > 1e-9 * (1.0 + abs(u_cmd[c]))
+    # On the nonlinear plant the SISO models hold near the trim only: farther out the rotors'
+    # quadratic thrust and gyroscopic torque rule (the take-off's yaw step drives them from 85 to
+    # 1300 rad/s), so those samples are kept from the estimator.
+    spread = 0.0
+    for i in range(4):
+        spread = max(spread, abs(omega[i] - trim))
+    w[W.invalid] = ip[IP.plant] != 0 and spread > fp[FP.rotor_spread_max] * trim
     return saturated
 
 
 @jit_inline
 def _advance(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, wind: np.ndarray,
              j: int, mass: float, w: np.ndarray, K: np.ndarray, omega: np.ndarray,
-             u: np.ndarray, rel: np.ndarray, ws: np.ndarray) -> bool:
-    """The plant over the step with the inputs held; returns whether it is on the ground."""
+             u: np.ndarray, env: np.ndarray, ws: np.ndarray, cable: tuple) -> bool:
+    """The motors' lag, the cable and the plant over the step with the inputs held; returns
+    whether the quad is on the ground."""
     T = fp[FP.T_s]
     if ip[IP.plant] == 0:
-        for i in range(3):
-            rel[i] = wind[j, i] - w[W.geometry + 3 + i]
-        drag = fp[FP.half_rho_cda] * math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2) / mass
-        return linear_step(sf, K, u, fp[FP.g_mps2], T, drag, rel)
-    rel[0], rel[1], rel[2] = wind[j, 0], -wind[j, 1], -wind[j, 2]  # the wind, NED
+        u_motor = ws[0:4]  # the estimator keeps seeing the commands: the lag is the plant's
+        _lag(sf, SF.u_lagged, u, u_motor, fp[FP.motor_tau_s], T)
+        rel_z = wind[j, 2] - w[W.geometry + 5]
+        speed = math.sqrt(wind[j, 0] ** 2 + wind[j, 1] ** 2 + rel_z ** 2)
+        return linear_step(sf, K, u_motor, T, fp[FP.half_rho_cda] * speed / mass, rel_z)
+    _lag(sf, SF.rotor_radps, omega, omega, fp[FP.motor_tau_s], T)
+    env[PI.wind_ned_mps], env[PI.wind_ned_mps + 1] = wind[j, 0], -wind[j, 1]
+    env[PI.wind_ned_mps + 2] = -wind[j, 2]
+    env[PI.cable] = ip[IP.tether_model]
+    if ip[IP.tether_model] != 0:
+        _cable(fp, ip, sf, x, omega, env, cable)
     n_sub = ip[IP.substeps]
-    if not rk4(x, omega, fp, rel, T / n_sub, n_sub, ws):
+    if not rk4(x, omega, fp, env, T / n_sub, n_sub, ws):
         x[:] = np.nan
     if x[2] > 0.0:
         x[2], x[5] = 0.0, min(x[5], 0.0)
         return True
     return False
+
+
+@jit_inline
+def _lag(sf: np.ndarray, state: int, u: np.ndarray, out: np.ndarray, tau_s: float,
+         T_s: float) -> None:
+    """The motors' first-order lag: the mean over the step of the response to the commands ``u``
+    (held over the step) into ``out`` (``u`` itself may be it); ``sf[state:state + 4]`` holds
+    the response's end value. Instant motors (tau = 0) pass the commands through."""
+    if tau_s <= 0.0:
+        for i in range(4):
+            sf[state + i] = out[i] = u[i]
+        return
+    decay = math.exp(-T_s / tau_s)
+    mean = tau_s / T_s * (1.0 - decay)  # of e^(-t/tau) over the step
+    for i in range(4):
+        start = sf[state + i] - u[i]
+        sf[state + i] = u[i] + start * decay
+        out[i] = u[i] + start * mean
+
+
+@jit_inline
+def _cable(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, omega: np.ndarray,
+           env: np.ndarray, cable: tuple) -> None:
+    """The cable over the step (:func:`sim_core.cable.cable_step`), the quad's end integrated
+    with it: its mean force on the quad and the quad's translational mass into ``env``."""
+    pos, vel, cp, att, cwork = cable
+    n = ip[IP.cable_nodes]
+    cf, sf_, ct, st = math.cos(x[6]), math.sin(x[6]), math.cos(x[7]), math.sin(x[7])
+    cp_, sp = math.cos(x[8]), math.sin(x[8])
+    R = ((ct * cp_, sf_ * st * cp_ - cf * sp, cf * st * cp_ + sf_ * sp),
+         (ct * sp, sf_ * st * sp + cf * cp_, cf * st * sp - sf_ * cp_),
+         (-st, sf_ * ct, cf * ct))
+    r = (fp[FP.attach_m], fp[FP.attach_m + 1], fp[FP.attach_m + 2])
+    wr = (x[10] * r[2] - x[11] * r[1], x[11] * r[0] - x[9] * r[2], x[9] * r[1] - x[10] * r[0])
+    m = attached_mass_kg(fp[FP.m0_kg], n, cp, sf[SF.paid_out_m])
+    thrust = fp[FP.thrust_coeff] * (omega[0] ** 2 + omega[1] ** 2 + omega[2] ** 2
+                                     + omega[3] ** 2)
+    for a in range(3):  # the attachment's position and velocity, and the other forces' pull
+        att[a] = x[a] + R[a][0] * r[0] + R[a][1] * r[1] + R[a][2] * r[2]
+        att[3 + a] = x[3 + a] + R[a][0] * wr[0] + R[a][1] * wr[1] + R[a][2] * wr[2]
+        att[6 + a] = (-R[a][2] * thrust + (fp[FP.m0_kg] * fp[FP.g_mps2] if a == 2 else 0.0)) / m
+    fx, fy, fz, _, paid, _ = cable_step(pos, vel, n, cp, att[0:3], att[3:6],
+                                        env[PI.wind_ned_mps:PI.wind_ned_mps + 3], fp[FP.T_s],
+                                        2, sf[SF.paid_out_m], m, att[6:9], cwork)
+    sf[SF.paid_out_m] = paid
+    sf[SF.tether_force_N], sf[SF.tether_force_N + 1], sf[SF.tether_force_N + 2] = fx, fy, fz
+    env[PI.cable_force_ned_N], env[PI.cable_force_ned_N + 1] = fx, fy
+    env[PI.cable_force_ned_N + 2], env[PI.mass_kg] = fz, m
 
 
 @jit_inline
@@ -328,6 +423,9 @@ def _carry(ip: np.ndarray, sf: np.ndarray, si: np.ndarray, ground: bool, w: np.n
         sf[SF.omega + c] = omega[c]
     if ground:  # touching the ground breaks the altitude model
         si[SI.freeze + 3] = ip[IP.hold_steps]
+    if w[W.invalid] != 0.0:  # so does leaving the trim's neighbourhood, every channel's
+        for c in range(4):
+            si[SI.freeze + c] = ip[IP.hold_steps]
 
 
 @jit_inline
@@ -355,7 +453,7 @@ def _record(r: np.ndarray, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, P: np
     """The step's frame, telemetry's flight fields by name."""
     rho = fp[FP.rho_kg_per_m]
     r[FR.mass_kg], r[FR.tether_length_m], r[FR.tether_density_kg_per_m] = mass, length, rho
-    r[FR.tether_force_N], r[FR.fault] = rho * fp[FP.g_mps2] * length, fault
+    r[FR.tether_force_N], r[FR.fault] = w[W.tether_N], fault
     for i in range(4):
         r[FR.omega_1_radps + i] = omega[i]
     for i in range(6):

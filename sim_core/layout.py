@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import CHANNELS
+from .params import CHANNELS, SPEC
 from .telemetry import CHANNEL_FIELD_KEYS, FLIGHT_NAMES, channel_field_name
 
 
@@ -104,6 +104,25 @@ def _flat(*groups: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
     return [f for g in groups for f in g]
 
 
+#: A cable's float parameters (SI units).
+CABLE_PARAMS = Layout("cable_params", [
+    ("density_kg_per_m", 1),  # mass per unstretched metre
+    ("diameter_m", 1),  # drag diameter
+    ("Cd_normal", 1),  # cross-flow drag coefficient, on the projected area d l0
+    ("Cd_tangential", 1),  # axial skin-friction coefficient, on the wetted area pi d l0
+    ("EA_N", 1),  # axial stiffness
+    ("damping_ratio", 1),  # zeta of the segments' odd-even axial mode (MoorDyn's -BA)
+    ("air_density_kg_per_m3", 1),
+    ("g_mps2", 1),
+    ("friction_coeff", 1),  # Coulomb friction of a node on the ground
+    ("winch_speed_mps", 1),  # the winch's pay-out and reel-in speed limit
+    ("winch_slack", 1),  # paid-out length over the straight anchor-quad distance, minus 1
+    ("min_length_m", 1),  # the winch never reels in below this
+    ("anchor_x_m", 1), ("anchor_y_m", 1),  # the winch, on the ground (z = 0)
+])
+#: The most segments a cable may have (the parameter's declared top), which sizes its state.
+MAX_CABLE_NODES = int(SPEC["tether_nodes"].hi)
+
 #: A flight's float parameters, every constant of its step in SI units.
 FLIGHT_PARAMS = Layout("flight_params", _flat(
     [("T_s", 1), ("m0_kg", 1), ("g_mps2", 1), ("thrust_coeff", 1), ("torque_coeff", 1),
@@ -118,12 +137,17 @@ FLIGHT_PARAMS = Layout("flight_params", _flat(
     [("forgetting", 1), ("trace_max", 1), ("trace_min", 1), ("efra_alpha", 1),
      ("efra_beta", 1), ("efra_delta", 1), ("nlms_step", 1), ("p0", 1), ("kalman_q", 4),
      ("kalman_r", 4)],
-    # The adaptive gain M.
-    [("M_band", 1), ("adapt_after_s", 1), ("M_slew_per_s", 1)],
+    # The adaptive gain M: the band (the last resort) around the physically possible range.
+    [("M_min", 4), ("M_max", 4), ("adapt_after_s", 1), ("M_slew_per_s", 1),
+     ("rotor_spread_max", 1)],
     # PID-A (eq. 23): the derivative filter's ZOH (F, G), omega_d^2 and 2 zeta omega_d.
     [("pid_F", 4), ("pid_G", 2), ("pid_w2", 1), ("pid_2zw", 1), ("Kp", 1), ("Ki", 1),
      ("Kd", 1), ("Ka", 1), ("integral_limit", 1)],
     [("prefilter", 5)],  # b0 b1 b2 a1 a2 of the identification prefilter
+    # Rotor aerodynamics (RotorPy's H-force and blade flapping) and the motors' lag.
+    [("rotor_drag_xy", 1), ("rotor_drag_z", 1), ("flap_coeff", 1), ("motor_tau_s", 1)],
+    # The cable: where it is attached (body FRD from the centre of gravity), its parameters.
+    [("attach_m", 3), ("cable", CABLE_PARAMS.size)],
 ))
 
 #: A flight's integer parameters and codes.
@@ -135,13 +159,16 @@ FLIGHT_CODES = Layout("flight_codes", [
     ("adaptive", 1), ("prefilter", 1), ("hold_steps", 1), ("substeps", 1), ("window", 1),
     ("member", 1),  # the row of the flight's environment
     ("identify", 1),  # whether the estimator runs
+    ("tether_model", 1),  # 0 straight, 1 cable (nonlinear plant)
+    ("cable_nodes", 1),  # the cable's segments
 ])
 
 #: A flight's float state.
 FLIGHT_STATE = Layout("flight_state", [
     ("y", 4), ("ydot", 4),  # linear plant: the four channels' outputs and rates
-    ("horiz", 4),  # linear plant: north, east and their rates
     ("x", 12),  # nonlinear plant: NED position, NED velocity, roll pitch yaw, body rates
+    ("u_lagged", 4),  # linear plant: the channel inputs behind the motors' lag
+    ("rotor_radps", 4),  # nonlinear plant: the rotor speeds behind the motors' lag
     ("M", 4),  # the adaptive gain in use
     ("regressors", 16),  # per channel: y(k-1), y(k-2), u(k-1), u(k-2) of the prefiltered data
     ("pf_z1", 8), ("pf_z2", 8),  # the prefilter's states: (y, u) rows, 4 channels each
@@ -149,6 +176,16 @@ FLIGHT_STATE = Layout("flight_state", [
     ("integral", 4), ("e_f", 4), ("e_dot", 4), ("e_ddot", 4), ("e_prev", 4),  # PID-A
     ("residual", 4),  # the estimator's a-priori residual
     ("prior", 16),  # the window estimator's prior theta, per channel
+    ("paid_out_m", 1),  # the cable's paid-out length
+    ("tether_force_N", 3),  # the cable's force on the quad over the last step, NED
+    ("cable_pos", 3 * (MAX_CABLE_NODES + 1)),  # the cable's nodes, NED, anchor first
+    ("cable_vel", 3 * (MAX_CABLE_NODES + 1)),
+])
+
+#: What the nonlinear plant's dynamics take besides the state and the rotor speeds, held over a
+#: step: the wind, and the cable's force on the quad and the mass it integrates with.
+PLANT_INPUT = Layout("plant_input", [
+    ("wind_ned_mps", 3), ("cable_force_ned_N", 3), ("cable", 1), ("mass_kg", 1),
 ])
 
 #: A flight's integer state.
@@ -205,6 +242,7 @@ FRAME_CH = namedtuple("frame_channels", CHANNEL_FIELD_KEYS)(*(
 #: The offsets, as the compiled code reads them.
 FP, IP, SF, SI = FLIGHT_PARAMS.at, FLIGHT_CODES.at, FLIGHT_STATE.at, FLIGHT_FLAGS.at
 MP, ME, AC, DR, FR = (MEMBER_PARAMS.at, MEMBER_STATE.at, ACCUMULATORS.at, DRYDEN.at, FRAME.at)
+PI, CP = PLANT_INPUT.at, CABLE_PARAMS.at
 
 __all__ = [
     "AC",

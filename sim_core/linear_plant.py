@@ -8,8 +8,6 @@ Its compiled :func:`linear_step` is the engine's plant step of this model.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ._jit import jit_inline
@@ -46,23 +44,22 @@ def model_b1(gains: np.ndarray, T_s: float) -> np.ndarray:
 
 
 @jit_inline
-def linear_step(sf: np.ndarray, K: np.ndarray, u: np.ndarray, g_mps2: float, T_s: float,
-                drag_per_mps: float, rel_wind_mps: np.ndarray) -> bool:
-    """One exact ZOH step of the four double integrators and the horizontal drift, in place.
+def linear_step(sf: np.ndarray, K: np.ndarray, u: np.ndarray, T_s: float,
+                drag_per_mps: float, rel_wind_z_mps: float) -> bool:
+    """One exact ZOH step of the four double integrators, in place.
 
     Parameters
     ----------
     sf : numpy.ndarray
-        The flight's state row (:data:`sim_core.layout.FLIGHT_STATE`): ``y``, ``ydot`` and
-        ``horiz`` (north, east, their rates).
+        The flight's state row (:data:`sim_core.layout.FLIGHT_STATE`): ``y`` and ``ydot``.
     K : numpy.ndarray, shape (4,)
         The channels' gains at the current mass.
     u : numpy.ndarray, shape (4,)
         The channel inputs, held over the step.
     drag_per_mps : float
         Wind drag per unit relative speed and mass, 0.5 rho_air C_d A |v_rel| / m (1/s).
-    rel_wind_mps : numpy.ndarray, shape (3,)
-        The wind relative to the quad, world frame (x north, y west, z up).
+    rel_wind_z_mps : float
+        The vertical wind relative to the quad (m/s, up).
 
     Returns
     -------
@@ -71,23 +68,15 @@ def linear_step(sf: np.ndarray, K: np.ndarray, u: np.ndarray, g_mps2: float, T_s
 
     Notes
     -----
-    The horizontal motion is the small-angle tilt of the thrust, -g (theta cos psi + phi sin psi)
-    north and -g (theta sin psi - phi cos psi) east, plus the drag.
+    The paper's SISO plants have no horizontal motion: the linear plant holds its position over
+    the anchor, so its tether is vertical, l = h, and its length, pull and mass agree.
     """
     half_T2 = 0.5 * T_s * T_s
-    roll, pitch, yaw = sf[SF.y], sf[SF.y + 1], sf[SF.y + 2]
     for c in range(4):
-        acc = K[c] * u[c] + (drag_per_mps * rel_wind_mps[2] if c == 3 else 0.0)
+        acc = K[c] * u[c] + (drag_per_mps * rel_wind_z_mps if c == 3 else 0.0)
         y, ydot = sf[SF.y + c], sf[SF.ydot + c]
         sf[SF.y + c] = y + T_s * ydot + half_T2 * acc
         sf[SF.ydot + c] = ydot + T_s * acc
-    cps, sps = math.cos(yaw), math.sin(yaw)
-    a_n = -g_mps2 * (pitch * cps + roll * sps) + drag_per_mps * rel_wind_mps[0]
-    a_e = -g_mps2 * (pitch * sps - roll * cps) - drag_per_mps * rel_wind_mps[1]
-    h = SF.horiz
-    n, e, vn, ve = sf[h], sf[h + 1], sf[h + 2], sf[h + 3]
-    sf[h], sf[h + 2] = n + T_s * vn + half_T2 * a_n, vn + T_s * a_n
-    sf[h + 1], sf[h + 3] = e + T_s * ve + half_T2 * a_e, ve + T_s * a_e
     if sf[SF.y + 3] < 0.0:
         sf[SF.y + 3] = 0.0
         sf[SF.ydot + 3] = max(sf[SF.ydot + 3], 0.0)

@@ -21,6 +21,8 @@ from typing import Any
 CHANNELS: tuple[str, ...] = ("roll", "pitch", "yaw", "alt")
 TURBULENCE_LEVELS: tuple[str, ...] = ("none", "light", "moderate", "severe")
 PLANTS: tuple[str, ...] = ("linear", "nonlinear")
+#: The tether's models: the paper's straight tether, or a lumped-mass cable (nonlinear plant).
+TETHER_MODELS: tuple[str, ...] = ("straight", "cable")
 GAIN_SOURCES: tuple[str, ...] = ("b1", "b_mean")
 #: The estimator family (see :mod:`sim_core.estimator`).
 ESTIMATORS: tuple[str, ...] = ("rls", "forgetting", "efra", "kalman", "window", "nlms")
@@ -112,11 +114,33 @@ class QuadParams:
     omega_min_radps: float = 0.0
     drag_area_m2: float = 0.1
     air_density_kg_per_m3: float = 1.225
+    # Rotor aerodynamics in the relative wind (nonlinear plant), as RotorPy's multirotor models
+    # them: each rotor's H-force -omega K v_i (K = diag(k_d, k_d, k_z)) on its local airspeed v_i,
+    # and its blade-flapping moment, which tilts the vehicle away from the relative wind. The
+    # coefficients are RotorPy's Hummingbird's; the flapping one is this lab's estimate.
+    rotor_drag_kg_per_rad: float = param(
+        1.19e-4, unit="kg/rad", lo=0.0, hi=1e-2, label="Rotor drag k_d", group="Plant",
+        help="in-plane H-force per rotor speed and airspeed (RotorPy's k_d)", step=1e-5)
+    rotor_drag_z_kg_per_rad: float = 2.32e-4
+    flap_coeff_kg_m_per_rad: float = param(
+        2.0e-6, unit="kg m/rad", lo=0.0, hi=1e-3, label="Blade flapping k_flap", group="Plant",
+        help="flapping moment per rotor speed and in-plane airspeed: wind tilts the quad",
+        step=1e-7)
+    motor_tau_s: float = param(
+        0.0, unit="s", lo=0.0, hi=0.5, label="Motor lag τ", group="Plant",
+        help="first-order rotor-speed lag; 0 gives the paper's instant motors", step=0.005,
+        ui=True)
 
 
 @dataclass(frozen=True)
 class TetherParams:
-    """A straight tether from a ground anchor; eq. 24 with rho = 0.2 kg/m."""
+    """The tether from a ground anchor: eq. 24 with rho = 0.2 kg/m.
+
+    ``straight`` is the paper's: a straight line whose weight rho g l the quad carries. ``cable``
+    (nonlinear plant) is a lumped-mass cable (:mod:`sim_core.cable`): it sags, drags in the wind,
+    goes slack and lies on the ground, and pulls at the attachment point with its moment. The
+    defaults of the cable's properties are discussed in docs/cable.md.
+    """
 
     density_kg_per_m: float = param(
         0.2, unit="kg/m", lo=0.0, hi=5.0, label="Tether density ρ", group="Tether & wind",
@@ -124,6 +148,47 @@ class TetherParams:
         flat="tether_density_kg_per_m", step=0.01, ui=True)
     anchor_x_m: float = 0.0
     anchor_y_m: float = 0.0
+    model: str = param("straight", choices=TETHER_MODELS, label="Tether model",
+                       group="Tether & wind", flat="tether_model", ui=True,
+                       help="straight (the paper's) or a lumped-mass cable (nonlinear plant)")
+    nodes: int = param(10, lo=2, hi=40, integer=True, label="Cable segments",
+                       group="Tether & wind", flat="tether_nodes",
+                       help="segments of the lumped-mass cable")
+    diameter_m: float = param(0.008, unit="m", lo=0.001, hi=0.05, label="Cable diameter",
+                              group="Tether & wind", flat="tether_diameter_m", step=0.001,
+                              help="the cable's drag diameter")
+    cd_normal: float = param(1.2, lo=0.0, hi=3.0, label="Cable Cd normal", group="Tether & wind",
+                             flat="tether_cd_normal", step=0.05,
+                             help="cross-flow drag coefficient of the cable")
+    cd_tangential: float = param(0.008, lo=0.0, hi=0.1, label="Cable Cd tangential",
+                                 group="Tether & wind", flat="tether_cd_tangential", step=0.001,
+                                 help="skin-friction coefficient along the cable")
+    stiffness_N: float = param(1.0e5, unit="N", lo=1e3, hi=1e8, label="Cable stiffness EA",
+                               group="Tether & wind", flat="tether_stiffness_N",
+                               help="axial stiffness of the cable")
+    damping_ratio: float = param(0.8, lo=0.0, hi=2.0, label="Cable damping ratio",
+                                 group="Tether & wind", flat="tether_damping_ratio", step=0.05,
+                                 help="damping of the cable's axial mode (MoorDyn's convention)")
+    attach_x_m: float = param(0.0, unit="m", lo=-0.5, hi=0.5, label="Attachment x",
+                              group="Tether & wind", flat="tether_attach_x_m", step=0.01,
+                              help="the attachment point from the centre of gravity, body x")
+    attach_y_m: float = param(0.0, unit="m", lo=-0.5, hi=0.5, label="Attachment y",
+                              group="Tether & wind", flat="tether_attach_y_m", step=0.01,
+                              help="the attachment point from the centre of gravity, body y")
+    attach_z_m: float = param(0.02, unit="m", lo=-0.5, hi=0.5, label="Attachment z",
+                              group="Tether & wind", flat="tether_attach_z_m", step=0.01,
+                              help="the attachment point below the centre of gravity, body z")
+    winch_speed_mps: float = param(3.0, unit="m/s", lo=0.1, hi=20.0, label="Winch speed",
+                                   group="Tether & wind", flat="winch_speed_mps", step=0.1,
+                                   help="the winch's pay-out and reel-in speed limit")
+    winch_slack: float = param(0.05, lo=0.0, hi=1.0, label="Winch slack", group="Tether & wind",
+                               flat="winch_slack", step=0.01,
+                               help="paid-out length over the straight distance, minus 1")
+    friction_coeff: float = 0.5
+    length_max_m: float = param(100.0, unit="m", lo=1.0, hi=1000.0, label="Tether length max",
+                                group="Tether & wind", flat="tether_length_max_m",
+                                help="the longest tether the winch holds: it bounds the mass, "
+                                     "and so the band that keeps M physically possible")
 
 
 @dataclass(frozen=True)
@@ -234,7 +299,13 @@ class EstimatorParams:
                                    help="Butterworth cut-off applied to y and u before regression; "
                                         "0 is the raw algorithm")
     M_band: float = param(2.0, lo=1.0, hi=100.0, label="M safety band", group="Identification",
-                          help="M is kept within [M0/band, M0*band], the last resort")
+                          help="the last resort: M is kept within the M* of the physically "
+                               "possible masses (m0 to m0 + ρ l_max, within the motors' thrust), "
+                               "widened by this factor")
+    rotor_spread_max: float = param(
+        0.4, lo=0.0, hi=10.0, label="Model validity", group="Identification",
+        help="nonlinear plant: identification pauses while a rotor is farther than this fraction "
+             "of the trim speed from it, where the linear model does not hold", step=0.05)
     adapt_after_s: float = param(2.0, unit="s", lo=0.0, hi=600.0, label="Adapt after",
                                  group="Identification", help="M is held at the model value before")
     M_slew_per_s: float = param(0.5, unit="1/s", lo=0.0, hi=100.0, label="M slew limit",

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._jit import jit, jit_inline
-from .layout import FP
+from .layout import FP, PI
 from .params import QuadParams
 from .tether import carried_mass_kg, straight_pull_N
 
@@ -96,7 +96,7 @@ def linear_gains(
 
 @jit_inline
 def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray,
-               wind_ned_mps: np.ndarray, out: np.ndarray, oo: int) -> bool:
+               env: np.ndarray, out: np.ndarray, oo: int) -> bool:
     """State derivative of the tethered quad, ``f(t, x, u, p) -> xdot``, written to
     ``out[oo:oo + 12]``.
 
@@ -107,10 +107,12 @@ def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray
         (m/s), roll, pitch, yaw (rad), body rates p, q, r (rad/s).
     omega_radps : numpy.ndarray, shape (4,)
         Rotor speeds (rad/s), held over the step.
-    fp : numpy.ndarray, shape (FLIGHT_PARAMS.size,)
+    fp : numpy.ndarray or tuple, shape (FLIGHT_PARAMS.size,)
         The flight's parameters (:data:`sim_core.layout.FLIGHT_PARAMS`).
-    wind_ned_mps : numpy.ndarray, shape (3,)
-        The wind velocity, NED.
+    env : numpy.ndarray, shape (PLANT_INPUT.size,)
+        What is held over the step besides the rotor speeds (:data:`sim_core.layout.PLANT_INPUT`):
+        the wind (NED), and with the cable its force on the quad (NED) and the mass the
+        translation is integrated with.
 
     Returns
     -------
@@ -121,8 +123,9 @@ def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray
     Notes
     -----
     Eqs. 1, 2, 8 and 9 with the gyroscopic term; the straight tether's pull and mass
-    (:mod:`sim_core.tether`); wind drag 0.5 rho_air C_d A |v_rel| v_rel on the air-relative
-    velocity.
+    (:mod:`sim_core.tether`), or the cable's force at the attachment point with its moment;
+    wind drag 0.5 rho_air C_d A |v_rel| v_rel on the air-relative velocity; and each rotor's
+    H-force and blade-flapping moment (:func:`rotor_aero`).
     """
     phi, theta, psi = src[so + 6], src[so + 7], src[so + 8]
     if math.isinf(phi) or math.isinf(theta) or math.isinf(psi):
@@ -143,27 +146,90 @@ def derivative(src: np.ndarray, so: int, omega_radps: np.ndarray, fp: np.ndarray
     cf, sf = math.cos(phi), math.sin(phi)
     st = math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
-    # The anchor is given in the world frame (x north, y west): east is -y.
-    dn, de, dd = src[so] - fp[FP.anchor_x_m], src[so + 1] + fp[FP.anchor_y_m], src[so + 2]
-    mass = carried_mass_kg(m0, rho, math.sqrt(dn * dn + de * de + dd * dd))
-    ftn, fte, ftd = straight_pull_N(rho, g, dn, de, dd)
     vn, ve, vd = src[so + 3], src[so + 4], src[so + 5]
-    rvn, rve, rvd = wind_ned_mps[0] - vn, wind_ned_mps[1] - ve, wind_ned_mps[2] - vd
-    drag = fp[FP.half_rho_cda] * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
+    pr, qr, rr = src[so + 9], src[so + 10], src[so + 11]
+    wn, we, wd = env[PI.wind_ned_mps], env[PI.wind_ned_mps + 1], env[PI.wind_ned_mps + 2]
+    if env[PI.cable] != 0.0:
+        mass = env[PI.mass_kg]
+        ftn, fte, ftd = (env[PI.cable_force_ned_N], env[PI.cable_force_ned_N + 1],
+                         env[PI.cable_force_ned_N + 2])
+        mx, my, mz = attachment_moment(ftn, fte, ftd, cf, sf, ct, st, cp, sp, fp[FP.attach_m],
+                                       fp[FP.attach_m + 1], fp[FP.attach_m + 2])
+    else:
+        # The anchor is given in the world frame (x north, y west): east is -y.
+        dn, de, dd = src[so] - fp[FP.anchor_x_m], src[so + 1] + fp[FP.anchor_y_m], src[so + 2]
+        mass = carried_mass_kg(m0, rho, math.sqrt(dn * dn + de * de + dd * dd))
+        ftn, fte, ftd = straight_pull_N(rho, g, dn, de, dd)
+        mx = my = mz = 0.0
+    # The air-relative velocity in the body frame, R^T (v - wind), R = R_world_body (Z-Y-X).
+    rn, re, rd = vn - wn, ve - we, vd - wd
+    r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
+    r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
+    r20, r21, r22 = -st, sf * ct, cf * ct
+    ub = r00 * rn + r10 * re + r20 * rd
+    vb = r01 * rn + r11 * re + r21 * rd
+    wb = r02 * rn + r12 * re + r22 * rd
+    hx, hy, hz, ax_, ay_, az_ = rotor_aero(ub, vb, wb, pr, qr, rr, w1, w2, w3, w4, L,
+                                           fp[FP.rotor_drag_xy], fp[FP.rotor_drag_z],
+                                           fp[FP.flap_coeff])
+    drag = fp[FP.half_rho_cda] * math.sqrt(rn * rn + re * re + rd * rd)
     inv_m = 1.0 / mass
     out[oo], out[oo + 1], out[oo + 2] = vn, ve, vd
-    out[oo + 3] = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) * inv_m  # eq. 1
-    out[oo + 4] = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) * inv_m
-    out[oo + 5] = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
-    sq_cr = sf * src[so + 10] + cf * src[so + 11]
-    pr, qr, rr = src[so + 9], src[so + 10], src[so + 11]
+    # eq. 1: thrust -U1 along body z and the rotors' H-force, rotated to the world.
+    out[oo + 3] = (r00 * hx + r01 * hy + r02 * (hz - U1) + ftn - drag * rn) * inv_m
+    out[oo + 4] = (r10 * hx + r11 * hy + r12 * (hz - U1) + fte - drag * re) * inv_m
+    out[oo + 5] = (r20 * hx + r21 * hy + r22 * (hz - U1) + ftd - drag * rd + m0 * g) * inv_m
+    sq_cr = sf * qr + cf * rr
     out[oo + 6] = pr + st / ct * sq_cr  # eq. 2
     out[oo + 7] = cf * qr - sf * rr
     out[oo + 8] = sq_cr / ct
-    out[oo + 9] = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx  # eq. 9
-    out[oo + 10] = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
-    out[oo + 11] = ((Ixx - Iyy) * pr * qr + U4) / Izz
+    out[oo + 9] = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2 + ax_ + mx) / Ixx  # eq. 9
+    out[oo + 10] = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3 + ay_ + my) / Iyy
+    out[oo + 11] = ((Ixx - Iyy) * pr * qr + U4 + az_ + mz) / Izz
     return True
+
+
+#: The rotors' positions in the body frame (FRD) per unit arm: 1 front, 2 right, 3 rear, 4 left.
+ROTOR_AXES = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))
+
+
+@jit_inline
+def rotor_aero(ub: float, vb: float, wb: float, p: float, q: float, r: float, w1: float,
+               w2: float, w3: float, w4: float, L: float, k_d: float, k_z: float,
+               k_flap: float) -> tuple[float, float, float, float, float, float]:
+    """The rotors' H-force (N) and moment (N m), body frame (FRD), in the relative wind.
+
+    As RotorPy's multirotor: rotor i at r_i sees the local airspeed v_i = v_b + omega x r_i
+    (v_b = ``(ub, vb, wb)``, the body's velocity relative to the air, and omega = (p, q, r));
+    its H-force is -Omega_i K v_i with K = diag(k_d, k_d, k_z), acting at the hub
+    (moment r_i x H_i); and its blade-flapping moment k_flap Omega_i (e3 x v_i) tilts the vehicle
+    away from the relative wind (the disc flaps back from the air it meets, nose up when flying
+    forward).
+    """
+    fx = fy = fz = mx = my = mz = 0.0
+    for i in range(4):
+        w = (w1, w2, w3, w4)[i]
+        rx, ry = ROTOR_AXES[i][0] * L, ROTOR_AXES[i][1] * L
+        vx, vy, vz = ub - r * ry, vb + r * rx, wb + p * ry - q * rx  # v_b + omega x r (rz = 0)
+        hx, hy, hz = -w * k_d * vx, -w * k_d * vy, -w * k_z * vz
+        fx, fy, fz = fx + hx, fy + hy, fz + hz
+        mx += ry * hz + k_flap * w * -vy  # r x H (rz = 0), then k_flap w (e3 x v)
+        my += -rx * hz + k_flap * w * vx
+        mz += rx * hy - ry * hx
+    return fx, fy, fz, mx, my, mz
+
+
+@jit_inline
+def attachment_moment(fn: float, fe: float, fd: float, cf: float, sf: float, ct: float,
+                      st: float, cp: float, sp: float, rx: float, ry: float,
+                      rz: float) -> tuple[float, float, float]:
+    """The moment (N m, body FRD) of a force (N, NED) at ``r`` (m, body FRD) from the centre of
+    gravity: r x (R^T F), R = R_world_body (Z-Y-X Euler angles, given by their cosines and
+    sines)."""
+    bx = ct * cp * fn + ct * sp * fe - st * fd
+    by = (sf * st * cp - cf * sp) * fn + (sf * st * sp + cf * cp) * fe + sf * ct * fd
+    bz = (cf * st * cp + sf * sp) * fn + (cf * st * sp - sf * cp) * fe + cf * ct * fd
+    return ry * bz - rz * by, rz * bx - rx * bz, rx * by - ry * bx
 
 
 @jit_inline
@@ -247,5 +313,5 @@ def _fit(group: int, u: np.ndarray, omega_radps: np.ndarray, lo_radps: float,
     return g
 
 
-__all__ = ["MIX", "body_wrench", "derivative", "gain_coefficients", "hover_speed_radps",
-           "linear_gains", "mix"]
+__all__ = ["MIX", "ROTOR_AXES", "attachment_moment", "body_wrench", "derivative",
+           "gain_coefficients", "hover_speed_radps", "linear_gains", "mix", "rotor_aero"]

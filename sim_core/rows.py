@@ -18,9 +18,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import engine
+from .cable import cable_init, cable_params_row
 from .controller import pid_coefficients
 from .estimator import efra_steady_p, prefilter_coefficients
 from .layout import (
+    CABLE_PARAMS,
     DRYDEN,
     FLIGHT_CODES,
     FLIGHT_FLAGS,
@@ -137,6 +139,72 @@ class FlightRows(NamedTuple):
     P: np.ndarray  # (4, 4, 4), first n x n used
 
 
+def M_limits(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(4,) each, the band M is kept in: the M* = 1/K of the physically possible masses, widened
+    by ``M_band``.
+
+    The mass runs from m0 to m0 + rho l_max (the longest tether the winch holds), and no higher
+    than the rotors can lift, 4 b omega_max^2 / g. M* falls with the mass on the attitude
+    channels (K grows with the hover speed) and rises on the altitude channel (K = 2 b Omega / m).
+    """
+    q, t = config.quad, config.tether
+    lift_kg = 4.0 * q.thrust_coeff_N_s2 * q.omega_max_radps ** 2 / q.g_mps2
+    m_max = max(q.mass0_kg, min(q.mass0_kg + t.density_kg_per_m * t.length_max_m, lift_kg))
+    coef = gain_coefficients(q)
+    ends = np.stack([1.0 / linear_gains(m, q, coef) for m in (q.mass0_kg, m_max)])
+    band = config.estimator.M_band
+    return ends.min(axis=0) / band, ends.max(axis=0) * band
+
+
+def cable_row(config: SimConfig) -> np.ndarray:
+    """The cable's parameter row (:data:`sim_core.layout.CABLE_PARAMS`) of ``config``, its
+    anchor in the cable's NED frame."""
+    q, t = config.quad, config.tether
+    return cable_params_row({
+        "density_kg_per_m": max(t.density_kg_per_m, 1e-6), "diameter_m": t.diameter_m,
+        "Cd_normal": t.cd_normal, "Cd_tangential": t.cd_tangential, "EA_N": t.stiffness_N,
+        "damping_ratio": t.damping_ratio, "air_density_kg_per_m3": q.air_density_kg_per_m3,
+        "g_mps2": q.g_mps2, "friction_coeff": t.friction_coeff,
+        "winch_speed_mps": t.winch_speed_mps, "winch_slack": t.winch_slack,
+        "anchor_x_m": t.anchor_x_m, "anchor_y_m": -t.anchor_y_m})
+
+
+def lay_cable(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray) -> None:
+    """Lay a flight's cable out straight from the anchor to the quad's attachment, at rest, and
+    set the winch's paid-out length (the cable at the start, or switched on mid-flight)."""
+    n = int(ip[FLIGHT_CODES.at.cable_nodes])
+    x = FLIGHT_STATE.view(sf, "x")
+    quad = np.array(x[:3], dtype=float) if np.isfinite(x[:3]).all() else np.zeros(3)
+    pos = FLIGHT_STATE.view(sf, "cable_pos").reshape(-1, 3)
+    vel = FLIGHT_STATE.view(sf, "cable_vel").reshape(-1, 3)
+    pos[:], vel[:] = 0.0, 0.0
+    cp = FLIGHT_PARAMS.view(fp, "cable")
+    FLIGHT_STATE.view(sf, "paid_out_m")[:] = cable_init(pos, vel, n, cp, quad)
+    FLIGHT_STATE.view(sf, "tether_force_N")[:] = 0.0
+
+
+def tether_geometry(fp: np.ndarray, ip: np.ndarray,
+                    sf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A flight's tether from the anchor to the quad, world frame (x north, y west, z up), and
+    each segment's tension (N): see :meth:`sim_core.simulation.Simulation.tether_nodes`."""
+    IP = FLIGHT_CODES.at
+    x, y = FLIGHT_STATE.view(sf, "x"), FLIGHT_STATE.view(sf, "y")
+    anchor = np.array([fp[FLIGHT_PARAMS.at.anchor_x_m], fp[FLIGHT_PARAMS.at.anchor_y_m], 0.0])
+    if ip[IP.tether_model] == 0:
+        quad = (anchor + np.array([0.0, 0.0, y[3]]) if ip[IP.plant] == 0
+                else np.array([x[0], -x[1], -x[2]]))
+        length = float(np.linalg.norm(quad - anchor))
+        rho, g = fp[FLIGHT_PARAMS.at.rho_kg_per_m], fp[FLIGHT_PARAMS.at.g_mps2]
+        return np.stack([anchor, quad]), np.array([rho * g * length])
+    n = int(ip[IP.cable_nodes])
+    pos = FLIGHT_STATE.view(sf, "cable_pos").reshape(-1, 3)[:n + 1]
+    cp = FLIGHT_PARAMS.view(fp, "cable")
+    l0 = float(sf[FLIGHT_STATE.at.paid_out_m]) / n
+    stretch = np.linalg.norm(np.diff(pos, axis=0), axis=1) / l0 - 1.0
+    tension = np.maximum(cp[CABLE_PARAMS.at.EA_N] * stretch, 0.0)
+    return pos * [1.0, -1.0, -1.0], tension
+
+
 def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     """The parameter rows of a flight of ``config``: every constant of its step.
 
@@ -172,11 +240,17 @@ def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
         "trace_min": est.covariance_trace_max * 1e-14, "efra_alpha": est.efra_alpha,
         "efra_beta": est.efra_beta, "efra_delta": est.efra_delta, "nlms_step": est.nlms_step,
         "p0": est.p0, "kalman_q": np.pad(kalman_Q, (0, 4 - len(kalman_Q))),
-        "kalman_r": kalman_R, "M_band": est.M_band, "adapt_after_s": est.adapt_after_s,
-        "M_slew_per_s": est.M_slew_per_s, "pid_F": pid[:4], "pid_G": pid[4:6],
+        "kalman_r": kalman_R, "adapt_after_s": est.adapt_after_s,
+        "M_slew_per_s": est.M_slew_per_s, "rotor_spread_max": est.rotor_spread_max,
+        "M_min": M_limits(config)[0], "M_max": M_limits(config)[1], "pid_F": pid[:4], "pid_G": pid[4:6],
         "pid_w2": pid[6], "pid_2zw": pid[7], "Kp": gains.Kp, "Ki": gains.Ki, "Kd": gains.Kd,
         "Ka": gains.Ka, "integral_limit": gains.integral_limit,
         "prefilter": pf if pf is not None else np.zeros(5),
+        "rotor_drag_xy": q.rotor_drag_kg_per_rad, "rotor_drag_z": q.rotor_drag_z_kg_per_rad,
+        "flap_coeff": q.flap_coeff_kg_m_per_rad, "motor_tau_s": q.motor_tau_s,
+        "attach_m": (config.tether.attach_x_m, config.tether.attach_y_m,
+                     config.tether.attach_z_m),
+        "cable": cable_row(config),
     })
     ip = FLIGHT_CODES.pack({
         "plant": 0 if config.plant == "linear" else 1,
@@ -185,6 +259,8 @@ def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
         "prefilter": int(pf is not None), "hold_steps": hold_steps(est.prefilter_radps, T),
         "substeps": config.physics_substeps,
         "window": est.window_length if est.estimator == "window" else 0,
+        "tether_model": int(config.plant == "nonlinear" and config.tether.model == "cable"),
+        "cable_nodes": config.tether.nodes,
     }, dtype=np.int64)
     return fp, ip
 
@@ -235,6 +311,8 @@ def flight_rows(config: SimConfig) -> FlightRows:
     """
     fp, ip = flight_params(config)
     sf = FLIGHT_STATE.pack({"M": FLIGHT_PARAMS.view(fp, "M_nom")})
+    if ip[FLIGHT_CODES.at.tether_model]:
+        lay_cable(fp, ip, sf)
     theta, P = np.zeros((4, 4)), np.zeros((4, 4, 4))
     estimator_state(config, initial_theta(config), sf, theta, P)
     for a in (fp, ip, sf, theta, P):
@@ -336,6 +414,8 @@ def wind_tables(tables: dict[tuple[str, float, float], int]) -> np.ndarray:
 __all__ = [
     "FlightArrays",
     "FlightRows",
+    "M_limits",
+    "cable_row",
     "dither_amplitudes",
     "environment_state",
     "estimator_key",
@@ -345,6 +425,7 @@ __all__ = [
     "hold_steps",
     "initial_theta",
     "kalman_covariances",
+    "lay_cable",
     "log_compile_once",
     "member_params",
     "n_params",
@@ -353,5 +434,6 @@ __all__ = [
     "normalisation",
     "random_streams",
     "stack_flights",
+    "tether_geometry",
     "wind_tables",
 ]

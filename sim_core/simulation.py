@@ -28,12 +28,14 @@ from .rows import (
     estimator_key,
     estimator_state,
     flight_params,
+    lay_cable,
     log_compile_once,
     member_params,
     n_params,
     noise_amplitudes,
     random_streams,
     stack_flights,
+    tether_geometry,
     wind_tables,
 )
 from .summary import TRANSIENT_S
@@ -241,6 +243,21 @@ class Simulation:
         """The comparison flight, or None when the twin is off."""
         return FlightView(self, 1) if len(self._rows) > 1 else None
 
+    def tether_nodes(self, flight: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The tether of flight ``flight`` (0 the flight, 1 its twin) as the 3D view draws it.
+
+        Returns
+        -------
+        points : numpy.ndarray, shape (k, 3)
+            From the anchor to the quad's attachment, m, world frame (x north, y west, z up):
+            the cable's nodes, or the straight tether's two ends.
+        tensions : numpy.ndarray, shape (k - 1,)
+            Each segment's tension, N (the straight tether's weight rho g l at both ends).
+        """
+        if not 0 <= flight < len(self._rows):
+            raise ValueError("flight: must be 0 or, with the twin on, 1")
+        return tether_geometry(self._fp[flight], self._ip[flight], self._sf[flight])
+
     def set_params(self, **changes: Any) -> SimConfig:
         """Apply flat parameter changes between steps and return the new config.
 
@@ -352,8 +369,12 @@ class Simulation:
             self._switch_plant(r, config.plant)
         fp, ip = flight_params(config)
         ip[IP.identify] = 1
+        old_ip = self._ip[r].copy()
         self._fp[r], self._ip[r] = fp, ip
         row.config = config
+        if ip[IP.tether_model] and (not old_ip[IP.tether_model]
+                                    or ip[IP.cable_nodes] != old_ip[IP.cable_nodes]):
+            lay_cable(fp, ip, self._sf[r])  # straight from the anchor to the quad, at rest
 
     def _rebuild_estimator(self, r: int) -> None:
         """A new estimator method, structure or prefilter (set between the last step and this
@@ -391,28 +412,30 @@ class Simulation:
         return np.concatenate([_A_KNOWN, theta_n[:, :2] * np.stack([b0, b0], axis=1)], axis=1)
 
     def _switch_plant(self, r: int, plant: str) -> None:
-        """Carry row ``r``'s state across a plant change, so a switch mid-flight is continuous."""
+        """Carry row ``r``'s state across a plant change, so a switch mid-flight is continuous.
+
+        The linear plant holds its position over the anchor, so the nonlinear one starts there.
+        """
         sf = self._sf[r]
         y, ydot = FLIGHT_STATE.view(sf, "y"), FLIGHT_STATE.view(sf, "ydot")
-        horiz, x = FLIGHT_STATE.view(sf, "horiz"), FLIGHT_STATE.view(sf, "x")
+        x = FLIGHT_STATE.view(sf, "x")
         # A diverged state has no counterpart (the trigonometry of inf raises): it stays
         # diverged, and the flight reports its NaN fault.
-        if plant == "nonlinear" and not (np.isfinite(y).all() and np.isfinite(ydot).all()
-                                         and np.isfinite(horiz).all()):
+        if plant == "nonlinear" and not (np.isfinite(y).all() and np.isfinite(ydot).all()):
             x[:] = np.nan
         elif plant == "linear" and not np.isfinite(x).all():
-            y[:], ydot[:], horiz[:] = np.nan, np.nan, np.nan
+            y[:], ydot[:] = np.nan, np.nan
         elif plant == "nonlinear":
             phi, theta, psi = y[:3].tolist()
             # Invert eq. 2 for the body rates.
             p, q, rr = np.linalg.solve(euler_rate_matrix(phi, theta), ydot[:3]).tolist()
-            n, e, vn, ve = horiz.tolist()
-            x[:] = [n, e, -y[3], vn, ve, -ydot[3], phi, theta, psi, p, q, rr]
+            tether = self._rows[r].config.tether
+            x[:] = [tether.anchor_x_m, -tether.anchor_y_m, -y[3], 0.0, 0.0, -ydot[3], phi, theta,
+                    psi, p, q, rr]
         else:
-            n, e, d, vn, ve, vd, phi, theta, psi, p, q, rr = x.tolist()
+            _, _, d, _, _, vd, phi, theta, psi, p, q, rr = x.tolist()
             y[:] = [phi, theta, psi, -d]
             ydot[:] = np.append(euler_rate_matrix(phi, theta) @ [p, q, rr], -vd)
-            horiz[:] = [n, e, vn, ve]
 
     def _set_noise_scale(self) -> None:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""

@@ -53,9 +53,22 @@ class PlantConstants(NamedTuple):
     anchor_n_m: float
     anchor_e_m: float
     half_rho_air_cda: float
-    wind_n_mps: float
-    wind_e_mps: float
-    wind_d_mps: float
+    k_d: float = 0.0  # rotor drag, in plane (RotorPy's k_d)
+    k_z: float = 0.0  # rotor drag, along the axis
+    k_flap: float = 0.0  # blade flapping
+    wind_n_mps: float = 0.0
+    wind_e_mps: float = 0.0
+    wind_d_mps: float = 0.0
+    # The cable, held over the step: its force on the quad (NED), the mass the translation is
+    # integrated with and the attachment point (body FRD).
+    cable: bool = False
+    cable_n_N: float = 0.0
+    cable_e_N: float = 0.0
+    cable_d_N: float = 0.0
+    cable_mass_kg: float = 0.0
+    attach_x_m: float = 0.0
+    attach_y_m: float = 0.0
+    attach_z_m: float = 0.0
 
 
 
@@ -68,6 +81,7 @@ def static_plant_constants(
         quad.arm_length_m, quad.Ixx_kg_m2, quad.Iyy_kg_m2, quad.Izz_kg_m2, quad.Ir_kg_m2,
         rho_kg_per_m, anchor_ne_m[0], anchor_ne_m[1],
         0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2,
+        quad.rotor_drag_kg_per_rad, quad.rotor_drag_z_kg_per_rad, quad.flap_coeff_kg_m_per_rad,
     )
 
 
@@ -79,10 +93,13 @@ def plant_constants(
     return with_wind(static_plant_constants(quad, rho_kg_per_m, anchor_ne_m), wind_ned_mps)
 
 
-def with_wind(static: tuple[float, ...], wind_ned_mps: Sequence[float]) -> PlantConstants:
-    """:class:`PlantConstants` from :func:`static_plant_constants` and this step's wind (NED)."""
+def with_wind(static: tuple[float, ...], wind_ned_mps: Sequence[float],
+              **cable: float) -> PlantConstants:
+    """:class:`PlantConstants` from :func:`static_plant_constants`, this step's wind (NED) and,
+    with the cable, its force and mass (``cable=True``, ``cable_n_N``, ...)."""
     w_n, w_e, w_d = wind_ned_mps
-    return PlantConstants._make((*static, float(w_n), float(w_e), float(w_d)))
+    return PlantConstants(*static, wind_n_mps=float(w_n), wind_e_mps=float(w_e),
+                          wind_d_mps=float(w_d), **cable)
 
 
 #: f(t, x, u, p) -> xdot, on plain float sequences.
@@ -141,13 +158,11 @@ def mix_with_priority(
 def quad_dynamics(
     t: float, x: Sequence[float], omega_radps: Sequence[float], p: PlantConstants
 ) -> list[float]:
-    """The plain dynamics behind :func:`sim_core.quadrotor.quad_dynamics` (see it for the
+    """The plain dynamics behind :func:`sim_core.quadrotor.derivative` (see it for the
     contract, frames and units); raises where Python's trigonometry or division does."""
     n, e, dn, vn, ve, vd, phi, theta, psi, pr, qr, rr = x
     w1, w2, w3, w4 = omega_radps
-    # One unpack instead of sixteen attribute look-ups: this runs eight times per control step.
-    (m0, g, b, d, L, Ixx, Iyy, Izz, Ir, rho, anchor_n, anchor_e, half_rho_cda,
-     wind_n, wind_e, wind_d) = p
+    m0, g, b, d, L, Ixx, Iyy, Izz, Ir = p[:9]
     s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
     U1 = b * (s1 + s2 + s3 + s4)  # eq. 8
     U2 = L * b * (s4 - s2)
@@ -158,33 +173,61 @@ def quad_dynamics(
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
+    if ct == 0.0:
+        raise ZeroDivisionError("pitch at +-90 degrees")
+    R = [[ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+         [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+         [-st, sf * ct, cf * ct]]  # R_world_body, Z-Y-X
 
-    dx, dy, dz = n - anchor_n, e - anchor_e, dn
-    length = math.sqrt(dx * dx + dy * dy + dz * dz)
-    mass = m0 + rho * length
-    if length > 1e-9:
-        pull = -rho * g  # tether weight rho g l, along the unit vector (dx, dy, dz) / l
-        ftn, fte, ftd = pull * dx, pull * dy, pull * dz
+    if p.cable:
+        mass = p.cable_mass_kg
+        ftn, fte, ftd = p.cable_n_N, p.cable_e_N, p.cable_d_N
+        fb = [R[0][i] * ftn + R[1][i] * fte + R[2][i] * ftd for i in range(3)]  # R^T F
+        r = (p.attach_x_m, p.attach_y_m, p.attach_z_m)
+        m_att = (r[1] * fb[2] - r[2] * fb[1], r[2] * fb[0] - r[0] * fb[2],
+                 r[0] * fb[1] - r[1] * fb[0])
     else:
-        ftn = fte = ftd = 0.0
+        dx, dy, dz = n - p.anchor_n_m, e - p.anchor_e_m, dn
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        mass = m0 + p.rho_kg_per_m * length
+        if length > 1e-9:
+            pull = -p.rho_kg_per_m * g  # tether weight rho g l along (dx, dy, dz) / l
+            ftn, fte, ftd = pull * dx, pull * dy, pull * dz
+        else:
+            ftn = fte = ftd = 0.0
+        m_att = (0.0, 0.0, 0.0)
 
-    rvn, rve, rvd = wind_n - vn, wind_e - ve, wind_d - vd
-    drag = half_rho_cda * math.sqrt(rvn * rvn + rve * rve + rvd * rvd)
+    rn, re, rd = vn - p.wind_n_mps, ve - p.wind_e_mps, vd - p.wind_d_mps
+    drag = p.half_rho_air_cda * math.sqrt(rn * rn + re * re + rd * rd)
+    vb = [R[0][i] * rn + R[1][i] * re + R[2][i] * rd for i in range(3)]  # air-relative, body
+    # Each rotor's H-force -Omega K v_i and flapping moment k_flap Omega (e3 x v_i) at its local
+    # airspeed v_i = v_b + omega x r_i (RotorPy's multirotor, the flapping nose up into the wind).
+    H = [0.0, 0.0, 0.0]
+    M_aero = [0.0, 0.0, 0.0]
+    for w, (ax, ay) in zip((w1, w2, w3, w4), ((1, 0), (0, 1), (-1, 0), (0, -1)), strict=True):
+        rx, ry = ax * L, ay * L
+        v = (vb[0] - rr * ry, vb[1] + rr * rx, vb[2] + pr * ry - qr * rx)
+        h = (-w * p.k_d * v[0], -w * p.k_d * v[1], -w * p.k_z * v[2])
+        H = [H[0] + h[0], H[1] + h[1], H[2] + h[2]]
+        M_aero[0] += ry * h[2] - p.k_flap * w * v[1]
+        M_aero[1] += -rx * h[2] + p.k_flap * w * v[0]
+        M_aero[2] += rx * h[1] - ry * h[0]
 
-    # Thrust -U1 along body z, rotated to the world: third column of R_world_body.
+    F_body = (H[0], H[1], H[2] - U1)  # thrust -U1 along body z, and the H-force
+    F = [R[i][0] * F_body[0] + R[i][1] * F_body[1] + R[i][2] * F_body[2] for i in range(3)]
     inv_m = 1.0 / mass
-    an = (-U1 * (cf * st * cp + sf * sp) + ftn + drag * rvn) * inv_m
-    ae = (-U1 * (cf * st * sp - sf * cp) + fte + drag * rve) * inv_m
-    ad = (-U1 * (cf * ct) + ftd + drag * rvd + m0 * g) * inv_m
+    an = (F[0] + ftn - drag * rn) * inv_m
+    ae = (F[1] + fte - drag * re) * inv_m
+    ad = (F[2] + ftd - drag * rd + m0 * g) * inv_m
 
     sq_cr = sf * qr + cf * rr
     phi_dot = pr + st / ct * sq_cr  # eq. 2
     theta_dot = cf * qr - sf * rr
     psi_dot = sq_cr / ct
 
-    p_dot = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2) / Ixx  # eq. 9 + gyroscopic
-    q_dot = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3) / Iyy
-    r_dot = ((Ixx - Iyy) * pr * qr + U4) / Izz
+    p_dot = ((Iyy - Izz) * qr * rr - Ir * qr * rotor_sum + U2 + M_aero[0] + m_att[0]) / Ixx
+    q_dot = ((Izz - Ixx) * pr * rr + Ir * pr * rotor_sum + U3 + M_aero[1] + m_att[1]) / Iyy
+    r_dot = ((Ixx - Iyy) * pr * qr + U4 + M_aero[2] + m_att[2]) / Izz
     return [vn, ve, vd, an, ae, ad, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot]
 
 
@@ -307,12 +350,12 @@ class PIDA:
 def adaptive_gain(
     b_hat: np.ndarray,
     M_previous: np.ndarray,
-    M_nominal: np.ndarray,
-    band: float,
+    M_min: np.ndarray,
+    M_max: np.ndarray,
     T_s: float,
     slew_per_s: float = np.inf,
 ) -> np.ndarray:
-    """M = (T^2/2) / b_hat, kept inside [M_nominal / band, M_nominal * band].
+    """M = (T^2/2) / b_hat, kept inside [M_min, M_max].
 
     A non-positive or non-finite b_hat would flip or blow up the loop: the previous M is kept.
     M may change by at most a fraction ``slew_per_s`` of itself per second, so one bad sample
@@ -321,15 +364,15 @@ def adaptive_gain(
     half_T2 = 0.5 * T_s * T_s
     slew = slew_per_s * T_s
     out = []
-    for b, M_prev, M_nom in zip(b_hat.tolist(), M_previous.tolist(), M_nominal.tolist(),
-                                strict=True):
+    for b, M_prev, lo, hi in zip(b_hat.tolist(), M_previous.tolist(), M_min.tolist(),
+                                 M_max.tolist(), strict=True):
         M = half_T2 / b if 0.0 < b < math.inf else M_prev  # also False for NaN
         if not math.isfinite(M):
             M = M_prev
         if slew < math.inf:
             step = slew * abs(M_prev)
             M = min(max(M, M_prev - step), M_prev + step)
-        out.append(min(max(M, M_nom / band), M_nom * band))
+        out.append(min(max(M, lo), hi))
     return np.array(out)
 
 

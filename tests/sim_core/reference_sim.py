@@ -23,7 +23,6 @@ from reference_models import (
     Wind,
     adaptive_gain,
     carried_mass_kg,
-    horizontal_accel_ned,
     integrate,
     mix_with_priority,
     quad_dynamics,
@@ -41,6 +40,7 @@ from sim_core.batch import (
     _empty_columns,
     member_config,
 )
+from sim_core.cable import attached_mass_kg, cable_init, cable_step, cable_work
 from sim_core.estimator import (
     WindowBuffer,
     efra_steady_p,
@@ -54,8 +54,9 @@ from sim_core.quadrotor import (
     hover_speed_radps,
     linear_gains,
 )
+from sim_core.rotations import R_world_body as rotation_world_body
 from sim_core.rotations import euler_rate_matrix
-from sim_core.rows import dither_amplitudes, noise_amplitudes, random_streams
+from sim_core.rows import M_limits, cable_row, dither_amplitudes, noise_amplitudes, random_streams
 from sim_core.summary import summarize
 from sim_core.telemetry import (
     FAULT_ATTITUDE,
@@ -113,6 +114,8 @@ class ReferenceFlight:
         self.config = config
         self.ctrl.configure(config.gains)
         self._derive(config)
+        if self._cable and self.cable_nodes != config.tether.nodes:
+            self._lay_cable()
         # The estimate is kept normalised: in physical units it follows the new normalisation.
         self._theta_from_normalised()
 
@@ -125,6 +128,9 @@ class ReferenceFlight:
         self._plant_static = static_plant_constants(
             quad, tether.density_kg_per_m, (tether.anchor_x_m, -tether.anchor_y_m)
         )
+        self._M_min, self._M_max = M_limits(config)
+        self._cable = config.plant == "nonlinear" and tether.model == "cable"
+        self._cp = cable_row(config)
         # The regression runs on normalised parameters (-a1, -a2, b1/b0, b2/b0), b0 the model's
         # b1 at m0, so that one P0, Q or EFRA bound fits every channel (b is ~1e-4 in rad, ~2e-6
         # in m); theta = theta_n * scale.
@@ -149,9 +155,13 @@ class ReferenceFlight:
         # Linear plant: outputs (roll, pitch, yaw, alt) and rates; horizontal NED position/velocity.
         self.y = np.zeros(4)
         self.ydot = np.zeros(4)
-        self.horiz = np.zeros(4)  # north, east, v_north, v_east
         # Nonlinear plant: 12-state NED vector (see quad_dynamics).
         self.x = [0.0] * 12
+        # The motors' lag: the linear plant's channel inputs, the nonlinear plant's rotor speeds.
+        self.u_motor = np.zeros(4)
+        self.rotor = np.zeros(4)
+        self.cable_nodes = 0
+        self._lay_cable()
         b1_0 = self._b0
         self._init_estimator(np.stack([np.array([2.0, -1.0, b, b]) for b in b1_0]))
         self.M = self.M_nominal
@@ -165,6 +175,19 @@ class ReferenceFlight:
         self.k = 0
         self.ctrl.reset()
         self.u_last = np.zeros(4)
+
+    def _lay_cable(self) -> None:
+        """The cable straight from the anchor to the quad, at rest (when it is the model)."""
+        self.cable_force = np.zeros(3)
+        if not self._cable:
+            self.cable_nodes = 0
+            return
+        n = self.config.tether.nodes
+        self.cable_nodes = n
+        self.cable_pos, self.cable_vel = np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
+        quad = np.array(self.x[:3], dtype=float)
+        self.paid_out = cable_init(self.cable_pos, self.cable_vel, n, self._cp, quad)
+        self._cable_work = cable_work(n)
 
     def _init_prefilter(self) -> None:
         wc = self.config.estimator.prefilter_radps
@@ -243,23 +266,21 @@ class ReferenceFlight:
 
     def _switch_plant(self, plant: str) -> None:
         """Carry the state across a plant change, so a switch mid-flight is continuous."""
-        if plant == "nonlinear" and not (np.isfinite(self.y).all() and np.isfinite(self.ydot).all()
-                                         and np.isfinite(self.horiz).all()):
+        if plant == "nonlinear" and not (np.isfinite(self.y).all() and np.isfinite(self.ydot).all()):
             self.x = [math.nan] * 12  # a diverged state stays diverged
         elif plant == "linear" and not np.isfinite(self.x).all():
-            self.y, self.ydot, self.horiz = np.full(4, math.nan), np.full(4, math.nan), np.full(
-                4, math.nan)
+            self.y, self.ydot = np.full(4, math.nan), np.full(4, math.nan)
         elif plant == "nonlinear":
             phi, theta, psi = self.y[:3].tolist()
-            # Invert eq. 2 for the body rates.
+            # Invert eq. 2 for the body rates; the linear plant was held over the anchor.
             p, q, r = np.linalg.solve(euler_rate_matrix(phi, theta), self.ydot[:3]).tolist()
-            n, e, vn, ve = self.horiz.tolist()
-            self.x = [n, e, -self.y[3], vn, ve, -self.ydot[3], phi, theta, psi, p, q, r]
+            t = self.config.tether
+            self.x = [t.anchor_x_m, -t.anchor_y_m, -self.y[3], 0.0, 0.0, -self.ydot[3], phi,
+                      theta, psi, p, q, r]
         else:
-            n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.x
+            _, _, d, _, _, vd, phi, theta, psi, p, q, r = self.x
             self.y = np.array([phi, theta, psi, -d])
             self.ydot = np.append(euler_rate_matrix(phi, theta) @ [p, q, r], -vd)
-            self.horiz = np.array([n, e, vn, ve])
 
     # -- one control step ---------------------------------------------------------------------
     def outputs(self) -> np.ndarray:
@@ -271,11 +292,47 @@ class ReferenceFlight:
 
     def geometry(self) -> tuple[float, float, float, float, float, float]:
         """Position and velocity in the z-up world frame (x north, y west, z up)."""
-        if self.config.plant == "linear":
-            n, e, vn, ve = self.horiz.tolist()
-            return n, -e, float(self.y[3]), vn, -ve, float(self.ydot[3])
+        if self.config.plant == "linear":  # held over the anchor
+            t = self.config.tether
+            return t.anchor_x_m, t.anchor_y_m, float(self.y[3]), 0.0, 0.0, float(self.ydot[3])
         x = self.x
         return x[0], -x[1], -x[2], x[3], -x[4], -x[5]
+
+    def _lag(self, state: str, command: np.ndarray, tau_s: float) -> np.ndarray:
+        """The motors' first-order lag over one step: the response's mean over the step to the
+        held ``command``; its end value is kept as the state."""
+        if tau_s <= 0.0:
+            setattr(self, state, np.array(command, dtype=float))
+            return command
+        start = getattr(self, state) - command
+        decay = math.exp(-self.T / tau_s)
+        setattr(self, state, command + start * decay)
+        return command + start * (tau_s / self.T * (1.0 - decay))
+
+    def _step_cable(self, omega: np.ndarray, wind_ned: tuple[float, float, float]
+                    ) -> dict[str, float]:
+        """The cable over the step (sim_core.cable), the quad's end integrated with it; the
+        force and mass the quad's dynamics hold over the step."""
+        x, q, t = self.x, self.config.quad, self.config.tether
+        R = rotation_world_body(x[6], x[7], x[8]).tolist()
+        r = (t.attach_x_m, t.attach_y_m, t.attach_z_m)
+        wr = (x[10] * r[2] - x[11] * r[1], x[11] * r[0] - x[9] * r[2], x[9] * r[1] - x[10] * r[0])
+        n = self.cable_nodes
+        m = attached_mass_kg(q.mass0_kg, n, self._cp, self.paid_out)
+        thrust = q.thrust_coeff_N_s2 * float(
+            omega[0] ** 2 + omega[1] ** 2 + omega[2] ** 2 + omega[3] ** 2)
+        # The attachment's position and velocity (r and omega x r rotated to the world), and
+        # every other force on the quad over its mass (thrust and weight).
+        pos = [x[a] + R[a][0] * r[0] + R[a][1] * r[1] + R[a][2] * r[2] for a in range(3)]
+        vel = [x[3 + a] + R[a][0] * wr[0] + R[a][1] * wr[1] + R[a][2] * wr[2] for a in range(3)]
+        acc = [(-R[a][2] * thrust + (q.mass0_kg * q.g_mps2 if a == 2 else 0.0)) / m
+               for a in range(3)]
+        fx, fy, fz, _, self.paid_out, _ = cable_step(
+            self.cable_pos, self.cable_vel, n, self._cp, np.array(pos), np.array(vel),
+            np.array(wind_ned), self.T, 2, self.paid_out, m, np.array(acc), self._cable_work)
+        self.cable_force = np.array([fx, fy, fz])
+        return {"cable": True, "cable_n_N": fx, "cable_e_N": fy, "cable_d_N": fz,
+                "cable_mass_kg": m, "attach_x_m": r[0], "attach_y_m": r[1], "attach_z_m": r[2]}
 
     def step(
         self, refs: np.ndarray, noise: np.ndarray, wind_zup: np.ndarray, out: list[float]
@@ -287,10 +344,16 @@ class ReferenceFlight:
         linear = cfg.plant == "linear"
         y_true = self.outputs()
         px, py, pz, vx, vy, vz = self.geometry()
-        length = tether_length_m(px - cfg.tether.anchor_x_m, py - cfg.tether.anchor_y_m, pz)
-        # Eq. 24: the linear plant uses the altitude as the paper does; the nonlinear plant carries
-        # the paid-out tether, the straight line to the anchor (the same over the anchor).
-        mass = carried_mass_kg(quad.mass0_kg, rho, pz if linear else length)
+        if self._cable:
+            # The weight the rotors carry: m0 and the cable's pull down.
+            length = self.paid_out
+            mass = quad.mass0_kg + max(float(self.cable_force[2]), 0.0) / quad.g_mps2
+            pull = float(np.sqrt((self.cable_force ** 2).sum()))
+        else:
+            # Eq. 24: the straight tether, the line to the anchor (h over it).
+            length = tether_length_m(px - cfg.tether.anchor_x_m, py - cfg.tether.anchor_y_m, pz)
+            mass = carried_mass_kg(quad.mass0_kg, rho, length)
+            pull = tether_force_N(rho, length, quad.g_mps2)
         K = linear_gains(mass, quad, self._gain_coef)
         y_meas = y_true + noise
         finite = math.isfinite(float(y_true.sum())) and (linear or math.isfinite(sum(self.x)))
@@ -329,12 +392,12 @@ class ReferenceFlight:
         if self.adaptive and self.k * T >= est.adapt_after_s:
             th = self.theta
             b_hat = th[:, 2] if est.gain_source == "b1" else 0.5 * (th[:, 2] + th[:, 3])
-            self.M = adaptive_gain(b_hat, self.M, M_nom, est.M_band, T, est.M_slew_per_s)
+            self.M = adaptive_gain(b_hat, self.M, self._M_min, self._M_max, T,
+                                   est.M_slew_per_s)
             # The band is the last resort: say so whenever it, not the estimate, sets M.
-            at_low = M_nom / est.M_band * (1 + 1e-12) >= self.M
-            at_high = M_nom * est.M_band * (1 - 1e-12) <= self.M
-            band_hit = at_low | at_high
-            self.band_hit = band_hit.tolist() if est.M_band > 1.0 else [False] * 4
+            at_low = self._M_min * (1 + 1e-12) >= self.M
+            at_high = self._M_max * (1 - 1e-12) <= self.M
+            self.band_hit = (at_low | at_high).tolist()
         else:
             self.M = M_nom
             self.band_hit = [False] * 4
@@ -370,30 +433,31 @@ class ReferenceFlight:
             clipped = (np.abs(u - u_cmd) > 1e-9 * (1.0 + np.abs(u_cmd))).tolist()
         else:
             clipped = [False] * 4
+        # The SISO models hold near the trim only (nonlinear plant): farther out, the samples are
+        # kept from the estimator.
+        invalid = not linear and float(np.abs(omega - omega_trim).max()) > (
+            est.rotor_spread_max * omega_trim)
 
         # Plant.
         ground = False
         wx, wy, wz = float(wind_zup[0]), float(wind_zup[1]), float(wind_zup[2])
+        tau = quad.motor_tau_s
         if linear:
-            rx, ry, rz = wx - vx, wy - vy, wz - vz
+            u_motor = self._lag("u_motor", u, tau)  # the estimator keeps seeing the commands
+            rz = wz - vz
             drag = (0.5 * quad.air_density_kg_per_m3 * quad.drag_area_m2
-                    * math.sqrt(rx * rx + ry * ry + rz * rz) / mass)
-            accel = K * u
+                    * math.sqrt(wx * wx + wy * wy + rz * rz) / mass)
+            accel = K * u_motor
             accel[3] += drag * rz
             self.y, self.ydot = step_channels(self.y, self.ydot, accel, T)
-            an, ae = horizontal_accel_ned(y_true[0], y_true[1], y_true[2], quad.g_mps2)
-            an += drag * rx
-            ae -= drag * ry
-            n, e, vn, ve = self.horiz.tolist()
-            n, vn = step_channels(n, vn, an, T)
-            e, ve = step_channels(e, ve, ae, T)
-            self.horiz = np.array([n, e, vn, ve])
             if self.y[3] < 0.0:
                 self.y[3] = 0.0
                 self.ydot[3] = max(self.ydot[3], 0.0)
                 ground = True
         else:
-            p = with_wind(self._plant_static, (wx, -wy, -wz))
+            omega = self._lag("rotor", omega, tau)
+            cable = self._step_cable(omega, (wx, -wy, -wz)) if self._cable else {}
+            p = with_wind(self._plant_static, (wx, -wy, -wz), **cable)
             n_sub = cfg.physics_substeps
             try:
                 self.x = integrate(quad_dynamics, 0.0, self.x, omega.tolist(), p, T / n_sub, n_sub)
@@ -423,6 +487,8 @@ class ReferenceFlight:
         ]
         if ground:
             self.freeze_left[3] = self.hold_steps
+        if invalid:
+            self.freeze_left = [self.hold_steps] * 4
         self.clipped_prev = clipped
         self.u_last = u
         self.k += 1
@@ -430,7 +496,7 @@ class ReferenceFlight:
         # The frame is filled by field name; the order is telemetry.FLIGHT_FIELDS' alone.
         rec = [math.nan] * N_FLIGHT_FIELDS
         rec[F_MASS], rec[F_LENGTH], rec[F_RHO] = mass, length, rho
-        rec[F_FORCE] = tether_force_N(rho, length, quad.g_mps2)
+        rec[F_FORCE] = pull
         yt, rf, ym, uu = y_true.tolist(), refs.tolist(), y_meas.tolist(), u.tolist()
         th = self.theta.tolist()
         b1m = model_b1(K, T).tolist()

@@ -67,6 +67,9 @@ SCRIPT: tuple[dict[str, object], ...] = (
     {"mass0_kg": 1.2}, {"dither_amp_rad": 0.01}, {"turbulence": "none"},
     {"estimator": "forgetting", "prefilter_radps": 0.0}, {"twin_control": "fixed"},
     {"adaptive": False}, {"adaptive": True, "gain_source": "b1"},
+    {"plant": "nonlinear", "tether_model": "cable", "wind_speed_mps": 6.0},
+    {"tether_nodes": 6, "turbulence": "light"}, {"motor_tau_s": 0.04},
+    {"tether_model": "straight"}, {"plant": "linear"},
 )
 
 
