@@ -670,8 +670,54 @@ WINDY_CLIMB = Lesson(
     ),
 )
 
+WINDY_CABLE = Lesson(
+    name="windy-cable",
+    title="A cable in the wind: sag, drag and a loaded attitude",
+    preset="windy-cable", seed=0, duration_s=80.0,
+    watch=(
+        "The tether is a lumped-mass cable: in the 8 m/s wind it sags and bows downwind.",
+        "The wind loads the attitude through the rotors' drag and blade flapping, and through "
+        "the cable's pull at the attachment.",
+    ),
+    claims=(
+        claim("The adaptive flight never loses its attitude",
+              "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
+    ),
+    steps=(
+        "Select windy-cable and press \"Run lesson\".",
+        "Watch the 3D view: the cable's nodes, its sag and its tension in colour.",
+    ),
+    questions=(
+        "Why does the cable pull harder in the wind than its weight alone?",
+    ),
+)
+
+MOTOR_LAG = Lesson(
+    name="motor-lag",
+    title="Motors that lag: the wrong model structure on purpose",
+    preset="motor-lag", seed=0, duration_s=80.0,
+    watch=(
+        "The rotors answer a command with a 50 ms lag: the plant is no longer a double "
+        "integrator.",
+        "The adaptive flight identifies the known-a structure (a1 = -2, a2 = 1 fixed), the twin "
+        "the paper's four-parameter ARX, on the same data.",
+    ),
+    claims=(
+        claim("The adaptive flight never loses its attitude",
+              "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
+    ),
+    steps=(
+        "Select motor-lag and press \"Run lesson\".",
+        "Compare the b1 charts of the flight and the twin against the model's b1.",
+    ),
+    questions=(
+        "Which structure can absorb a lag, and at what price?",
+    ),
+)
+
 _LESSONS: tuple[Lesson, ...] = (PAPER, HEAVY_TETHER, NO_FORGETTING, EXCITATION, ESTIMATOR_RACE,
-                                MODEL_STRUCTURE, NONLINEAR_CLIMB, WINDY_CLIMB)
+                                MODEL_STRUCTURE, NONLINEAR_CLIMB, WINDY_CLIMB, WINDY_CABLE,
+                                MOTOR_LAG)
 #: Every lesson by name.
 LESSONS: dict[str, Lesson] = {lesson.name: lesson for lesson in _LESSONS}
 NAMES: tuple[str, ...] = tuple(LESSONS)

@@ -19,8 +19,11 @@ NONLINEAR_CLIMB = replace(
     SimConfig(),
     plant="nonlinear",
     refs=References(roll_amp_rad=0.1, pitch_amp_rad=0.1, yaw_setpoint_rad=math.pi / 6),
-    # The rotors' gyroscopic coupling makes the SISO ARX fits of roll and pitch unreliable on this
-    # plant, so M is held to a narrower band around the model value.
+    # In steady flight the references excite the channels too little for closed-loop least
+    # squares (it fits the sensor noise fed back through PID-A, and M drifts low), so a small
+    # PRBS dither keeps the information there; the take-off, where the rotors leave the trim's
+    # neighbourhood, is kept from the estimator by its validity gate (docs/nonlinear_identification.md).
+    dither=DitherParams(amp_rad=math.radians(0.25), alt_m=0.005, period_s=0.5),
     estimator=EstimatorParams(estimator="forgetting", forgetting=0.995, M_band=1.5),
 )
 
@@ -78,6 +81,27 @@ MODEL_STRUCTURE = replace(
                            forgetting=0.995),
 )
 
+# The nonlinear climb on the lumped-mass cable in an 8 m/s wind with moderate turbulence: the wind
+# loads the cable, which sags and pulls at the attachment, and the rotors, whose drag and blade
+# flapping load the attitude; adaptive M against the fixed gain.
+WINDY_CABLE = replace(
+    NONLINEAR_CLIMB,
+    tether=replace(NONLINEAR_CLIMB.tether, model="cable"),
+    wind=replace(NONLINEAR_CLIMB.wind, speed_mps=8.0, dir_rad=math.radians(30.0),
+                 turbulence="moderate"),
+)
+
+# Motors with a 50 ms rotor-speed lag: the plant is no longer a double integrator, so the
+# known-a structure (a1 = -2, a2 = 1 fixed) is the wrong one on purpose; the twin identifies the
+# paper's four-parameter ARX on the same data.
+MOTOR_LAG = replace(
+    PAPER,
+    quad=replace(PAPER.quad, motor_tau_s=0.05),
+    estimator=replace(PAPER.estimator, model_structure="known-a"),
+    twin_params=TwinParams(control="adaptive", estimator="forgetting", model_structure="arx4",
+                           forgetting=0.995),
+)
+
 PRESETS: dict[str, SimConfig] = {
     "paper": PAPER,
     "nonlinear-climb": NONLINEAR_CLIMB,
@@ -87,6 +111,8 @@ PRESETS: dict[str, SimConfig] = {
     "excitation": EXCITATION,
     "estimator-race": ESTIMATOR_RACE,
     "model-structure": MODEL_STRUCTURE,
+    "windy-cable": WINDY_CABLE,
+    "motor-lag": MOTOR_LAG,
 }
 NAMES: tuple[str, ...] = tuple(PRESETS)
 

@@ -146,6 +146,12 @@ class FlightView:
         return self._fp("M_nom")
 
     @property
+    def M_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(4,) each, the band M is kept in: the M* of the physically possible masses, widened by
+        M_band (:func:`sim_core.rows.M_limits`)."""
+        return self._fp("M_min"), self._fp("M_max")
+
+    @property
     def hold_steps(self) -> int:
         """Steps a channel's identification stays frozen after saturation or ground contact."""
         return int(self._sim._ip[self._row, IP.hold_steps])
@@ -414,7 +420,9 @@ class Simulation:
     def _switch_plant(self, r: int, plant: str) -> None:
         """Carry row ``r``'s state across a plant change, so a switch mid-flight is continuous.
 
-        The linear plant holds its position over the anchor, so the nonlinear one starts there.
+        The linear plant has no horizontal motion (its frames show it over the anchor): the
+        nonlinear plant's horizontal position and velocity wait in its state meanwhile, so a
+        switch there and back changes nothing.
         """
         sf = self._sf[r]
         y, ydot = FLIGHT_STATE.view(sf, "y"), FLIGHT_STATE.view(sf, "ydot")
@@ -429,9 +437,8 @@ class Simulation:
             phi, theta, psi = y[:3].tolist()
             # Invert eq. 2 for the body rates.
             p, q, rr = np.linalg.solve(euler_rate_matrix(phi, theta), ydot[:3]).tolist()
-            tether = self._rows[r].config.tether
-            x[:] = [tether.anchor_x_m, -tether.anchor_y_m, -y[3], 0.0, 0.0, -ydot[3], phi, theta,
-                    psi, p, q, rr]
+            x[2], x[5] = -y[3], -ydot[3]
+            x[6:] = [phi, theta, psi, p, q, rr]
         else:
             _, _, d, _, _, vd, phi, theta, psi, p, q, rr = x.tolist()
             y[:] = [phi, theta, psi, -d]

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 from reference_models import PlantConstants, plant_constants, static_plant_constants, with_wind
 
-from sim_core.layout import FLIGHT_PARAMS
+from sim_core.layout import FLIGHT_PARAMS, PLANT_INPUT
 from sim_core.quadrotor import derivative, mix
 
 _FIELDS = ("m0_kg", "g_mps2", "thrust_coeff", "torque_coeff", "arm_m", "Ixx", "Iyy", "Izz", "Ir",
@@ -25,17 +25,26 @@ def flight_params_of(p: PlantConstants) -> np.ndarray:
     # PlantConstants holds the anchor north and east; the row holds it in the world frame (x north,
     # y west).
     values |= {"anchor_x_m": p.anchor_n_m, "anchor_y_m": -p.anchor_e_m,
-               "half_rho_cda": p.half_rho_air_cda}
+               "half_rho_cda": p.half_rho_air_cda, "rotor_drag_xy": p.k_d,
+               "rotor_drag_z": p.k_z, "flap_coeff": p.k_flap,
+               "attach_m": (p.attach_x_m, p.attach_y_m, p.attach_z_m)}
     return FLIGHT_PARAMS.pack(values)
+
+
+def plant_input_of(p: PlantConstants) -> np.ndarray:
+    """The plant-input row (:data:`sim_core.layout.PLANT_INPUT`) that ``derivative`` holds."""
+    return PLANT_INPUT.pack({
+        "wind_ned_mps": (p.wind_n_mps, p.wind_e_mps, p.wind_d_mps),
+        "cable_force_ned_N": (p.cable_n_N, p.cable_e_N, p.cable_d_N),
+        "cable": float(p.cable), "mass_kg": p.cable_mass_kg})
 
 
 def quad_dynamics(t: float, x: Sequence[float], omega_radps: Sequence[float],
                   p: PlantConstants) -> list[float]:
     """xdot of the compiled dynamics, ``f(t, x, u, p)``; ValueError where it has none."""
     out = np.empty(12)
-    wind = np.array([p.wind_n_mps, p.wind_e_mps, p.wind_d_mps], dtype=float)
     if not derivative(np.array(x, dtype=float), 0, np.array(omega_radps, dtype=float),
-                      flight_params_of(p), wind, out, 0):
+                      flight_params_of(p), plant_input_of(p), out, 0):
         raise ValueError("x: the attitude is infinite or the pitch is +-90 degrees")
     return out.tolist()
 
@@ -51,5 +60,5 @@ def mix_with_priority(omega_trim: float, u: np.ndarray, lo: float,
     return omega, u
 
 
-__all__ = ["PlantConstants", "flight_params_of", "mix_with_priority", "plant_constants",
+__all__ = ["PlantConstants", "flight_params_of", "plant_input_of", "mix_with_priority", "plant_constants",
            "quad_dynamics", "static_plant_constants", "with_wind"]

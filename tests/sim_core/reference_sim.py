@@ -272,11 +272,10 @@ class ReferenceFlight:
             self.y, self.ydot = np.full(4, math.nan), np.full(4, math.nan)
         elif plant == "nonlinear":
             phi, theta, psi = self.y[:3].tolist()
-            # Invert eq. 2 for the body rates; the linear plant was held over the anchor.
+            # Invert eq. 2 for the body rates; the horizontal state waited in x meanwhile.
             p, q, r = np.linalg.solve(euler_rate_matrix(phi, theta), self.ydot[:3]).tolist()
-            t = self.config.tether
-            self.x = [t.anchor_x_m, -t.anchor_y_m, -self.y[3], 0.0, 0.0, -self.ydot[3], phi,
-                      theta, psi, p, q, r]
+            n, e, _, vn, ve = self.x[:5]
+            self.x = [n, e, -self.y[3], vn, ve, -self.ydot[3], phi, theta, psi, p, q, r]
         else:
             _, _, d, _, _, vd, phi, theta, psi, p, q, r = self.x
             self.y = np.array([phi, theta, psi, -d])

@@ -11,10 +11,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from reference_models import PIDA, adaptive_gain
+from reference_models import PIDA
 from scipy import signal
 
-from sim_core.controller import closed_loop_polynomial, derivative_filter
+from sim_core.controller import adaptive_M, closed_loop_polynomial, derivative_filter
+from sim_core.layout import FLIGHT_PARAMS
 from sim_core.params import PIDAGains
 
 T = 0.02
@@ -206,6 +207,35 @@ def test_closed_loop_polynomial_is_1_plus_c_over_s2() -> None:
 
 
 # -- adaptive gain --------------------------------------------------------------------------------
+def adaptive_gain(b_hat: np.ndarray, M_prev: np.ndarray, M_nom: np.ndarray, band: float,
+                  T_s: float, slew_per_s: float = np.inf) -> np.ndarray:
+    """The engine's compiled adaptive gain (controller.adaptive_M), channel by channel, with the
+    band [M_nom / band, M_nom band]."""
+    return _adaptive_M(b_hat, M_prev, M_nom / band, M_nom * band, T_s, slew_per_s)[0]
+
+
+def _adaptive_M(b_hat: np.ndarray, M_prev: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                T_s: float, slew_per_s: float = np.inf) -> tuple[np.ndarray, list[bool]]:
+    out, hits = [], []
+    for c, (b, m) in enumerate(zip(np.atleast_1d(b_hat), np.atleast_1d(M_prev), strict=True)):
+        M_min, M_max = np.zeros(4), np.zeros(4)
+        M_min[c % 4], M_max[c % 4] = np.atleast_1d(lo)[c], np.atleast_1d(hi)[c]
+        fp = FLIGHT_PARAMS.pack({"T_s": T_s, "M_slew_per_s": slew_per_s, "M_min": M_min,
+                                 "M_max": M_max})
+        M, hit = adaptive_M(float(b), float(m), c % 4, fp)
+        out.append(M)
+        hits.append(hit)
+    return np.array(out), hits
+
+
+def test_the_band_flag_is_raised_exactly_when_the_band_sets_M() -> None:
+    lo, hi = np.full(3, 1.0), np.full(3, 4.0)
+    b = (T * T / 2) / np.array([2.0, 9.0, 0.2])  # inside, above, below
+    M, hits = _adaptive_M(b, np.full(3, 2.0), lo, hi, T)
+    np.testing.assert_allclose(M, [2.0, 4.0, 1.0], rtol=1e-14)
+    assert hits == [False, True, True]
+
+
 def test_adaptive_gain_is_half_t_squared_over_b_inside_band() -> None:
     M_nom = np.array([2.0, 3.0, 0.5, 100.0])
     b = (T * T / 2) / (M_nom * np.array([1.3, 0.6, 1.9, 0.55]))

@@ -39,23 +39,31 @@ def test_M_is_half_T_squared_over_the_mean_b_when_nothing_limits_it() -> None:
         np.testing.assert_allclose(f[f"M_{ch}"][free][50:], expected[50:], rtol=1e-12)
 
 
-@pytest.mark.parametrize("slew, band, binds", [(0.5, 2.0, "both"), (5.0, 1.3, "band"),
-                                               (0.05, 10.0, "slew")])
-def test_M_slews_at_most_its_rate_and_stays_in_its_band(slew: float, band: float,
+# The band spans the M* of the masses from m0 to m0 + rho l_max (widened by M_band): a 5 m
+# tether limit puts the top of that range (12 kg) below the 22 kg the climb reaches, so the band
+# must bind; 100 m leaves it far out of reach.
+@pytest.mark.parametrize("slew, band, l_max, binds", [(0.5, 1.0, 5.0, "both"),
+                                                      (5.0, 1.0, 5.0, "band"),
+                                                      (0.05, 10.0, 100.0, "slew")])
+def test_M_slews_at_most_its_rate_and_stays_in_its_band(slew: float, band: float, l_max: float,
                                                         binds: str) -> None:
-    config = apply_changes(scenarios.get("heavy-tether"), {"M_slew_per_s": slew, "M_band": band})
+    config = apply_changes(scenarios.get("heavy-tether"), {
+        "M_slew_per_s": slew, "M_band": band, "tether_length_max_m": l_max})
     sim = Simulation(config, seed=1)
     f = _frames(sim, 4000)
     T = config.sample_time_s
     slewed = banded = 0
     for c, ch in enumerate(CHANNELS):
-        M, M_nom = f[f"M_{ch}"], sim.flight.M_nominal[c]
+        M = f[f"M_{ch}"]
+        lo, hi = sim.flight.M_limits[0][c], sim.flight.M_limits[1][c]
         step = np.abs(np.diff(M))
         limit = slew * T * np.abs(M[:-1])
         assert (step <= limit * (1 + 1e-12) + 1e-300).all(), ch
         slewed += int((step >= limit * (1 - 1e-9)).sum())
-        assert (M_nom / band * (1 - 1e-12) <= M).all() and (M_nom * band * (1 + 1e-12) >= M).all()
-        on_band = (M_nom / band * (1 + 1e-12) >= M) | (M_nom * band * (1 - 1e-12) <= M)
+        assert (lo * (1 - 1e-12) <= M).all() and (hi * (1 + 1e-12) >= M).all()
+        # Before adaptation starts M is the model value, which a band of 1 leaves on its edge.
+        adapting = np.arange(len(M)) * T >= config.estimator.adapt_after_s
+        on_band = ((lo * (1 + 1e-12) >= M) | (hi * (1 - 1e-12) <= M)) & adapting
         np.testing.assert_array_equal(f[f"band_hit_{ch}"] == 1.0, on_band, err_msg=ch)
         banded += int(on_band.sum())
     # The limits bind where expected, so each is tested where it acts.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from reference_models import PIDA, Prefilter, adaptive_gain, step_channels
+from reference_models import PIDA, Prefilter, step_channels
 
 from sim_core import PIDAGains, PlackettRLS, closed_loop_polynomial
 
@@ -98,15 +98,3 @@ def test_discrete_pida_loop_decays_at_the_slow_analytic_pole():
     slope = np.polyfit(t[late], np.log(np.abs(np.asarray(hist)[late])), 1)[0]
     slow = np.roots(closed_loop_polynomial(PIDAGains())).real.max()
     assert slope == pytest.approx(slow, rel=0.05)
-
-
-def test_adaptive_gain_is_eq_M_and_stays_in_its_band():
-    M_nom = np.array([2.0, 2.0, 2.0, 2.0])
-    b = np.array([0.0002 / 2.5, -1.0, np.nan, 1e-12])
-    M = adaptive_gain(b, M_nom, M_nom, band=2.0, T_s=0.02)
-    assert M[0] == pytest.approx(2.5)  # 0.0002 / b1
-    assert M[1] == 2.0 and M[2] == 2.0  # sign flip or NaN: keep the previous value
-    assert M[3] == 4.0  # a tiny b1 would explode M: clamped to the band
-    slewed = adaptive_gain(np.array([0.0002 / 3.0]), np.array([2.0]), np.array([2.0]), 2.0, 0.02,
-                           slew_per_s=1.0)
-    assert slewed[0] == pytest.approx(2.0 * (1 + 0.02))

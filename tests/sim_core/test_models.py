@@ -25,7 +25,10 @@ from sim_core.rotations import (
     quat_wxyz_from_euler,
 )
 
-Q = QuadParams()
+# The rigid body alone: no rotor drag or blade flapping (tests/sim_core/test_rigid_body.py holds
+# those to their closed forms).
+Q = QuadParams(rotor_drag_kg_per_rad=0.0, rotor_drag_z_kg_per_rad=0.0,
+               flap_coeff_kg_m_per_rad=0.0)
 
 
 def test_hover_speed_matches_paper_notes():
@@ -179,10 +182,3 @@ def test_a_moved_collective_is_reported_as_altitude_input_given_up() -> None:
     delivered = [w4 - w2, w1 - w3, (w1 + w3) - (w2 + w4), (w1 + w2 + w3 + w4) - 4 * trim]
     np.testing.assert_allclose(applied, delivered, atol=1e-9)
     assert applied[0] == pytest.approx(1.0) and applied[3] < 0.0
-
-
-def test_an_infinite_numerator_keeps_the_previous_gain() -> None:
-    from reference_models import adaptive_gain
-
-    M = adaptive_gain(np.array([np.inf]), np.array([3.0]), np.array([2.0]), 2.0, 0.02)
-    assert M[0] == 3.0

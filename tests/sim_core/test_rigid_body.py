@@ -25,8 +25,12 @@ from sim_core.quadrotor import (
 
 # A vehicle with three different inertias and a large rotor inertia, so that no term of the
 # body-rate equation can stand in for another one.
+# The rigid body alone: no rotor drag or blade flapping (tested on their own below).
 QUAD = replace(QuadParams(), Ixx_kg_m2=7.1e-3, Iyy_kg_m2=11.3e-3, Izz_kg_m2=19.7e-3,
-               Ir_kg_m2=3.3e-4, arm_length_m=0.23, mass0_kg=2.3)
+               Ir_kg_m2=3.3e-4, arm_length_m=0.23, mass0_kg=2.3, rotor_drag_kg_per_rad=0.0,
+               rotor_drag_z_kg_per_rad=0.0, flap_coeff_kg_m_per_rad=0.0)
+AERO = replace(QUAD, rotor_drag_kg_per_rad=1.3e-4, rotor_drag_z_kg_per_rad=2.1e-4,
+               flap_coeff_kg_m_per_rad=3.0e-6)
 
 
 # -- nonlinear dynamics: a reference written out in vectors ----------------------------------------
@@ -181,3 +185,61 @@ def test_linear_gains_are_eqs_3_to_6_with_three_inertias() -> None:
     want = [2 * b * L * w / quad.Ixx_kg_m2, 2 * b * L * w / quad.Iyy_kg_m2,
             2 * d * w / quad.Izz_kg_m2, 2 * b * w / m]
     np.testing.assert_allclose(linear_gains(m, quad), want, rtol=1e-12)
+
+
+# -- rotor aerodynamics (RotorPy's H-force, blade flapping) --------------------------------------
+def _level_hover_with(wind_ned: tuple[float, float, float], rates: tuple[float, float, float] = (
+        0.0, 0.0, 0.0), quad: QuadParams = AERO) -> tuple[list[float], list[float], float]:
+    """The derivative at a level, still hover in ``wind_ned`` with the aero effects and without."""
+    w = hover_speed_radps(quad.mass0_kg, quad)
+    x = [0.0, 0.0, -5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *rates]
+    with_aero = quad_dynamics(0.0, x, [w] * 4, plant_constants(quad, 0.0, (0.0, 0.0), wind_ned))
+    without = quad_dynamics(0.0, x, [w] * 4, plant_constants(QUAD, 0.0, (0.0, 0.0), wind_ned))
+    return with_aero, without, w
+
+
+def test_the_h_force_drags_the_quad_along_with_the_wind_in_proportion_to_rotor_speed() -> None:
+    """Air moving north at U past a level, still quad: every rotor's H-force is k_d Omega U along
+    the wind (the quad's airspeed is -U), so the quad accelerates by 4 k_d Omega U / m north; a
+    vertical wind works through k_z."""
+    U = 6.0
+    aero, rigid, w = _level_hover_with((U, 0.0, 0.0))
+    assert aero[3] - rigid[3] == pytest.approx(4 * AERO.rotor_drag_kg_per_rad * w * U
+                                               / AERO.mass0_kg, rel=1e-12)
+    assert aero[4] == pytest.approx(rigid[4], abs=1e-15)
+    up, rigid_up, _ = _level_hover_with((0.0, 0.0, -U))  # air moving up (NED -z)
+    assert up[5] - rigid_up[5] == pytest.approx(
+        -4 * AERO.rotor_drag_z_kg_per_rad * w * U / AERO.mass0_kg, rel=1e-12)
+
+
+@pytest.mark.parametrize("wind, axis, sign", [((6.0, 0.0, 0.0), 10, -1.0),
+                                              ((-6.0, 0.0, 0.0), 10, 1.0),
+                                              ((0.0, 6.0, 0.0), 9, 1.0)])
+def test_blade_flapping_tilts_the_quad_away_from_the_relative_wind(
+        wind: tuple[float, float, float], axis: int, sign: float) -> None:
+    """Air from behind (moving north past a north-facing quad) flaps the discs forward: nose down
+    (q_dot < 0), k_flap Omega U / Iyy per rotor; air from the front, nose up; air from the left
+    (moving east past it) rolls it right. The other rate stays as the rigid body has it."""
+    aero, rigid, w = _level_hover_with(wind)
+    U = 6.0
+    inertia = AERO.Iyy_kg_m2 if axis == 10 else AERO.Ixx_kg_m2
+    assert aero[axis] - rigid[axis] == pytest.approx(
+        sign * 4 * AERO.flap_coeff_kg_m_per_rad * w * U / inertia, rel=1e-12)
+    other = 9 if axis == 10 else 10
+    assert aero[other] == pytest.approx(rigid[other], abs=1e-12)
+
+
+def test_a_yaw_rate_sweeps_the_rotors_through_the_air_and_the_h_force_resists_it() -> None:
+    """Spinning at r in still air, rotor i at r_i meets the air at omega x r_i: the H-forces'
+    moment about z is -4 k_d Omega L^2 r, a damping of the yaw rate."""
+    r = 0.8
+    aero, rigid, w = _level_hover_with((0.0, 0.0, 0.0), rates=(0.0, 0.0, r))
+    L = AERO.arm_length_m
+    assert aero[11] - rigid[11] == pytest.approx(
+        -4 * AERO.rotor_drag_kg_per_rad * w * L * L * r / AERO.Izz_kg_m2, rel=1e-12)
+
+
+def test_without_rotor_aerodynamics_the_wind_does_not_reach_the_attitude() -> None:
+    aero, rigid, _ = _level_hover_with((7.0, -3.0, 1.0), quad=QUAD)
+    assert aero[9:] == rigid[9:]
+    assert rigid[9:] == [0.0, 0.0, 0.0]

@@ -42,20 +42,25 @@ def test_the_tether_length_is_the_straight_line_clipped_at_the_ground() -> None:
 
 @pytest.mark.parametrize("plant", ["linear", "nonlinear"])
 def test_the_tether_runs_straight_from_its_anchor_to_the_quad(plant: str) -> None:
-    """l = |p - anchor| (z clipped at the ground), its weight rho g l, and eq. 24's mass: the
-    nonlinear plant carries the paid-out length, the linear one (as the paper) rho h."""
+    """l = |p - anchor| (z clipped at the ground), its weight rho g l, and eq. 24's mass
+    m0 + rho l: length, pull and mass always agree. The nonlinear plant flies about in the wind;
+    the linear one (the paper's SISO plants have no horizontal motion) holds its position over the
+    anchor, so its l is h, in any wind."""
     config = _anchored(apply_changes(scenarios.get("nonlinear-climb"), {
-        "plant": plant, "wind_speed_mps": 3.0, "roll_amp_rad": 0.1, "pitch_amp_rad": 0.08}))
+        "plant": plant, "wind_speed_mps": 8.0, "roll_amp_rad": 0.1, "pitch_amp_rad": 0.08}))
     sim = Simulation(config, seed=1)
     frames = sim.run(400)
     x, y, z = (_col(sim, frames, n) for n in ("x_m", "y_m", "z_m"))
-    assert np.ptp(x) > 0.5 and np.ptp(y) > 0.5 and np.ptp(z) > 1.0  # it flies about
+    assert np.ptp(z) > 1.0
+    if plant == "nonlinear":
+        assert np.ptp(x) > 0.5 and np.ptp(y) > 0.5  # it flies about
+    else:
+        assert (x == ANCHOR_M[0]).all() and (y == ANCHOR_M[1]).all()
     length = np.sqrt((x - ANCHOR_M[0]) ** 2 + (y - ANCHOR_M[1]) ** 2 + np.maximum(z, 0.0) ** 2)
     np.testing.assert_allclose(_col(sim, frames, "tether_length_m"), length, rtol=1e-12)
     rho, m0, g = config.tether.density_kg_per_m, config.quad.mass0_kg, config.quad.g_mps2
     np.testing.assert_allclose(_col(sim, frames, "tether_force_N"), rho * g * length, rtol=1e-12)
-    carried = np.maximum(z, 0.0) if plant == "linear" else length
-    np.testing.assert_allclose(_col(sim, frames, "mass_kg"), m0 + rho * carried, rtol=1e-12)
+    np.testing.assert_allclose(_col(sim, frames, "mass_kg"), m0 + rho * length, rtol=1e-12)
 
 
 @pytest.mark.parametrize("anchor_m", [ANCHOR_M, (-2.0, 1.5)])
@@ -66,6 +71,11 @@ def test_the_tether_pulls_the_quad_toward_its_anchor(anchor_m: tuple[float, floa
         "plant": "nonlinear", "wind_speed_mps": 0.0, "turbulence": "none",
         "gust_amplitude_mps": 0.0, "noise_deg": 0.0, "noise_alt_m": 0.0, "dither_amp_rad": 0.0,
         "roll_amp_rad": 0.0, "pitch_amp_rad": 0.0}), anchor_m)
+    # No rotor aerodynamics either: the H-force and the flapping of the quad's own motion would
+    # add to the tether's horizontal force.
+    config = dataclasses.replace(config, quad=dataclasses.replace(
+        config.quad, rotor_drag_kg_per_rad=0.0, rotor_drag_z_kg_per_rad=0.0,
+        flap_coeff_kg_m_per_rad=0.0))
     sim = Simulation(config, seed=0)
     frames = sim.run(40)
     T = config.sample_time_s
