@@ -123,7 +123,7 @@ class QuadParams:
         help="in-plane H-force per rotor speed and airspeed (RotorPy's k_d)", step=1e-5)
     rotor_drag_z_kg_per_rad: float = 2.32e-4
     flap_coeff_kg_m_per_rad: float = param(
-        2.0e-6, unit="kg m/rad", lo=0.0, hi=1e-3, label="Blade flapping k_flap", group="Plant",
+        5.0e-7, unit="kg m/rad", lo=0.0, hi=1e-3, label="Blade flapping k_flap", group="Plant",
         help="flapping moment per rotor speed and in-plane airspeed: wind tilts the quad",
         step=1e-7)
     motor_tau_s: float = param(
