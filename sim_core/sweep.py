@@ -104,9 +104,24 @@ def check_name(option: str, name: str) -> str:
         return name
     if not _SAFE_NAME.fullmatch(name):
         raise SweepError(f"{option}: unknown parameter name")
-    close = difflib.get_close_matches(name, parameter_names(), n=1)
-    hint = f" (did you mean {close[0]}?)" if close else ""
+    close = closest_name(name, parameter_names())
+    hint = f" (did you mean {close}?)" if close else ""
     raise SweepError(f"{option} {name}: unknown parameter name{hint}")
+
+
+#: The unit suffixes of parameter names, which a user typing a name often leaves out.
+_UNIT_SUFFIX = re.compile(r"_(kg_per_m|kg_per_m3|kg_m_per_rad|kg_per_rad|radps|rad|mps|m|s|N|deg)$")
+
+
+def closest_name(name: str, names: Sequence[str], cutoff: float = 0.6) -> str | None:
+    """The parameter name most like ``name``, compared with and without its unit suffix (so
+    ``tether_densty`` finds ``tether_density_kg_per_m``, not ``tether_nodes``); None below
+    ``cutoff``."""
+    def score(candidate: str) -> float:
+        stem = _UNIT_SUFFIX.sub("", candidate)
+        return max(difflib.SequenceMatcher(None, name, c).ratio() for c in (candidate, stem))
+    best = max(names, key=score, default=None)
+    return best if best is not None and score(best) >= cutoff else None
 
 
 def parse_value(option: str, name: str, text: str) -> Any:

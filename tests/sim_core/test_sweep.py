@@ -79,8 +79,8 @@ def test_any_kind_of_parameter_is_a_grid_or_a_set() -> None:
     ("wind_speed_mps=1,1", "--grid wind_speed_mps: values repeat"),
     ("wind_speed_mps=", "--grid wind_speed_mps: no value given"),
     ("wind_speed_mps", "--grid: expected NAME=VALUE"),
-    ("tether_densty_kg_per_m=1", "--grid tether_densty_kg_per_m: unknown parameter name "
-                                 "(did you mean tether_density_kg_per_m?)"),
+    ("tether_densty=1", "--grid tether_densty: unknown parameter name (did you mean "
+                        "tether_density_kg_per_m?)"),
     (f"<{SENTINEL}>=1", "--grid: unknown parameter name"),
 ])
 def test_bad_grids_name_the_option_and_parameter_never_the_value(grid: str,
