@@ -60,5 +60,5 @@ def mix_with_priority(omega_trim: float, u: np.ndarray, lo: float,
     return omega, u
 
 
-__all__ = ["PlantConstants", "flight_params_of", "plant_input_of", "mix_with_priority", "plant_constants",
-           "quad_dynamics", "static_plant_constants", "with_wind"]
+__all__ = ["PlantConstants", "flight_params_of", "mix_with_priority", "plant_constants",
+           "plant_input_of", "quad_dynamics", "static_plant_constants", "with_wind"]
