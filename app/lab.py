@@ -198,6 +198,26 @@ class Lab:
         row = self._cursor_row if self._cursor_row is not None else self._latest
         return None if row is None else dict(zip(self._fields, row, strict=False))
 
+    def tether_geometry(self, flight: int = 0, t_s: float | None = None) -> tuple[Any, Any] | None:
+        """The live tether of ``flight`` (0 the flight, 1 the twin) for the 3D view, as
+        :meth:`sim_core.Simulation.tether_nodes` gives it: points (k, 3), m, world frame, anchor
+        first, and the k - 1 segments' tensions, N. The simulation is at the newest frame's
+        state or one step on (a frame holds the state at its step's start).
+
+        None during a replay, while the timeline shows an older frame, when ``t_s`` (the time of
+        the frame to draw, s) is not the newest frame's, and when the simulation cannot say (no
+        twin, a failure).
+        """
+        latest = self._latest
+        if self.control.replay is not None or self._cursor_row is not None or (
+                t_s is not None and (latest is None or latest[self._fields.index("t_s")] != t_s)):
+            return None
+        try:
+            return self.control.sim.tether_nodes(flight)
+        except Exception:  # the drawing falls back to the straight line; the flight goes on
+            log.debug("tether_nodes(%d) failed", flight, exc_info=True)
+            return None
+
     def run_description(self) -> dict[str, Any] | None:
         """The run the buffered frames come from, for a recording's metadata: the live flight's
         preset, seed and present parameters, or what the replayed file described (None if it

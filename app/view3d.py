@@ -45,11 +45,13 @@ connections before they reach viser (defence in depth, see :mod:`app.viser_proxy
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -68,7 +70,8 @@ from app.view_camera import (
 from app.viser_proxy import CONTROL_HEADER, RENDER_HEADER
 from sim_core import scenarios
 from sim_core.params import CHANNELS, SPEC, ParamSpec, QuadParams, SimConfig, flat_params
-from sim_core.rotations import quat_wxyz_zup
+from sim_core.rotations import R_world_body, quat_wxyz_zup
+from sim_core.telemetry import TWIN_PREFIX
 
 logger = logging.getLogger(__name__)
 
@@ -94,6 +97,36 @@ camera or unticks the box."""
 # browser's first camera reports are start-up defaults, not a choice).
 INITIAL_CAMERA_M = (11.0, -11.0, 8.0)
 INITIAL_LOOK_AT_M = (0.0, 0.0, 3.0)
+TETHER_SEGMENTS_MAX = int(SPEC["tether_nodes"].hi)
+"""The drawn tether holds this many segments, the cable's most: a tether of fewer has the rest
+collapsed onto its last point, so its scene node is built once and only its points move."""
+GROUND_LIFT_M = 0.01
+"""A tether node lying on the ground (z = 0) is drawn this high, or the ground grid would hide it;
+1 cm is above the depth buffer's resolution at the camera's distances and invisible at the scene's
+scale."""
+TENSION_STOPS: tuple[tuple[float, tuple[int, int, int]], ...] = (
+    (0.0, (120, 140, 170)), (0.1, (235, 205, 50)), (0.55, (245, 130, 30)), (1.0, (245, 35, 30)))
+"""Tension colour scale, (share of the scale's top, sRGB): grey-blue slack; taut from yellow
+through orange to red at the top (a straight blend of grey-blue and amber passes through a muddy
+olive that reads as neither).
+
+The top follows the highest tension at the quad (:class:`TensionScale`), not along the cable: a
+snap load along the cable, far above what the quad feels, shows red and leaves the scale
+readable."""
+TENSION_UNKNOWN_COLOR = (128, 128, 128)
+TENSION_TOP_MIN_N = 5.0
+"""The tension scale's top is at least this (a calm, low tether would otherwise span a tiny
+scale, every segment red)."""
+NICE_STEPS = (1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0)
+"""The tension scale's top is one of these times a power of ten (the legend reads "0-30 N"); the
+highest tension at the quad is then at least 3/5 of it."""
+TENSION_WINDOW_S = 20.0
+"""The scale's top holds the highest tension at the quad in the frames drawn over this many
+wall-clock seconds: a transient (the cable's first pull at take-off, a snap) widens it at once,
+and this long after, the scale narrows back to the steady tension."""
+TENSION_NARROW_SHARE = 0.9
+"""The scale narrows only when the window's highest tension is below this share of the narrower
+top (no flicker between two tops while the tension hovers at the boundary)."""
 WIND_ARROW_M_PER_MPS = 0.25
 WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
 """The wind arrow starts this far from the quad (world frame) so it does not hide the airframe."""
@@ -103,6 +136,16 @@ WIND_ARROW_OFFSET_M = (0.0, 0.0, 1.2)
 # -y here and "left" +y.
 ROTOR_DIRS_FLU: dict[int, tuple[float, float]] = {1: (1.0, 0.0), 2: (0.0, -1.0), 3: (-1.0, 0.0),
                                                   4: (0.0, 1.0)}
+
+ATTACH_FIELDS = ("tether_attach_x_m", "tether_attach_y_m", "tether_attach_z_m")
+"""The parameters of the tether's attachment point, body frame FRD, m (the cable's end is pinned
+to it on the drawn quad)."""
+
+TetherShape = tuple[Any, Any]
+"""One tether as :meth:`sim_core.Simulation.tether_nodes` gives it: points (k, 3), m, world frame,
+anchor first, and tensions (k - 1,), N."""
+TetherShapes = tuple[TetherShape | None, ...] | None
+"""The flight's and the twin's tether shapes, ``(flight, twin)``; None: both straight."""
 
 NODE_NAMES: tuple[str, ...] = (
     "/ground", "/anchor", "/quad", "/quad/body", *(f"/quad/arm_{i}" for i in range(1, 5)),
@@ -250,6 +293,170 @@ def rotor_color(omega_radps: float, omega_max_radps: float) -> tuple[int, int, i
     return (round(r0 + (r1 - r0) * f), round(g0 + (g1 - g0) * f), round(b0 + (b1 - b0) * f))
 
 
+def tension_colors(tensions_N: Any, top_N: float) -> np.ndarray:
+    """Colour of each tension on the scale from 0 (grey-blue, slack) to ``top_N`` (red).
+
+    Parameters
+    ----------
+    tensions_N : array_like, shape (n,)
+        Tensions, N; NaN is unknown (grey). Beyond the top they stay red.
+    top_N : float
+        The scale's top, N.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3), uint8
+        sRGB, quantised to 1/32 of the scale (no update message for sub-percent changes).
+    """
+    t = np.asarray(tensions_N, dtype=float).reshape(-1)
+    with np.errstate(invalid="ignore"):
+        f = np.round(np.clip(t / top_N, 0.0, 1.0) * 32.0) / 32.0
+    stops = np.array([s for s, _ in TENSION_STOPS])
+    rgb = np.array([c for _, c in TENSION_STOPS], dtype=float)
+    out = np.stack([np.interp(f, stops, rgb[:, i]) for i in range(3)], axis=-1)
+    out[~np.isfinite(t)] = TENSION_UNKNOWN_COLOR
+    return np.round(out).astype(np.uint8)
+
+
+def tension_scale_N(peak_N: float) -> float:
+    """The top of the tension scale for a highest tension ``peak_N``, N: the smallest of
+    :data:`NICE_STEPS` times a power of ten that holds it, at least :data:`TENSION_TOP_MIN_N`."""
+    peak = max(peak_N, TENSION_TOP_MIN_N) if math.isfinite(peak_N) else TENSION_TOP_MIN_N
+    decade = 10.0 ** math.floor(math.log10(peak))
+    return next(round(k * decade, 12) for k in NICE_STEPS if k * decade >= peak * (1 - 1e-12))
+
+
+class TensionScale:
+    """The top of the tether's colour scale, N: the highest tension at the quad over the last
+    :data:`TENSION_WINDOW_S` of wall-clock time, rounded up by :func:`tension_scale_N`.
+
+    Parameters
+    ----------
+    clock : callable
+        Wall-clock seconds (``time.monotonic``).
+    """
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self._clock = clock
+        #: [start wall s, highest tension N] of each second of drawn frames, oldest first.
+        self._peaks: deque[list[float]] = deque()
+        self.top_N = tension_scale_N(0.0)
+
+    def reset(self) -> None:
+        """A new flight: forget the old one's tensions."""
+        self._peaks.clear()
+        self.top_N = tension_scale_N(0.0)
+
+    def note(self, tension_N: float) -> float:
+        """Note the tension at the quad in a frame drawn now (NaN: none); return the top, N."""
+        now = self._clock()
+        if math.isfinite(tension_N):
+            if self._peaks and now - self._peaks[-1][0] < 1.0:
+                self._peaks[-1][1] = max(self._peaks[-1][1], tension_N)
+            else:
+                self._peaks.append([now, tension_N])
+        while self._peaks and now - self._peaks[0][0] > TENSION_WINDOW_S:
+            self._peaks.popleft()
+        peak = max((p for _, p in self._peaks), default=0.0)
+        top = tension_scale_N(peak)
+        if top > self.top_N or (top < self.top_N and peak <= TENSION_NARROW_SHARE * top):
+            self.top_N = top
+        return self.top_N
+
+
+def tension_legend_html(top_N: float) -> str:
+    """The panel's legend of the tether's colours: the gradient of :data:`TENSION_STOPS` from
+    0 N (slack) to ``top_N``."""
+    stops = ",".join(f"rgb{c} {100 * s:g}%" for s, c in TENSION_STOPS)
+    return (
+        '<div style="font-size:0.8em;line-height:1.4">'
+        f"<b>Tether tension 0–{top_N:g} N</b>"
+        f'<div style="height:0.6em;border-radius:2px;background:linear-gradient(to right,{stops})">'
+        "</div>"
+        '<div style="display:flex;justify-content:space-between">'
+        f"<span>0 (slack)</span><span>{top_N / 2:g}</span><span>≥ {top_N:g} N</span></div></div>")
+
+
+def linear_u8(srgb: np.ndarray) -> np.ndarray:
+    """sRGB colours (..., 3), uint8, as the linear RGB values a line's per-vertex colours take.
+
+    Viser draws a line of one colour in that colour (three.js converts it from sRGB), but hands
+    per-vertex colours to the GPU as they are, read as linear: sent unconverted, the tether's
+    grey-blue would show almost white.
+    """
+    c = np.asarray(srgb, dtype=float) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(lin * 255.0).astype(np.uint8)
+
+
+def tether_segments(points_m: Any, segments: int = TETHER_SEGMENTS_MAX) -> np.ndarray:
+    """The polyline through ``points_m`` as ``segments`` line segments, as the scene draws it.
+
+    Parameters
+    ----------
+    points_m : array_like, shape (k, 3)
+        The nodes, anchor first, m (k >= 2).
+    segments : int
+        Segments drawn: those past the polyline's k - 1 are collapsed onto its last point; a
+        polyline of more keeps every n-th node (and both ends).
+
+    Returns
+    -------
+    numpy.ndarray, shape (segments, 2, 3), float32
+        Each segment's start and end.
+    """
+    p = np.asarray(points_m, dtype=np.float32).reshape(-1, 3)
+    if len(p) - 1 > segments:
+        p = p[np.unique(np.round(np.linspace(0, len(p) - 1, segments + 1)).astype(int))]
+    out = np.empty((segments, 2, 3), dtype=np.float32)
+    out[:] = p[-1]
+    n = len(p) - 1
+    out[:n, 0] = p[:-1]
+    out[:n, 1] = p[1:]
+    return out
+
+
+def lift_off_ground(points_m: np.ndarray) -> np.ndarray:
+    """``points_m`` (k, 3) with every node but the anchor at least :data:`GROUND_LIFT_M` high."""
+    p = np.array(points_m, dtype=float)
+    p[1:, 2] = np.maximum(p[1:, 2], GROUND_LIFT_M)
+    return p
+
+
+def pin_end(points_m: np.ndarray, end_m: np.ndarray) -> np.ndarray:
+    """``points_m`` (k, 3) moved so that the last lands on ``end_m`` and the first stays: each node
+    by the end's offset times its share of the length from the anchor.
+
+    The simulation's nodes may be a step ahead of the frame drawn (a frame holds the state at its
+    step's start); pinned, the cable ends on the quad as drawn.
+    """
+    p = np.array(points_m, dtype=float)
+    offset = np.asarray(end_m, dtype=float) - p[-1]
+    arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))))
+    share = arc / arc[-1] if arc[-1] > 0 else np.linspace(0.0, 1.0, len(p))
+    return p + share[:, None] * offset
+
+
+def attachment_world(x: float, y: float, z: float, roll: float, pitch: float, yaw: float,
+                     attach_frd_m: Any) -> np.ndarray:
+    """The tether's attachment point in the world frame (x north, y west, z up), m, for the
+    centre of gravity at ``(x, y, z)`` and the attitude in radians; ``attach_frd_m`` is its offset
+    from the centre of gravity in the body frame (front, right, down), m."""
+    flip = np.array((1.0, -1.0, -1.0))  # NED <-> the z-up world, FRD <-> FLU
+    return np.array((x, y, z)) + flip * (R_world_body(roll, pitch, yaw) @ np.asarray(
+        attach_frd_m, dtype=float))
+
+
+def _quad_tension(frame: Mapping[str, Any], prefix: str, shape: TetherShape | None) -> float:
+    """The tension at the quad, N: the frame's ``tether_force_N`` (the charts' tension), else the
+    last segment's of ``shape``; NaN when neither is known."""
+    t = _value(frame, prefix + "tether_force_N")
+    if not math.isfinite(t) and shape is not None:
+        last = np.asarray(shape[1], dtype=float).reshape(-1)[-1:]
+        t = float(last[0]) if last.size else math.nan
+    return t
+
+
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -323,6 +530,36 @@ class _Airframe:
                 self._colors[i] = color
 
 
+class _Tether:
+    """One drawn tether: a polyline of :data:`TETHER_SEGMENTS_MAX` segments, each coloured by its
+    tension (:func:`tension_colors`)."""
+
+    def __init__(self, scene: viser.SceneApi, name: str, anchor: np.ndarray, *,
+                 thickness: float, visible: bool) -> None:
+        self._colors = np.broadcast_to(linear_u8(np.array(TENSION_UNKNOWN_COLOR)),
+                                       (TETHER_SEGMENTS_MAX, 2, 3)).copy()
+        # Lines in screen pixels: the camera may stand hundreds of metres off, where a line a
+        # few centimetres thick would fall between the pixels.
+        self.handle = scene.add_line_segments(
+            name, points=tether_segments(np.stack((anchor, anchor))), colors=self._colors,
+            thickness=thickness, thickness_units="screen", visible=visible)
+
+    def draw(self, points_m: np.ndarray, tensions_N: np.ndarray, top_N: float) -> None:
+        """Show the polyline through ``points_m`` (k, 3), its nodes on the ground lifted, with the
+        k - 1 segments coloured by ``tensions_N`` on the scale up to ``top_N``."""
+        segments = tether_segments(lift_off_ground(points_m))
+        per_segment = linear_u8(tension_colors(tensions_N, top_N))
+        n = min(len(per_segment), TETHER_SEGMENTS_MAX)
+        colors = np.empty((TETHER_SEGMENTS_MAX, 2, 3), dtype=np.uint8)
+        colors[:n] = per_segment[:n, None, :]
+        colors[n:] = per_segment[n - 1] if n else self._colors[-1]  # collapsed: unseen
+        self.handle.points = segments
+        if not np.array_equal(colors, self._colors):
+            self.handle.colors = colors
+            self._colors = colors
+        self.handle.visible = True
+
+
 @dataclass
 class _Panel:
     """One client's control panel."""
@@ -393,9 +630,13 @@ class View3D:
         defaults = flat_params(SimConfig())
         self._params: dict[str, Any] = {c.name: defaults[c.name] for c in CONTROLS}
         self._omega_max = float(defaults["omega_max_radps"])
+        self._attach_frd_m = np.array([float(defaults[n]) for n in ATTACH_FIELDS])
         self._state: dict[str, Any] = {}
         self._flags: dict[str, bool] = {}
         self._clock = clock
+        self._tension_scale = TensionScale(clock)
+        #: The top of the tether's colour scale, N, as the panel's legend shows it.
+        self.tension_top_N = self._tension_scale.top_N
         self._epoch: int | None = None
         self._follow_at: np.ndarray | None = None
         self._follow_wall_s = -math.inf
@@ -403,8 +644,10 @@ class View3D:
         self._trail_started = False
         self._trail_dirty = False
         self._last_trail_t = -math.inf
-        #: The newest frame given to :meth:`update` (drawn for a client that arrives).
+        #: The newest frame given to :meth:`update` and its tethers (drawn for a client that
+        #: arrives).
         self._newest: Mapping[str, float] | None = None
+        self._newest_tether: TetherShapes = None
         #: How many times its size the airframe is drawn beyond :data:`VISUAL_SCALE`
         #: (:func:`app.view_camera.drawn_scale`).
         self.drawn_scale = 1.0
@@ -454,6 +697,7 @@ class View3D:
         self._frame_md = gui.add_markdown(self._frame_markdown(), order=0.1)
         self._lesson_md = gui.add_markdown(self._lesson_markdown(), order=0.2)
         self._health_md = gui.add_markdown(self._health_markdown(), order=0.3)
+        self._tension_html = gui.add_html(tension_legend_html(self.tension_top_N), order=0.25)
 
     def _frame_markdown(self) -> str:
         t = self.drawn_t_s
@@ -495,11 +739,7 @@ class View3D:
         self._quad = _Airframe(scene, "/quad", body_color=(50, 50, 60), opacity=None)
         self._axes = scene.add_frame("/quad/axes", show_axes=True, axes_length=1.0,
                                      axes_radius=0.025)
-        # Lines in screen pixels: the camera may stand hundreds of metres off, where a line a
-        # few centimetres thick would fall between the pixels.
-        self._tether = scene.add_line_segments(
-            "/tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
-            colors=(230, 190, 40), thickness=3.0, thickness_units="screen")
+        self._tether = _Tether(scene, "/tether", self._anchor, thickness=3.0, visible=True)
         self._wind = scene.add_arrows(
             "/wind", points=np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]), colors=(60, 160, 255),
             shaft_radius=0.04, head_radius=0.12, head_length=0.25, visible=False)
@@ -509,18 +749,25 @@ class View3D:
         self._ghost = _Airframe(scene, "/ghost", body_color=(40, 200, 90), opacity=0.25,
                                 rotors=False)
         self._twin = _Airframe(scene, "/twin", body_color=(240, 140, 40), opacity=0.35)
-        self._twin_tether = scene.add_line_segments(
-            "/twin_tether", points=np.repeat(self._anchor[None, None, :], 2, axis=1),
-            colors=(240, 140, 40), thickness=2.0, thickness_units="screen", visible=False)
+        self._twin_tether = _Tether(scene, "/twin_tether", self._anchor, thickness=2.0,
+                                    visible=False)
         self._twin.root.visible = False
         self._ghost.root.visible = False
 
-    def update(self, frame: Mapping[str, float], epoch: int | None = None) -> None:
+    def update(self, frame: Mapping[str, float], epoch: int | None = None, *,
+               tether: TetherShapes = None) -> None:
         """Move the scene to one telemetry frame (all of its changes grouped in ``atomic()``).
 
         ``epoch`` is the flight's number (the lab's, incremented by every reset and preset): a new
         one starts a new trail and snaps the cameras to the new flight. Without it the frame is
         taken as part of the current flight; time going backwards means nothing here.
+
+        ``tether`` is the shape of the flight's and the twin's tethers, ``(flight, twin)``, each
+        ``(points, tensions)`` as :meth:`sim_core.Simulation.tether_nodes` gives it (points
+        (k, 3), m, world frame, anchor first; tensions (k - 1,), N) or None. A tether without a
+        shape (a replay, an older frame of the timeline) is drawn straight from the anchor to the
+        frame's quad, with the frame's ``tether_force_N``. Either way it ends on the quad as
+        drawn (:func:`pin_end`).
 
         While no client is connected, only the trail is kept and the frame noted: the first
         client to arrive gets the scene drawn from the newest frame (:meth:`_on_client_connect`).
@@ -533,47 +780,54 @@ class View3D:
         self.new_flight(epoch)
         x, y, z = _value(frame, "x_m"), _value(frame, "y_m"), _value(frame, "z_m")
         with self._lock:
-            self._newest = frame
+            self._newest, self._newest_tether = frame, tether
             if _finite(x, y, z, _value(frame, "roll"), _value(frame, "pitch"),
                        _value(frame, "yaw")):
                 self._record_trail(np.array((x, y, z), dtype=np.float32), _value(frame, "t_s"))
             watched = bool(self._panels)
-            ok = self._draw(server, frame) if watched else _finite(x, y, z)
+            ok = self._draw(server, frame, tether) if watched else _finite(x, y, z)
         if ok:
             # Paced even while nobody watches (it then aims no one): a client that arrives is
             # first aimed at the pace's next slot, not at once, amid its browser's start-up
             # camera reports, which would otherwise read as the user's own move.
             self._follow(np.array((x, y, z), dtype=float))
 
-    def _draw(self, server: viser.ViserServer, frame: Mapping[str, float]) -> bool:
-        """Set the scene's properties from ``frame`` (with the lock held); True if the quad's
-        pose is finite."""
+    def _draw(self, server: viser.ViserServer, frame: Mapping[str, float],
+              tether: TetherShapes = None) -> bool:
+        """Set the scene's properties from ``frame`` and its tethers (with the lock held); True
+        if the quad's pose is finite."""
         g = functools.partial(_value, frame)
         x, y, z = g("x_m"), g("y_m"), g("z_m")
+        shapes = (None, None) if tether is None else tuple(tether) + (None,) * (2 - len(tether))
         with server.atomic():
             ok = self._quad.set_pose(x, y, z, g("roll"), g("pitch"), g("yaw"))
             self._quad.set_rotor_speeds([g(f"omega_{i}_radps") for i in range(1, 5)],
                                         self._omega_max)
+            fx, fy, fz = g("twin_x_m"), g("twin_y_m"), g("twin_z_m")
+            twin_ok = self._twin.set_pose(fx, fy, fz, g("twin_roll"), g("twin_pitch"),
+                                          g("twin_yaw"))
+            top = self._tension_scale.note(float(np.fmax(  # fmax: the one that is known
+                _quad_tension(frame, "", shapes[0]) if ok else math.nan,
+                _quad_tension(frame, TWIN_PREFIX, shapes[1]) if twin_ok else math.nan)))
             if ok:
-                self._tether.points = np.array([[self._anchor, (x, y, z)]], dtype=np.float32)
-                self._tether.visible = True
+                self._draw_tether(self._tether, frame, "", shapes[0], top)
                 if self._trail_dirty:
                     self._trail_h.points = np.stack((self._trail[:-1], self._trail[1:]), axis=1)
                     self._trail_h.visible = True
                     self._trail_dirty = False
             else:
-                self._tether.visible = False
+                self._tether.handle.visible = False
             self._update_wind(x, y, z, g("wind_x_mps"), g("wind_y_mps"), g("wind_z_mps"))
             self._ghost.set_pose(x, y, g("alt_ref"), g("roll_ref"), g("pitch_ref"), g("yaw_ref"))
-            fx, fy, fz = g("twin_x_m"), g("twin_y_m"), g("twin_z_m")
-            twin_ok = self._twin.set_pose(fx, fy, fz, g("twin_roll"), g("twin_pitch"),
-                                          g("twin_yaw"))
             if twin_ok:
                 self._twin.set_rotor_speeds([g(f"twin_omega_{i}_radps") for i in range(1, 5)],
                                             self._omega_max)
-                self._twin_tether.points = np.array([[self._anchor, (fx, fy, fz)]],
-                                                    dtype=np.float32)
-            self._twin_tether.visible = twin_ok
+                self._draw_tether(self._twin_tether, frame, TWIN_PREFIX, shapes[1], top)
+            else:
+                self._twin_tether.handle.visible = False
+        if top != self.tension_top_N:
+            self.tension_top_N = top
+            self._tension_html.content = tension_legend_html(top)
         flags = {n: g(n) > 0.5 for n in HEALTH_FIELDS}
         if flags != self._flags:
             self._flags = flags
@@ -582,12 +836,34 @@ class View3D:
         self._show_frame_time()
         return ok
 
+    def _draw_tether(self, tether: _Tether, frame: Mapping[str, float], prefix: str,
+                     shape: TetherShape | None, top_N: float) -> None:
+        """One tether of ``frame`` (``prefix``: "" the flight, "twin_" the twin): ``shape``'s
+        nodes pinned to the drawn quad's attachment, or without a shape the straight line from
+        the anchor to the quad; coloured on the scale up to ``top_N``."""
+        g = functools.partial(_value, frame)
+        x, y, z = g(prefix + "x_m"), g(prefix + "y_m"), g(prefix + "z_m")
+        angles = (g(prefix + "roll"), g(prefix + "pitch"), g(prefix + "yaw"))
+        if shape is None:
+            points = np.array((self._anchor, (x, y, z)))
+            tensions = np.array((g(prefix + "tether_force_N"),))
+        else:
+            points = np.asarray(shape[0], dtype=float).reshape(-1, 3)
+            tensions = np.asarray(shape[1], dtype=float).reshape(-1)
+            end = attachment_world(x, y, z, *angles, self._attach_frd_m) if _finite(*angles) \
+                else np.array((x, y, z))
+            if len(points) >= 2 and np.all(np.isfinite(points)):
+                points = pin_end(points, end)
+            else:  # a shape the view cannot draw: the straight line
+                points, tensions = np.array((self._anchor, (x, y, z))), tensions[-1:]
+        tether.draw(points, tensions, top_N)
+
     def _draw_newest(self) -> None:
         """Draw the newest frame (for a client that arrived while nobody watched)."""
         with self._lock:
             server, frame = self._server, self._newest
             if server is not None and frame is not None:
-                self._draw(server, frame)
+                self._draw(server, frame, self._newest_tether)
 
     def new_flight(self, epoch: int | None) -> None:
         """Note the flight's number; a new one (reset, preset, seed) drops the old trail at once,
@@ -600,6 +876,7 @@ class View3D:
         self._trail_started = False
         self._last_trail_t = -math.inf
         self._follow_at = None
+        self._tension_scale.reset()  # a new flight, a new scale (set by its first frame)
         if self._server is not None:
             self._trail_h.visible = False  # until the new flight's first point
         with self._lock:
@@ -724,6 +1001,9 @@ class View3D:
         params = dict(params)
         if "omega_max_radps" in params:
             self._omega_max = float(params["omega_max_radps"])
+        with contextlib.suppress(TypeError, ValueError):
+            self._attach_frd_m = np.array([float(params.get(n, v)) for n, v in zip(
+                ATTACH_FIELDS, self._attach_frd_m, strict=True)])
         with self._lock:
             changed = {n: params[n] for n in CONTROL_BY_NAME if n in params}
             self._params.update(changed)

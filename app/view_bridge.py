@@ -21,8 +21,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import importlib
+import inspect
 import io
 import logging
+import math
 import secrets
 from collections.abc import Callable, Coroutine, Mapping
 from concurrent.futures import Future
@@ -47,7 +49,11 @@ class FrameView(Protocol):
     """
 
     def update(self, frame: Mapping[str, float], epoch: int | None = None) -> None:
-        """Show one telemetry frame (field name -> value) of flight number ``epoch``."""
+        """Show one telemetry frame (field name -> value) of flight number ``epoch``.
+
+        A view whose ``update`` also takes ``tether`` (:meth:`app.view3d.View3D.update`) is
+        given the tethers' shapes too.
+        """
 
     def apply_params(self, params: Mapping[str, Any]) -> None:
         """Show the current parameters (after every change, from any source)."""
@@ -68,25 +74,66 @@ class ViewSubscriber:
         The lab's flight number now (:attr:`app.control.Control.epoch`). A frame is delivered
         on the loop's thread right after the step that made it, so the number read then is the
         frame's own: a new flight is known from it, never guessed from time going backwards.
+    tether : callable, optional
+        ``(flight, t_s) -> (points, tensions) | None``, the live tether of flight 0 (the twin:
+        1) if the frame of time ``t_s`` is the newest (:meth:`app.lab.Lab.tether_geometry`).
+        Given, and taken by the view's ``update``, each frame goes with ``tether=(flight, twin)``;
+        the twin's is asked for only when the frame has a twin.
     """
 
-    def __init__(self, view: FrameView, epoch: Callable[[], int] | None = None) -> None:
+    def __init__(self, view: FrameView, epoch: Callable[[], int] | None = None,
+                 tether: Callable[[int, float], Any] | None = None) -> None:
         self.view = view
         self._epoch = epoch
+        self._tether = tether if tether is not None and _takes_tether(view) else None
 
     def deliver(self, kind: str, message: Mapping[str, Any]) -> None:
         """Show one hub message (errors are the hub's to log)."""
         if kind == "frame":
-            self.view.update(message, None if self._epoch is None else self._epoch())
+            epoch = None if self._epoch is None else self._epoch()
+            if self._tether is None:
+                self.view.update(message, epoch)
+            else:
+                self.view.update(message, epoch, tether=self._tethers(message))  # type: ignore[call-arg]
         elif kind == "params":
             self.view.apply_params(message["params"])
         elif kind == "state":
             self.view.apply_state(message["state"])
 
+    def _tethers(self, frame: Mapping[str, Any]) -> tuple[Any, Any]:
+        """The flight's and the twin's live tethers for ``frame`` (None: draw it straight)."""
+        assert self._tether is not None
+        t_s = frame.get("t_s")
+        if not isinstance(t_s, float | int) or not math.isfinite(t_s):
+            return None, None
+        twin_on = all(math.isfinite(_number(frame.get(f"twin_{n}"))) for n in ("x_m", "y_m",
+                                                                                 "z_m"))
+        return self._tether(0, t_s), (self._tether(1, t_s) if twin_on else None)
+
+
+def _number(value: Any) -> float:
+    """``value`` as a float; NaN when it is not a number."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _takes_tether(view: FrameView) -> bool:
+    """Whether ``view.update`` takes a ``tether`` keyword (other views keep ``(frame, epoch)``)."""
+    try:
+        parameters = inspect.signature(view.update).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any((p.name == "tether" and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD))
+               or p.kind is p.VAR_KEYWORD for p in parameters)
+
 
 def attach_view(lab: Lab, view: FrameView) -> ViewSubscriber:
-    """Subscribe ``view`` to ``lab`` (shown the current params and state at once)."""
-    subscriber = ViewSubscriber(view, epoch=lambda: lab.control.epoch)
+    """Subscribe ``view`` to ``lab`` (shown the current params and state at once); a view that
+    draws the tether's shape gets the live one (:meth:`Lab.tether_geometry`)."""
+    subscriber = ViewSubscriber(view, epoch=lambda: lab.control.epoch,
+                                tether=lab.tether_geometry)
     lab.subscribe(subscriber)
     return subscriber
 

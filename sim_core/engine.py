@@ -23,7 +23,7 @@ import numpy as np
 from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from ._jit import jit, jit_inline
-from .cable import CABLE_WORK, attached_mass_kg, cable_step
+from .cable import CABLE_WORK, CW, attached_mass_kg, cable_step
 from .controller import adaptive_M, pid_a
 from .estimator_rows import (
     bound,
@@ -397,6 +397,8 @@ def _cable(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, omega:
                                         2, sf[SF.paid_out_m], m, att[6:9], cwork)
     sf[SF.paid_out_m] = paid
     sf[SF.tether_force_N], sf[SF.tether_force_N + 1], sf[SF.tether_force_N + 2] = fx, fy, fz
+    for j in range(n):  # the solver's tensions, for the 3D view
+        sf[SF.cable_tension_N + j] = cwork[j, CW.tension_N]
     env[PI.cable_force_ned_N], env[PI.cable_force_ned_N + 1] = fx, fy
     env[PI.cable_force_ned_N + 2], env[PI.mass_kg] = fz, m
 

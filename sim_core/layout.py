@@ -180,6 +180,7 @@ FLIGHT_STATE = Layout("flight_state", [
     ("tether_force_N", 3),  # the cable's force on the quad over the last step, NED
     ("cable_pos", 3 * (MAX_CABLE_NODES + 1)),  # the cable's nodes, NED, anchor first
     ("cable_vel", 3 * (MAX_CABLE_NODES + 1)),
+    ("cable_tension_N", MAX_CABLE_NODES),  # each segment's tension at the end of the last step
 ])
 
 #: What the nonlinear plant's dynamics take besides the state and the rotor speeds, held over a

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import CHANNELS
+from .params import CHANNELS, QuadParams
 from .summary import TRANSIENT_S, M_rel_error, rms, tracking_error
 from .telemetry import CHANNEL_UNITS, FAULT_BITS, TWIN_PREFIX
 
@@ -37,6 +37,8 @@ OPS: dict[str, Callable[[float, float], bool]] = {
 }
 #: The seeds every claim's spread is measured over.
 SEEDS: tuple[int, ...] = tuple(range(10))
+#: Gravity (m/s^2), the plants' constant: the tension metric's rho g h.
+_G_MPS2: float = QuadParams().g_mps2
 
 
 # ------------------------------------------------------------------------------------------------
@@ -201,6 +203,36 @@ def _final_mass_kg(columns: Mapping[str, np.ndarray], args: Mapping[str, Any]) -
     return float(mass[-1]) if mass.size else math.nan
 
 
+def _b1_share(columns: Mapping[str, np.ndarray], args: Mapping[str, Any]) -> float:
+    ch = args["channel"]
+    b1 = _col(columns, args, f"b1_{ch}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = b1 / (b1 + _col(columns, args, f"b2_{ch}"))
+    return _median(share[_window(columns, args)])
+
+
+def _tension_ratio(columns: Mapping[str, np.ndarray], args: Mapping[str, Any]) -> float:
+    mask = _window(columns, args)
+    tension = _col(columns, args, "tether_force_N")[mask]
+    weight = _G_MPS2 * _col(columns, args, "tether_density_kg_per_m")[mask] \
+        * _col(columns, args, "z_m")[mask]
+    if not tension.size or not np.isfinite(tension).all() or not np.isfinite(weight).all():
+        return math.nan
+    return float(np.mean(tension) / np.mean(weight)) if np.mean(weight) > 0 else math.nan
+
+
+def _downwind_m(columns: Mapping[str, np.ndarray], args: Mapping[str, Any]) -> float:
+    mask = _window(columns, args)
+    wind = np.array([np.mean(_col(columns, args, f"wind_{a}_mps")[mask]) for a in "xy"]) \
+        if mask.any() else np.full(2, math.nan)
+    speed = float(np.hypot(*wind))
+    if not math.isfinite(speed) or speed == 0.0:
+        return math.nan
+    x, y = _col(columns, args, "x_m"), _col(columns, args, "y_m")
+    along = ((x - x[0]) * wind[0] + (y - y[0]) * wind[1]) / speed
+    return float(np.mean(along[mask]))
+
+
 _WINDOW = {"t0_s": None, "t1_s": None}
 _METRICS: tuple[Metric, ...] = (
     Metric("rms_error", "channel",
@@ -229,6 +261,18 @@ _METRICS: tuple[Metric, ...] = (
            ("channel",), {"flight": "flight", **_WINDOW}, _band_share),
     Metric("final_mass_kg", "kg", "the mass carried in the last frame",
            (), {"flight": "flight"}, _final_mass_kg),
+    Metric("b1_share", "",
+           "median of b1 / (b1 + b2) over the window: 1/2 for the double integrator "
+           "(b1 = b2), lower when the input acts later than it says",
+           ("channel",), {"flight": "flight", **_WINDOW}, _b1_share),
+    Metric("tension_ratio", "",
+           "mean tether tension at the quad over the window, over the mean weight of a vertical "
+           "tether to the quad's height, rho g h: 1 for the paper's law (eq. 24)",
+           (), {"flight": "flight", **_WINDOW}, _tension_ratio),
+    Metric("downwind_m", "m",
+           "mean distance of the quad from its take-off point (the first frame) along the "
+           "window's mean horizontal wind",
+           (), {"flight": "flight", **_WINDOW}, _downwind_m),
 )
 #: Every metric a claim may use, by name: ``METRICS[name](columns, args) -> float``.
 METRICS: dict[str, Metric] = {m.name: m for m in _METRICS}
@@ -328,31 +372,31 @@ PAPER = Lesson(
         "The fixed twin tracks roll better here: twice the mass leaves its gain only √2 too "
         "high, inside its margin (heavy-tether shows where that ends).",
         "The saturation flag in the first 0.1 s is the start: pitch's reference begins at its "
-        "1 rad peak. Flown on past 80 s, yaw's M reaches the band's lower edge at about 100 s.",
+        "1 rad peak. Flown on past 80 s, yaw's M drifts on, to about half of M* by 300 s.",
     ),
     claims=(
         claim("Roll M stays near M*: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.52, 5.21), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.516, 5.215), 1),
         claim("Pitch M stays near M*: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_PITCH, **_w(5.0)}, "<", 8.0, (1.51, 5.76), 1),
+              "M_rel_error", {**_PITCH, **_w(5.0)}, "<", 8.0, (1.512, 5.761), 1),
         claim("The largest roll M error after 5 s stays below {value}",
-              "M_rel_error_max", {**_ROLL, **_w(5.0)}, "<", 20.0, (7.21, 15.22), 1),
+              "M_rel_error_max", {**_ROLL, **_w(5.0)}, "<", 20.0, (7.213, 15.219), 1),
         claim("In the climb (10-30 s) arx4's roll b-sum runs below its model: "
               "(b1 + b2)/(2 b1_model) below {value}",
-              "b_sum_ratio", {**_ROLL, **_w(10.0, 30.0)}, "<", 0.985, (0.913, 0.970), 3),
+              "b_sum_ratio", {**_ROLL, **_w(10.0, 30.0)}, "<", 0.985, (0.91262, 0.97018), 3),
         claim("Altitude, excited by noise only: its arx4 b-sum over 60-80 s sits above {value} "
               "times its model, so its M sits below M*",
-              "b_sum_ratio", {**_ALT, **_w(60.0)}, ">", 1.2, (1.3307, 1.3551), 2),
+              "b_sum_ratio", {**_ALT, **_w(60.0)}, ">", 1.2, (1.3356, 1.3617), 2),
         claim("Yaw, excited by noise only: the median |M/M* - 1| over 60-80 s exceeds {value}",
-              "M_rel_error", {**_YAW, **_w(60.0)}, ">", 10.0, (15.92, 22.66), 1),
+              "M_rel_error", {**_YAW, **_w(60.0)}, ">", 10.0, (15.924, 22.662), 1),
         claim("The safety band never sets M during the lesson",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The motors saturate only in the first second (the start), never after it",
               "fault_frames", {"bit": "saturation", **_w(1.0)}, "<=", 0.0, (0.0, 0.0)),
         claim("The fixed twin's roll RMS error is below {value} times the adaptive flight's",
-              "rms_ratio", _ROLL, "<", 0.9, (0.802, 0.833), 2),
+              "rms_ratio", _ROLL, "<", 0.9, (0.8017, 0.8333), 2),
         claim("The tether doubles the mass: the final mass exceeds {value}",
-              "final_mass_kg", {}, ">", 3.9, (4.000, 4.000), 1),
+              "final_mass_kg", {}, ">", 3.9, (4.0, 4.0), 1),
     ),
     steps=(
         "Press \"Run lesson\" with the paper lesson selected; the flight starts at t = 0 and "
@@ -364,8 +408,9 @@ PAPER = Lesson(
         "and the start of the hold.",
         "Compare the adaptive roll error with the fixed twin's in the roll chart and on the "
         "summary card at the end.",
-        "After the end, press start again to fly on past 80 s and watch yaw's M reach the "
-        "band (the band-binding marker appears at about 100 s).",
+        "After the end, press start again to fly on past 80 s and watch yaw's M drift on, to "
+        "about half of M* by 300 s; the band, on the M* of the masses the quad can carry, "
+        "still leaves it alone.",
     ),
     questions=(
         "The fixed twin tracks roll better than the adaptive flight. Why does a gain that is "
@@ -388,21 +433,21 @@ HEAVY_TETHER = Lesson(
     ),
     claims=(
         claim("Adaptive roll RMS error stays below {value}",
-              "rms_error", _ROLL, "<", 0.035, (0.0301, 0.0304), 3),
+              "rms_error", _ROLL, "<", 0.035, (0.03006, 0.03038), 3),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
         claim("The fixed twin loses its attitude in more than {value}",
-              "fault_frames", {"bit": "attitude", **_TWIN}, ">", 100.0, (359.0, 574.0)),
+              "fault_frames", {"bit": "attitude", **_TWIN}, ">", 100.0, (356.0, 563.0)),
         claim("The fixed twin's first attitude fault comes before {value}, late in the climb",
               "first_fault_t_s", {"bit": "attitude", **_TWIN}, "<", 70.0, (60.44, 63.28), 1),
         claim("The fixed twin's roll RMS error exceeds {value} times the adaptive flight's",
-              "rms_ratio", _ROLL, ">", 10.0, (20.25, 28.12)),
+              "rms_ratio", _ROLL, ">", 10.0, (20.03, 27.78)),
         claim("Adaptive roll M follows M* at the end: median |M/M* - 1| over 60-80 s below "
-              "{value}", "M_rel_error", {**_ROLL, **_w(60.0)}, "<", 3.0, (0.69, 0.95), 1),
+              "{value}", "M_rel_error", {**_ROLL, **_w(60.0)}, "<", 3.0, (0.692, 0.948), 1),
         claim("The band never sets the adaptive M",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The mass grows elevenfold: the final mass exceeds {value}",
-              "final_mass_kg", {}, ">", 21.5, (22.00, 22.00), 1),
+              "final_mass_kg", {}, ">", 21.5, (21.998, 22.003), 1),
     ),
     steps=(
         "Select heavy-tether and press \"Run lesson\".",
@@ -435,19 +480,19 @@ NO_FORGETTING = Lesson(
     ),
     claims=(
         claim("Roll M lags: the median |M/M* - 1| over 20-30 s exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(20.0, 30.0)}, ">", 10.0, (16.64, 19.61), 1),
+              "M_rel_error", {**_ROLL, **_w(20.0, 30.0)}, ">", 10.0, (16.643, 19.61), 1),
         claim("Roll M lags more over 40-50 s: the median |M/M* - 1| exceeds {value}",
               "M_rel_error", {**_ROLL, **_w(40.0, 50.0)}, ">", 25.0, (32.845, 36.272), 1),
         claim("Roll M lags most over 55-80 s: the median |M/M* - 1| exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(55.0)}, ">", 45.0, (52.92, 56.08), 1),
+              "M_rel_error", {**_ROLL, **_w(55.0)}, ">", 45.0, (52.918, 56.082), 1),
         claim("Pitch M lags too: the median |M/M* - 1| over 55-80 s exceeds {value}",
-              "M_rel_error", {**_PITCH, **_w(55.0)}, ">", 30.0, (39.11, 40.83), 1),
+              "M_rel_error", {**_PITCH, **_w(55.0)}, ">", 30.0, (39.111, 40.829), 1),
         claim("The forgetting twin's roll M: median |M/M* - 1| over 55-80 s below {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(55.0)}, "<", 10.0, (0.92, 5.38), 1),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(55.0)}, "<", 10.0, (0.922, 5.38), 1),
         claim("The forgetting twin's pitch M: median |M/M* - 1| over 55-80 s below {value}",
-              "M_rel_error", {**_PITCH, **_TWIN, **_w(55.0)}, "<", 10.0, (1.01, 6.23), 1),
+              "M_rel_error", {**_PITCH, **_TWIN, **_w(55.0)}, "<", 10.0, (1.012, 6.227), 1),
         claim("The lagging flight tracks roll tighter: the twin's RMS error exceeds {value} "
-              "times the flight's", "rms_ratio", _ROLL, ">", 1.1, (1.230, 1.288), 2),
+              "times the flight's", "rms_ratio", _ROLL, ">", 1.1, (1.2299, 1.2875), 2),
     ),
     steps=(
         "Select no-forgetting and press \"Run lesson\".",
@@ -478,15 +523,15 @@ EXCITATION = Lesson(
     ),
     claims=(
         claim("Yaw M follows M*: the median |M/M* - 1| after 10 s is below {value}",
-              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 5.0, (0.94, 2.58), 1),
+              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 5.0, (0.938, 2.575), 1),
         claim("Altitude M follows M*: the median |M/M* - 1| after 10 s is below {value}",
-              "M_rel_error", {**_ALT, **_w(10.0)}, "<", 10.0, (4.39, 6.23), 1),
+              "M_rel_error", {**_ALT, **_w(10.0)}, "<", 10.0, (4.423, 6.052), 1),
         claim("Altitude's b-sum over 60-80 s stays below {value} times its model",
-              "b_sum_ratio", {**_ALT, **_w(60.0)}, "<", 1.12, (1.029, 1.064), 2),
+              "b_sum_ratio", {**_ALT, **_w(60.0)}, "<", 1.12, (1.0181, 1.0637), 2),
         claim("Roll M stays near M*: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 6.0, (1.44, 3.73), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 6.0, (1.437, 3.726), 1),
         claim("The dither saturates the motors in fewer than {value} after the first second",
-              "fault_frames", {"bit": "saturation", **_w(1.0)}, "<", 100.0, (26.0, 54.0)),
+              "fault_frames", {"bit": "saturation", **_w(1.0)}, "<", 100.0, (29.0, 54.0)),
         claim("The band never sets M",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
     ),
@@ -512,18 +557,20 @@ ESTIMATOR_RACE = Lesson(
         "Same noise, same wind: forgetting RLS (flight) against a Kalman filter with "
         "random-walk parameters (twin).",
         "On roll and pitch the Kalman twin's M stays closer to M*.",
-        "On yaw, excited by noise only, the Kalman twin's M wanders further and on most seeds "
-        "reaches the band (seed 0 near the end): the twin's band flag.",
+        "On yaw, excited by noise only, both drift below M*, and the Kalman twin's M further "
+        "than the RLS flight's.",
     ),
     claims=(
         claim("Forgetting RLS: roll's median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.52, 5.21), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.516, 5.215), 1),
         claim("Kalman: roll's median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 4.0, (0.92, 2.14), 1),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 4.0, (0.92, 2.143), 1),
         claim("Kalman: roll's largest M error after 5 s stays below {value}",
-              "M_rel_error_max", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 10.0, (3.69, 7.30), 1),
+              "M_rel_error_max", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 10.0, (3.69, 7.295), 1),
+        claim("Forgetting RLS: yaw's median |M/M* - 1| after 10 s is below {value}",
+              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 20.0, (12.913, 19.42), 1),
         claim("Kalman: yaw's median |M/M* - 1| after 10 s exceeds {value}",
-              "M_rel_error", {**_YAW, **_TWIN, **_w(10.0)}, ">", 15.0, (21.72, 34.95), 1),
+              "M_rel_error", {**_YAW, **_TWIN, **_w(10.0)}, ">", 20.0, (21.716, 45.813), 1),
         claim("The Kalman twin never loses its attitude either",
               "fault_frames", {"bit": "attitude", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
     ),
@@ -531,8 +578,8 @@ ESTIMATOR_RACE = Lesson(
         "Select estimator-race and press \"Run lesson\".",
         "Watch the roll M chart: both M traces follow M*; the twin's (Kalman) is steadier.",
         "Watch the health chart: the trace of P of each estimator.",
-        "Watch the yaw M chart with the whole-flight window: the twin's M drifts down to the "
-        "band's lower edge.",
+        "Watch the yaw M chart with the whole-flight window: both M traces drift below M*, the "
+        "twin's (Kalman) further.",
         "Afterwards, change the twin estimator (Comparison) to window or efra and run again.",
     ),
     questions=(
@@ -551,29 +598,31 @@ MODEL_STRUCTURE = Lesson(
         "arx4 fits four parameters: in the hold its b-sum settles 20-30 % high and its M as "
         "far below M*, while 1 + a1 + a2 leaves 0.",
         "known-a (twin) fixes a1 = -2, a2 = 1 by physics: its b-sum and M stay on the model.",
-        "From about 100 s the band holds arx4's yaw M at its lower edge (the band flag): yaw "
-        "drifts the same way.",
+        "arx4's yaw M drifts the same way, further: about 40 % below M* in the hold. The band, "
+        "on the M* of the masses the quad can carry, never sets it.",
     ),
     claims=(
         claim("arx4's roll b-sum over 150-300 s exceeds {value} times its model",
-              "b_sum_ratio", {**_ROLL, **_w(150.0)}, ">", 1.15, (1.208, 1.299), 2),
+              "b_sum_ratio", {**_ROLL, **_w(150.0)}, ">", 1.15, (1.2077, 1.2985), 2),
         claim("arx4's pitch b-sum over 150-300 s exceeds {value} times its model",
-              "b_sum_ratio", {**_PITCH, **_w(150.0)}, ">", 1.15, (1.207, 1.283), 2),
+              "b_sum_ratio", {**_PITCH, **_w(150.0)}, ">", 1.15, (1.2068, 1.2833), 2),
         claim("arx4's roll 1 + a1 + a2 over 150-300 s sits below {value}",
-              "a_sum", {**_ROLL, **_w(150.0)}, "<", -0.0001, (-0.00048, -0.00030), 4),
+              "a_sum", {**_ROLL, **_w(150.0)}, "<", -0.0001, (-0.000478, -0.000332), 4),
         claim("arx4's roll M: the median |M/M* - 1| over 150-300 s exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(150.0)}, ">", 12.0, (17.20, 22.99), 1),
+              "M_rel_error", {**_ROLL, **_w(150.0)}, ">", 12.0, (17.201, 22.988), 1),
         claim("known-a's roll b-sum over 150-300 s stays below {value} times its model",
-              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.01, (1.0009, 1.0013), 3),
+              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.01, (1.00092, 1.00134), 3),
         claim("known-a's roll M: the median |M/M* - 1| over 150-300 s is below {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.0, (0.103, 0.137), 2),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.0, (0.1032, 0.1365), 2),
         claim("known-a's pitch M: the median |M/M* - 1| over 150-300 s is below {value}",
-              "M_rel_error", {**_PITCH, **_TWIN, **_w(150.0)}, "<", 4.0, (1.80, 2.14), 1),
+              "M_rel_error", {**_PITCH, **_TWIN, **_w(150.0)}, "<", 4.0, (1.797, 2.141), 1),
         claim("With M on M*, known-a tracks roll better: its RMS error over 150-300 s is below "
               "{value} times arx4's", "rms_ratio", {**_ROLL, **_w(150.0)}, "<", 0.9,
-              (0.772, 0.816), 2),
-        claim("The band first holds arx4's M (yaw) after {value}",
-              "first_fault_t_s", {"bit": "band"}, ">", 80.0, (91.32, 106.28), 1),
+              (0.7715, 0.8159), 2),
+        claim("arx4's yaw M: the median |M/M* - 1| over 150-300 s exceeds {value}",
+              "M_rel_error", {**_YAW, **_w(150.0)}, ">", 30.0, (40.885, 43.908), 1),
+        claim("The band never sets arx4's M",
+              "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The band never sets known-a's M",
               "fault_frames", {"bit": "band", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
     ),
@@ -584,7 +633,8 @@ MODEL_STRUCTURE = Lesson(
         "line in the hold, and 1 + a1 + a2 beside it leaves 0; known-a's stays on it.",
         "Watch the roll M chart with the whole-flight window: arx4's M/M* error settles about "
         "20 % low, outside the ±5 % band; known-a's stays inside.",
-        "Note the band-binding marker at about 100 s on yaw.",
+        "Watch the yaw M chart: arx4's M drifts further still, about 40 % below M*, with no "
+        "band flag.",
         "Afterwards, set the flight's model structure to known-a (Identification) and watch "
         "its M return to M*.",
     ),
@@ -598,39 +648,55 @@ MODEL_STRUCTURE = Lesson(
 
 NONLINEAR_CLIMB = Lesson(
     name="nonlinear-climb",
-    title="The full nonlinear 6-DOF model climbing to 10 m",
-    preset="nonlinear-climb", seed=0, duration_s=80.0,
+    title="The full nonlinear 6-DOF model: identification that holds without the band",
+    preset="nonlinear-climb", seed=0, duration_s=300.0,
     watch=(
-        "The full 6-DOF model with 0.1 rad roll and pitch references: tracking is tight.",
-        "Gyroscopic coupling disturbs the SISO fits: from 2.8 s the narrower band (×1.5) holds "
-        "M on altitude most of the flight and on yaw about half of it (the band flag).",
-        "Roll and pitch M follow M* only roughly (a median error of about 9-20 %), with the band "
-        "as the last resort.",
+        "The full 6-DOF model climbs to 10 m with 0.1 rad roll and pitch references and a small "
+        "PRBS dither (0.25°, 5 mm, 0.5 s) on every channel.",
+        "At take-off the rotors leave the trim far behind: the validity gate keeps those samples "
+        "from the estimator (the frozen flags).",
+        "In the climb roll and pitch M lag the falling M* by more than 10 %; in the hold at "
+        "10 m M settles near M* on every channel. The band never sets M.",
     ),
     claims=(
-        claim("Roll RMS error stays below {value}",
-              "rms_error", _ROLL, "<", 0.006, (0.0044, 0.0047), 4),
-        claim("Roll M: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 20.0, (8.613, 15.048), 1),
-        claim("The band binds from the start of adaptation: first at {value} or earlier",
-              "first_fault_t_s", {"bit": "band"}, "<=", 5.0, (2.80, 2.80), 1),
-        claim("The band sets altitude's M in more than {value} of the frames",
-              "band_share", _ALT, ">", 70.0, (83.20, 96.50), 1),
-        claim("The band sets yaw's M in more than {value} of the frames",
-              "band_share", _YAW, ">", 30.0, (44.15, 58.55)),
+        claim("Roll RMS error over 5-80 s, the windy-climb lesson's span, stays below {value}",
+              "rms_error", {**_ROLL, **_w(t1_s=80.0)}, "<", 0.006, (0.005594, 0.005814), 4),
+        claim("In the climb (5-65 s) roll M lags M*: the median |M/M* - 1| exceeds {value}",
+              "M_rel_error", {**_ROLL, **_w(5.0, 65.0)}, ">", 10.0, (16.112, 21.563), 1),
+        claim("In the climb pitch M lags M* too: the median |M/M* - 1| over 5-65 s exceeds "
+              "{value}", "M_rel_error", {**_PITCH, **_w(5.0, 65.0)}, ">", 10.0, (15.3, 27.0), 1),
+        claim("In the hold (150-300 s) roll M follows M*: the median |M/M* - 1| is below {value}",
+              "M_rel_error", {**_ROLL, **_w(150.0)}, "<", 10.0, (1.967, 7.793), 1),
+        claim("In the hold pitch M follows M*: the median |M/M* - 1| over 150-300 s is below "
+              "{value}", "M_rel_error", {**_PITCH, **_w(150.0)}, "<", 5.0, (1.482, 2.858), 1),
+        claim("In the hold yaw M, excited by the dither alone, stays near M*: the median "
+              "|M/M* - 1| over 150-300 s is below {value}",
+              "M_rel_error", {**_YAW, **_w(150.0)}, "<", 15.0, (3.81, 10.013), 1),
+        claim("In the hold altitude M follows M*: the median |M/M* - 1| over 150-300 s is below "
+              "{value}", "M_rel_error", {**_ALT, **_w(150.0)}, "<", 5.0, (2.592, 3.744), 1),
+        claim("The band never sets M",
+              "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
     ),
     steps=(
-        "Select nonlinear-climb and press \"Run lesson\".",
-        "Watch the 3D view: the quad climbs on its tether; the follow camera keeps it in view.",
-        "Watch the altitude and yaw M charts: the band-binding marker at 2.8 s, and M pinned "
-        "at the band's edge for long stretches.",
-        "Afterwards, widen the M safety band (Identification) and run again.",
+        "Select nonlinear-climb, set the speed to ×10 and press \"Run lesson\" (300 s of "
+        "flight).",
+        "Watch the health chart in the first seconds: the frozen flags while the rotors are far "
+        "from the trim at take-off.",
+        "Watch the roll and pitch M charts with the whole-flight window: M lags the dashed M* in "
+        "the climb and settles on it in the hold.",
+        "Open the identification figure for yaw and altitude: in the hold their b-sums stay near "
+        "their model lines, because the dither keeps them informed.",
+        "Afterwards, set the dither sliders (Excitation) to 0, reset and run again: in the hold "
+        "pitch, yaw and altitude M drift a quarter to two fifths off M*.",
     ),
     questions=(
-        "Which couplings of the 6-DOF model does a SISO ARX fit per channel ignore?",
-        "The band keeps the flight safe. What does it hide from the operator?",
+        "At take-off the rotors run from 85 to 1300 rad/s. Which terms of the 6-DOF model does "
+        "the SISO double integrator leave out there, and why does it hold in the hold?",
+        "In the hold the references barely change. What informs the estimator, and what does "
+        "the dither cost?",
+        "Why does M lag M* in the climb and catch up in the hold?",
     ),
 )
 
@@ -640,17 +706,24 @@ WINDY_CLIMB = Lesson(
     preset="windy-climb", seed=0, duration_s=80.0,
     watch=(
         "A 4 m/s breeze with light turbulence and a 3 m/s gust at 30 s push the quad; the "
-        "tether tilts with it.",
-        "The adaptive flight and the twin meet the very same wind.",
-        "In the wind the adaptive altitude loop tracks better than the fixed twin.",
+        "straight tether tilts with it. The flight and the twin meet the very same wind.",
+        "The wind's steady moment (rotor drag and blade flapping) and its gusts bias the SISO "
+        "fits: roll, pitch and altitude M run up to the band's edge, and the band holds them "
+        "there for much of the flight.",
+        "With M that high the adaptive flight holds altitude better than the fixed twin, but "
+        "roll less tightly than the twin does, and than in the calm climb.",
     ),
     claims=(
-        claim("Roll RMS error stays below {value}",
-              "rms_error", _ROLL, "<", 0.006, (0.0044, 0.0047), 4),
-        claim("The fixed twin's altitude RMS error exceeds {value} times the adaptive flight's",
-              "rms_ratio", _ALT, ">", 1.05, (1.101, 1.229), 2),
+        claim("Roll RMS error exceeds {value} (the calm climb's stays below it)",
+              "rms_error", _ROLL, ">", 0.006, (0.006291, 0.006713), 4),
+        claim("The band sets roll's M in more than {value} of the frames",
+              "band_share", _ROLL, ">", 30.0, (68.73, 95.25)),
         claim("The band sets altitude's M in more than {value} of the frames",
-              "band_share", _ALT, ">", 70.0, (95.525, 96.50), 1),
+              "band_share", _ALT, ">", 30.0, (43.5, 77.95)),
+        claim("The fixed twin's altitude RMS error exceeds {value} times the adaptive flight's",
+              "rms_ratio", _ALT, ">", 1.1, (1.1448, 1.2575), 2),
+        claim("The fixed twin's roll RMS error is below {value} times the adaptive flight's",
+              "rms_ratio", _ROLL, "<", 1.0, (0.852, 0.9337), 2),
         claim("The fixed twin never loses its attitude",
               "fault_frames", {"bit": "attitude", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
         claim("The adaptive flight never loses its attitude",
@@ -660,35 +733,66 @@ WINDY_CLIMB = Lesson(
         "Select windy-climb and press \"Run lesson\".",
         "Watch the 3D view: the breeze and the turbulence push the quad and tilt the tether; "
         "a 3 m/s gust comes at 30 s.",
+        "Watch the roll and altitude M charts: M climbs to the band's edge in the first seconds "
+        "and the band flag stays on.",
         "Watch the altitude chart with the 20 s window: the twin's altitude error against the "
         "adaptive flight's.",
-        "Afterwards, raise the turbulence (Tether & wind) to moderate and run again.",
+        "Afterwards, set the turbulence (Tether & wind) to none and the wind speed to 0 and run "
+        "again: this is the nonlinear-climb lesson's calm.",
     ),
     questions=(
-        "Why does the wind barely show in roll and pitch but clearly in altitude?",
-        "What in the twin's fixed gain makes it worse at holding altitude in the wind?",
+        "A steady wind needs a steady moment from the rotors. Why does a constant input the "
+        "model does not explain bias the identified b?",
+        "Why does a gain that is too high help the altitude loop in gusts, and what does it cost "
+        "roll and pitch?",
     ),
 )
 
 WINDY_CABLE = Lesson(
     name="windy-cable",
-    title="A cable in the wind: sag, drag and a loaded attitude",
+    title="A cable in the wind: sag, drag and a loaded attitude, adaptive against fixed",
     preset="windy-cable", seed=0, duration_s=80.0,
     watch=(
-        "The tether is a lumped-mass cable: in the 8 m/s wind it sags and bows downwind.",
-        "The wind loads the attitude through the rotors' drag and blade flapping, and through "
-        "the cable's pull at the attachment.",
+        "The tether is a lumped-mass cable: in the 8 m/s wind with moderate turbulence it sags, "
+        "bows downwind and drags the quad with it.",
+        "The cable pulls harder than its weight: in the hold the tension at the quad is well "
+        "above ρ g h (within 10 % of it in calm air).",
+        "The wind loads the attitude through the rotors and through the cable's pull at the "
+        "attachment: roll's error is well above its calm value.",
+        "The adaptive flight tracks roll better than the fixed twin; its M sits at the band's "
+        "edge for most of the flight.",
     ),
     claims=(
+        claim("In the hold (65-80 s) the mean tension at the quad exceeds {value} times ρ g h",
+              "tension_ratio", _w(65.0), ">", 1.2, (1.2325, 2.4906), 2),
+        claim("In the hold the quad sits downwind of its take-off point: more than {value} on "
+              "average", "downwind_m", _w(65.0), ">", 3.0, (3.976, 13.657), 1),
+        claim("Roll RMS error in this wind exceeds {value}",
+              "rms_error", _ROLL, ">", 0.02, (0.02049, 0.04074), 3),
+        claim("The fixed twin's roll RMS error exceeds {value} times the adaptive flight's",
+              "rms_ratio", _ROLL, ">", 1.3, (1.3843, 1.7271), 2),
+        claim("The band sets roll's M in more than {value} of the frames",
+              "band_share", _ROLL, ">", 80.0, (94.73, 96.5)),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
+        claim("The fixed twin never loses its attitude",
+              "fault_frames", {"bit": "attitude", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
     ),
     steps=(
         "Select windy-cable and press \"Run lesson\".",
-        "Watch the 3D view: the cable's nodes, its sag and its tension in colour.",
+        "Watch the 3D view: the cable's nodes, its sag and bow downwind, and its tension in "
+        "colour; near the anchor the slack lies on the ground.",
+        "Watch the tether chart: the tension at the quad against its calm value ρ g h.",
+        "Compare the roll errors of the flight and the fixed twin in the roll chart and on the "
+        "summary card at the end.",
+        "Afterwards, set the wind speed to 0 and the turbulence to none (Tether & wind) and run "
+        "again: the cable hangs nearly straight and the tension drops to about ρ g h.",
     ),
     questions=(
         "Why does the cable pull harder in the wind than its weight alone?",
+        "The quad has no position loop. What holds it against the wind, and at what cost to "
+        "the attitude?",
+        "Why does a loop gain that is too high reject the wind better, and what does it risk?",
     ),
 )
 
@@ -697,21 +801,49 @@ MOTOR_LAG = Lesson(
     title="Motors that lag: the wrong model structure on purpose",
     preset="motor-lag", seed=0, duration_s=80.0,
     watch=(
-        "The rotors answer a command with a 50 ms lag: the plant is no longer a double "
-        "integrator.",
-        "The adaptive flight identifies the known-a structure (a1 = -2, a2 = 1 fixed), the twin "
-        "the paper's four-parameter ARX, on the same data.",
+        "The rotors answer a command with a one-sample (20 ms) lag: the plant is no longer the "
+        "double integrator.",
+        "known-a (the flight) keeps a1 = -2, a2 = 1, so the lag goes into the b's: b1 falls to "
+        "about 0 or below, b2 carries the gain, and the b-sum and M stay on the model.",
+        "arx4 (the twin) moves 1 + a1 + a2 above 0 to absorb the lag: its b-sum falls below "
+        "0.9 of its model and its M rises more than 10 % above M*.",
+        "The twin's higher M tracks roll tighter, with less margin.",
     ),
     claims=(
+        claim("known-a's roll b1 / (b1 + b2) after 10 s is below {value} (1/2 for the double "
+              "integrator)", "b1_share", {**_ROLL, **_w(10.0)}, "<", 0.1, (-0.199, -0.0807), 2),
+        claim("known-a's roll b-sum after 10 s stays above {value} times its model",
+              "b_sum_ratio", {**_ROLL, **_w(10.0)}, ">", 0.95, (0.97651, 0.97773), 3),
+        claim("known-a's roll M: the median |M/M* - 1| after 5 s is below {value}",
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 4.0, (2.355, 2.453), 1),
+        claim("arx4's roll 1 + a1 + a2 after 10 s sits above {value}",
+              "a_sum", {**_ROLL, **_TWIN, **_w(10.0)}, ">", 0.0001, (0.00018, 0.000246), 4),
+        claim("arx4's roll b-sum after 10 s stays below {value} times its model",
+              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(10.0)}, "<", 0.9, (0.8334, 0.871), 2),
+        claim("arx4's roll M: the median |M/M* - 1| after 5 s exceeds {value}",
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, ">", 10.0, (14.436, 19.59), 1),
+        claim("The twin's roll RMS error is below {value} times the flight's",
+              "rms_ratio", _ROLL, "<", 0.95, (0.8648, 0.8933), 2),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
+        claim("The twin never loses its attitude",
+              "fault_frames", {"bit": "attitude", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
     ),
     steps=(
         "Select motor-lag and press \"Run lesson\".",
-        "Compare the b1 charts of the flight and the twin against the model's b1.",
+        "Open the identification figure for roll: the flight's (known-a) b1 near 0 and its "
+        "b-sum on the model line; the twin's (arx4) b-sum below it and its 1 + a1 + a2 above 0.",
+        "Watch the roll M chart: the flight's M on M*, the twin's above it.",
+        "Afterwards, set the motor lag τ (Plant) to 0 and run again: b1 and b2 share the gain "
+        "again and arx4's b-sum returns near its model.",
+        "Then set τ to 0.05 s: both loops are lost within 5 s.",
     ),
     questions=(
-        "Which structure can absorb a lag, and at what price?",
+        "Which structure can absorb a lag, and what does it give up to do so?",
+        "known-a's b1 falls to about 0. What does that say about when the input acts, and why "
+        "does the b-sum still hold the gain?",
+        "For a plant with a lag, which M is right: the one that matches the gain, or the one "
+        "that tracks tighter?",
     ),
 )
 

@@ -22,7 +22,6 @@ from .cable import cable_init, cable_params_row
 from .controller import pid_coefficients
 from .estimator import efra_steady_p, prefilter_coefficients
 from .layout import (
-    CABLE_PARAMS,
     DRYDEN,
     FLIGHT_CODES,
     FLIGHT_FLAGS,
@@ -181,6 +180,7 @@ def lay_cable(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray) -> None:
     cp = FLIGHT_PARAMS.view(fp, "cable")
     FLIGHT_STATE.view(sf, "paid_out_m")[:] = cable_init(pos, vel, n, cp, quad)
     FLIGHT_STATE.view(sf, "tether_force_N")[:] = 0.0
+    FLIGHT_STATE.view(sf, "cable_tension_N")[:] = 0.0
 
 
 def tether_geometry(fp: np.ndarray, ip: np.ndarray,
@@ -198,11 +198,7 @@ def tether_geometry(fp: np.ndarray, ip: np.ndarray,
         return np.stack([anchor, quad]), np.array([rho * g * length])
     n = int(ip[IP.cable_nodes])
     pos = FLIGHT_STATE.view(sf, "cable_pos").reshape(-1, 3)[:n + 1]
-    cp = FLIGHT_PARAMS.view(fp, "cable")
-    l0 = float(sf[FLIGHT_STATE.at.paid_out_m]) / n
-    stretch = np.linalg.norm(np.diff(pos, axis=0), axis=1) / l0 - 1.0
-    tension = np.maximum(cp[CABLE_PARAMS.at.EA_N] * stretch, 0.0)
-    return pos * [1.0, -1.0, -1.0], tension
+    return pos * [1.0, -1.0, -1.0], FLIGHT_STATE.view(sf, "cable_tension_N")[:n].copy()
 
 
 def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -91,12 +91,13 @@ WINDY_CABLE = replace(
                  turbulence="moderate"),
 )
 
-# Motors with a 50 ms rotor-speed lag: the plant is no longer a double integrator, so the
-# known-a structure (a1 = -2, a2 = 1 fixed) is the wrong one on purpose; the twin identifies the
-# paper's four-parameter ARX on the same data.
+# Motors with a rotor-speed lag of one sample (20 ms): the plant is no longer a double integrator,
+# so the known-a structure (a1 = -2, a2 = 1 fixed) is the wrong one on purpose; the twin
+# identifies the paper's four-parameter ARX on the same data. The paper's 1 rad references leave
+# little margin for a lag: at 35 ms both loops are lost within half a minute, at 50 ms within 5 s.
 MOTOR_LAG = replace(
     PAPER,
-    quad=replace(PAPER.quad, motor_tau_s=0.05),
+    quad=replace(PAPER.quad, motor_tau_s=0.02),
     estimator=replace(PAPER.estimator, model_structure="known-a"),
     twin_params=TwinParams(control="adaptive", estimator="forgetting", model_structure="arx4",
                            forgetting=0.995),

@@ -23,7 +23,9 @@ from app.view3d import (
     TENSION_STOPS,
     TENSION_TOP_MIN_N,
     TENSION_UNKNOWN_COLOR,
+    TENSION_WINDOW_S,
     TETHER_SEGMENTS_MAX,
+    TensionScale,
     View3D,
     attachment_world,
     linear_u8,
@@ -37,10 +39,21 @@ ATTACH_FRD_M = np.array([flat_params(SimConfig())[f"tether_attach_{a}_m"] for a 
 
 
 # -- a view and a client ------------------------------------------------------------------------
+class FakeClock:
+    """Wall-clock seconds that move only when told."""
+
+    def __init__(self) -> None:
+        self.now_s = 1000.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
 @contextlib.contextmanager
-def watched_view() -> Iterator[tuple[View3D, ViserTestClient]]:
+def watched_view(clock: FakeClock | None = None) -> Iterator[tuple[View3D, ViserTestClient]]:
     """A started view and a client connected to its internal port (so every frame is drawn)."""
-    view = View3D(submit_params=lambda changes: None, submit_control=lambda command: None)
+    view = View3D(submit_params=lambda changes: None, submit_control=lambda command: None,
+                  clock=clock or FakeClock())
     view.start()
     client = ViserTestClient(f"ws://127.0.0.1:{view.port}")
     try:
@@ -237,9 +250,30 @@ def test_a_snap_load_along_the_cable_shows_red_and_leaves_the_scale_at_the_quads
         assert np.array_equal(colors[0, 0], linear_u8(np.array(TENSION_STOPS[-1][1])))
 
 
+def test_the_scale_widens_at_once_and_narrows_a_window_after_the_transient() -> None:
+    clock = FakeClock()
+    scale = TensionScale(clock)
+    assert scale.note(math.nan) == TENSION_TOP_MIN_N  # nothing known yet
+    assert scale.note(62.0) == 75.0  # the cable's first pull at take-off
+    for _ in range(int(TENSION_WINDOW_S)):  # a steady 18 N: the transient still in the window
+        clock.now_s += 1.0
+        assert scale.note(18.0) == 75.0
+    clock.now_s += 1.5
+    assert scale.note(18.0) == 20.0  # the transient is out of the window
+    for _ in range(3 * int(TENSION_WINDOW_S)):  # hovering just under the top: no flicker
+        clock.now_s += 0.5
+        assert scale.note(19.5 + 0.5 * math.sin(clock.now_s)) == 20.0
+    assert scale.note(25.0) == 30.0
+    clock.now_s += TENSION_WINDOW_S + 2.0
+    assert scale.note(19.0) == 30.0  # 19 N is within 10 % of a 20 N top: the scale holds
+    scale.reset()
+    assert scale.top_N == TENSION_TOP_MIN_N
+
+
 def test_the_legend_names_the_scale_and_a_new_flight_starts_a_new_one() -> None:
     points, tensions = sagging_cable()
-    with watched_view() as (view, client):
+    clock = FakeClock()
+    with watched_view(clock) as (view, client):
         def legend() -> str:
             with client._cond:
                 return next((g.props.get("content", "") for g in client.gui.values()
@@ -248,10 +282,11 @@ def test_the_legend_names_the_scale_and_a_new_flight_starts_a_new_one() -> None:
         assert client.wait_for(lambda c: "0–5 N" in legend())  # nothing drawn yet
         view.update(frame_at(points[-1]), 0, tether=((points, tensions), None))
         assert client.wait_for(lambda c: "0–30 N" in legend()), legend()
+        clock.now_s += 0.5 * TENSION_WINDOW_S
         view.update(frame_at(points[-1], t_s=1.02), 0, tether=((points, tensions / 3), None))
-        assert "0–30 N" in legend() and view.tension_top_N == 30.0  # the flight's peak holds
+        assert "0–30 N" in legend() and view.tension_top_N == 30.0  # the peak holds a while
         view.update(frame_at(points[-1], t_s=0.0), 1, tether=((points, tensions / 3), None))
-        assert client.wait_for(lambda c: "0–10 N" in legend()), legend()
+        assert client.wait_for(lambda c: "0–10 N" in legend()), legend()  # a new flight
 
 
 # -- the bridge ---------------------------------------------------------------------------------

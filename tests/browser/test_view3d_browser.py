@@ -17,6 +17,10 @@ Under SwiftShader the page fixes the view's pixel ratio (``?fixedDpr=``) and say
 holds the lab's texts from the start (never viser's default panel); paused, a time chosen on the
 timeline is the time of the frame the 3D view shows. The embedded view is saved as
 ``/work/screens/view3d-embedded.png``.
+
+On the nonlinear plant with the cable in wind, the tether the browser is sent is a polyline of the
+cable's segments, its nodes on the ground above the grid, in several tension colours, with the
+legend in the panel (``/work/screens/cable-embedded.png``).
 """
 
 from __future__ import annotations
@@ -95,6 +99,7 @@ FOLLOW_JS = """() => {
   return box ? (box.checked ? 'on' : 'off') : null;
 }"""
 UNFOLLOW_JS = FOLLOW_JS.replace("return box ?", "if (box && box.checked) box.click(); return box ?")
+REFOLLOW_JS = FOLLOW_JS.replace("return box ?", "if (box && !box.checked) box.click(); return box ?")
 
 
 class Wire:
@@ -105,6 +110,7 @@ class Wire:
         self.cameras: list[dict[str, Any]] = []  # ViewerCameraMessage, newest last
         self.quad: list[tuple[float, ...]] = []  # /quad positions, newest last
         self.shadows: list[bool] = []  # what EnableLightsMessages said of shadows
+        self.tether: dict[str, np.ndarray] = {}  # the /tether line's newest points and colours
 
     def attach(self, ws: Any) -> None:
         if "/viser" not in ws.url:
@@ -124,8 +130,12 @@ class Wire:
             messages = decode_frame(bytes(payload))
             poses = [tuple(m["position"]) for m in messages
                      if m.get("type") == "SetPositionMessage" and m.get("name") == "/quad"]
+            tether = {k: np.asarray(v) for m in messages if m.get("name") == "/tether"
+                      for k, v in (m.get("updates") or m.get("props") or {}).items()
+                      if k in ("points", "colors")}
             with self.lock:
                 self.quad += poses
+                self.tether.update(tether)
                 self.shadows += [m["cast_shadow"] for m in messages
                                  if m.get("type") == "EnableLightsMessage"]
 
@@ -374,3 +384,41 @@ def test_view3d_panel_is_the_labs_and_shows_the_timelines_time(scene: Scene, liv
     scene.page.locator("#view3d-panel, .view3d-panel").first.screenshot(
         path=str(SCREENS / "view3d-embedded.png"), timeout=60_000)
     reset_paper()
+
+
+def test_view3d_draws_the_cable_by_its_nodes(scene: Scene, live_server: str,
+                                            reset_paper: Callable[[], Any]) -> None:
+    _call(live_server, "POST", "/api/preset", {"name": "nonlinear-climb", "seed": 0})
+    params = _call(live_server, "PATCH", "/api/params", {
+        "tether_model": "cable", "wind_speed_mps": 8.0, "turbulence": "moderate", "speed": 2})
+    nodes = int(params["tether_nodes"])
+    _call(live_server, "POST", "/api/control", {"action": "start"})
+    try:
+        def cable() -> tuple[np.ndarray, np.ndarray] | None:
+            scene.page.wait_for_timeout(200)  # Playwright delivers websocket events meanwhile
+            with scene.wire.lock:
+                points, colors = scene.wire.tether.get("points"), scene.wire.tether.get("colors")
+            if points is None or colors is None:
+                return None
+            segments = points.reshape(-1, 2, 3)[:nodes]
+            long = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1) > 1e-3
+            up = segments[-1, 1, 2] > 1.0  # the quad has climbed: the cable hangs from it
+            shades = {tuple(c) for c in colors.reshape(-1, 2, 3)[:nodes, 0]}
+            return (segments, colors) if long.sum() >= nodes - 1 and up and len(shades) >= 3 \
+                else None
+
+        segments, _ = wait_for(cable, 120, "a cable of several segments and colours", 0.25)
+        assert np.allclose(segments[1:, 0], segments[:-1, 1])  # one polyline, anchor first
+        assert np.allclose(segments[0, 0], (0.0, 0.0, 0.0), atol=1e-6)
+        assert np.all(segments[:, 1, 2] > 0.0)  # no node under (or in) the ground grid
+        scene.frame.evaluate(EXPAND_JS)
+        wait_for(lambda: "Tether tension" in scene.frame.evaluate(PANEL_TEXT_JS), 30,
+                 "the tension legend in the panel", 0.25)
+        assert scene.frame.evaluate(REFOLLOW_JS) == "on"  # the quad back in the middle
+        screens = Path("/work/screens")
+        screens.mkdir(exist_ok=True)
+        scene.page.wait_for_timeout(3000)
+        scene.page.locator("#view3d").screenshot(path=str(screens / "cable-embedded.png"),
+                                                 timeout=60_000)
+    finally:
+        reset_paper()
