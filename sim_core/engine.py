@@ -52,7 +52,7 @@ from .layout import (
     SI,
     Layout,
 )
-from .linear_plant import linear_step
+from .linear_plant import linear_step, pinned_stiffness
 from .quadrotor import mix
 from .references import references
 from .telemetry import FAULT_ATTITUDE, FAULT_BAND, FAULT_GROUND, FAULT_NAN, FAULT_SATURATION
@@ -337,7 +337,11 @@ def _advance(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, wind
         _lag(sf, SF.u_lagged, u, u_motor, fp[FP.motor_tau_s], T)
         rel_z = wind[j, 2] - w[W.geometry + 5]
         speed = math.sqrt(wind[j, 0] ** 2 + wind[j, 1] ** 2 + rel_z ** 2)
-        return linear_step(sf, K, u_motor, T, fp[FP.half_rho_cda] * speed / mass, rel_z)
+        kappa = 0.0
+        if w[W.clipped + 3] != 0.0:  # the limits pin the collective: the weight is a spring
+            omega_h = math.sqrt(mass * fp[FP.g_mps2] / (4.0 * fp[FP.thrust_coeff]))
+            kappa = pinned_stiffness(fp[FP.rho_kg_per_m], K[3], u_motor[3], omega_h, mass)
+        return linear_step(sf, K, u_motor, T, fp[FP.half_rho_cda] * speed / mass, rel_z, kappa)
     _lag(sf, SF.rotor_radps, omega, omega, fp[FP.motor_tau_s], T)
     env[PI.wind_ned_mps], env[PI.wind_ned_mps + 1] = wind[j, 0], -wind[j, 1]
     env[PI.wind_ned_mps + 2] = -wind[j, 2]

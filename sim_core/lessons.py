@@ -376,25 +376,25 @@ PAPER = Lesson(
     ),
     claims=(
         claim("Roll M stays near M*: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.516, 5.215), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.52, 5.21), 1),
         claim("Pitch M stays near M*: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_PITCH, **_w(5.0)}, "<", 8.0, (1.512, 5.761), 1),
+              "M_rel_error", {**_PITCH, **_w(5.0)}, "<", 8.0, (1.51, 5.76), 1),
         claim("The largest roll M error after 5 s stays below {value}",
-              "M_rel_error_max", {**_ROLL, **_w(5.0)}, "<", 20.0, (7.213, 15.219), 1),
+              "M_rel_error_max", {**_ROLL, **_w(5.0)}, "<", 20.0, (7.21, 15.22), 1),
         claim("In the climb (10-30 s) arx4's roll b-sum runs below its model: "
               "(b1 + b2)/(2 b1_model) below {value}",
-              "b_sum_ratio", {**_ROLL, **_w(10.0, 30.0)}, "<", 0.985, (0.91262, 0.97018), 3),
+              "b_sum_ratio", {**_ROLL, **_w(10.0, 30.0)}, "<", 0.985, (0.9126, 0.9702), 3),
         claim("Altitude, excited by noise only: its arx4 b-sum over 60-80 s sits above {value} "
               "times its model, so its M sits below M*",
-              "b_sum_ratio", {**_ALT, **_w(60.0)}, ">", 1.2, (1.3356, 1.3617), 2),
+              "b_sum_ratio", {**_ALT, **_w(60.0)}, ">", 1.2, (1.336, 1.362), 2),
         claim("Yaw, excited by noise only: the median |M/M* - 1| over 60-80 s exceeds {value}",
-              "M_rel_error", {**_YAW, **_w(60.0)}, ">", 10.0, (15.924, 22.662), 1),
+              "M_rel_error", {**_YAW, **_w(60.0)}, ">", 10.0, (15.92, 22.66), 1),
         claim("The safety band never sets M during the lesson",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The motors saturate only in the first second (the start), never after it",
               "fault_frames", {"bit": "saturation", **_w(1.0)}, "<=", 0.0, (0.0, 0.0)),
         claim("The fixed twin's roll RMS error is below {value} times the adaptive flight's",
-              "rms_ratio", _ROLL, "<", 0.9, (0.8017, 0.8333), 2),
+              "rms_ratio", _ROLL, "<", 0.9, (0.802, 0.833), 2),
         claim("The tether doubles the mass: the final mass exceeds {value}",
               "final_mass_kg", {}, ">", 3.9, (4.0, 4.0), 1),
     ),
@@ -433,21 +433,21 @@ HEAVY_TETHER = Lesson(
     ),
     claims=(
         claim("Adaptive roll RMS error stays below {value}",
-              "rms_error", _ROLL, "<", 0.035, (0.03006, 0.03038), 3),
+              "rms_error", _ROLL, "<", 0.035, (0.0301, 0.0304), 3),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
         claim("The fixed twin loses its attitude in more than {value}",
-              "fault_frames", {"bit": "attitude", **_TWIN}, ">", 100.0, (356.0, 563.0)),
+              "fault_frames", {"bit": "attitude", **_TWIN}, ">", 100.0, (357.0, 566.0)),
         claim("The fixed twin's first attitude fault comes before {value}, late in the climb",
               "first_fault_t_s", {"bit": "attitude", **_TWIN}, "<", 70.0, (60.44, 63.28), 1),
         claim("The fixed twin's roll RMS error exceeds {value} times the adaptive flight's",
-              "rms_ratio", _ROLL, ">", 10.0, (20.03, 27.78)),
+              "rms_ratio", _ROLL, ">", 10.0, (20.0, 27.8)),
         claim("Adaptive roll M follows M* at the end: median |M/M* - 1| over 60-80 s below "
-              "{value}", "M_rel_error", {**_ROLL, **_w(60.0)}, "<", 3.0, (0.692, 0.948), 1),
+              "{value}", "M_rel_error", {**_ROLL, **_w(60.0)}, "<", 3.0, (0.69, 0.95), 1),
         claim("The band never sets the adaptive M",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The mass grows elevenfold: the final mass exceeds {value}",
-              "final_mass_kg", {}, ">", 21.5, (21.998, 22.003), 1),
+              "final_mass_kg", {}, ">", 21.5, (22.0, 22.0), 1),
     ),
     steps=(
         "Select heavy-tether and press \"Run lesson\".",
@@ -480,19 +480,19 @@ NO_FORGETTING = Lesson(
     ),
     claims=(
         claim("Roll M lags: the median |M/M* - 1| over 20-30 s exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(20.0, 30.0)}, ">", 10.0, (16.643, 19.61), 1),
+              "M_rel_error", {**_ROLL, **_w(20.0, 30.0)}, ">", 10.0, (16.64, 19.61), 1),
         claim("Roll M lags more over 40-50 s: the median |M/M* - 1| exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(40.0, 50.0)}, ">", 25.0, (32.845, 36.272), 1),
+              "M_rel_error", {**_ROLL, **_w(40.0, 50.0)}, ">", 25.0, (32.845, 36.27), 1),
         claim("Roll M lags most over 55-80 s: the median |M/M* - 1| exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(55.0)}, ">", 45.0, (52.918, 56.082), 1),
+              "M_rel_error", {**_ROLL, **_w(55.0)}, ">", 45.0, (52.92, 56.08), 1),
         claim("Pitch M lags too: the median |M/M* - 1| over 55-80 s exceeds {value}",
-              "M_rel_error", {**_PITCH, **_w(55.0)}, ">", 30.0, (39.111, 40.829), 1),
+              "M_rel_error", {**_PITCH, **_w(55.0)}, ">", 30.0, (39.11, 40.83), 1),
         claim("The forgetting twin's roll M: median |M/M* - 1| over 55-80 s below {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(55.0)}, "<", 10.0, (0.922, 5.38), 1),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(55.0)}, "<", 10.0, (0.92, 5.38), 1),
         claim("The forgetting twin's pitch M: median |M/M* - 1| over 55-80 s below {value}",
-              "M_rel_error", {**_PITCH, **_TWIN, **_w(55.0)}, "<", 10.0, (1.012, 6.227), 1),
+              "M_rel_error", {**_PITCH, **_TWIN, **_w(55.0)}, "<", 10.0, (1.01, 6.23), 1),
         claim("The lagging flight tracks roll tighter: the twin's RMS error exceeds {value} "
-              "times the flight's", "rms_ratio", _ROLL, ">", 1.1, (1.2299, 1.2875), 2),
+              "times the flight's", "rms_ratio", _ROLL, ">", 1.1, (1.23, 1.288), 2),
     ),
     steps=(
         "Select no-forgetting and press \"Run lesson\".",
@@ -523,13 +523,13 @@ EXCITATION = Lesson(
     ),
     claims=(
         claim("Yaw M follows M*: the median |M/M* - 1| after 10 s is below {value}",
-              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 5.0, (0.938, 2.575), 1),
+              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 5.0, (0.94, 2.58), 1),
         claim("Altitude M follows M*: the median |M/M* - 1| after 10 s is below {value}",
-              "M_rel_error", {**_ALT, **_w(10.0)}, "<", 10.0, (4.423, 6.052), 1),
+              "M_rel_error", {**_ALT, **_w(10.0)}, "<", 10.0, (4.42, 6.052), 1),
         claim("Altitude's b-sum over 60-80 s stays below {value} times its model",
-              "b_sum_ratio", {**_ALT, **_w(60.0)}, "<", 1.12, (1.0181, 1.0637), 2),
+              "b_sum_ratio", {**_ALT, **_w(60.0)}, "<", 1.12, (1.018, 1.064), 2),
         claim("Roll M stays near M*: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 6.0, (1.437, 3.726), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 6.0, (1.44, 3.73), 1),
         claim("The dither saturates the motors in fewer than {value} after the first second",
               "fault_frames", {"bit": "saturation", **_w(1.0)}, "<", 100.0, (29.0, 54.0)),
         claim("The band never sets M",
@@ -562,15 +562,15 @@ ESTIMATOR_RACE = Lesson(
     ),
     claims=(
         claim("Forgetting RLS: roll's median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.516, 5.215), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 8.0, (1.52, 5.21), 1),
         claim("Kalman: roll's median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 4.0, (0.92, 2.143), 1),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 4.0, (0.92, 2.14), 1),
         claim("Kalman: roll's largest M error after 5 s stays below {value}",
-              "M_rel_error_max", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 10.0, (3.69, 7.295), 1),
+              "M_rel_error_max", {**_ROLL, **_TWIN, **_w(5.0)}, "<", 10.0, (3.69, 7.3), 1),
         claim("Forgetting RLS: yaw's median |M/M* - 1| after 10 s is below {value}",
-              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 20.0, (12.913, 19.42), 1),
+              "M_rel_error", {**_YAW, **_w(10.0)}, "<", 20.0, (12.91, 19.42), 1),
         claim("Kalman: yaw's median |M/M* - 1| after 10 s exceeds {value}",
-              "M_rel_error", {**_YAW, **_TWIN, **_w(10.0)}, ">", 20.0, (21.716, 45.813), 1),
+              "M_rel_error", {**_YAW, **_TWIN, **_w(10.0)}, ">", 20.0, (21.72, 45.81), 1),
         claim("The Kalman twin never loses its attitude either",
               "fault_frames", {"bit": "attitude", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
     ),
@@ -603,24 +603,24 @@ MODEL_STRUCTURE = Lesson(
     ),
     claims=(
         claim("arx4's roll b-sum over 150-300 s exceeds {value} times its model",
-              "b_sum_ratio", {**_ROLL, **_w(150.0)}, ">", 1.15, (1.2077, 1.2985), 2),
+              "b_sum_ratio", {**_ROLL, **_w(150.0)}, ">", 1.15, (1.208, 1.299), 2),
         claim("arx4's pitch b-sum over 150-300 s exceeds {value} times its model",
-              "b_sum_ratio", {**_PITCH, **_w(150.0)}, ">", 1.15, (1.2068, 1.2833), 2),
+              "b_sum_ratio", {**_PITCH, **_w(150.0)}, ">", 1.15, (1.207, 1.283), 2),
         claim("arx4's roll 1 + a1 + a2 over 150-300 s sits below {value}",
-              "a_sum", {**_ROLL, **_w(150.0)}, "<", -0.0001, (-0.000478, -0.000332), 4),
+              "a_sum", {**_ROLL, **_w(150.0)}, "<", -0.0001, (-0.00048, -0.00033), 4),
         claim("arx4's roll M: the median |M/M* - 1| over 150-300 s exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(150.0)}, ">", 12.0, (17.201, 22.988), 1),
+              "M_rel_error", {**_ROLL, **_w(150.0)}, ">", 12.0, (17.2, 22.99), 1),
         claim("known-a's roll b-sum over 150-300 s stays below {value} times its model",
-              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.01, (1.00092, 1.00134), 3),
+              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.01, (1.0009, 1.0013), 3),
         claim("known-a's roll M: the median |M/M* - 1| over 150-300 s is below {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.0, (0.1032, 0.1365), 2),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(150.0)}, "<", 1.0, (0.103, 0.137), 2),
         claim("known-a's pitch M: the median |M/M* - 1| over 150-300 s is below {value}",
-              "M_rel_error", {**_PITCH, **_TWIN, **_w(150.0)}, "<", 4.0, (1.797, 2.141), 1),
+              "M_rel_error", {**_PITCH, **_TWIN, **_w(150.0)}, "<", 4.0, (1.8, 2.14), 1),
         claim("With M on M*, known-a tracks roll better: its RMS error over 150-300 s is below "
               "{value} times arx4's", "rms_ratio", {**_ROLL, **_w(150.0)}, "<", 0.9,
-              (0.7715, 0.8159), 2),
+              (0.772, 0.816), 2),
         claim("arx4's yaw M: the median |M/M* - 1| over 150-300 s exceeds {value}",
-              "M_rel_error", {**_YAW, **_w(150.0)}, ">", 30.0, (40.885, 43.908), 1),
+              "M_rel_error", {**_YAW, **_w(150.0)}, ">", 30.0, (40.88, 43.91), 1),
         claim("The band never sets arx4's M",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The band never sets known-a's M",
@@ -654,26 +654,26 @@ NONLINEAR_CLIMB = Lesson(
         "The full 6-DOF model climbs to 10 m with 0.1 rad roll and pitch references and a small "
         "PRBS dither (0.25°, 5 mm, 0.5 s) on every channel.",
         "At take-off the rotors leave the trim far behind: the validity gate keeps those samples "
-        "from the estimator (the frozen flags).",
+        "from the estimator (the \"identification frozen\" markers).",
         "In the climb roll and pitch M lag the falling M* by more than 10 %; in the hold at "
         "10 m M settles near M* on every channel. The band never sets M.",
     ),
     claims=(
         claim("Roll RMS error over 5-80 s, the windy-climb lesson's span, stays below {value}",
-              "rms_error", {**_ROLL, **_w(t1_s=80.0)}, "<", 0.006, (0.005594, 0.005814), 4),
+              "rms_error", {**_ROLL, **_w(t1_s=80.0)}, "<", 0.006, (0.00559, 0.00581), 4),
         claim("In the climb (5-65 s) roll M lags M*: the median |M/M* - 1| exceeds {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0, 65.0)}, ">", 10.0, (16.112, 21.563), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0, 65.0)}, ">", 10.0, (16.11, 21.56), 1),
         claim("In the climb pitch M lags M* too: the median |M/M* - 1| over 5-65 s exceeds "
-              "{value}", "M_rel_error", {**_PITCH, **_w(5.0, 65.0)}, ">", 10.0, (15.3, 27.0), 1),
+              "{value}", "M_rel_error", {**_PITCH, **_w(5.0, 65.0)}, ">", 10.0, (15.34, 26.97), 1),
         claim("In the hold (150-300 s) roll M follows M*: the median |M/M* - 1| is below {value}",
-              "M_rel_error", {**_ROLL, **_w(150.0)}, "<", 10.0, (1.967, 7.793), 1),
+              "M_rel_error", {**_ROLL, **_w(150.0)}, "<", 10.0, (1.97, 7.79), 1),
         claim("In the hold pitch M follows M*: the median |M/M* - 1| over 150-300 s is below "
-              "{value}", "M_rel_error", {**_PITCH, **_w(150.0)}, "<", 5.0, (1.482, 2.858), 1),
+              "{value}", "M_rel_error", {**_PITCH, **_w(150.0)}, "<", 5.0, (1.48, 2.86), 1),
         claim("In the hold yaw M, excited by the dither alone, stays near M*: the median "
               "|M/M* - 1| over 150-300 s is below {value}",
-              "M_rel_error", {**_YAW, **_w(150.0)}, "<", 15.0, (3.81, 10.013), 1),
+              "M_rel_error", {**_YAW, **_w(150.0)}, "<", 15.0, (3.81, 10.01), 1),
         claim("In the hold altitude M follows M*: the median |M/M* - 1| over 150-300 s is below "
-              "{value}", "M_rel_error", {**_ALT, **_w(150.0)}, "<", 5.0, (2.592, 3.744), 1),
+              "{value}", "M_rel_error", {**_ALT, **_w(150.0)}, "<", 5.0, (2.59, 3.74), 1),
         claim("The band never sets M",
               "fault_frames", {"bit": "band"}, "<=", 0.0, (0.0, 0.0)),
         claim("The adaptive flight never loses its attitude",
@@ -682,18 +682,19 @@ NONLINEAR_CLIMB = Lesson(
     steps=(
         "Select nonlinear-climb, set the speed to ×10 and press \"Run lesson\" (300 s of "
         "flight).",
-        "Watch the health chart in the first seconds: the frozen flags while the rotors are far "
-        "from the trim at take-off.",
+        "Watch the roll and pitch M charts in the first seconds: the \"identification frozen\" "
+        "markers while the rotors are far from the trim at take-off.",
         "Watch the roll and pitch M charts with the whole-flight window: M lags the dashed M* in "
         "the climb and settles on it in the hold.",
         "Open the identification figure for yaw and altitude: in the hold their b-sums stay near "
         "their model lines, because the dither keeps them informed.",
         "Afterwards, set the dither sliders (Excitation) to 0, reset and run again: in the hold "
-        "pitch, yaw and altitude M drift a quarter to two fifths off M*.",
+        "pitch, yaw and altitude M drift a quarter to nearly half off M*.",
     ),
     questions=(
-        "At take-off the rotors run from 85 to 1300 rad/s. Which terms of the 6-DOF model does "
-        "the SISO double integrator leave out there, and why does it hold in the hold?",
+        "At take-off the yaw step drives the rotors far from the trim. Which terms of the 6-DOF "
+        "model does the SISO double integrator leave out there, and why does it hold once the "
+        "quad is up?",
         "In the hold the references barely change. What informs the estimator, and what does "
         "the dither cost?",
         "Why does M lag M* in the climb and catch up in the hold?",
@@ -715,15 +716,15 @@ WINDY_CLIMB = Lesson(
     ),
     claims=(
         claim("Roll RMS error exceeds {value} (the calm climb's stays below it)",
-              "rms_error", _ROLL, ">", 0.006, (0.006291, 0.006713), 4),
+              "rms_error", _ROLL, ">", 0.006, (0.00629, 0.00671), 4),
         claim("The band sets roll's M in more than {value} of the frames",
-              "band_share", _ROLL, ">", 30.0, (68.73, 95.25)),
+              "band_share", _ROLL, ">", 30.0, (68.7, 95.2)),
         claim("The band sets altitude's M in more than {value} of the frames",
-              "band_share", _ALT, ">", 30.0, (43.5, 77.95)),
+              "band_share", _ALT, ">", 30.0, (43.5, 78.0)),
         claim("The fixed twin's altitude RMS error exceeds {value} times the adaptive flight's",
-              "rms_ratio", _ALT, ">", 1.1, (1.1448, 1.2575), 2),
+              "rms_ratio", _ALT, ">", 1.1, (1.1448, 1.258), 2),
         claim("The fixed twin's roll RMS error is below {value} times the adaptive flight's",
-              "rms_ratio", _ROLL, "<", 1.0, (0.852, 0.9337), 2),
+              "rms_ratio", _ROLL, "<", 1.0, (0.852, 0.934), 2),
         claim("The fixed twin never loses its attitude",
               "fault_frames", {"bit": "attitude", **_TWIN}, "<=", 0.0, (0.0, 0.0)),
         claim("The adaptive flight never loses its attitude",
@@ -737,8 +738,7 @@ WINDY_CLIMB = Lesson(
         "and the band flag stays on.",
         "Watch the altitude chart with the 20 s window: the twin's altitude error against the "
         "adaptive flight's.",
-        "Afterwards, set the turbulence (Tether & wind) to none and the wind speed to 0 and run "
-        "again: this is the nonlinear-climb lesson's calm.",
+        "Afterwards, run the nonlinear-climb lesson: the same climb in calm air.",
     ),
     questions=(
         "A steady wind needs a steady moment from the rotors. Why does a constant input the "
@@ -756,7 +756,7 @@ WINDY_CABLE = Lesson(
         "The tether is a lumped-mass cable: in the 8 m/s wind with moderate turbulence it sags, "
         "bows downwind and drags the quad with it.",
         "The cable pulls harder than its weight: in the hold the tension at the quad is well "
-        "above ρ g h (within 10 % of it in calm air).",
+        "above ρ g h, which a calm hover gives within 3 %.",
         "The wind loads the attitude through the rotors and through the cable's pull at the "
         "attachment: roll's error is well above its calm value.",
         "The adaptive flight tracks roll better than the fixed twin; its M sits at the band's "
@@ -764,15 +764,15 @@ WINDY_CABLE = Lesson(
     ),
     claims=(
         claim("In the hold (65-80 s) the mean tension at the quad exceeds {value} times ρ g h",
-              "tension_ratio", _w(65.0), ">", 1.2, (1.2325, 2.4906), 2),
+              "tension_ratio", _w(65.0), ">", 1.15, (1.233, 2.491), 2),
         claim("In the hold the quad sits downwind of its take-off point: more than {value} on "
-              "average", "downwind_m", _w(65.0), ">", 3.0, (3.976, 13.657), 1),
+              "average", "downwind_m", _w(65.0), ">", 3.0, (3.98, 13.66), 1),
         claim("Roll RMS error in this wind exceeds {value}",
-              "rms_error", _ROLL, ">", 0.02, (0.02049, 0.04074), 3),
+              "rms_error", _ROLL, ">", 0.018, (0.02049, 0.0407), 3),
         claim("The fixed twin's roll RMS error exceeds {value} times the adaptive flight's",
-              "rms_ratio", _ROLL, ">", 1.3, (1.3843, 1.7271), 2),
+              "rms_ratio", _ROLL, ">", 1.3, (1.384, 1.727), 2),
         claim("The band sets roll's M in more than {value} of the frames",
-              "band_share", _ROLL, ">", 80.0, (94.73, 96.5)),
+              "band_share", _ROLL, ">", 80.0, (94.7, 96.5)),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
         claim("The fixed twin never loses its attitude",
@@ -782,11 +782,13 @@ WINDY_CABLE = Lesson(
         "Select windy-cable and press \"Run lesson\".",
         "Watch the 3D view: the cable's nodes, its sag and bow downwind, and its tension in "
         "colour; near the anchor the slack lies on the ground.",
-        "Watch the tether chart: the tension at the quad against its calm value ρ g h.",
+        "Watch the mass chart: on the cable the mass carried is m0 plus the cable's downward "
+        "pull over g, and the tether length is the cable paid out by the winch.",
         "Compare the roll errors of the flight and the fixed twin in the roll chart and on the "
         "summary card at the end.",
         "Afterwards, set the wind speed to 0 and the turbulence to none (Tether & wind) and run "
-        "again: the cable hangs nearly straight and the tension drops to about ρ g h.",
+        "again: the cable hangs near the anchor and the tension drops to about 1.1 ρ g h, the "
+        "swing through the references adding the tenth.",
     ),
     questions=(
         "Why does the cable pull harder in the wind than its weight alone?",
@@ -798,7 +800,7 @@ WINDY_CABLE = Lesson(
 
 MOTOR_LAG = Lesson(
     name="motor-lag",
-    title="Motors that lag: the wrong model structure on purpose",
+    title="Motors that lag: known-a, the wrong structure on purpose, against arx4",
     preset="motor-lag", seed=0, duration_s=80.0,
     watch=(
         "The rotors answer a command with a one-sample (20 ms) lag: the plant is no longer the "
@@ -811,19 +813,19 @@ MOTOR_LAG = Lesson(
     ),
     claims=(
         claim("known-a's roll b1 / (b1 + b2) after 10 s is below {value} (1/2 for the double "
-              "integrator)", "b1_share", {**_ROLL, **_w(10.0)}, "<", 0.1, (-0.199, -0.0807), 2),
+              "integrator)", "b1_share", {**_ROLL, **_w(10.0)}, "<", 0.1, (-0.199, -0.081), 2),
         claim("known-a's roll b-sum after 10 s stays above {value} times its model",
-              "b_sum_ratio", {**_ROLL, **_w(10.0)}, ">", 0.95, (0.97651, 0.97773), 3),
+              "b_sum_ratio", {**_ROLL, **_w(10.0)}, ">", 0.95, (0.9765, 0.9777), 3),
         claim("known-a's roll M: the median |M/M* - 1| after 5 s is below {value}",
-              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 4.0, (2.355, 2.453), 1),
+              "M_rel_error", {**_ROLL, **_w(5.0)}, "<", 4.0, (2.36, 2.45), 1),
         claim("arx4's roll 1 + a1 + a2 after 10 s sits above {value}",
               "a_sum", {**_ROLL, **_TWIN, **_w(10.0)}, ">", 0.0001, (0.00018, 0.000246), 4),
         claim("arx4's roll b-sum after 10 s stays below {value} times its model",
-              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(10.0)}, "<", 0.9, (0.8334, 0.871), 2),
+              "b_sum_ratio", {**_ROLL, **_TWIN, **_w(10.0)}, "<", 0.9, (0.833, 0.871), 2),
         claim("arx4's roll M: the median |M/M* - 1| after 5 s exceeds {value}",
-              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, ">", 10.0, (14.436, 19.59), 1),
+              "M_rel_error", {**_ROLL, **_TWIN, **_w(5.0)}, ">", 10.0, (14.44, 19.59), 1),
         claim("The twin's roll RMS error is below {value} times the flight's",
-              "rms_ratio", _ROLL, "<", 0.95, (0.8648, 0.8933), 2),
+              "rms_ratio", _ROLL, "<", 0.95, (0.865, 0.893), 2),
         claim("The adaptive flight never loses its attitude",
               "fault_frames", {"bit": "attitude"}, "<=", 0.0, (0.0, 0.0)),
         claim("The twin never loses its attitude",

@@ -389,6 +389,18 @@ def step_channels(
     return y + T_s * ydot + (0.5 * T_s * T_s) * accel, ydot + T_s * accel
 
 
+def step_pinned_altitude(h: float, v: float, a0: float, kappa: float,
+                         T_s: float) -> tuple[float, float]:
+    """h'' = a0 - kappa (h - h0) over one step from (h0, v): the harmonic oscillator's exact
+    solution, the linear plant's altitude while the motor limits pin the collective."""
+    w = math.sqrt(kappa)
+    # 1 - cos(wT) as 2 sin^2(wT/2): the difference of two numbers near 1 loses digits.
+    half = math.sin(0.5 * w * T_s)
+    one_minus_cos = 2.0 * half * half
+    return (h + v * math.sin(w * T_s) / w + a0 * one_minus_cos / kappa,
+            v * math.cos(w * T_s) + a0 * math.sin(w * T_s) / w)
+
+
 def horizontal_accel_ned(phi: float, theta: float, psi: float, g_mps2: float) -> tuple[float, float]:
     """Small-tilt horizontal acceleration (north, east) of a hovering quad, from eq. 1 linearised.
 

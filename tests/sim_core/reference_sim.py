@@ -29,6 +29,7 @@ from reference_models import (
     reference_values,
     static_plant_constants,
     step_channels,
+    step_pinned_altitude,
     tether_force_N,
     tether_length_m,
     with_wind,
@@ -448,7 +449,14 @@ class ReferenceFlight:
                     * math.sqrt(wx * wx + wy * wy + rz * rz) / mass)
             accel = K * u_motor
             accel[3] += drag * rz
+            h, v = float(self.y[3]), float(self.ydot[3])
             self.y, self.ydot = step_channels(self.y, self.ydot, accel, T)
+            if clipped[3]:
+                # The rotors pinned at their limits lift a fixed thrust while the weight grows
+                # with h: u = sum(omega) - 4 omega_h(m), K = c omega_h / m, omega_h ~ sqrt(m),
+                # so -d(K u)/dh = rho K (u/2 + 2 omega_h) / m.
+                kappa = rho * K[3] * (0.5 * u_motor[3] + 2.0 * omega_trim) / mass
+                self.y[3], self.ydot[3] = step_pinned_altitude(h, v, float(accel[3]), kappa, T)
             if self.y[3] < 0.0:
                 self.y[3] = 0.0
                 self.ydot[3] = max(self.ydot[3], 0.0)

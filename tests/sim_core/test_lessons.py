@@ -3,7 +3,7 @@ metrics against closed-form answers, and the behaviours the claims cannot state 
 
 Every lesson flight here is the live lab's: the adaptive flight and its twin on identical noise
 and wind (``recording.fly``, a :class:`Simulation` with the twin on), at the lesson's duration.
-The ten seeds of all eight lessons fly in about 20 s.
+The ten seeds of all ten lessons fly in about 35 s.
 """
 
 from __future__ import annotations
@@ -234,6 +234,44 @@ def test_identification_metrics() -> None:
     assert METRICS["a_sum"](c, {"channel": "roll"}) == 0.0
 
 
+def test_b1_share_is_b1_over_the_b_sum() -> None:
+    c = _columns(4)
+    c["b1_roll"] = np.array([1.0, 0.0, -1.0, 3.0]) * 1e-3
+    c["b2_roll"] = np.array([1.0, 2.0, 3.0, 1.0]) * 1e-3
+    # b1 / (b1 + b2) = 0.5, 0, -0.5, 0.75: median 0.25.
+    assert METRICS["b1_share"](c, {"channel": "roll"}) == pytest.approx(0.25)
+    assert METRICS["b1_share"](c, {"channel": "pitch"}) == pytest.approx(0.5)  # b1 = b2
+    assert METRICS["b1_share"](c, {"channel": "roll", "t0_s": 0.07}) == pytest.approx(0.75)
+
+
+def test_tension_ratio_is_the_mean_tension_over_rho_g_h() -> None:
+    c = _columns(4)
+    g = lessons.QuadParams().g_mps2
+    c["tether_density_kg_per_m"] = np.full(4, 0.2)
+    c["z_m"] = np.array([5.0, 10.0, 10.0, 10.0])
+    c["tether_force_N"] = 0.2 * g * np.array([5.0, 11.0, 13.0, 12.0])
+    # The means: 0.2 g 10.25 m against 0.2 g 8.75 m.
+    assert METRICS["tension_ratio"](c, {}) == pytest.approx(10.25 / 8.75)
+    assert METRICS["tension_ratio"](c, {"t0_s": 0.03}) == pytest.approx(1.2)
+    c["tether_force_N"][3] = np.nan  # a lost flight's frame
+    assert math.isnan(METRICS["tension_ratio"](c, {}))
+    c["z_m"][:] = 0.0  # on the ground: no weight to compare with
+    assert math.isnan(METRICS["tension_ratio"](c, {"t1_s": 0.06}))
+
+
+def test_downwind_m_is_the_distance_from_take_off_along_the_mean_wind() -> None:
+    c = _columns(3)
+    c["wind_x_mps"], c["wind_y_mps"] = np.full(3, 3.0), np.full(3, 4.0)  # toward (0.6, 0.8)
+    c["x_m"] = np.array([1.0, 1.0 + 6.0 - 8.0, 1.0 + 3.0])  # 10 m downwind, 10 m across, ...
+    c["y_m"] = np.array([2.0, 2.0 + 8.0 + 6.0, 2.0 + 4.0])  # ... then 5 m downwind
+    assert METRICS["downwind_m"](c, {"t0_s": 0.02}) == pytest.approx(7.5)
+    assert METRICS["downwind_m"](c, {"t0_s": 0.04}) == pytest.approx(5.0)
+    c["wind_y_mps"] = np.array([4.0, 4.0, -4.0])  # in the last frame toward (0.6, -0.8)
+    assert METRICS["downwind_m"](c, {"t0_s": 0.04}) == pytest.approx((3.0 * 3.0 - 4.0 * 4.0) / 5.0)
+    c["wind_x_mps"] = c["wind_y_mps"] = np.zeros(3)  # calm: no direction
+    assert math.isnan(METRICS["downwind_m"](c, {}))
+
+
 def test_fault_and_band_metrics() -> None:
     c = _columns(10)
     c["twin_fault"][[3, 4, 8]] = FAULT_BITS["attitude"] | FAULT_BITS["saturation"]
@@ -336,6 +374,67 @@ def test_windy_climb_flies_both_flights_in_the_same_wind() -> None:
     assert np.std(c["wind_x_mps"]) > 0.1  # turbulence: the wind is not constant
 
 
+def test_nonlinear_climb_m_follows_m_star_thanks_to_the_gate_and_the_dither() -> None:
+    preset = scenarios.get("nonlinear-climb")
+    hold = {"t0_s": 150.0}
+    # The gate keeps most of the take-off's first second from the estimator; off, it does not.
+    for spread_max, lo, hi in ((preset.estimator.rotor_spread_max, 0.5, 1.0), (10.0, 0.0, 0.1)):
+        c = _fly(apply_changes(preset, {"rotor_spread_max": spread_max}), 2.0)
+        first_second = (c["t_s"] > 0.0) & (c["t_s"] <= 1.0)
+        assert lo <= np.mean(c["frozen_roll"][first_second]) <= hi, spread_max
+    # Without the dither, the hold's pitch, yaw and altitude M drift a quarter to nearly half off
+    # M* (the lesson's last step); with it they stay within the claims' 5-15 %.
+    lesson = lessons.get("nonlinear-climb")
+    undithered = apply_changes(preset, {"dither_amp_rad": 0.0, "dither_alt_m": 0.0})
+    for seed in lessons.SEEDS:
+        c = _fly(undithered, lesson.duration_s, seed=seed)
+        for ch in ("pitch", "yaw", "alt"):
+            error = METRICS["M_rel_error"](c, {"channel": ch, **hold})
+            assert 25.0 < error < 50.0, (seed, ch, error)
+
+
+def test_windy_cable_tension_and_roll_error_over_calm_air() -> None:
+    # The windy-cable lesson's calm comparisons: the same flights with no wind at all, and a calm
+    # hover (no roll and pitch references, so the quad does not swing round the anchor).
+    lesson = lessons.get("windy-cable")
+    windy = scenarios.get("windy-cable")
+    calm = apply_changes(windy, {"wind_speed_mps": 0.0, "turbulence": "none"})
+    hover = apply_changes(calm, {"roll_amp_rad": 0.0, "pitch_amp_rad": 0.0})
+    hold = {"t0_s": 65.0}
+    roll = {"channel": "roll"}
+    for seed in lessons.SEEDS:
+        # In a calm hover the cable is the paper's law: its tension at the quad is rho g h.
+        hover_ratio = METRICS["tension_ratio"](_fly(hover, lesson.duration_s, seed=seed), hold)
+        assert abs(hover_ratio - 1.0) < 0.03, (seed, hover_ratio)
+        # Swinging through the references in calm air, it pulls about 10 % more (the last step).
+        still = _fly(calm, lesson.duration_s, seed=seed)
+        calm_ratio = METRICS["tension_ratio"](still, hold)
+        assert 1.05 < calm_ratio < 1.15, (seed, calm_ratio)
+        # The wind raises the tension and the roll error by at least 10 %.
+        blown = _fly(windy, lesson.duration_s, seed=seed)
+        assert METRICS["tension_ratio"](blown, hold) >= 1.1 * calm_ratio, seed
+        assert METRICS["rms_error"](blown, roll) >= 1.1 * METRICS["rms_error"](still, roll), seed
+
+
+def test_motor_lag_is_what_moves_the_fits() -> None:
+    lesson = lessons.get("motor-lag")
+    preset = scenarios.get("motor-lag")
+    assert preset.quad.motor_tau_s > 0.0
+    after = {"channel": "roll", "t0_s": 10.0}
+    lagged = _fly(preset, lesson.duration_s)
+    instant = _fly(apply_changes(preset, {"motor_tau_s": 0.0}), lesson.duration_s)
+    # Instant motors: b1 carries a good part of known-a's gain again, and arx4's b-sum is back
+    # near its model (the lesson's fourth step).
+    assert METRICS["b1_share"](instant, after) > 0.3 > 0.1 > METRICS["b1_share"](lagged, after)
+    twin_after = {**after, "flight": "twin"}
+    assert METRICS["b_sum_ratio"](instant, twin_after) > 0.95
+    assert METRICS["b_sum_ratio"](lagged, twin_after) < 0.9
+    # A 50 ms lag loses both loops within 5 s (the last step).
+    slow = _fly(apply_changes(preset, {"motor_tau_s": 0.05}), 10.0)
+    for flight in ("flight", "twin"):
+        assert METRICS["first_fault_t_s"](slow, {"bit": "attitude", "flight": flight}) < 5.0
+
+
 def test_a_tether_too_heavy_for_the_motors_is_flown_and_the_ceiling_is_reported() -> None:
     config = apply_changes(scenarios.get("paper"), {"tether_density_kg_per_m": 5.0,
                                                     "omega_max_radps": 1300.0})
@@ -344,12 +443,16 @@ def test_a_tether_too_heavy_for_the_motors_is_flown_and_the_ceiling_is_reported(
     ceiling = (4 * 9.6e-6 * 1300.0**2 / 9.81 - 2.0) / 5.0
     (notice,) = sim.notices()
     assert notice.startswith(f"cannot climb above h = {ceiling:.1f} m at omega_max = 1300 rad/s")
-    rows = sim.run(round(40.0 / DT))
+    rows = sim.run(round(300.0 / DT))
     c = {name: rows[:, i] for i, name in enumerate(sim.field_names)}
     assert np.isfinite(rows).all()
-    assert c["alt"].max() < 1.1 * ceiling  # it climbs until thrust runs out, no further
-    assert c["alt"].max() > 0.5 * ceiling
     late = c["t_s"] > 20.0
+    # It climbs until thrust runs out, no further: with the rotors pinned the weight is a spring
+    # about the ceiling, nothing damps it, and its bobbing neither grows nor drifts over 5 min.
+    assert c["alt"].max() < 1.1 * ceiling
+    assert abs(c["alt"][late].mean() / ceiling - 1.0) < 0.02
+    first, last = c["alt"][late & (c["t_s"] <= 100.0)], c["alt"][c["t_s"] > 220.0]
+    assert last.max() - ceiling < 1.2 * (first.max() - ceiling)
     assert (c["fault"][late].astype(int) & FAULT_SATURATION).mean() > 0.5
     assert c["frozen_alt"][late].mean() > 0.5  # identification stops on saturated data
     # With motors that can carry it, the same tether is no notice.
@@ -357,12 +460,17 @@ def test_a_tether_too_heavy_for_the_motors_is_flown_and_the_ceiling_is_reported(
 
 
 def test_the_band_flag_and_fault_bit_say_when_the_band_sets_m() -> None:
-    # A band of x1.05 is narrower than the mass growth: M* leaves it during the climb.
-    c = _fly(apply_changes(scenarios.get("paper"), {"M_band": 1.05}), 60.0)
+    # The band spans the M* of the masses the winch's tether allows, m0 to m0 + rho l_max, widened
+    # by M_band. Declare a 2 m tether (the linear plant's mass law does not read it) and a x1.05
+    # band: past 2 m the mass leaves that range, M* falls below the band, and the band holds M on
+    # its lower edge, M*(m_max) / 1.05 = M* sqrt(m / m_max) / 1.05 (roll's M* goes as 1/sqrt(m)).
+    config = apply_changes(scenarios.get("paper"), {"M_band": 1.05, "tether_length_max_m": 2.0})
+    c = _fly(config, 60.0)
     late = c["t_s"] > 40.0
     assert c["band_hit_roll"][late].all()
-    ratio = c["M_roll"][late] / c["M_ideal_roll"][late]
-    assert (ratio > 1.05).all()  # held above M* by the band's lower edge, M0 / 1.05
+    m_max = config.quad.mass0_kg + config.tether.density_kg_per_m * 2.0
+    edge = np.sqrt(c["mass_kg"][late] / m_max) / 1.05
+    np.testing.assert_allclose(c["M_roll"][late] / c["M_ideal_roll"][late], edge, rtol=1e-9)
     assert (c["fault"][late].astype(int) & FAULT_BITS["band"]).all()
     # The fixed twin does not adapt: no band applies to it.
     assert not c["twin_band_hit_roll"].any()
@@ -370,14 +478,18 @@ def test_the_band_flag_and_fault_bit_say_when_the_band_sets_m() -> None:
     assert not c["band_hit_roll"][early].any()
 
 
-def test_flown_on_past_the_lesson_the_paper_yaw_m_reaches_the_band() -> None:
-    # What the paper lesson's text says happens after its 80 s: the band holds yaw's M.
-    c = _fly(scenarios.get("paper"), 130.0)
-    first = METRICS["first_fault_t_s"](c, {"bit": "band"})
-    assert lessons.get("paper").duration_s < first < 120.0
-    hit = np.flatnonzero(c["band_hit_yaw"])
-    assert c["t_s"][hit[0]] == first
-    assert not (c["fault"][c["t_s"] > 1.0].astype(int) & FAULT_ATTITUDE).any()
+def test_flown_on_past_the_lesson_the_paper_yaw_m_drifts_to_half_of_m_star() -> None:
+    # What the paper lesson's text says happens after its 80 s: yaw's M drifts on, to about half
+    # of M* by 300 s, and the band (on the M* of the masses the quad can carry) never binds.
+    for seed in (0, 1):
+        c = _fly(scenarios.get("paper"), 300.0, seed=seed)
+        t = c["t_s"]
+        ratio = c["M_yaw"] / c["M_ideal_yaw"]
+        at_80_s = np.median(ratio[(t > 60.0) & (t <= 80.0)])
+        at_300_s = np.median(ratio[t > 280.0])
+        assert 0.4 < at_300_s < 0.6 and at_300_s < at_80_s - 0.1, (seed, at_80_s, at_300_s)
+        assert METRICS["fault_frames"](c, {"bit": "band"}) == 0
+        assert not (c["fault"][t > 1.0].astype(int) & FAULT_ATTITUDE).any()
 
 
 def test_health_fields_are_the_estimators_own_numbers() -> None:

@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 from reference_models import horizontal_accel_ned, step_channels
 
-from sim_core.linear_plant import double_integrator_zoh
+from sim_core.layout import FLIGHT_STATE, SF
+from sim_core.linear_plant import double_integrator_zoh, linear_step, pinned_stiffness
+from sim_core.params import SimConfig
+from sim_core.quadrotor import hover_speed_radps, linear_gains
 from sim_core.rotations import R_world_body
 
 
@@ -62,3 +65,67 @@ def test_small_tilt_acceleration_is_the_linearised_thrust_direction(psi: float) 
         exact = R_world_body(phi, theta, psi) @ np.array([0.0, 0.0, -g])
         got = horizontal_accel_ned(phi, theta, psi, g)
         np.testing.assert_allclose(got, exact[:2], rtol=1e-4, atol=1e-12)
+
+
+
+def _spring_flight(h0: float, v0: float, h_c: float, kappa: float, T: float, n: int,
+                   stiffness: float) -> tuple[float, float]:
+    """The compiled linear step's altitude after ``n`` steps under the spring
+    h'' = -kappa (h - h_c), its acceleration evaluated at every step's start (as the engine
+    does) and ``stiffness`` told to the step."""
+    sf = np.zeros(FLIGHT_STATE.size)
+    sf[SF.y + 3], sf[SF.ydot + 3] = h0, v0
+    K = np.array([0.0, 0.0, 0.0, 1.0])
+    for _ in range(n):
+        a0 = kappa * (h_c - sf[SF.y + 3])
+        linear_step(sf, K, np.array([0.0, 0.0, 0.0, a0]), T, 0.0, 0.0, stiffness)
+    return float(sf[SF.y + 3]), float(sf[SF.ydot + 3])
+
+
+def test_a_pinned_collective_bobs_about_its_ceiling_as_a_spring_without_gaining_energy() -> None:
+    # With the rotors pinned the weight, growing with h, is a spring: h'' = -kappa (h - h_c).
+    # The compiled step solves it exactly, so after an hour of steps the motion is the harmonic
+    # solution and its energy stays put.
+    T, kappa, h_c, h0, v0 = 0.02, 7.4, 0.92, 0.80, 0.15
+    w = math.sqrt(kappa)
+    energy0 = 0.5 * v0 * v0 + 0.5 * kappa * (h0 - h_c) ** 2
+    for n in (1, round(3600.0 / T)):
+        h, v = _spring_flight(h0, v0, h_c, kappa, T, n, kappa)
+        t = n * T
+        assert h == pytest.approx(h_c + (h0 - h_c) * math.cos(w * t) + v0 / w * math.sin(w * t),
+                                  abs=1e-9)
+        assert 0.5 * v * v + 0.5 * kappa * (h - h_c) ** 2 == pytest.approx(energy0, rel=1e-9)
+    # Holding the acceleration over the step instead gains energy, a factor 1 + (wT)^2/2 a step:
+    # more than doubled within a minute.
+    h, v = _spring_flight(h0, v0, h_c, kappa, T, round(60.0 / T), 0.0)
+    assert 0.5 * v * v + 0.5 * kappa * (h - h_c) ** 2 > 2.0 * energy0
+
+def test_without_a_spring_the_compiled_step_is_the_zoh() -> None:
+    rng = np.random.default_rng(3)
+    y, v, u = rng.normal(size=(3, 4))
+    K = rng.uniform(0.5, 2.0, size=4)
+    sf = np.zeros(FLIGHT_STATE.size)
+    sf[SF.y:SF.y + 4], sf[SF.ydot:SF.ydot + 4] = y + 5.0, v
+    linear_step(sf, K, u, 0.02, 0.0, 0.0, 0.0)
+    y1, v1 = step_channels(y + 5.0, v, K * u, 0.02)
+    np.testing.assert_allclose(sf[SF.y:SF.y + 4], y1, rtol=1e-15)
+    np.testing.assert_allclose(sf[SF.ydot:SF.ydot + 4], v1, rtol=1e-15)
+
+
+def test_the_pinned_stiffness_is_the_weights_spring_near_the_hover() -> None:
+    quad = SimConfig().quad
+    rho, m = 5.0, 6.6
+    K_alt = linear_gains(m, quad)[3]
+    omega_h = hover_speed_radps(m, quad)
+    # At the hover (u = 0) it is rho g / m.
+    assert pinned_stiffness(rho, K_alt, 0.0, omega_h, m) == pytest.approx(rho * quad.g_mps2 / m,
+                                                                           rel=1e-9)
+    # Off the hover it is -d(K(m) u)/dh with the rotors held, by central differences.
+    total = 4.0 * omega_h + 80.0
+
+    def accel(h_rel: float) -> float:
+        mh = m + rho * h_rel
+        return float(linear_gains(mh, quad)[3]) * (total - 4.0 * hover_speed_radps(mh, quad))
+
+    numeric = -(accel(1e-5) - accel(-1e-5)) / 2e-5
+    assert pinned_stiffness(rho, K_alt, 80.0, omega_h, m) == pytest.approx(numeric, rel=1e-6)
