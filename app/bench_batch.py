@@ -1,12 +1,12 @@
 """``tetherlab bench --batch``: the batch engine's throughput and memory, one core.
 
 Figures: flight-seconds per wall second at N = 1, 100, 1000, 10000 members for the paper preset
-(linear plant) and ``nonlinear-climb`` with moderate turbulence; the single flight's real-time
-factor; the peak resident memory of a 10,000-member, 80 s batch (run in a fresh process, so
-that nothing else counts). A member is an adaptive flight and its fixed-gain twin, flown
-together on identical disturbances: its flight-seconds include the twin's cost (the second
-figure counts the twin as a flight of its own). CPU seconds are printed beside wall seconds:
-on a shared machine the wall clock also measures the neighbours.
+(linear plant) and ``nonlinear-climb`` with moderate turbulence, on the straight tether and on
+the cable; the single flight's real-time factor; the peak resident memory of a 10,000-member,
+80 s batch (run in a fresh process, so that nothing else counts). A member is an adaptive flight
+and its fixed-gain twin, flown together on identical disturbances: its flight-seconds include
+the twin's cost (the second figure counts the twin as a flight of its own). CPU seconds are
+printed beside wall seconds: on a shared machine the wall clock also measures the neighbours.
 """
 
 from __future__ import annotations
@@ -27,11 +27,14 @@ RSS_MEMBERS, RSS_DURATION_S = 10_000, 80.0
 
 
 def cases() -> list[tuple[str, SimConfig]]:
-    """The two scenarios of the bench."""
+    """The scenarios of the bench."""
     return [
         ("paper (linear, twin included)", scenarios.get("paper")),
         ("nonlinear-climb (moderate turbulence, twin included)",
          apply_changes(scenarios.get("nonlinear-climb"), {"turbulence": "moderate"})),
+        ("nonlinear-climb on the cable (moderate turbulence, twin included)",
+         apply_changes(scenarios.get("nonlinear-climb"), {"turbulence": "moderate",
+                                                          "tether_model": "cable"})),
     ]
 
 

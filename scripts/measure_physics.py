@@ -41,8 +41,10 @@ def cable_in_wind(seeds: int) -> None:
     base = apply_changes(scenarios.get("nonlinear-climb"), {"tether_model": "cable",
                                                             "twin": False})
     figures = {}
-    for label, change in (("calm", {}), ("8 m/s, moderate", {"wind_speed_mps": 8.0,
-                                                            "turbulence": "moderate"})):
+    for label, change in (("calm hover (no attitude references)", {"roll_amp_rad": 0.0,
+                                                                    "pitch_amp_rad": 0.0}),
+                          ("calm", {}),
+                          ("8 m/s, moderate", {"wind_speed_mps": 8.0, "turbulence": "moderate"})):
         rms, tension, ratio = [], [], []
         for seed in range(seeds):
             names, f = _frames(apply_changes(base, change), seed, 4000)
@@ -58,7 +60,7 @@ def cable_in_wind(seeds: int) -> None:
         print(f"cable, {label}: roll RMS error {min(rms):.4f}-{max(rms):.4f} rad, tension at the "
               f"quad {min(tension):.1f}-{max(tension):.1f} N, tension / (rho g h) "
               f"{min(ratio):.3f}-{max(ratio):.3f} (seeds 0-{seeds - 1})")
-    (calm_rms, calm_t), (wind_rms, wind_t) = figures.values()
+    (calm_rms, calm_t), (wind_rms, wind_t) = figures["calm"], figures["8 m/s, moderate"]
     print(f"the wind raises the roll RMS error by {100 * (wind_rms / calm_rms - 1):.0f} % and the "
           f"tension by {100 * (wind_t / calm_t - 1):.0f} %")
 

@@ -370,24 +370,29 @@ def winch_resample(pos: np.ndarray, vel: np.ndarray, n_nodes: int, l0_old_m: flo
 def stable_substeps(n_nodes: int, cp: np.ndarray, paid_out_m: float, vel: np.ndarray,
                     wind_ned: np.ndarray, dt_s: float, n_min: int, work: np.ndarray) -> int:
     """Substeps for ``dt_s`` within the explicit parts' limits, at least ``n_min``; needs the
-    geometry in ``work``.
+    geometry and the last solved tensions in ``work``.
 
     The tensions are implicit, so only the transverse (wave) mode and the drag limit the substep:
     a node of mass m = rho l0 between segments of tension T and length l has the highest
     transverse mode omega = 2 sqrt(T / (m l)), and symplectic Euler needs h omega < 2; the drag's
     rate rho_air Cd_n d |v_rel| / rho must stay below 2 / h; and the winch moves a node along
     the cable by at most its speed times h, which :func:`winch_resample` keeps within a
-    segment. Each limit is taken at :data:`COURANT` of its value, the tension from the segments'
-    present stretch. A non-finite state gets ``n_min``.
+    segment. Each limit is taken at :data:`COURANT` of its value.
+
+    The tension is the one the transverse mode feels, the solver's of the last substep (kept in
+    ``work`` between calls; 0 on a new cable). The segments' present stretch is no measure of it:
+    at EA = 1e6 N a tenth of a millimetre of stretch left by the winch's resampling or the
+    linearised solve reads as hundreds of newtons where the solver applies a few. A tension that
+    rises within the step is covered by the margin of ``n_min`` (see docs/cable.md). A
+    non-finite state gets ``n_min``.
     """
     l0 = paid_out_m / n_nodes
     rho = cp[CP.density_kg_per_m]
-    k = cp[CP.EA_N] / l0
     worst = 0.0  # the largest T / l
     for j in range(n_nodes):
         length = work[j, CW.length_m]
-        if length > l0 and length > TINY_M:
-            worst = max(worst, k * (length - l0) / length)
+        if length > TINY_M and work[j, CW.tension_N] > 0.0:
+            worst = max(worst, work[j, CW.tension_N] / length)
     rate = 2.0 * math.sqrt(worst / (rho * l0))  # omega of the wave mode
     top = 0.0
     for i in range(n_nodes + 1):

@@ -396,6 +396,8 @@ def _cable(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, omega:
         att[a] = x[a] + R[a][0] * r[0] + R[a][1] * r[1] + R[a][2] * r[2]
         att[3 + a] = x[3 + a] + R[a][0] * wr[0] + R[a][1] * wr[1] + R[a][2] * wr[2]
         att[6 + a] = (-R[a][2] * thrust + (fp[FP.m0_kg] * fp[FP.g_mps2] if a == 2 else 0.0)) / m
+    for j in range(n):  # the last tensions set the substeps (the work is shared by flights)
+        cwork[j, CW.tension_N] = sf[SF.cable_tension_N + j]
     fx, fy, fz, _, paid, _ = cable_step(pos, vel, n, cp, att[0:3], att[3:6],
                                         env[PI.wind_ned_mps:PI.wind_ned_mps + 3], fp[FP.T_s],
                                         2, sf[SF.paid_out_m], m, att[6:9], cwork)

@@ -11,7 +11,7 @@ from app import bench_batch
 from app.cli import main
 
 
-def test_the_batch_bench_prints_throughput_for_both_scenarios_and_each_n() -> None:
+def test_the_batch_bench_prints_throughput_for_every_scenario_and_each_n() -> None:
     lines: list[str] = []
     figures = bench_batch.run(lines.append, plan=((1, 0.5), (3, 0.5)), rss=False)
     text = "\n".join(lines)
@@ -20,7 +20,7 @@ def test_the_batch_bench_prints_throughput_for_both_scenarios_and_each_n() -> No
             assert re.search(rf"{re.escape(name)}, N = {n}, 0.5 s: [\d,]+ flight-s per wall s",
                              text)
     assert re.search(r"single flight: [\d,]+x real time", text)
-    assert len(figures["throughput"]) == 4
+    assert len(figures["throughput"]) == 2 * len(bench_batch.cases()) == 6
     assert all(f["flight_s_per_s"] > 0 for f in figures["throughput"])
 
 
