@@ -10,6 +10,8 @@
 # own layer and is a tmpfs under --read-only (`--read-only --tmpfs /tmp`).
 #
 # NUMBA_CACHE_DIR set by the caller wins (e.g. a volume that keeps a cache of its own).
+# A command run without this entrypoint (podman exec) finds the copy too: sim_core._jit falls
+# back to $TMPDIR/tetherlab-numba-cache where the package's own directory is not writable.
 set -eu
 
 SEED=/opt/tetherlab/numba-cache

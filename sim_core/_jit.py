@@ -11,10 +11,15 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from pathlib import Path
 
 import numba
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.errors import RequireLiteralValue, TypingError
+from numba.extending import intrinsic
+from numba.np.arrayobj import load_item
 
 HERE = Path(__file__).resolve().parent
 #: The files whose code or constants end up in the compiled engine.
@@ -32,10 +37,30 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+def _writable(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK)
+
+
 def cache_dir() -> Path:
-    """Where the engine's compiled code is cached: ``$NUMBA_CACHE_DIR`` (or the package's
-    ``__pycache__/numba``), in a subdirectory named by :func:`source_hash`."""
-    base = os.environ.get("NUMBA_CACHE_DIR") or str(HERE / "__pycache__" / "numba")
+    """Where the engine's compiled code is cached: ``$NUMBA_CACHE_DIR``, else the package's
+    ``__pycache__/numba`` or, where that is not writable (an installed package, a read-only
+    image), ``tetherlab-numba-cache`` in the temporary directory; in a subdirectory named by
+    :func:`source_hash`.
+
+    numba loads a cache only from a directory it can write, and given a directory it has no
+    fallback: an unwritable one stops the import. The temporary directory is where the
+    container's entrypoint puts its copy of the image's cache, so a command run in a container
+    without the entrypoint (``podman exec``) finds it there.
+    """
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    if not base:
+        base = HERE / "__pycache__" / "numba"
+        if not _writable(base):
+            base = Path(tempfile.gettempdir()) / "tetherlab-numba-cache"
     return Path(base) / f"tetherlab-{source_hash()}"
 
 
@@ -55,4 +80,35 @@ def jit_inline(fn):
     return njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
 
 
-__all__ = ["SOURCES", "cache_dir", "jit", "jit_inline", "source_hash"]
+@intrinsic
+def fixed_tuple(typingctx, array, length):
+    """``tuple(array[:length])`` in compiled code, ``length`` a compile-time constant.
+
+    numba's own ``to_fixed_tuple`` fills the tuple in a loop of ``tuple_setitem``, each of which
+    copies the whole tuple: for the engine's 94 flight parameters that cost 4.6 us a call, more
+    than a live step's whole flight. This loads the elements one after another into the tuple
+    (``length`` loads and inserts, about 30 ns).
+    """
+    if not isinstance(length, types.IntegerLiteral):
+        raise RequireLiteralValue("length: must be a compile-time constant")
+    if not isinstance(array, types.Array) or array.ndim != 1:
+        raise TypingError("array: must be a one-dimensional array")
+    n = int(length.literal_value)
+    tuple_type = types.UniTuple(array.dtype, n)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, value=args[0])
+        shape = cgutils.unpack_tuple(builder, ary.shape, 1)
+        strides = cgutils.unpack_tuple(builder, ary.strides, 1)
+        out = context.get_constant_undef(tuple_type)
+        for i in range(n):
+            ptr = cgutils.get_item_pointer2(context, builder, ary.data, shape, strides,
+                                            aryty.layout, [context.get_constant(types.intp, i)])
+            out = builder.insert_value(out, load_item(context, builder, aryty, ptr), i)
+        return out
+
+    return tuple_type(array, length), codegen
+
+
+__all__ = ["SOURCES", "cache_dir", "fixed_tuple", "jit", "jit_inline", "source_hash"]

@@ -20,9 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba.np.unsafe.ndarray import to_fixed_tuple
 
-from ._jit import jit, jit_inline
+from ._jit import fixed_tuple, jit, jit_inline
 from .cable import CABLE_WORK, CW, attached_mass_kg, cable_step
 from .controller import adaptive_M, pid_a
 from .estimator_rows import (
@@ -38,12 +37,16 @@ from .integrators import rk4
 from .layout import (
     AC,
     CABLE_PARAMS,
+    DRAWS_PER_STEP,
     FLIGHT_CODES,
     FLIGHT_PARAMS,
     FP,
     FR,
     FRAME_CH,
     IP,
+    LC,
+    LD,
+    LS,
     MAX_CABLE_NODES,
     MP,
     PI,
@@ -147,6 +150,63 @@ def fly_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarra
                   transient_s, rec, rec_every, k_base)
 
 
+
+
+@jit
+def live_step(k: int, draws: np.ndarray, cursor: np.ndarray, settings: np.ndarray,
+              mp: np.ndarray, me: np.ndarray, tables: np.ndarray, fp: np.ndarray, ip: np.ndarray,
+              sf: np.ndarray, si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray,
+              by: np.ndarray, ac: np.ndarray, transient_s: float, rec: np.ndarray) -> int:
+    """The live simulation's step k: its draws, then :func:`fly_block` of one step, one call.
+
+    Parameters
+    ----------
+    draws : numpy.ndarray, shape (B, LIVE_DRAWS.size)
+        Blocks of each random stream's raw draws (:data:`LIVE_DRAWS`): uniform(-1, 1) sensor
+        noise, the wind filter's standard normals and uniform(0, 1) dither draws. The streams
+        advance at their own pace (the dither draws only when its sign is due).
+    cursor : numpy.ndarray of int64, shape (LIVE_CURSOR.size,)
+    settings : numpy.ndarray, shape (LIVE_SETTINGS.size,)
+        The noise's and the dither's amplitudes, read at every step, and the dither's signs.
+    rec : numpy.ndarray, shape (F, 1, FRAME.size)
+        The step's frames.
+
+    Returns
+    -------
+    int
+        Which streams' blocks are used up, bits 1 (noise), 2 (normals) and 4 (dither): the
+        caller draws their next blocks before the next step.
+    """
+    normals = np.empty((1, 1, DRAWS_PER_STEP))
+    noise, dither = np.empty((1, 1, 4)), np.empty((1, 1, 4))
+    row = cursor[LC.normals]
+    for i in range(DRAWS_PER_STEP):
+        normals[0, 0, i] = draws[row, LD.normals + i]
+    row = cursor[LC.noise]
+    for c in range(4):
+        noise[0, 0, c] = draws[row, LD.noise + c] * settings[LS.noise_scale + c]
+    if cursor[LC.dither_left] <= 0:  # a new sign: +-1 with equal odds
+        row = cursor[LC.dither]
+        for c in range(4):
+            settings[LS.dither_sign + c] = -1.0 if draws[row, LD.dither + c] < 0.5 else 1.0
+        cursor[LC.dither] += 1
+        cursor[LC.dither_left] = cursor[LC.dither_period]
+    cursor[LC.dither_left] -= 1
+    for c in range(4):
+        dither[0, 0, c] = settings[LS.dither_sign + c] * settings[LS.dither_amps + c]
+    cursor[LC.noise] += 1
+    cursor[LC.normals] += 1
+    refs, wind = np.empty((1, 1, 4)), np.empty((1, 1, 3))
+    hist = np.empty((fp.shape[0], 1, 4))
+    fly_block(k, 1, mp, me, tables, normals, dither, refs, wind, fp, ip, sf, si, theta, P, bx,
+              by, noise, ac, hist, transient_s, rec, 1, k)
+    used_up = 0
+    for bit, stream in ((1, LC.noise), (2, LC.normals), (4, LC.dither)):
+        if cursor[stream] >= draws.shape[0]:
+            used_up |= bit
+    return used_up
+
+
 @jit
 def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray,
          theta: np.ndarray, P: np.ndarray, bx: np.ndarray, by: np.ndarray, refs: np.ndarray,
@@ -161,7 +221,7 @@ def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, 
              fp[FP.cable:FP.cable + N_CP], att, cwork)
     # The parameters as tuples: values the compiler keeps in registers, where array elements must
     # be reloaded after every store to the state (the arrays may alias).
-    p, q = to_fixed_tuple(fp, N_FP), to_fixed_tuple(ip, N_IP)
+    p, q = fixed_tuple(fp, N_FP), fixed_tuple(ip, N_IP)
     for j in range(n_steps):
         k = k0 + j
         finite, mass, length, omega_h = _sense(p, q, sf, x, noise, j, w, K)

@@ -104,6 +104,20 @@ def _flat(*groups: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
     return [f for g in groups for f in g]
 
 
+#: Standard normals the wind filter draws per step: 1 for the first-order u filter, 2 each for
+#: v and w (:mod:`sim_core.wind`).
+DRAWS_PER_STEP = 5
+
+#: The live draws' row: each stream's columns in a block of rows (see :func:`live_step`).
+LIVE_DRAWS = Layout("live_draws", [("noise", 4), ("normals", DRAWS_PER_STEP), ("dither", 4)])
+#: The live draws' cursor: each stream's next row, the steps the dither's sign still holds, and
+#: its period in steps.
+LIVE_CURSOR = Layout("live_cursor", [("noise", 1), ("normals", 1), ("dither", 1),
+                                     ("dither_left", 1), ("dither_period", 1)])
+#: The live draws' settings and state: the noise's amplitudes, the dither's, its present signs.
+LIVE_SETTINGS = Layout("live_settings", [("noise_scale", 4), ("dither_amps", 4),
+                                         ("dither_sign", 4)])
+
 #: A cable's float parameters (SI units).
 CABLE_PARAMS = Layout("cable_params", [
     ("density_kg_per_m", 1),  # mass per unstretched metre
@@ -244,11 +258,13 @@ FRAME_CH = namedtuple("frame_channels", CHANNEL_FIELD_KEYS)(*(
 FP, IP, SF, SI = FLIGHT_PARAMS.at, FLIGHT_CODES.at, FLIGHT_STATE.at, FLIGHT_FLAGS.at
 MP, ME, AC, DR, FR = (MEMBER_PARAMS.at, MEMBER_STATE.at, ACCUMULATORS.at, DRYDEN.at, FRAME.at)
 PI, CP = PLANT_INPUT.at, CABLE_PARAMS.at
+LD, LC, LS = LIVE_DRAWS.at, LIVE_CURSOR.at, LIVE_SETTINGS.at
 
 __all__ = [
     "AC",
     "ACCUMULATORS",
     "DR",
+    "DRAWS_PER_STEP",
     "DRYDEN",
     "FLIGHT_CODES",
     "FLIGHT_FLAGS",
@@ -259,6 +275,12 @@ __all__ = [
     "FRAME",
     "FRAME_CH",
     "IP",
+    "LC",
+    "LD",
+    "LIVE_CURSOR",
+    "LIVE_DRAWS",
+    "LIVE_SETTINGS",
+    "LS",
     "ME",
     "MEMBER_PARAMS",
     "MEMBER_STATE",

@@ -19,7 +19,21 @@ from typing import Any
 import numpy as np
 
 from . import engine
-from .layout import ACCUMULATORS, FLIGHT_FLAGS, FLIGHT_PARAMS, FLIGHT_STATE, FRAME, IP, ME, SI
+from .layout import (
+    ACCUMULATORS,
+    DRAWS_PER_STEP,
+    FLIGHT_FLAGS,
+    FLIGHT_PARAMS,
+    FLIGHT_STATE,
+    FRAME,
+    IP,
+    LC,
+    LIVE_CURSOR,
+    LIVE_DRAWS,
+    LIVE_SETTINGS,
+    ME,
+    SI,
+)
 from .params import SimConfig, apply_changes, climb_limit_m, flat_params, validate
 from .rotations import euler_rate_matrix
 from .rows import (
@@ -40,7 +54,6 @@ from .rows import (
 )
 from .summary import TRANSIENT_S
 from .telemetry import field_names, schema_dicts
-from .wind import DRAWS_PER_STEP
 
 log = logging.getLogger(__name__)
 
@@ -281,6 +294,8 @@ class Simulation:
         except Exception:
             # Nothing is half applied: the simulation is as it was before the call.
             self.__dict__.update(saved)
+            self._link_frame()  # the restored copies of the frame and its view, linked again
+            self._set_noise_scale()  # the draws' settings, from the restored config
             raise
         return new
 
@@ -330,14 +345,13 @@ class Simulation:
             self._changed = False
             for r in range(len(self._rows)):
                 self._rebuild_estimator(r)
-        self._draws.fill(self._normals[0, 0], self._noise[0, 0], self._dither[0, 0],
-                         self._noise_scale, self._dither_amps, self._dither_period)
-        engine.fly_block(k, 1, self._mp, self._me, self._tables, self._normals, self._dither,
-                         self._refs, self._wind, self._fp, self._ip, self._sf, self._si,
-                         self._theta, self._P, self._bx, self._by, self._noise, self._ac,
-                         self._hist, TRANSIENT_S, self._rec, 1, k)
+        used_up = engine.live_step(k, self._draws.block, self._draws.cursor,
+                                   self._draws.settings, self._mp, self._me, self._tables,
+                                   self._fp, self._ip, self._sf, self._si, self._theta, self._P,
+                                   self._bx, self._by, self._ac, TRANSIENT_S, self._rec)
+        if used_up:
+            self._draws.refill(used_up)
         self._frame[0] = self.t_s
-        self._frame[1:] = self._rec[:, 0].ravel()
         self.k += 1
         self.t_s = self.k * self._config.sample_time_s
         return self._frame.tolist()
@@ -348,16 +362,16 @@ class Simulation:
 
     # -- internals ----------------------------------------------------------------------------
     def _buffers(self) -> None:
-        """The kernel's per-step inputs and outputs, sized for the present rows."""
+        """The kernel's outputs, sized for the present rows."""
         F = len(self._rows)
-        self._normals = np.zeros((1, 1, DRAWS_PER_STEP))
-        self._dither = np.zeros((1, 1, 4))
-        self._noise = np.zeros((1, 1, 4))
-        self._refs, self._wind = np.empty((1, 1, 4)), np.empty((1, 1, 3))
         self._ac = np.zeros((F, ACCUMULATORS.size))
-        self._hist = np.empty((F, 1, 4))
-        self._rec = np.full((F, 1, FRAME.size), np.nan)
-        self._frame = np.empty(1 + F * N_FLIGHT_FIELDS)
+        self._frame = np.full(1 + F * N_FLIGHT_FIELDS, np.nan)
+        self._link_frame()
+
+    def _link_frame(self) -> None:
+        """The kernel writes each step's frames (F, 1, FRAME.size) straight into the frame's
+        buffer, after its t_s."""
+        self._rec = self._frame[1:].reshape(len(self._rows), 1, FRAME.size)
 
     def _set_environment(self) -> None:
         """References and wind settings of the present config, as the kernel's member row."""
@@ -446,54 +460,53 @@ class Simulation:
 
     def _set_noise_scale(self) -> None:
         """Amplitude of each channel's uniform sensor noise: +-noise_deg on angles, metres on alt."""
-        self._noise_scale = noise_amplitudes(self._config)
-        self._dither_amps = dither_amplitudes(self._config)
         cfg = self._config
-        self._dither_period = max(1, round(cfg.dither.period_s / cfg.sample_time_s))
+        self._draws.configure(noise_amplitudes(cfg), dither_amplitudes(cfg),
+                              max(1, round(cfg.dither.period_s / cfg.sample_time_s)))
 
 
 class StepDraws:
-    """The live lab's random draws, one step at a time: sensor noise, the wind filter's white
-    noise and the PRBS dither, from the three streams of one seed (:func:`rows.random_streams`).
+    """The live lab's random draws: sensor noise, the wind filter's white noise and the PRBS
+    dither, from the three streams of one seed (:func:`rows.random_streams`).
 
-    Each stream is drawn :data:`DRAW_BLOCK` rows at a time, which gives the same values as
-    drawing them one by one. The dither's period and amplitudes are the caller's, read at every
-    step, so a change takes effect at the next sign; the signs are drawn whatever the amplitude,
-    so switching the dither on does not shift any other random stream.
+    Each stream is drawn :data:`DRAW_BLOCK` rows at a time into its columns of :attr:`block`
+    (:data:`sim_core.layout.LIVE_DRAWS`), which gives the same values as drawing them one by
+    one; the compiled :func:`sim_core.engine.live_step` takes each step's rows, scales them by
+    :attr:`settings` (the amplitudes, read at every step) and says when a block is used up. The
+    dither's signs are drawn whatever its amplitude, so switching it on does not shift any other
+    stream.
     """
 
     def __init__(self, seed: int) -> None:
-        self._noise_rng, self._wind_rng, self._dither_rng = random_streams(seed)
-        self._blocks = [np.empty((0, 4)), np.empty((0, DRAWS_PER_STEP)), np.empty((0, 4))]
-        self._pos = [0, 0, 0]
-        self._dither_sign = np.zeros(4)
-        self._dither_left = 0
+        self._rngs = random_streams(seed)  # noise, wind, dither
+        self.block = np.empty((DRAW_BLOCK, LIVE_DRAWS.size))
+        self.cursor = np.zeros(LIVE_CURSOR.size, dtype=np.int64)
+        self.settings = np.zeros(LIVE_SETTINGS.size)
+        self.refill(0b111)
 
-    def _next(self, i: int) -> np.ndarray:
-        """The next row of stream ``i`` (0 noise, 1 wind, 2 dither)."""
-        if self._pos[i] >= len(self._blocks[i]):
-            if i == 0:
-                self._blocks[0] = self._noise_rng.uniform(-1.0, 1.0, size=(DRAW_BLOCK, 4))
-            elif i == 1:
-                self._blocks[1] = self._wind_rng.standard_normal((DRAW_BLOCK, DRAWS_PER_STEP))
-            else:
-                self._blocks[2] = self._dither_rng.random((DRAW_BLOCK, 4))
-            self._pos[i] = 0
-        self._pos[i] += 1
-        return self._blocks[i][self._pos[i] - 1]
+    def refill(self, used_up: int) -> None:
+        """The next blocks of the streams in the bit mask ``used_up`` (1 noise, 2 wind, 4
+        dither), as :func:`sim_core.engine.live_step` returns it."""
+        noise_rng, wind_rng, dither_rng = self._rngs
+        if used_up & 1:
+            LIVE_DRAWS.view(self.block, "noise")[:] = noise_rng.uniform(-1.0, 1.0,
+                                                                        size=(DRAW_BLOCK, 4))
+            self.cursor[LC.noise] = 0
+        if used_up & 2:
+            LIVE_DRAWS.view(self.block, "normals")[:] = wind_rng.standard_normal(
+                (DRAW_BLOCK, DRAWS_PER_STEP))
+            self.cursor[LC.normals] = 0
+        if used_up & 4:
+            LIVE_DRAWS.view(self.block, "dither")[:] = dither_rng.random((DRAW_BLOCK, 4))
+            self.cursor[LC.dither] = 0
 
-    def fill(self, normals: np.ndarray, noise: np.ndarray, dither: np.ndarray,
-             noise_scale: np.ndarray, dither_amps: np.ndarray, dither_period: int) -> None:
-        """This step's draws into ``normals`` (5,), ``noise`` (4,, scaled by ``noise_scale``) and
-        ``dither`` (4,): a random +-1 per channel, held for ``dither_period`` steps, times
-        ``dither_amps``."""
-        normals[:] = self._next(1)
-        np.multiply(self._next(0), noise_scale, out=noise)
-        if self._dither_left <= 0:
-            self._dither_sign = np.where(self._next(2) < 0.5, -1.0, 1.0)
-            self._dither_left = dither_period
-        self._dither_left -= 1
-        np.multiply(self._dither_sign, dither_amps, out=dither)
+    def configure(self, noise_scale: np.ndarray, dither_amps: np.ndarray,
+                  dither_period: int) -> None:
+        """The noise's and the dither's amplitudes and the dither's period (steps), from the next
+        step; a new period takes effect at the next sign."""
+        LIVE_SETTINGS.view(self.settings, "noise_scale")[:] = noise_scale
+        LIVE_SETTINGS.view(self.settings, "dither_amps")[:] = dither_amps
+        self.cursor[LC.dither_period] = dither_period
 
 
 __all__ = ["FlightView", "Simulation", "StepDraws"]

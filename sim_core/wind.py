@@ -13,9 +13,9 @@ magnitude.
 
 This module derives the filters' coefficients from the parameters, and its compiled
 :func:`wind_step` is the engine's wind: the mean wind, the filters and the gust.
-Random stream: every step draws exactly :data:`DRAWS_PER_STEP` standard normals, in the order
-(u, v1, v2, w1, w2), whatever the turbulence level. Switching the level therefore never shifts the
-stream, and a run is reproducible from its seed alone.
+Random stream: every step draws exactly :data:`sim_core.layout.DRAWS_PER_STEP` standard
+normals, in the order (u, v1, v2, w1, w2), whatever the turbulence level. Switching the level
+therefore never shifts the stream, and a run is reproducible from its seed alone.
 """
 
 from __future__ import annotations
@@ -41,9 +41,6 @@ W20_KT: dict[str, float] = {"none": 0.0, "light": 15.0, "moderate": 30.0, "sever
 H_MIN_FT = 10.0
 H_MAX_FT = 1000.0
 """The low-altitude model is defined from 10 ft to 1000 ft; altitudes outside are clamped."""
-
-DRAWS_PER_STEP = 5
-"""Standard normals drawn per step: 1 for the first-order u filter, 2 each for v and w."""
 
 ALT_TOLERANCE_M = 0.5
 """Turbulence coefficients are recomputed only once the altitude moves this far from the altitude

@@ -358,10 +358,13 @@ def test_health_chart_draws(dash: Dashboard) -> None:
 
 
 def test_band_warning_appears(dash: Dashboard) -> None:
-    """A band of x1.01 around the model value: M reaches its edge as soon as it adapts (2 s)."""
+    """A 1 m tether and a x1.01 band: past 1 m the mass leaves the masses the winch allows, M*
+    falls below the band, and M, following it, reaches the band's edge (17 s into the climb: at
+    speed x10 under 2 s)."""
     try:
         rest(dash.base, "POST", "/api/preset", {"name": "paper", "seed": 0})
-        rest(dash.base, "PATCH", "/api/params", {"M_band": 1.01})
+        rest(dash.base, "PATCH", "/api/params", {"M_band": 1.01, "tether_length_max_m": 1.0,
+                                                 "speed": 10})
         rest(dash.base, "POST", "/api/control", {"action": "start"})
         warning = dash.page.locator("#health-warning")
         warning.wait_for(state="visible", timeout=15000)

@@ -20,12 +20,12 @@ import numpy as np
 
 from sim_core.controller import derivative_filter, pid_coefficients
 from sim_core.estimator import prefilter_coefficients
+from sim_core.layout import DRAWS_PER_STEP
 from sim_core.params import PIDAGains, QuadParams, References, WindParams
 from sim_core.quadrotor import MIX
 from sim_core.wind import (
     ALT_BUCKET_M,
     ALT_TOLERANCE_M,
-    DRAWS_PER_STEP,
     FT_M,
     H_MAX_FT,
     H_MIN_FT,
