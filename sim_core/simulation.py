@@ -340,6 +340,19 @@ class Simulation:
 
     def step_row(self) -> list[float]:
         """Like :meth:`step`, as a list in :attr:`field_names` order (no dictionary)."""
+        self._advance()
+        return self._frame.tolist()
+
+    def run(self, n_steps: int) -> np.ndarray:
+        """``n_steps`` steps as an array of shape (n_steps, len(field_names))."""
+        out = np.empty((n_steps, self._frame.size))
+        for i in range(n_steps):
+            self._advance()
+            out[i] = self._frame
+        return out
+
+    def _advance(self) -> None:
+        """One step; its frame (the state at the step's start) is left in ``_frame``."""
         k = self.k
         if self._changed:  # a new estimator key can only come with a change
             self._changed = False
@@ -354,11 +367,6 @@ class Simulation:
         self._frame[0] = self.t_s
         self.k += 1
         self.t_s = self.k * self._config.sample_time_s
-        return self._frame.tolist()
-
-    def run(self, n_steps: int) -> np.ndarray:
-        """``n_steps`` steps as an array of shape (n_steps, len(field_names))."""
-        return np.array([self.step_row() for _ in range(n_steps)], dtype=float)
 
     # -- internals ----------------------------------------------------------------------------
     def _buffers(self) -> None:

@@ -52,7 +52,8 @@ CHANNEL_FIELDS: tuple[tuple[str, str, str, str], ...] = (
     ("band_hit", "band_hit_{ch}", "bool",
      "1 when the safety band, not the estimate, sets M of {ch}"),
     ("frozen", "frozen_{ch}", "bool",
-     "1 when {ch} identification is frozen (saturation, ground contact)"),
+     "1 when {ch} identification is frozen (saturation, ground contact, rotors far from "
+     "the trim)"),
 )
 CHANNEL_FIELD_KEYS: tuple[str, ...] = tuple(f[0] for f in CHANNEL_FIELDS)
 

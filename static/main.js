@@ -954,7 +954,8 @@ function main() {
       }
       if (frozen.length) {
         items.push({ kind: "frozen", who: prefix || "flight", text:
-          `${who}${names(frozen)}: identification frozen (saturation or ground contact)` });
+          `${who}${names(frozen)}: identification frozen (saturation, ground contact or ` +
+          "rotors far from the trim)" });
       }
     }
     tl.health = items;
