@@ -198,8 +198,11 @@ def live_step(k: int, draws: np.ndarray, cursor: np.ndarray, settings: np.ndarra
     cursor[LC.normals] += 1
     refs, wind = np.empty((1, 1, 4)), np.empty((1, 1, 3))
     hist = np.empty((fp.shape[0], 1, 4))
-    fly_block(k, 1, mp, me, tables, normals, dither, refs, wind, fp, ip, sf, si, theta, P, bx,
-              by, noise, ac, hist, transient_s, rec, 1, k)
+    # One step, recorded: int64s, not the literal 1, which would compile fly_block (and the
+    # whole engine in it) a second time, apart from the batch's (int64, int64) entry.
+    one = np.int64(1)
+    fly_block(k, one, mp, me, tables, normals, dither, refs, wind, fp, ip, sf, si, theta, P, bx,
+              by, noise, ac, hist, transient_s, rec, one, k)
     used_up = 0
     for bit, stream in ((1, LC.noise), (2, LC.normals), (4, LC.dither)):
         if cursor[stream] >= draws.shape[0]:
