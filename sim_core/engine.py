@@ -26,7 +26,6 @@ from .cable import CABLE_WORK, CW, attached_mass_kg, cable_step
 from .controller import adaptive_M, pid_a
 from .estimator_rows import (
     bound,
-    difference,
     estimate,
     physical,
     prefilter,
@@ -292,8 +291,6 @@ def _identify(k: int, p: tuple, fp: np.ndarray, ip: tuple, sf: np.ndarray, si: n
     channel, and the physical estimate."""
     n, kind = ip[IP.n_params], ip[IP.estimator]
     filtered = finite and ip[IP.prefilter] != 0
-    # The attitude channels' data differenced: a steady disturbance moment leaves no offset.
-    differenced, start = finite and ip[IP.difference] != 0, si[SI.diff_started] == 0
     if filtered and si[SI.pf_started] == 0:
         for c in range(4):
             prefilter_start(p, sf, c, w[W.y_meas + c])
@@ -305,15 +302,10 @@ def _identify(k: int, p: tuple, fp: np.ndarray, ip: tuple, sf: np.ndarray, si: n
         y, u = w[W.y_meas + c], sf[SF.u_last + c]
         w[W.y_id + c] = prefilter(p, sf, c, y) if filtered else y
         w[W.u_id + c] = prefilter(p, sf, 4 + c, u) if filtered else u
-        if differenced and c < 3:
-            w[W.y_id + c] = difference(sf, c, w[W.y_id + c], start)
-            w[W.u_id + c] = difference(sf, 4 + c, w[W.u_id + c], start)
         sf[X + 3], sf[X + 2] = sf[X + 2], w[W.u_id + c]
         active = finite and si[SI.freeze + c] == 0 and k >= 2
         w[W.active + c] = active
         any_active = any_active or active
-    if differenced:
-        si[SI.diff_started] = 1
     if any_active and ip[IP.identify] != 0:
         for c in range(4):
             yn = regression(sf, c, n, p[FP.b0 + c], w[W.y_id + c], xr)

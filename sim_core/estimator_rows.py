@@ -576,15 +576,6 @@ def prefilter(fp: np.ndarray, sf: np.ndarray, i: int, v: float) -> float:
 
 
 @jit_inline
-def difference(sf: np.ndarray, i: int, v: float, start: bool) -> float:
-    """(1 - q^-1) of signal ``i`` (the 4 outputs, then the 4 inputs): v(k) - v(k-1), its last
-    sample in ``sf``; a ``start`` takes ``v`` as the last one (a difference of 0)."""
-    last = v if start else sf[SF.diff_last + i]
-    sf[SF.diff_last + i] = v
-    return v - last
-
-
-@jit_inline
 def prefilter_start(fp: np.ndarray, sf: np.ndarray, i: int, v: float) -> None:
     """Signal ``i``'s prefilter states at rest at the value ``v`` (a unit DC gain)."""
     sf[SF.pf_z1 + i] = v * (1.0 - fp[FP.prefilter])

@@ -170,8 +170,7 @@ FLIGHT_CODES = Layout("flight_codes", [
     ("estimator", 1),  # the index of the estimator in params.ESTIMATORS
     ("n_params", 1),  # 4 (arx4) or 2 (known-a)
     ("gain_source", 1),  # 0 b1, 1 (b1 + b2) / 2
-    ("adaptive", 1), ("prefilter", 1), ("difference", 1), ("hold_steps", 1), ("substeps", 1),
-    ("window", 1),
+    ("adaptive", 1), ("prefilter", 1), ("hold_steps", 1), ("substeps", 1), ("window", 1),
     ("member", 1),  # the row of the flight's environment
     ("identify", 1),  # whether the estimator runs
     ("tether_model", 1),  # 0 straight, 1 cable (nonlinear plant)
@@ -187,7 +186,6 @@ FLIGHT_STATE = Layout("flight_state", [
     ("M", 4),  # the adaptive gain in use
     ("regressors", 16),  # per channel: y(k-1), y(k-2), u(k-1), u(k-2) of the prefiltered data
     ("pf_z1", 8), ("pf_z2", 8),  # the prefilter's states: (y, u) rows, 4 channels each
-    ("diff_last", 8),  # the differencer's last (prefiltered) samples: (y, u) rows, 4 channels
     ("u_last", 4), ("omega", 4),
     ("integral", 4), ("e_f", 4), ("e_dot", 4), ("e_ddot", 4), ("e_prev", 4),  # PID-A
     ("residual", 4),  # the estimator's a-priori residual
@@ -209,7 +207,7 @@ PLANT_INPUT = Layout("plant_input", [
 FLIGHT_FLAGS = Layout("flight_flags", [
     ("freeze", 4),  # steps each channel's identification stays frozen
     ("clipped", 4), ("band", 4),
-    ("pf_started", 1), ("diff_started", 1), ("pid_started", 1),
+    ("pf_started", 1), ("pid_started", 1),
     ("window_pos", 4),  # the window estimator's write slot per channel
 ])
 

@@ -739,15 +739,10 @@ WINDY_CLIMB = Lesson(
         "Watch the altitude chart with the 20 s window: the twin's altitude error against the "
         "adaptive flight's.",
         "Afterwards, run the nonlinear-climb lesson: the same climb in calm air.",
-        "Then select windy-climb again, switch on \"Difference the attitude data\" "
-        "(Identification), reset and press start: the band leaves roll and pitch alone, and "
-        "their M stays within about 15 % of M* (altitude, not differenced, stays on the band).",
     ),
     questions=(
         "A steady wind needs a steady moment from the rotors. Why does a constant input the "
         "model does not explain bias the identified b?",
-        "Differencing the data, (1 - q^-1) on y and u alike, leaves A and B as they were. What "
-        "does it remove, and what does it amplify?",
         "Why does a gain that is too high help the altitude loop in gusts, and what does it cost "
         "roll and pitch?",
     ),

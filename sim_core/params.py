@@ -298,11 +298,6 @@ class EstimatorParams:
                                    group="Identification",
                                    help="Butterworth cut-off applied to y and u before regression; "
                                         "0 is the raw algorithm")
-    difference: bool = param(False, label="Difference the attitude data",
-                             group="Identification",
-                             help="regress roll, pitch and yaw on (1 - q^-1) of the prefiltered "
-                                  "y and u: a steady disturbance (a steady wind's moment) no "
-                                  "longer biases b")
     M_band: float = param(2.0, lo=1.0, hi=100.0, label="M safety band", group="Identification",
                           help="the last resort: M is kept within the M* of the physically "
                                "possible masses (m0 to m0 + ρ l_max, within the motors' thrust), "

@@ -74,7 +74,7 @@ def hold_steps(cutoff_radps: float, T_s: float) -> int:
 def estimator_key(config: SimConfig) -> tuple[Any, ...]:
     """The settings an estimator's state is built for; a change rebuilds the state."""
     e = config.estimator
-    return (e.estimator, e.model_structure, e.window_length, e.prefilter_radps, e.difference,
+    return (e.estimator, e.model_structure, e.window_length, e.prefilter_radps,
             e.nlms_step if e.estimator == "nlms" else None)
 
 
@@ -252,8 +252,7 @@ def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
         "plant": 0 if config.plant == "linear" else 1,
         "estimator": ESTIMATORS.index(est.estimator), "n_params": n_params(config),
         "gain_source": 0 if est.gain_source == "b1" else 1, "adaptive": int(est.adaptive),
-        "prefilter": int(pf is not None), "difference": int(est.difference),
-        "hold_steps": hold_steps(est.prefilter_radps, T),
+        "prefilter": int(pf is not None), "hold_steps": hold_steps(est.prefilter_radps, T),
         "substeps": config.physics_substeps,
         "window": est.window_length if est.estimator == "window" else 0,
         "tether_model": int(config.plant == "nonlinear" and config.tether.model == "cable"),

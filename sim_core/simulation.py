@@ -416,7 +416,6 @@ class Simulation:
         if est.prefilter_radps != row.cutoff_radps:
             row.cutoff_radps = est.prefilter_radps
             self._si[r, SI.pf_started] = 0  # starts again at its next sample
-        self._si[r, SI.diff_started] = 0  # the differencer too, from the next sample
         estimator_state(row.config, self._physical_estimate(r), self._sf[r], self._theta[r],
                         self._P[r])
         row.n = n_params(row.config)

@@ -170,7 +170,6 @@ class ReferenceFlight:
         # Regressors of eq. 15 per channel (rows): y(k-1), y(k-2), u(k-1), u(k-2), prefiltered.
         self.X = np.zeros((4, 4))
         self._init_prefilter()
-        self._diff_last = None  # the differencer's last (y, u) samples
         self._id_buf = np.zeros((2, 4))
         self.freeze_left = [0, 0, 0, 0]
         self.clipped_prev = [False] * 4
@@ -204,7 +203,7 @@ class ReferenceFlight:
         """The settings an estimator's state is built for; a change rebuilds the state."""
         e = config.estimator
         return (e.estimator, e.model_structure, e.window_length, e.prefilter_radps,
-                e.difference, e.nlms_step if e.estimator == "nlms" else None)
+                e.nlms_step if e.estimator == "nlms" else None)
 
     def _init_estimator(self, theta: np.ndarray) -> None:
         """Estimator state for the configured method and structure, starting from ``theta``.
@@ -367,7 +366,6 @@ class ReferenceFlight:
                 # one) starts from the present estimate, so M moves on bumplessly, with a fresh P.
                 if est.prefilter_radps != self.prefilter_cutoff:
                     self._init_prefilter()
-                self._diff_last = None  # the differencer starts again at the next sample
                 self._init_estimator(self.theta)
 
         # Identification, eqs. 14-19, on prefiltered data: regress y(k) on y(k-1), y(k-2),
@@ -380,14 +378,6 @@ class ReferenceFlight:
             y_id, u_id_prev = self.prefilter(buf)
         else:
             y_id, u_id_prev = y_meas, self.u_last
-        if finite and est.difference:
-            # Roll, pitch and yaw regress on (1 - q^-1) of their (prefiltered) data.
-            now = np.array([y_id, u_id_prev], dtype=float)
-            last = now.copy() if self._diff_last is None else self._diff_last
-            self._diff_last = now
-            y_id, u_id_prev = np.array(y_id, dtype=float), np.array(u_id_prev, dtype=float)
-            y_id[:3] = now[0, :3] - last[0, :3]
-            u_id_prev[:3] = now[1, :3] - last[1, :3]
         X[:, 3] = X[:, 2]
         X[:, 2] = u_id_prev
         frozen = self.freeze_left

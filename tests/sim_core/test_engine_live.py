@@ -75,8 +75,7 @@ SCRIPT: tuple[dict[str, object], ...] = (
     {"adaptive": False}, {"adaptive": True, "gain_source": "b1"},
     {"plant": "nonlinear", "tether_model": "cable", "wind_speed_mps": 6.0},
     {"tether_nodes": 6, "turbulence": "light"}, {"motor_tau_s": 0.04},
-    {"tether_model": "straight"}, {"difference": True}, {"prefilter_radps": 5.0},
-    {"plant": "linear"}, {"difference": False},
+    {"tether_model": "straight"}, {"plant": "linear"},
 )
 
 

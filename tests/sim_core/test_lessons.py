@@ -374,24 +374,6 @@ def test_windy_climb_flies_both_flights_in_the_same_wind() -> None:
     assert np.std(c["wind_x_mps"]) > 0.1  # turbulence: the wind is not constant
 
 
-def test_differenced_data_free_windy_climb_attitude_fits_from_the_band() -> None:
-    # The windy-climb lesson's last step: with the attitude data differenced the wind's steady
-    # moment no longer biases b, the band leaves roll and pitch alone, and their M stays within
-    # 15 % of M*; altitude, not differenced, stays on the band as in the lesson.
-    lesson = lessons.get("windy-climb")
-    differenced = apply_changes(scenarios.get("windy-climb"), {"difference": True})
-    for seed in lessons.SEEDS:
-        plain = _fly(scenarios.get("windy-climb"), lesson.duration_s, seed=seed)
-        c = _fly(differenced, lesson.duration_s, seed=seed)
-        for ch in ("roll", "pitch"):
-            assert METRICS["band_share"](c, {"channel": ch}) == 0.0, (seed, ch)
-            error = METRICS["M_rel_error"](c, {"channel": ch, "t0_s": 10.0})
-            assert error < 15.0 < METRICS["M_rel_error"](plain, {"channel": ch, "t0_s": 10.0}), (
-                seed, ch, error)
-        assert METRICS["band_share"](c, {"channel": "alt"}) > 30.0, seed
-        assert METRICS["fault_frames"](c, {"bit": "attitude"}) == 0.0, seed
-
-
 def test_nonlinear_climb_m_follows_m_star_thanks_to_the_gate_and_the_dither() -> None:
     preset = scenarios.get("nonlinear-climb")
     hold = {"t0_s": 150.0}

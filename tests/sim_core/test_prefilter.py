@@ -48,16 +48,3 @@ def test_a_zero_cutoff_passes_the_data_through() -> None:
     v = np.array([1.0, -2.0, 3.0])
     assert f(v) is v and not f.enabled and not f.started
     assert np.array_equal(f.z1, np.zeros(3)) and np.array_equal(f.z2, np.zeros(3))
-
-
-def test_the_compiled_difference_is_one_minus_the_delay() -> None:
-    from sim_core.estimator_rows import difference
-    from sim_core.layout import FLIGHT_STATE, SF
-
-    sf = np.zeros(FLIGHT_STATE.size)
-    v = np.array([3.0, -1.0, 4.0, 1.5, 1.5, -9.0])
-    out = [difference(sf, 5, float(x), i == 0) for i, x in enumerate(v)]
-    # A start takes its sample as the last one (no step); then v(k) - v(k-1), so a constant
-    # offset leaves nothing and a ramp leaves its slope.
-    np.testing.assert_array_equal(out, np.concatenate([[0.0], np.diff(v)]))
-    assert sf[SF.diff_last + 5] == -9.0 and not sf[SF.diff_last:SF.diff_last + 5].any()
