@@ -32,7 +32,7 @@ from .layout import (
     MEMBER_STATE,
 )
 from .linear_plant import model_b1
-from .params import ESTIMATORS, SimConfig
+from .params import ESTIMATORS, EstimatorParams, SimConfig
 from .quadrotor import gain_coefficients, linear_gains
 from .wind import (
     ALT_BUCKET_M,
@@ -261,6 +261,16 @@ def flight_params(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     return fp, ip
 
 
+def initial_covariance(est: EstimatorParams) -> float:
+    """The diagonal of an estimator's fresh P: p0, EFRA's steady value where that is smaller,
+    and NLMS's step (its "P" is the step)."""
+    if est.estimator == "efra":
+        return min(est.p0, efra_steady_p(est.forgetting, est.efra_beta, est.efra_delta))
+    if est.estimator == "nlms":
+        return est.nlms_step
+    return est.p0
+
+
 def estimator_state(config: SimConfig, theta_phys: np.ndarray, sf: np.ndarray,
                     theta: np.ndarray, P: np.ndarray) -> None:
     """A fresh estimator state for ``config``, starting from the physical ``theta_phys`` (4, 4).
@@ -278,12 +288,7 @@ def estimator_state(config: SimConfig, theta_phys: np.ndarray, sf: np.ndarray,
         theta_n = theta_phys[:, 2:] / b0[:, None]
     bad = ~np.isfinite(theta_n).all(axis=1)
     theta_n[bad] = THETA0_ARX4 if n == 4 else THETA0_KNOWN_A
-    if est.estimator == "efra":
-        p_init = min(est.p0, efra_steady_p(est.forgetting, est.efra_beta, est.efra_delta))
-    elif est.estimator == "nlms":
-        p_init = est.nlms_step
-    else:
-        p_init = est.p0
+    p_init = initial_covariance(est)
     theta[:] = 0.0
     theta[:, :n] = theta_n
     P[:] = 0.0
@@ -419,6 +424,7 @@ __all__ = [
     "flight_params",
     "flight_rows",
     "hold_steps",
+    "initial_covariance",
     "initial_theta",
     "kalman_covariances",
     "lay_cable",

@@ -44,7 +44,6 @@ from sim_core.batch import (
 from sim_core.cable import attached_mass_kg, cable_init, cable_step, cable_work
 from sim_core.estimator import (
     WindowBuffer,
-    efra_steady_p,
     estimator_update,
     window_buffer,
 )
@@ -57,7 +56,14 @@ from sim_core.quadrotor import (
 )
 from sim_core.rotations import R_world_body as rotation_world_body
 from sim_core.rotations import euler_rate_matrix
-from sim_core.rows import M_limits, cable_row, dither_amplitudes, noise_amplitudes, random_streams
+from sim_core.rows import (
+    M_limits,
+    cable_row,
+    dither_amplitudes,
+    initial_covariance,
+    noise_amplitudes,
+    random_streams,
+)
 from sim_core.summary import summarize
 from sim_core.telemetry import (
     FAULT_ATTITUDE,
@@ -226,12 +232,7 @@ class ReferenceFlight:
         self.theta_n = theta_n
         self._theta_prior = theta_n.copy()
         n = self._n
-        if est.estimator == "efra":
-            p_init = min(est.p0, efra_steady_p(est.forgetting, est.efra_beta, est.efra_delta))
-        elif est.estimator == "nlms":
-            p_init = est.nlms_step
-        else:
-            p_init = est.p0
+        p_init = initial_covariance(est)
         self.P = np.stack([p_init * np.eye(n) for _ in range(4)])
         self.window: WindowBuffer | None = (
             window_buffer(4, n, est.window_length) if est.estimator == "window" else None)
