@@ -52,8 +52,8 @@ class Source(Protocol):
     def t_s(self) -> float:
         """Time of the next row, s."""
 
-    def step_row(self) -> list[float]:
-        """The next row (and advance)."""
+    def step_row(self) -> np.ndarray:
+        """The next row, a new float64 array (and advance)."""
 
     def schema(self) -> list[dict[str, str]]:
         """The row's fields as ``{name, unit, meaning}``."""
@@ -139,11 +139,11 @@ class Replay:
         """Time of the last row, s."""
         return float(self._t[-1])
 
-    def step_row(self) -> list[float]:
-        """The next row; ``IndexError`` once done."""
+    def step_row(self) -> np.ndarray:
+        """The next row, a new float64 array; ``IndexError`` once done."""
         if self.done:
             raise IndexError("replay: the file has no more rows")
-        row = self._rows[self.position].tolist()
+        row = self._rows[self.position].copy()
         self.position += 1
         return row
 

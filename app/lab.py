@@ -43,6 +43,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sim_core import SimConfig, lessons
 from sim_core.params import flat_params
 from sim_core.summary import summarize_lesson
@@ -137,9 +139,9 @@ class Lab:
         self.error: str | None = None
         self._task: asyncio.Task[None] | None = None
         # Rows not yet sent, per phase of the fan-out (see _after_tick).
-        self._pending: list[list[list[float]]] = [[]]
+        self._pending: list[list[np.ndarray]] = [[]]
         self._tick = 0
-        self._latest: list[float] | None = None
+        self._latest: np.ndarray | None = None
         self._newest_wall_s = 0.0
         self._fields: tuple[str, ...] = ()
         #: Number of the current layout of fields (bumped whenever the names change).
@@ -196,7 +198,12 @@ class Lab:
         """The frame the lab shows now, by field name: the timeline's chosen one while paused,
         else the newest (None before the flight's first step)."""
         row = self._cursor_row if self._cursor_row is not None else self._latest
-        return None if row is None else dict(zip(self._fields, row, strict=False))
+        return None if row is None else self._frame_dict(row)
+
+    def _frame_dict(self, row: Sequence[float] | np.ndarray) -> dict[str, float]:
+        """A row by field name, as Python floats."""
+        values = row.tolist() if isinstance(row, np.ndarray) else row
+        return dict(zip(self._fields, values, strict=False))
 
     def tether_geometry(self, flight: int = 0, t_s: float | None = None) -> tuple[Any, Any] | None:
         """The live tether of ``flight`` (0 the flight, 1 the twin) for the 3D view, as
@@ -581,7 +588,7 @@ class Lab:
         self.hub.deliver_to(subscriber, "state", self._state_message())
         if self._latest is not None:
             self.hub.deliver_to(subscriber, "frame",
-                                dict(zip(self._fields, self._latest, strict=False)))
+                                self._frame_dict(self._latest))
 
     # -- the pacer's callbacks ------------------------------------------------------------------
     def _step(self) -> None:
@@ -674,7 +681,7 @@ class Lab:
 
     def _publish_frame(self) -> None:
         if self._latest is not None and self.hub.has_subscribers:
-            self.hub.publish("frame", dict(zip(self._fields, self._latest, strict=False)))
+            self.hub.publish("frame", self._frame_dict(self._latest))
 
     # -- helpers --------------------------------------------------------------------------------
     def _params_message(self) -> dict[str, Any]:

@@ -111,4 +111,32 @@ def fixed_tuple(typingctx, array, length):
     return tuple_type(array, length), codegen
 
 
-__all__ = ["SOURCES", "cache_dir", "fixed_tuple", "jit", "jit_inline", "source_hash"]
+@intrinsic
+def borrowed(typingctx, array):
+    """``array`` itself, without its reference count: a view that compiled code may use while
+    the owner of its memory lives, as the engine's loop uses a flight's rows.
+
+    numba counts every array's references with atomic increments and decrements: each inlined
+    call, each slice and each variable that holds an array adds a pair, on the few arrays a step
+    works on. In the engine's loop they were a third of a step's time. An array without a
+    meminfo is not counted (numba's ``NRT_incref`` of a null is a no-op), so views taken from it
+    are not either. The caller keeps the owner alive for as long as the view is used, and the
+    view never leaves compiled code.
+    """
+    if not isinstance(array, types.Array):
+        raise TypingError("array: must be an array")
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(array)(context, builder, value=args[0])
+        out = context.make_array(array)(context, builder)
+        for name in ("nitems", "itemsize", "data", "shape", "strides"):
+            setattr(out, name, getattr(src, name))
+        out.meminfo = cgutils.get_null_value(src.meminfo.type)
+        out.parent = cgutils.get_null_value(src.parent.type)
+        return out._getvalue()
+
+    return array(array), codegen
+
+
+__all__ = ["SOURCES", "borrowed", "cache_dir", "fixed_tuple", "jit", "jit_inline",
+           "source_hash"]

@@ -230,13 +230,14 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
         noise, normals = np.zeros((M, B, 4)), np.zeros((M, B, 5))
         dither = np.zeros((M, B, 4))
         refs, wind = np.empty((M, B, 4)), np.empty((M, B, 3))
+        work = np.zeros(engine.BUFFERS.size)
         for k0 in range(0, n_steps, B):
             n = min(B, n_steps - k0)
             for m, d in enumerate(draws):
                 d.fill(k0, n, noise[m], normals[m], dither[m])
             engine.fly_block(k0, n, mp, me, table_arr, normals, dither, refs, wind, fp, ip, sf, si,
                              theta, P, bx, by, noise, ac, hist, TRANSIENT_S, rec,
-                             record_every if n_rec else 0, 0)
+                             record_every if n_rec else 0, 0, work)
         med = np.empty((F, 4))
         engine.medians(hist, n_steps, med)
         medians = np.vstack([medians, med])

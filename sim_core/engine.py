@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ._jit import fixed_tuple, jit, jit_inline
+from ._jit import borrowed, fixed_tuple, jit, jit_inline
 from .cable import CABLE_WORK, CW, attached_mass_kg, cable_step
 from .controller import adaptive_M, pid_a
 from .estimator_rows import (
@@ -36,10 +36,12 @@ from .estimator_rows import (
 from .integrators import rk4
 from .layout import (
     AC,
+    ACCUMULATORS,
     CABLE_PARAMS,
     DRAWS_PER_STEP,
     FLIGHT_CODES,
     FLIGHT_PARAMS,
+    FLIGHT_STATE,
     FP,
     FR,
     FRAME_CH,
@@ -64,8 +66,7 @@ from .wind import wind_step
 
 #: A flight's scalars within a step, by name (the flags are 0 or 1). The vectors that compiled
 #: functions take as arrays (the gains K, the inputs, the rotor speeds, the estimator's and the
-#: integrator's scratch) are arrays of their own, made once per call: a slice taken every step
-#: costs a reference count, which was a third of a step.
+#: integrator's scratch) are views of their own, taken once per call from :data:`BUFFERS`.
 SCRATCH = Layout("scratch", [
     ("y_true", 4), ("y_meas", 4), ("y_id", 4), ("u_id", 4), ("theta_phys", 16), ("active", 4),
     ("clipped", 4), ("band_hit", 4), ("geometry", 6),
@@ -76,9 +77,34 @@ W, N_SCRATCH = SCRATCH.at, SCRATCH.size
 N_FP, N_IP = FLIGHT_PARAMS.size, FLIGHT_CODES.size
 N_PI, N_CW, N_CP = PLANT_INPUT.size, CABLE_WORK.size, CABLE_PARAMS.size
 HALF_PI = math.pi / 2
+#: The most flights a live simulation steps (the flight and its twin).
+LIVE_FLIGHTS = 2
+
+#: The step's working arrays, in one buffer the caller makes once and passes to every call
+#: (made in every call, they cost a live step a microsecond): the scalars ``w``
+#: (:data:`SCRATCH`), the gains K, the commanded and realised inputs, the rotor speeds, the
+#: plant's environment, the estimator's regressor, gain and work, the integrator's stages, the
+#: cable's attachment state, and the cable's work rows (shared by the flights: each starts from
+#: its own tensions).
+BUFFERS = Layout("buffers", [
+    ("w", N_SCRATCH), ("K", 4), ("u_cmd", 4), ("omega", 4), ("u", 4), ("env", N_PI),
+    ("xr", 4), ("gain", 4), ("work", work_size.py_func(4)), ("ws", 5 * FLIGHT_STATE.sizes.x),
+    ("att", 9), ("cwork", (MAX_CABLE_NODES + 1) * N_CW),
+])
+#: The live step's own arrays after :data:`BUFFERS`: one step's draws, dither, references, wind,
+#: and the metrics (the accumulators and the |M/M* - 1| history) the live simulation does not
+#: keep.
+LIVE_BUFFERS = Layout("live_buffers", [
+    ("normals", DRAWS_PER_STEP), ("noise", 4), ("dither", 4), ("refs", 4), ("wind", 3),
+    ("hist", 4 * LIVE_FLIGHTS), ("ac", ACCUMULATORS.size * LIVE_FLIGHTS),
+])
+B, LB = BUFFERS.at, LIVE_BUFFERS.at
+N_BUF, N_LIVE_BUF, N_AC = BUFFERS.size, LIVE_BUFFERS.size, ACCUMULATORS.size
 
 
-@jit
+# Inlined into fly_block: every compiled function that calls the loop links and optimises all
+# of it again, about 3 s of the cold compile each.
+@jit_inline
 def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarray,
                       normals: np.ndarray, dither: np.ndarray, refs_out: np.ndarray,
                       wind_out: np.ndarray) -> None:
@@ -87,6 +113,8 @@ def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: n
     ``normals`` (M, n, 5) are each member's wind draws (unused without turbulence), ``dither``
     (M, n, 4) the PRBS values; writes ``refs_out`` (M, n, 4) and ``wind_out`` (M, n, 3).
     """
+    mp, me, tables, normals = borrowed(mp), borrowed(me), borrowed(tables), borrowed(normals)
+    dither, refs_out, wind_out = borrowed(dither), borrowed(refs_out), borrowed(wind_out)
     for m in range(mp.shape[0]):
         p, st, refs, winds, draws = mp[m], me[m], refs_out[m], wind_out[m], normals[m]
         table = tables[int(p[MP.table])]
@@ -99,12 +127,12 @@ def environment_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: n
             wind_step(p, st, table, t, h, draws, winds, j)
 
 
-@jit
+@jit_inline  # into fly_block, as environment_block
 def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray,
                   si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray,
                   by: np.ndarray, refs: np.ndarray, noise: np.ndarray, wind: np.ndarray,
                   ac: np.ndarray, hist: np.ndarray, transient_s: float, rec: np.ndarray,
-                  rec_every: int, k_base: int) -> None:
+                  rec_every: int, k_base: int, buf: np.ndarray) -> None:
     """Step every flight through steps k0 .. k0 + n - 1.
 
     Parameters
@@ -123,12 +151,21 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
         every ``rec_every`` steps to ``rec[f, (k - k_base) // rec_every]``; ``rec_every = 0``
         records nothing. A batch passes ``k_base = 0`` with arrays for the whole run; the live
         simulation steps one step at a time with ``k_base = k0``.
+    buf : numpy.ndarray, shape (>= BUFFERS.size,)
+        The working arrays (:data:`BUFFERS`); zeros the first time.
     """
     n_rec = rec.shape[0] if rec_every > 0 else 0
-    w = np.empty(N_SCRATCH)
-    bufs = (np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(N_PI),
-            np.empty(4), np.empty(4), np.empty(work_size(4)), np.empty(60), np.empty(9),
-            np.zeros((MAX_CABLE_NODES + 1, N_CW)))
+    # Uncounted views (:func:`sim_core._jit.borrowed`) of what the caller owns for the call.
+    fp, ip, sf, si, theta, P = (borrowed(fp), borrowed(ip), borrowed(sf), borrowed(si),
+                                borrowed(theta), borrowed(P))
+    bx, by, refs, noise, wind = (borrowed(bx), borrowed(by), borrowed(refs), borrowed(noise),
+                                 borrowed(wind))
+    ac, hist, rec, buf = borrowed(ac), borrowed(hist), borrowed(rec), borrowed(buf)
+    w = buf[B.w:B.w + N_SCRATCH]
+    bufs = (buf[B.K:B.K + 4], buf[B.u_cmd:B.u_cmd + 4], buf[B.omega:B.omega + 4],
+            buf[B.u:B.u + 4], buf[B.env:B.env + N_PI], buf[B.xr:B.xr + 4],
+            buf[B.gain:B.gain + 4], buf[B.work:B.ws], buf[B.ws:B.att], buf[B.att:B.cwork],
+            buf[B.cwork:N_BUF])
     for f in range(fp.shape[0]):
         m = ip[f, IP.member]
         _fly(k0, n, fp[f], ip[f], sf[f], si[f], theta[f], P[f], bx[f], by[f], refs[m], noise[m],
@@ -142,12 +179,12 @@ def fly_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarra
               fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, si: np.ndarray, theta: np.ndarray,
               P: np.ndarray, bx: np.ndarray, by: np.ndarray, noise: np.ndarray, ac: np.ndarray,
               hist: np.ndarray, transient_s: float, rec: np.ndarray, rec_every: int,
-              k_base: int) -> None:
+              k_base: int, buf: np.ndarray) -> None:
     """The environment, then the flights, of steps k0 .. k0 + n - 1: one compiled call (see
     :func:`environment_block` and :func:`flights_block` for the arguments)."""
     environment_block(k0, n, mp, me, tables, normals, dither, refs, wind)
     flights_block(k0, n, fp, ip, sf, si, theta, P, bx, by, refs, noise, wind, ac, hist,
-                  transient_s, rec, rec_every, k_base)
+                  transient_s, rec, rec_every, k_base, buf)
 
 
 
@@ -156,7 +193,7 @@ def fly_block(k0: int, n: int, mp: np.ndarray, me: np.ndarray, tables: np.ndarra
 def live_step(k: int, draws: np.ndarray, cursor: np.ndarray, settings: np.ndarray,
               mp: np.ndarray, me: np.ndarray, tables: np.ndarray, fp: np.ndarray, ip: np.ndarray,
               sf: np.ndarray, si: np.ndarray, theta: np.ndarray, P: np.ndarray, bx: np.ndarray,
-              by: np.ndarray, ac: np.ndarray, transient_s: float, rec: np.ndarray) -> int:
+              by: np.ndarray, transient_s: float, rec: np.ndarray, buf: np.ndarray) -> int:
     """The live simulation's step k: its draws, then :func:`fly_block` of one step, one call.
 
     Parameters
@@ -170,6 +207,8 @@ def live_step(k: int, draws: np.ndarray, cursor: np.ndarray, settings: np.ndarra
         The noise's and the dither's amplitudes, read at every step, and the dither's signs.
     rec : numpy.ndarray, shape (F, 1, FRAME.size)
         The step's frames.
+    buf : numpy.ndarray, shape (BUFFERS.size + LIVE_BUFFERS.size,)
+        The working arrays (:data:`BUFFERS`, then :data:`LIVE_BUFFERS`), made once.
 
     Returns
     -------
@@ -177,8 +216,14 @@ def live_step(k: int, draws: np.ndarray, cursor: np.ndarray, settings: np.ndarra
         Which streams' blocks are used up, bits 1 (noise), 2 (normals) and 4 (dither): the
         caller draws their next blocks before the next step.
     """
-    normals = np.empty((1, 1, DRAWS_PER_STEP))
-    noise, dither = np.empty((1, 1, 4)), np.empty((1, 1, 4))
+    live = buf[N_BUF:N_BUF + N_LIVE_BUF]
+    normals = live[LB.normals:LB.noise].reshape((1, 1, DRAWS_PER_STEP))
+    noise = live[LB.noise:LB.dither].reshape((1, 1, 4))
+    dither = live[LB.dither:LB.refs].reshape((1, 1, 4))
+    refs = live[LB.refs:LB.wind].reshape((1, 1, 4))
+    wind = live[LB.wind:LB.hist].reshape((1, 1, 3))
+    hist = live[LB.hist:LB.hist + 4 * fp.shape[0]].reshape((fp.shape[0], 1, 4))
+    ac = live[LB.ac:LB.ac + N_AC * fp.shape[0]].reshape((fp.shape[0], N_AC))
     row = cursor[LC.normals]
     for i in range(DRAWS_PER_STEP):
         normals[0, 0, i] = draws[row, LD.normals + i]
@@ -196,13 +241,11 @@ def live_step(k: int, draws: np.ndarray, cursor: np.ndarray, settings: np.ndarra
         dither[0, 0, c] = settings[LS.dither_sign + c] * settings[LS.dither_amps + c]
     cursor[LC.noise] += 1
     cursor[LC.normals] += 1
-    refs, wind = np.empty((1, 1, 4)), np.empty((1, 1, 3))
-    hist = np.empty((fp.shape[0], 1, 4))
     # One step, recorded: int64s, not the literal 1, which would compile fly_block (and the
     # whole engine in it) a second time, apart from the batch's (int64, int64) entry.
     one = np.int64(1)
     fly_block(k, one, mp, me, tables, normals, dither, refs, wind, fp, ip, sf, si, theta, P, bx,
-              by, noise, ac, hist, transient_s, rec, one, k)
+              by, noise, ac, hist, transient_s, rec, one, k, buf)
     used_up = 0
     for bit, stream in ((1, LC.noise), (2, LC.normals), (4, LC.dither)):
         if cursor[stream] >= draws.shape[0]:
@@ -219,9 +262,7 @@ def _fly(k0: int, n_steps: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, 
     """One flight through ``n_steps`` steps, one line per concern."""
     K, u_cmd, omega, u, env, xr, gain, work, ws, att, cwork = bufs
     x = sf[SF.x:SF.x + 12]
-    cable = (sf[SF.cable_pos:SF.cable_pos + 3 * (MAX_CABLE_NODES + 1)].reshape((-1, 3)),
-             sf[SF.cable_vel:SF.cable_vel + 3 * (MAX_CABLE_NODES + 1)].reshape((-1, 3)),
-             fp[FP.cable:FP.cable + N_CP], att, cwork)
+    cable = (fp[FP.cable:FP.cable + N_CP], att, cwork)
     # The parameters as tuples: values the compiler keeps in registers, where array elements must
     # be reloaded after every store to the state (the arrays may alias).
     p, q = fixed_tuple(fp, N_FP), fixed_tuple(ip, N_IP)
@@ -443,7 +484,12 @@ def _cable(fp: np.ndarray, ip: np.ndarray, sf: np.ndarray, x: np.ndarray, omega:
            env: np.ndarray, cable: tuple) -> None:
     """The cable over the step (:func:`sim_core.cable.cable_step`), the quad's end integrated
     with it: its mean force on the quad and the quad's translational mass into ``env``."""
-    pos, vel, cp, att, cwork = cable
+    # The nodes' rows and the work rows as 2-D views here, on the cable's path only (a reshape
+    # is a call, which a flight without a cable need not make).
+    cp, att, cwork_flat = cable
+    pos = sf[SF.cable_pos:SF.cable_pos + 3 * (MAX_CABLE_NODES + 1)].reshape((-1, 3))
+    vel = sf[SF.cable_vel:SF.cable_vel + 3 * (MAX_CABLE_NODES + 1)].reshape((-1, 3))
+    cwork = cwork_flat.reshape((MAX_CABLE_NODES + 1, N_CW))
     n = ip[IP.cable_nodes]
     cf, sf_, ct, st = math.cos(x[6]), math.sin(x[6]), math.cos(x[7]), math.sin(x[7])
     cp_, sp = math.cos(x[8]), math.sin(x[8])
@@ -605,4 +651,5 @@ def medians(hist: np.ndarray, n_steps: int, out: np.ndarray) -> None:
             out[f, c] = (lower + upper) / 2.0
 
 
-__all__ = ["SCRATCH", "environment_block", "flights_block", "fly_block", "medians"]
+__all__ = ["BUFFERS", "LIVE_BUFFERS", "SCRATCH", "environment_block", "flights_block", "fly_block",
+           "live_step", "medians"]

@@ -52,7 +52,7 @@ THETA0_KNOWN_A = np.array([1.0, 1.0])
 
 def log_compile_once() -> None:
     """Say so when the engine is about to be compiled or loaded (the first call of a process)."""
-    if not engine.flights_block.signatures:
+    if not engine.fly_block.signatures:
         log.info("engine: preparing the compiled kernel (the first run after an install "
                  "compiles it, up to about 30 s; later runs load it from numba's cache)")
 

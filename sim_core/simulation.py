@@ -20,7 +20,6 @@ import numpy as np
 
 from . import engine
 from .layout import (
-    ACCUMULATORS,
     DRAWS_PER_STEP,
     FLIGHT_FLAGS,
     FLIGHT_PARAMS,
@@ -249,6 +248,7 @@ class Simulation:
         (self._fp, self._ip, self._sf, self._si, self._theta, self._P, self._bx,
          self._by) = stack_flights(configs, identify=True)
         self._me = environment_state(1)
+        self._work = np.zeros(engine.BUFFERS.size + engine.LIVE_BUFFERS.size)
         self._set_environment()
         self._buffers()
 
@@ -336,12 +336,15 @@ class Simulation:
 
     def step(self) -> dict[str, float]:
         """Advance one sample time and return the frame of the state at its start."""
-        return dict(zip(self.field_names, self.step_row(), strict=True))
-
-    def step_row(self) -> list[float]:
-        """Like :meth:`step`, as a list in :attr:`field_names` order (no dictionary)."""
         self._advance()
-        return self._frame.tolist()
+        return dict(zip(self.field_names, self._frame.tolist(), strict=True))
+
+    def step_row(self) -> np.ndarray:
+        """Like :meth:`step`, as a new float64 array in :attr:`field_names` order (no
+        dictionary, no Python floats: the lab copies it into its history and serialises it as
+        it is)."""
+        self._advance()
+        return self._frame.copy()
 
     def run(self, n_steps: int) -> np.ndarray:
         """``n_steps`` steps as an array of shape (n_steps, len(field_names))."""
@@ -361,7 +364,7 @@ class Simulation:
         used_up = engine.live_step(k, self._draws.block, self._draws.cursor,
                                    self._draws.settings, self._mp, self._me, self._tables,
                                    self._fp, self._ip, self._sf, self._si, self._theta, self._P,
-                                   self._bx, self._by, self._ac, TRANSIENT_S, self._rec)
+                                   self._bx, self._by, TRANSIENT_S, self._rec, self._work)
         if used_up:
             self._draws.refill(used_up)
         self._frame[0] = self.t_s
@@ -372,7 +375,6 @@ class Simulation:
     def _buffers(self) -> None:
         """The kernel's outputs, sized for the present rows."""
         F = len(self._rows)
-        self._ac = np.zeros((F, ACCUMULATORS.size))
         self._frame = np.full(1 + F * N_FLIGHT_FIELDS, np.nan)
         self._link_frame()
 
