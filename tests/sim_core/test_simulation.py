@@ -35,6 +35,18 @@ def test_frames_follow_the_schema():
     assert tuple(frame) == field_names(True) == sim.field_names
     assert frame["t_s"] == 0.0 and sim.step()["t_s"] == pytest.approx(0.02)
     assert {f"twin_{n}" for n in FLIGHT_NAMES} <= set(frame)
+    assert all(type(v) is float for v in frame.values())  # plain floats, as printed
+
+
+def test_step_row_is_a_new_array_of_the_frame_that_step_gives():
+    cfg = replace(scenarios.get("paper"), twin=True)
+    a, b = Simulation(cfg, seed=3), Simulation(cfg, seed=3)
+    rows = [a.step_row() for _ in range(3)]
+    frames = [b.step() for _ in range(3)]
+    for row, frame in zip(rows, frames, strict=True):
+        assert row.dtype == np.float64 and row.shape == (len(a.field_names),)
+        np.testing.assert_array_equal(row, np.array(list(frame.values())))
+    assert [r[0] for r in rows] == [0.0, 0.02, 0.04]  # earlier rows kept their values
 
 
 @pytest.mark.parametrize("plant", ["linear", "nonlinear"])
