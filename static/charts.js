@@ -259,7 +259,10 @@ function valueRange(current, ext, log) {
     const [c0, c1] = current;
     if (lo >= c0 && hi <= c1 && hi - lo >= SHRINK_BELOW * (c1 - c0)) return current;
   }
-  const span = hi - lo || Math.max(Math.abs(hi) * 0.1, log ? 0.5 : 1e-9);
+  // A constant signal (the calm air's wind, 0): a tenth of its size, or one unit about zero,
+  // not a span of rounding that labels the axis in pico-units.
+  const flat = log ? Math.max(Math.abs(hi) * 0.1, 0.5) : Math.abs(hi) * 0.1 || 1;
+  const span = hi - lo || flat;
   // A side the data just crossed gets more room: a signal that keeps growing (the climb, the
   // mass) then crosses it again less often.
   const below = current && lo < current[0] ? GROW : PAD;

@@ -76,6 +76,20 @@ def test_lines_are_drawn_through_the_newest_data(page: Any) -> None:
     assert page.evaluate("window.tetherlab.latest('t_s')") - plotted < 1.0
 
 
+def test_a_constant_signal_gets_a_readable_axis(page: Any) -> None:
+    """The calm air's wind is 0 throughout: its axis spans a fraction of a unit about 0, not
+    rounding (which plotly labels in pico-units)."""
+    wind = page.evaluate("""() => {
+      const gd = document.getElementById('chart-wind');
+      const ys = gd.data.flatMap((t) => Array.from(t.y).filter(Number.isFinite));
+      return {lo: Math.min(...ys), hi: Math.max(...ys), n: ys.length,
+              range: gd._fullLayout.yaxis.range.slice()};
+    }""")
+    assert wind["n"] > 0 and wind["lo"] == wind["hi"] == 0.0, wind
+    lo, hi = wind["range"]
+    assert lo < 0.0 < hi and 0.1 <= hi - lo <= 2.0, wind
+
+
 def test_most_redraws_only_move_the_lines(page: Any) -> None:
     counts = "[window.tetherlab.drawCounts()['chart-roll'], " \
              "window.tetherlab.drawCounts(true)['chart-roll']]"
