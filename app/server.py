@@ -301,8 +301,9 @@ def prepare_engine(out: IO[str] | None = None) -> dict[str, Any]:
     try:
         with event.install_listener("numba:compile", Listener()):
             from sim_core import Simulation
+            from sim_core._jit import with_frame_room
 
-            Simulation().step_row()
+            with_frame_room(lambda: Simulation().step_row())
     finally:
         done.set()
     seconds = time.perf_counter() - t0

@@ -67,6 +67,29 @@ def cache_dir() -> Path:
 numba.config.CACHE_DIR = str(cache_dir())  # read when each function below is decorated
 
 
+#: Slots of CPython's frame stack that :func:`with_frame_room` reserves (8 bytes each: 2 MiB).
+FRAME_ROOM_SLOTS = 1 << 18
+
+
+def _call(fn):
+    return fn()
+
+
+def with_frame_room(fn):
+    """``fn()``, called from a frame that reserves :data:`FRAME_ROOM_SLOTS` of CPython's frame
+    stack, so that the deep recursion of a compile under it stays in one chunk of that stack.
+
+    CPython 3.11 keeps the frames in 16 KiB chunks and unmaps a chunk as soon as the stack
+    pops back out of it: numba's compile of the engine (type inference recursing through every
+    callee) crossed a chunk boundary back and forth about 870,000 times, an mmap and a munmap
+    each, 7-8 s of a 55-60 s cold compile. A frame whose code claims a large operand stack gets a
+    chunk of its own, twice that size, and the frames of the calls made from it fill the other
+    half.
+    """
+    deep = type(_call)(_call.__code__.replace(co_stacksize=FRAME_ROOM_SLOTS), {})
+    return deep(fn)
+
+
 def jit(fn):
     """Compile ``fn`` as every engine function is: cached on disk, without the GIL, and with
     numpy's floating-point semantics (a division by zero gives inf, not an exception)."""
@@ -139,4 +162,4 @@ def borrowed(typingctx, array):
 
 
 __all__ = ["SOURCES", "borrowed", "cache_dir", "fixed_tuple", "jit", "jit_inline",
-           "source_hash"]
+           "source_hash", "with_frame_room"]

@@ -114,3 +114,14 @@ def test_unwritable_package_cache_falls_back_to_the_temporary_directory(tmp_path
     monkeypatch.setattr(_jit, "_writable", lambda path: False)
     monkeypatch.setattr(_jit.tempfile, "gettempdir", lambda: str(tmp_path))
     assert _jit.cache_dir().parent == tmp_path / "tetherlab-numba-cache"
+
+
+def test_with_frame_room_returns_and_raises_what_the_call_does():
+    assert _jit.with_frame_room(lambda: 42) == 42
+
+    def deep(n):
+        return 0 if n == 0 else 1 + deep(n - 1)
+
+    assert _jit.with_frame_room(lambda: deep(500)) == 500
+    with pytest.raises(ZeroDivisionError):
+        _jit.with_frame_room(lambda: 1 / 0)
