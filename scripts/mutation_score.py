@@ -132,6 +132,19 @@ def score(statuses: dict[str, str], equivalents: dict[str, str]) -> dict[str, ob
     }
 
 
+def _generate_mutants() -> dict[str, str]:
+    """The mutants of a tree that has none yet (a fresh clone), all not checked.
+
+    mutmut makes its mutants as the first step of a run and has no command that only makes
+    them: a run filtered by a name that matches nothing makes them, then stops (it asserts that
+    the filter matched), before running a test. Without this, a sample drawn on a fresh clone
+    is empty and the run judges the whole scope, hours on 2 cores.
+    """
+    subprocess.run([str(MUTMUT), "run", "--max-children", "1", "no-such-mutant"], cwd=ROOT,
+                   capture_output=True)
+    return results()
+
+
 def draw_sample(statuses: dict[str, str], n: int, seed: int) -> list[str]:
     """``n`` mutants drawn without replacement from the not-checked ones, in a stable order."""
     import numpy as np
@@ -201,7 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     elapsed = None
     sampled: list[str] = []
     if args.run and args.sample:
-        sampled = draw_sample(results(), args.sample, args.seed)
+        statuses = results()
+        if not statuses:
+            statuses = _generate_mutants()
+            if not statuses:
+                print("mutmut made no mutants to sample from", file=sys.stderr)
+                return 1
+        sampled = draw_sample(statuses, args.sample, args.seed)
         SAMPLE.parent.mkdir(parents=True, exist_ok=True)
         SAMPLE.write_text("".join(f"{m}\n" for m in sampled), encoding="utf-8")
         print(f"sample: {len(sampled)} not-checked mutants (seed {args.seed}), listed in "
