@@ -8,30 +8,17 @@ import math
 
 import numpy as np
 import pytest
+from quiet_columns import quiet_columns
 
 from sim_core import lessons
 from sim_core.lessons import METRICS
 from sim_core.params import CHANNELS
-from sim_core.telemetry import CHANNEL_UNITS, FAULT_BITS, field_names
-
-DT = 0.02
+from sim_core.telemetry import CHANNEL_UNITS, FAULT_BITS
 
 
 def _columns(n: int = 1000) -> dict[str, np.ndarray]:
-    """Every schema column of a quiet flight and twin: t_s = 0.02 ... 20 s, M on M*."""
-    cols = {name: np.zeros(n) for name in field_names(twin=True)}
-    cols["t_s"] = DT * np.arange(1, n + 1)
-    for p in ("", "twin_"):
-        cols[p + "mass_kg"] = np.linspace(2.0, 4.0, n)
-        for ch in CHANNELS:
-            cols[f"{p}M_{ch}"] = np.ones(n)
-            cols[f"{p}M_ideal_{ch}"] = np.ones(n)
-            cols[f"{p}a1_{ch}"] = np.full(n, -2.0)
-            cols[f"{p}a2_{ch}"] = np.full(n, 1.0)
-            cols[f"{p}b1_model_{ch}"] = np.full(n, 1e-3)
-            cols[f"{p}b1_{ch}"] = np.full(n, 1e-3)
-            cols[f"{p}b2_{ch}"] = np.full(n, 1e-3)
-    return cols
+    """A quiet flight and twin: t_s = 0.02 ... 20 s, M on M*, b1 = b2 = b1_model = 1e-3."""
+    return quiet_columns(twin=True, n=n, b_model=1e-3)
 
 
 def test_windows_are_t0_exclusive_and_t1_inclusive() -> None:

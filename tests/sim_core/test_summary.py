@@ -7,11 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from quiet_columns import quiet_columns
 
 from sim_core import Simulation, scenarios
 from sim_core.params import CHANNELS, SimConfig
 from sim_core.summary import fault_counts, rms, summarize
-from sim_core.telemetry import FAULT_BITS, field_names
+from sim_core.telemetry import FAULT_BITS
 
 DT = 0.02
 N = 1000  # 20 s at 50 Hz; t_s = 0.02 ... 20.0 (time advances before a frame is recorded)
@@ -19,17 +20,7 @@ N = 1000  # 20 s at 50 Hz; t_s = 0.02 ... 20.0 (time advances before a frame is 
 
 def _columns(twin: bool = False, n: int = N) -> dict[str, np.ndarray]:
     """Every schema column, filled with a quiet, perfectly tracking flight."""
-    cols = {name: np.zeros(n) for name in field_names(twin)}
-    cols["t_s"] = DT * np.arange(1, n + 1)
-    prefixes = ("", "twin_") if twin else ("",)
-    for p in prefixes:
-        cols[p + "mass_kg"] = np.linspace(2.0, 4.0, n)
-        for ch in CHANNELS:
-            cols[f"{p}M_{ch}"] = np.ones(n)
-            cols[f"{p}M_ideal_{ch}"] = np.ones(n)
-            cols[f"{p}a1_{ch}"] = np.full(n, -2.0)
-            cols[f"{p}a2_{ch}"] = np.full(n, 1.0)
-    return cols
+    return quiet_columns(twin, n)
 
 
 def test_rms_of_a_sinusoid_after_the_transient() -> None:
