@@ -168,7 +168,7 @@ def is_json_content_type(value: str | None) -> bool:
                                           and mime.endswith("+json"))
 
 
-async def read_json_object(request: Request, what: str = "body") -> dict[str, Any]:
+async def read_json_object(request: Request, what: str = "") -> dict[str, Any]:
     """The request body as a JSON object, read only now (after the token check).
 
     Raises
@@ -176,13 +176,14 @@ async def read_json_object(request: Request, what: str = "body") -> dict[str, An
     HTTPException
         415 unless the body is declared ``application/json``.
     ValueError
-        ``"body: ..."`` for malformed JSON, a bad encoding or a body that is not an object.
+        ``"body: ..."`` for malformed JSON, a bad encoding or a body that is not an object
+        (``"body: must be a JSON object"``, then what the object holds, ``what``, if given).
     """
     if not is_json_content_type(request.headers.get("content-type")):
         raise HTTPException(status_code=415, detail=UNSUPPORTED_MEDIA_DETAIL)
     data = parse_json(await request.body())
     if not isinstance(data, dict):
-        raise ValueError(f"body: must be a JSON object {what}")
+        raise ValueError(f"body: must be a JSON object {what}".rstrip())
     return data
 
 

@@ -154,6 +154,17 @@ def test_bad_params_give_422_naming_field_and_change_nothing(
     assert _params(client) == before
 
 
+@pytest.mark.parametrize("path", ["/api/control", "/api/preset"])
+def test_an_action_body_must_be_an_object_and_the_error_says_so(client: TestClient,
+                                                                 path: str) -> None:
+    before = client.get("/api/state").json()
+    r = client.post(path, content=b"[1, 2]", headers=JSON)
+    assert r.status_code == 422
+    assert r.json()["detail"] == [{"loc": ["body"], "msg": "body: must be a JSON object",
+                                   "type": "value_error"}]
+    assert client.get("/api/state").json()["t_s"] == before["t_s"]
+
+
 @pytest.mark.parametrize("raw", [b"[1, 2]", b'"noise_deg"', b"3", b"null"])
 def test_patch_body_must_be_an_object(client: TestClient, raw: bytes) -> None:
     before = _params(client)

@@ -4,6 +4,8 @@ frame reports; its one segment carries the tether's weight rho g l at that lengt
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -42,3 +44,17 @@ def test_the_linear_plants_tether_is_vertical_over_the_anchor() -> None:
     np.testing.assert_allclose(points, [[0.0, 0.0, 0.0], [0.0, 0.0, frame["alt"]]], atol=1e-12)
     rho, g = sim.config.tether.density_kg_per_m, sim.config.quad.g_mps2
     np.testing.assert_allclose(tensions, [rho * g * frame["alt"]], rtol=1e-12)
+
+
+@pytest.mark.parametrize("anchor", [(2.0, 3.0), (-1.5, -2.5)])
+def test_the_cable_stays_fixed_at_its_anchor_in_the_world_frame(anchor: tuple[float, float]) -> None:
+    cfg = _cfg(plant="nonlinear", tether_model="cable")
+    cfg = replace(cfg, tether=replace(cfg.tether, anchor_x_m=anchor[0], anchor_y_m=anchor[1]))
+    sim = Simulation(cfg, seed=0)
+    sim.run(300)
+    points, tensions = sim.tether_nodes(0)
+    assert points.shape == (cfg.tether.nodes + 1, 3) and tensions.shape == (cfg.tether.nodes,)
+    np.testing.assert_allclose(points[0], [anchor[0], anchor[1], 0.0], atol=1e-12)
+    frame = sim.step()
+    np.testing.assert_allclose(points[-1], [frame["x_m"], frame["y_m"], frame["z_m"]],
+                               atol=0.05)  # the attachment, a few cm from the centre of mass
