@@ -274,8 +274,12 @@ def test_a_recording_is_replayed(finished: tuple[Any, str, list[str]], tmp_path:
         wait_for(lambda: page.evaluate("window.tetherlab.latest('t_s')") > 5, 30,
                  "the replay's frames")
         # The page holds the file's rows: the roll at a replayed time is the file's roll there.
+        # The time is one the page holds (the middle of its rows): on a loaded machine the first
+        # frames of the replay may reach the page before it has switched to the replay's rows.
         t_col, roll_col = rows[:, names.index("t_s")], rows[:, names.index("roll")]
-        t = float(t_col[np.searchsorted(t_col, 3.0)])
+        held = page.evaluate("Array.from(window.tetherlab.store.view(0, 1e9).series('t_s'))")
+        assert len(held) > 100
+        t = float(t_col[np.searchsorted(t_col, held[len(held) // 2])])
         shown = page.evaluate(f"window.tetherlab.store.valueAt('roll', {t})")
         assert shown == pytest.approx(float(roll_col[np.searchsorted(t_col, t)]), rel=1e-9)
         assert rest(base, "GET", "/api/state")["mode"] == "replay"
