@@ -219,8 +219,8 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     server.run(sockets=[sock])
 
 
-#: What a first start compiles, said before it starts: measured from a fresh cache, 25-30 s on
-#: an idle 2-core machine and 83 s on a busy one.
+#: What a first start compiles, said before it starts: measured from a fresh cache, 45-50 s on
+#: an idle 2-core machine, longer on a busy one (docs/benchmarks.md).
 COMPILE_EXPECTATION = ("the first start after an install or an engine change compiles it: "
                        "30 s to 90 s, longer on a busy machine")
 #: While compiling, say how long it has taken every this many seconds.

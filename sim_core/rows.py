@@ -54,7 +54,7 @@ def log_compile_once() -> None:
     """Say so when the engine is about to be compiled or loaded (the first call of a process)."""
     if not engine.fly_block.signatures:
         log.info("engine: preparing the compiled kernel (the first run after an install "
-                 "compiles it, up to about 30 s; later runs load it from numba's cache)")
+                 "compiles it, about a minute; later runs load it from numba's cache)")
 
 
 def n_params(config: SimConfig) -> int:
