@@ -35,6 +35,8 @@ const WHOLE_ROWS = 4000;
 const CURSOR_SEND_MS = 100;
 // A cursor the server reports is not applied while the user dragged the timeline this recently.
 const OWN_CURSOR_MS = 1500;
+// How long a preset this page chose is shown before the server's state says otherwise (ms).
+const PRESET_WAIT_MS = 3000;
 const QUERY = new URLSearchParams(window.location.search);
 const TOKEN = QUERY.get("token");
 const ERROR_SHOW_MS = 8000;
@@ -250,10 +252,15 @@ function main() {
     });
   }
   const preset = $("#preset");
+  // The preset this page asked for, shown at once: a state message sent before the server made
+  // the switch would otherwise show the old lesson again for a moment.
+  let asked = null; // {name, until}: wall-clock ms after which the server's word holds again
   preset.addEventListener("change", () => {
+    asked = { name: preset.value, until: Date.now() + PRESET_WAIT_MS };
     showLesson(preset.value);
     send({ type: "preset", name: preset.value });
   });
+  const shownPreset = () => (asked ? asked.name : state.preset);
 
   // --- incoming messages ------------------------------------------------------------------------
   let state = {};
@@ -298,7 +305,7 @@ function main() {
       }),
     );
     if ([...preset.options].some((o) => o.value === current)) preset.value = current;
-    showLesson(state.preset ?? preset.value);
+    showLesson(shownPreset() ?? preset.value);
   };
   const applySpec = (spec) => {
     if (!Array.isArray(spec)) return;
@@ -322,10 +329,13 @@ function main() {
       controls.apply({ speed: s.speed });
       charts?.setSpeed(s.speed);
     }
-    if (typeof s.preset === "string" && document.activeElement !== preset) {
-      if ([...preset.options].some((o) => o.value === s.preset)) preset.value = s.preset;
+    if (typeof s.preset === "string" && asked &&
+        (s.preset === asked.name || Date.now() > asked.until)) asked = null;
+    if (typeof s.preset === "string" && !asked) {
+      if (document.activeElement !== preset &&
+          [...preset.options].some((o) => o.value === s.preset)) preset.value = s.preset;
+      showLesson(s.preset);
     }
-    if (typeof s.preset === "string") showLesson(s.preset);
     if ("notices" in s) showNotices(s.notices);
     if ("lesson" in s) applyLessonState(s.lesson);
     if ("mode" in s || "replay" in s || "replay_file" in s) applyMode();
@@ -573,7 +583,7 @@ function main() {
         const want = lessonRun?.name || current || shownLesson()?.name;
         if (want && lessons[want]) lessonSelect.value = want;
         showSelectedTitle();
-        showLesson(state.preset);
+        showLesson(shownPreset());
         $("#lesson-panel").hidden = list.length === 0;
       })
       .catch(() => {
@@ -621,7 +631,7 @@ function main() {
       lessonSelect.value = lessonRun.name;
       showSelectedTitle();
     }
-    if ((was?.name || null) !== (lessonRun?.name || null)) showLesson(state.preset);
+    if ((was?.name || null) !== (lessonRun?.name || null)) showLesson(shownPreset());
     const key = lessonRun ? `${lessonRun.name}@${state.epoch}` : null;
     if (lessonRun?.state === "done") {
       if (summaryFor !== key) {

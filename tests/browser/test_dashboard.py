@@ -419,6 +419,51 @@ def test_lesson_text_follows_the_preset(dash: Dashboard) -> None:
     wait_for(lambda: dash.page.inner_text("#lesson-name") == "paper", 5, "the paper lesson")
 
 
+def test_a_chosen_preset_holds_until_the_server_answers(base_url: str, token_browser: Any) -> None:
+    """The lesson of a preset chosen on the page stays shown while the server's state messages
+    still name the old one (they were sent before it switched); a switch the server never makes
+    gives way to its word after a few seconds (static/main.js PRESET_WAIT_MS, 3 s)."""
+    restore_paper(base_url)
+    context = token_browser.new_context(viewport={"width": 1440, "height": 900})
+    held: list[str] = []
+
+    def route(ws: Any) -> None:
+        server = ws.connect_to_server()
+
+        def from_page(message: Any) -> None:
+            if isinstance(message, str) and json.loads(message).get("type") == "preset":
+                held.append(message)  # the server never hears of the switch
+            else:
+                server.send(message)
+
+        ws.on_message(from_page)
+
+    try:
+        context.route_web_socket(lambda url: url.endswith("/ws"), route)
+        page = context.new_page()
+        page.goto(base_url + "/?view3d=0")
+        page.wait_for_function("() => window.tetherlab && window.tetherlab.connected"
+                               " && window.tetherlab.lessons", timeout=15000)
+        wait_for(lambda: page.inner_text("#lesson-name") == "paper", 5, "the paper lesson")
+        page.select_option("#preset", "heavy-tether")
+        wait_for(lambda: held, 5, "the page to ask for the preset")
+        seen_t_s = page.evaluate("window.tetherlab.state.t_s")
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            assert page.inner_text("#lesson-name") == "heavy-tether"
+            time.sleep(0.1)
+        # State messages (every 0.5 s while flying, naming paper) came meanwhile.
+        state = page.evaluate("window.tetherlab.state")
+        assert state["t_s"] > seen_t_s + 1.0, (seen_t_s, state)
+        assert state["preset"] == "paper"
+        wait_for(lambda: page.inner_text("#lesson-name") == "paper", 5,
+                 "the server's preset once the wait is over")
+        assert page.input_value("#preset") == "paper" or page.evaluate(
+            "document.activeElement.id") == "preset"
+    finally:
+        context.close()
+
+
 def test_twin_legends_say_what_it_flies(dash: Dashboard) -> None:
     legend = "document.querySelector('#chart-roll').closest('figure').querySelector('.legend')"
     wait_for(lambda: "twin (fixed gain)" in dash.js(f"{legend}.textContent"), 5,

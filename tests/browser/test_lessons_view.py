@@ -255,6 +255,12 @@ def test_the_chart_window_shows_the_whole_flight(finished: tuple[Any, str, list[
         "a 20 s window around the cursor")
 
 
+# What the page's store holds, for a failure's message.
+STORE_DIAG_JS = """() => { const s = window.tetherlab.store;
+  return {rows: s.count, first_t_s: s.firstT, last_t_s: s.lastT, whole_rows: s.whole.count,
+          epoch: window.tetherlab.epoch, frame_messages: window.tetherlab.frameMessages}; }"""
+
+
 def test_a_recording_is_replayed(finished: tuple[Any, str, list[str]], tmp_path: Any) -> None:
     from sim_core.recording import read_parquet
 
@@ -270,15 +276,19 @@ def test_a_recording_is_replayed(finished: tuple[Any, str, list[str]], tmp_path:
         wait_for(lambda: page.inner_text("#status-mode") == "replay: telemetry.parquet", 20,
                  "the status line to say replay")
         assert page.locator("#btn-replay-stop").is_visible()
+        epoch = rest(base, "GET", "/api/state")["epoch"]
         page.click("#btn-start")
-        wait_for(lambda: page.evaluate("window.tetherlab.latest('t_s')") > 5, 30,
+        # The replay's own frames: until they come the page holds the finished lesson's, whose
+        # newest time is past 5 s too.
+        wait_for(lambda: page.evaluate("window.tetherlab.epoch") == epoch
+                 and page.evaluate("window.tetherlab.latest('t_s')") > 5, 30,
                  "the replay's frames")
         # The page holds the file's rows: the roll at a replayed time is the file's roll there.
-        # The time is one the page holds (the middle of its rows): on a loaded machine the first
-        # frames of the replay may reach the page before it has switched to the replay's rows.
+        # The time is one the page holds (the middle of its rows): a page that falls behind drops
+        # frames, the first ones included.
         t_col, roll_col = rows[:, names.index("t_s")], rows[:, names.index("roll")]
         held = page.evaluate("Array.from(window.tetherlab.store.view(0, 1e9).series('t_s'))")
-        assert len(held) > 100
+        assert len(held) > 100, page.evaluate(STORE_DIAG_JS)
         t = float(t_col[np.searchsorted(t_col, held[len(held) // 2])])
         shown = page.evaluate(f"window.tetherlab.store.valueAt('roll', {t})")
         assert shown == pytest.approx(float(roll_col[np.searchsorted(t_col, t)]), rel=1e-9)
