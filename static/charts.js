@@ -478,6 +478,7 @@ export class ChartSet {
     this.figures = figures;
     this.charts = [];
     this.speed = 1; // sim seconds per wall second: sets the time axis's step
+    this.running = true; // see setRunning
     this.span = 60; // the window every chart shows unless it has its own (s; Infinity: all)
     this.cursor = null; // the timeline's time (s), or null: live
     this.marks = []; // the timeline's marks: {t_s, kind, text}
@@ -760,6 +761,16 @@ export class ChartSet {
     if (typeof speed === "number" && speed > 0) this.speed = speed;
   }
 
+  // Whether the flight runs. Running fast, the time axis moves on in steps of STEP_WALL_S of wall
+  // time (30 s of flight at x10), which saves redraws; paused, nothing moves, and the axis fits
+  // the window as at real time.
+  setRunning(running) {
+    const v = running !== false;
+    if (v === this.running) return;
+    this.running = v;
+    this.deco++;
+  }
+
   // The chart's traces with their (down-sampled) data, in display units.
   _data(c, store) {
     const buckets = Math.max(MIN_BUCKETS, Math.floor(this._plotWidth(c) / PX_PER_BUCKET));
@@ -826,7 +837,7 @@ export class ChartSet {
       if (c.win) {
         out.xaxis = c.win.slice(); // at the cursor: the window as chosen
       } else {
-        const live = STEP_WALL_S * Math.max(1, this.speed);
+        const live = STEP_WALL_S * (this.running === false ? 1 : Math.max(1, this.speed));
         // The whole flight steps on in a tenth of its length, at least as often as a window.
         const step = Number.isFinite(span) ? live : niceStep(Math.max(live, (last - first) / 10));
         const shift = c.phase * step;

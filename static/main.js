@@ -204,7 +204,10 @@ function main() {
     if (tl.schema) charts.setSchema(tl.schema.map((f) => f.name));
     if (tl.labels) charts.setLabels(tl.labels);
     if (tl.lastParams) charts.setParams(tl.lastParams);
-    if (tl.state) charts.setSpeed(tl.state.speed);
+    if (tl.state) {
+      charts.setSpeed(tl.state.speed);
+      charts.setRunning(tl.state.running);
+    }
     charts.setWindow(windowSelect.value);
     charts.setMarks(marks);
     charts.setCursor(cursor);
@@ -340,7 +343,10 @@ function main() {
     if ("lesson" in s) applyLessonState(s.lesson);
     if ("mode" in s || "replay" in s || "replay_file" in s) applyMode();
     if (typeof s.running === "boolean" || "cursor_t_s" in s) applyTimelineState(s);
-    if (typeof s.running === "boolean") updateRunButtons();
+    if (typeof s.running === "boolean") {
+      updateRunButtons();
+      charts?.setRunning(s.running);
+    }
     if (s.error && s.error !== shownEngineError) showError(`simulation stopped: ${s.error}`);
     shownEngineError = s.error || null;
     statusDirty = true;

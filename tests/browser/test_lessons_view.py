@@ -146,6 +146,13 @@ def test_the_lesson_ends_in_its_summary_card(finished: tuple[Any, str, list[str]
                             rel_tol=5e-3)
         assert med_twin.endswith("%")
     assert page.evaluate("document.getElementById('lesson-bar').value") == 1
+    # Paused at the end, a chart's time axis fits its window (60 s, moving on in 3 s steps), not
+    # the 30 s steps it took while the lesson ran at x10.
+    window_s = float(page.input_value("#chart-window"))
+    lo, hi = wait_for(lambda: (r := page.evaluate(
+        "document.getElementById('chart-roll')._fullLayout.xaxis.range"))
+        and r[1] - r[0] <= window_s + 2 * 3.0 and r, 10, "the roll chart to fit its window")
+    assert lo <= current["duration_s"] - window_s and current["duration_s"] <= hi
     href = page.get_attribute("#summary-report", "href")
     assert href == current["report_url"]
     with urllib.request.urlopen(base + href, timeout=60) as resp:
