@@ -738,7 +738,10 @@ export class ChartSet {
       if (fulls > 0 && !boosted && rank !== 1 && c0 - t0 >= budget) {
         // The full redraw waits its turn; the lines move on the ranges shown.
         const shown = !c.xy && c.ranges && c.ranges.xaxis ? c.ranges.xaxis[1] : Infinity;
-        if (c.plotted && this._setPaths(c, data)) done(c, c0, shown);
+        if (c.plotted && this._setPaths(c, data)) {
+          done(c, c0, shown);
+          c.layoutDirty = true; // still owed: due at the next call, though no data come (paused)
+        }
         continue;
       }
       // The first one creates the plot (with data, when there are any already).

@@ -118,6 +118,13 @@ def test_a_fresh_server_shows_the_default_lesson_without_faults(serve: Any, brow
             page.context.close()
 
 
+# The time axis's range of every chart drawn against time: {chart id: [lo, hi]}.
+TIME_AXES_JS = """() => Object.fromEntries([...document.querySelectorAll('.js-plotly-plot')]
+  .filter((gd) => Object.keys(gd._fullLayout || {}).some((k) => /^xaxis\\d*$/.test(k)
+    && gd._fullLayout[k].title?.text === 't (s)'))
+  .map((gd) => [gd.id, gd._fullLayout.xaxis.range]))"""
+
+
 def test_the_lesson_ends_in_its_summary_card(finished: tuple[Any, str, list[str]]) -> None:
     page, base, errors = finished
     current = rest(base, "GET", "/api/lessons/current")
@@ -146,13 +153,16 @@ def test_the_lesson_ends_in_its_summary_card(finished: tuple[Any, str, list[str]
                             rel_tol=5e-3)
         assert med_twin.endswith("%")
     assert page.evaluate("document.getElementById('lesson-bar').value") == 1
-    # Paused at the end, a chart's time axis fits its window (60 s, moving on in 3 s steps), not
-    # the 30 s steps it took while the lesson ran at x10.
+    # Paused at the end, every chart's time axis fits its window (60 s, moving on in 3 s steps),
+    # not the 30 s steps it took while the lesson ran at x10: the charts whose redraw waited its
+    # turn get it, though no frames come.
     window_s = float(page.input_value("#chart-window"))
-    lo, hi = wait_for(lambda: (r := page.evaluate(
-        "document.getElementById('chart-roll')._fullLayout.xaxis.range"))
-        and r[1] - r[0] <= window_s + 2 * 3.0 and r, 10, "the roll chart to fit its window")
-    assert lo <= current["duration_s"] - window_s and current["duration_s"] <= hi
+    ranges = wait_for(lambda: (r := page.evaluate(TIME_AXES_JS)) and all(
+        hi - lo <= window_s + 2 * 3.0 for lo, hi in r.values()) and r, 10,
+        "every chart to fit its window")
+    assert len(ranges) >= 15
+    for lo, hi in ranges.values():
+        assert lo <= current["duration_s"] - window_s and current["duration_s"] <= hi, ranges
     href = page.get_attribute("#summary-report", "href")
     assert href == current["report_url"]
     with urllib.request.urlopen(base + href, timeout=60) as resp:
