@@ -165,12 +165,11 @@ class _MemberDraws:
     """One member's random streams, drawn in blocks exactly as :class:`Simulation` draws them."""
 
     def __init__(self, config: SimConfig, seed: int) -> None:
-        noise, wind, dither = random_streams(seed)
-        self.noise = noise
-        self.wind = wind if config.wind.turbulence != "none" else None
         self.amps = dither_amplitudes(config)
-        # Without amplitude the dither adds zeros: its stream need not be drawn.
-        self.dither = dither if self.amps.any() else None
+        # Without turbulence the wind draws nothing, and without amplitude the dither adds
+        # zeros: their streams need not be made.
+        self.noise, self.wind, self.dither = random_streams(
+            seed, (True, config.wind.turbulence != "none", bool(self.amps.any())))
         self.period = max(1, round(config.dither.period_s / config.sample_time_s))
         self.sign = np.zeros(4)
         self.scale = noise_amplitudes(config)
@@ -178,7 +177,13 @@ class _MemberDraws:
     def fill(self, k0: int, n: int, noise: np.ndarray, normals: np.ndarray,
              dither: np.ndarray) -> None:
         """Draws of steps k0 .. k0 + n - 1 into the member's rows of the block arrays."""
-        noise[:n] = self.noise.uniform(-1.0, 1.0, size=(n, 4)) * self.scale
+        # uniform(-1, 1) in place: numpy's uniform is low + (high - low) * random(), the same
+        # operations.
+        u = noise[:n]
+        self.noise.random(out=u)
+        u *= 2.0
+        u -= 1.0
+        u *= self.scale
         if self.wind is not None:
             normals[:n] = self.wind.standard_normal((n, 5))
         if self.dither is not None:
@@ -210,14 +215,22 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
     medians = np.empty((0, 4))
     for a in range(0, n_members, chunk_members):
         b = min(a + chunk_members, n_members)
-        cfgs = [member_config(c) for c in configs[a:b]]
+        # A study flies few distinct configs over many seeds: each distinct one (by identity)
+        # is made ready once per chunk, not once per member.
+        tables: dict[tuple[str, float, float], int] = {}
+        ready: dict[int, tuple[SimConfig, SimConfig, np.ndarray]] = {}
+        for c in configs[a:b]:
+            if id(c) not in ready:
+                mc = member_config(c)
+                ready[id(c)] = (mc, mc.twin_config(), member_params(mc, tables))
+        members = [ready[id(c)] for c in configs[a:b]]
+        cfgs = [m[0] for m in members]
         M, F = b - a, 2 * (b - a)
-        fl = stack_flights([c if i == 0 else c.twin_config() for c in cfgs for i in (0, 1)],
+        fl = stack_flights([m[i] for m in members for i in (0, 1)],
                            identify=True if identify_fixed else None)
         fp, ip, sf, si, theta, P, bx, by = fl
         ip[:, IP.member] = np.arange(F) // 2
-        tables: dict[tuple[str, float, float], int] = {}
-        mp = np.stack([member_params(c, tables) for c in cfgs])
+        mp = np.stack([m[2] for m in members])
         table_arr = wind_tables(tables)
         me = environment_state(M)
         draws = [_MemberDraws(c, s) for c, s in zip(cfgs, seeds[a:b], strict=True)]

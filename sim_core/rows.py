@@ -106,13 +106,18 @@ def dither_amplitudes(config: SimConfig) -> np.ndarray:
     return np.array([d.amp_rad, d.amp_rad, d.amp_rad, d.alt_m])
 
 
-def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator,
-                                       np.random.Generator]:
+def random_streams(seed: int, wanted: tuple[bool, bool, bool] = (True, True, True)) -> tuple[
+        np.random.Generator | None, np.random.Generator | None, np.random.Generator | None]:
     """The sensor noise, wind and dither generators of a flight seeded ``seed``, in that order,
-    spawned from one :class:`numpy.random.SeedSequence` (the live lab and a batch member alike)."""
-    noise_ss, wind_ss, dither_ss = np.random.SeedSequence(int(seed)).spawn(3)
-    return (np.random.default_rng(noise_ss), np.random.default_rng(wind_ss),
-            np.random.default_rng(dither_ss))
+    spawned from one :class:`numpy.random.SeedSequence` (the live lab and a batch member alike).
+
+    ``wanted`` says which to make; the others are None. A stream is the same whichever others
+    are made: each is its own child of the seed's sequence. A batch member without turbulence
+    or dither thus skips making generators it would not draw from (a third of its set-up).
+    """
+    # Child i of SeedSequence(seed).spawn(3), made on its own (as spawn makes it).
+    return tuple(np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(i,)))
+                 if want else None for i, want in enumerate(wanted))
 
 
 def kalman_covariances(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -346,7 +351,9 @@ def stack_flights(configs: list[SimConfig], *, identify: bool | None = None) -> 
         fixed-gain flight's estimates feed no metric).
     """
     IP = FLIGHT_CODES.at
-    rows = [flight_rows(c) for c in configs]
+    made: dict[int, FlightRows] = {}  # a batch repeats its member configs: each made once
+    rows = [made[id(c)] if id(c) in made else made.setdefault(id(c), flight_rows(c))
+            for c in configs]
     ip = np.stack([r.ip for r in rows]) if rows else np.zeros((0, FLIGHT_CODES.size), np.int64)
     ip[:, IP.identify] = ip[:, IP.adaptive] if identify is None else int(identify)
     L = max(1, *(int(r.ip[IP.window]) for r in rows)) if rows else 1
