@@ -113,7 +113,7 @@ def random_streams(seed: int, wanted: tuple[bool, bool, bool] = (True, True, Tru
 
     ``wanted`` says which to make; the others are None. A stream is the same whichever others
     are made: each is its own child of the seed's sequence. A batch member without turbulence
-    or dither thus skips making generators it would not draw from (a third of its set-up).
+    or dither thus skips making generators it would not draw from.
     """
     # Child i of SeedSequence(seed).spawn(3), made on its own (as spawn makes it).
     return tuple(np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(i,)))
