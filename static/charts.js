@@ -847,8 +847,10 @@ export class ChartSet {
         const t1 = Math.ceil((last + shift) / step) * step - shift;
         const lo = Number.isFinite(span) ? Math.floor((first + shift) / step) * step - shift
           : Math.floor(first / step) * step;
-        // A window: the axis moves once the data fill it.
-        const t0 = Number.isFinite(span) ? Math.max(lo, t1 - (span + step)) : lo;
+        // A window: the axis moves once the data fill it. The charts' steps are staggered
+        // (`phase`), which would start a flight's axes before t = 0: they start at 0.
+        const t0 = Math.max(Number.isFinite(span) ? Math.max(lo, t1 - (span + step)) : lo,
+          first >= 0 ? 0 : -Infinity);
         out.xaxis = [t0, Math.max(t1, t0 + step)];
       }
     }

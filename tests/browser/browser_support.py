@@ -10,8 +10,10 @@ chromium is missing they are skipped, except under CI (``CI`` set to anything bu
 
 from __future__ import annotations
 
+import json
 import os
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +48,13 @@ WEBGL_ARGS = [
 LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 
 
+# The time axis's range of every chart drawn against time: {chart id: [lo, hi]}.
+TIME_AXES_JS = """() => Object.fromEntries([...document.querySelectorAll('.js-plotly-plot')]
+  .filter((gd) => Object.keys(gd._fullLayout || {}).some((k) => /^xaxis\\d*$/.test(k)
+    && gd._fullLayout[k].title?.text === 't (s)'))
+  .map((gd) => [gd.id, gd._fullLayout.xaxis.range]))"""
+
+
 def in_ci() -> bool:
     """True under CI: ``CI`` set to anything but ``""``, ``0`` or ``false``."""
     return os.environ.get("CI", "").strip().lower() not in ("", "0", "false")
@@ -68,6 +77,16 @@ def require_browser() -> None:
     if in_ci():
         pytest.fail(f"browser tests cannot run under CI: {problem}", pytrace=False)
     pytest.skip(problem)
+
+
+def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
+    """A JSON request to the server at ``base``; its answer. The 60 s bound is for a loaded
+    machine (a sweep's request waits for its flights)."""
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(base + path, data=data, method=method,
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=60) as resp:
+        return json.loads(resp.read())
 
 
 def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from browser_support import CHROMIUM, CHROMIUM_ARGS, wait_for
+from browser_support import CHROMIUM, CHROMIUM_ARGS, TIME_AXES_JS, rest, wait_for
 
 pytestmark = pytest.mark.browser
 
@@ -99,6 +99,25 @@ def test_most_redraws_only_move_the_lines(page: Any) -> None:
     draws, full = b[0] - a[0], b[1] - a[1]
     assert draws > 8, (a, b)
     assert full < draws / 2, (a, b)
+
+
+def test_a_new_flight_at_speed_starts_every_time_axis_at_zero(page: Any,
+                                                              live_server: str) -> None:
+    """At x10 the time axes move on in 30 s steps, staggered between charts so that they do not
+    all redraw on one frame; at a flight's start none begins before t = 0."""
+    base = live_server.rstrip("/")
+    try:
+        rest(base, "PATCH", "/api/params", {"speed": 10})
+        epoch = rest(base, "POST", "/api/control", {"action": "reset"})["epoch"]
+        rest(base, "POST", "/api/control", {"action": "start"})
+        wait_for(lambda: page.evaluate("window.tetherlab.epoch") == epoch
+                 and 3.0 < page.evaluate("window.tetherlab.latest('t_s')") < 25.0, 20,
+                 "the new flight's first seconds")
+        ranges = wait_for(lambda: (r := page.evaluate(TIME_AXES_JS)) and len(r) >= 15 and all(
+            hi > 3.0 for _lo, hi in r.values()) and r, 10, "every chart on the new flight")
+        assert all(lo == 0.0 for lo, _hi in ranges.values()), ranges
+    finally:
+        rest(base, "PATCH", "/api/params", {"speed": 1})
 
 
 def test_a_zoom_survives_the_stream_until_autoscale(page: Any) -> None:

@@ -14,7 +14,6 @@ import contextlib
 import json
 import math
 import time
-import urllib.request
 from collections.abc import Iterator
 from typing import Any
 
@@ -24,6 +23,7 @@ from browser_support import (
     CHROMIUM,
     CHROMIUM_ARGS,
     block_external,
+    rest,
     wait_for,
 )
 
@@ -42,14 +42,6 @@ CONTROLS_RENDERED = "() => document.querySelector('#param-panels [data-param]') 
 
 
 # --- helpers ------------------------------------------------------------------------------------
-def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(base + path, data=data, method=method,
-                                 headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=10) as resp:
-        return json.loads(resp.read())
-
-
 def restore_paper(base: str) -> None:
     rest(base, "PATCH", "/api/params", {"speed": 1})
     rest(base, "POST", "/api/preset", {"name": "paper", "seed": 0})

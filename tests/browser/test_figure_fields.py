@@ -11,15 +11,13 @@
 
 from __future__ import annotations
 
-import json
 import math
-import urllib.request
 from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
 import pytest
-from browser_support import CHROMIUM, CHROMIUM_ARGS, block_external, wait_for
+from browser_support import CHROMIUM, CHROMIUM_ARGS, block_external, rest, wait_for
 
 from app.figures import FIGURES, Derived, derived_columns, figures, plotly_figures, trace, values
 from app.report import build_figures
@@ -171,14 +169,6 @@ def test_report_names_only_schema_fields(twin: bool) -> None:
 
 
 # --- the live page ------------------------------------------------------------------------------
-def _rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(base + path, data=data, method=method,
-                                 headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=10) as resp:
-        return json.loads(resp.read())
-
-
 CHARTS_JS = """() => Object.fromEntries([...document.querySelectorAll('.chart')].map((d) => [d.id, {
   group: d.closest('[data-chart-group]').dataset.chartGroup,
   traces: d.data.map((t) => [t.meta, t.line.color, t.line.dash, t.line.width, t.yaxis, t.name]),
@@ -209,7 +199,7 @@ def page(live_server: str, pw: Any) -> Iterator[Any]:
 
 
 def test_the_page_serves_the_definitions(live_server: str) -> None:
-    served = _rest(live_server.rstrip("/"), "GET", "/api/figures")
+    served = rest(live_server.rstrip("/"), "GET", "/api/figures")
     assert [f["id"] for f in served] == [f.id for f in FIGURES]
     assert served[0]["panels"][0]["traces"][1] == {
         "field": "roll", "label": "{flight}", "colour": FIGURES[0].panels[0].traces[1].colour,
@@ -270,9 +260,9 @@ def test_the_page_charts_are_the_figures(page: Any) -> None:
 def test_the_page_plots_in_display_units(page: Any) -> None:
     """Paused, Fig. 17's flight trace ends at (roll, pitch) of the last frame, in degrees."""
     try:
-        _rest(page.base, "POST", "/api/control", {"action": "pause"})
+        rest(page.base, "POST", "/api/control", {"action": "pause"})
         wait_for(lambda: page.evaluate("window.tetherlab.state.running") is False, 5, "pause")
-        state = _rest(page.base, "GET", "/api/state")
+        state = rest(page.base, "GET", "/api/state")
         # The state's time is the next step's; the last frame is one sample before it.
         t_last = state["t_s"] - state["sample_time_s"]
         wait_for(lambda: page.evaluate("window.tetherlab.plottedT()['chart-rollpitch']")
@@ -286,4 +276,4 @@ def test_the_page_plots_in_display_units(page: Any) -> None:
         assert got[1] == pytest.approx(math.degrees(got[3]), rel=1e-12)
         assert abs(got[2]) + abs(got[3]) > 1e-3  # not a comparison of zeros
     finally:
-        _rest(page.base, "POST", "/api/control", {"action": "start"})
+        rest(page.base, "POST", "/api/control", {"action": "start"})

@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import urllib.request
 from collections.abc import Iterator
@@ -21,19 +20,19 @@ from typing import Any
 
 import numpy as np
 import pytest
-from browser_support import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, block_external, wait_for
+from browser_support import (
+    ARTIFACTS,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    TIME_AXES_JS,
+    block_external,
+    rest,
+    wait_for,
+)
 
 pytestmark = pytest.mark.browser
 
 LESSON = "paper"
-
-
-def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(base + path, data=data, method=method,
-                                 headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=30) as resp:
-        return json.loads(resp.read())
 
 
 def restore(base: str) -> None:
@@ -116,13 +115,6 @@ def test_a_fresh_server_shows_the_default_lesson_without_faults(serve: Any, brow
             assert errors == []
         finally:
             page.context.close()
-
-
-# The time axis's range of every chart drawn against time: {chart id: [lo, hi]}.
-TIME_AXES_JS = """() => Object.fromEntries([...document.querySelectorAll('.js-plotly-plot')]
-  .filter((gd) => Object.keys(gd._fullLayout || {}).some((k) => /^xaxis\\d*$/.test(k)
-    && gd._fullLayout[k].title?.text === 't (s)'))
-  .map((gd) => [gd.id, gd._fullLayout.xaxis.range]))"""
 
 
 def test_the_lesson_ends_in_its_summary_card(finished: tuple[Any, str, list[str]]) -> None:

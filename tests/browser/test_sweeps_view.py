@@ -11,27 +11,17 @@ sweep shares no state with the other browser tests.
 from __future__ import annotations
 
 import contextlib
-import json
 import re
 import time
-import urllib.request
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager as ContextManager
 from pathlib import Path
 from typing import Any
 
 import pytest
-from browser_support import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, block_external, wait_for
+from browser_support import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, block_external, rest, wait_for
 
 pytestmark = pytest.mark.browser
-
-
-def rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(base + path, data=data, method=method,
-                                 headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=60) as resp:
-        return json.loads(resp.read())
 
 
 @pytest.fixture(scope="module")
