@@ -469,7 +469,7 @@ class Lab:
         assert row is not None
         self._cursor_row = row
         if self.hub.has_subscribers:
-            self.hub.publish("frame", dict(zip(self._fields, row, strict=False)))
+            self.hub.publish("frame", self._frame_dict(row))
         self.hub.mark("state")
         self._housekeeping()
         return self.state()

@@ -223,14 +223,13 @@ def _fly_engine(configs: Sequence[SimConfig], seeds: Sequence[int], n_steps: int
             if id(c) not in ready:
                 mc = member_config(c)
                 ready[id(c)] = (mc, mc.twin_config(), member_params(mc, tables))
-        members = [ready[id(c)] for c in configs[a:b]]
-        cfgs = [m[0] for m in members]
+        cfgs, twins, rows = zip(*(ready[id(c)] for c in configs[a:b]), strict=True)
         M, F = b - a, 2 * (b - a)
-        fl = stack_flights([m[i] for m in members for i in (0, 1)],
+        fl = stack_flights([f for pair in zip(cfgs, twins, strict=True) for f in pair],
                            identify=True if identify_fixed else None)
         fp, ip, sf, si, theta, P, bx, by = fl
         ip[:, IP.member] = np.arange(F) // 2
-        mp = np.stack([m[2] for m in members])
+        mp = np.stack(rows)
         table_arr = wind_tables(tables)
         me = environment_state(M)
         draws = [_MemberDraws(c, s) for c, s in zip(cfgs, seeds[a:b], strict=True)]

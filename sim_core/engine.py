@@ -98,7 +98,7 @@ LIVE_BUFFERS = Layout("live_buffers", [
     ("normals", DRAWS_PER_STEP), ("noise", 4), ("dither", 4), ("refs", 4), ("wind", 3),
     ("hist", 4 * LIVE_FLIGHTS), ("ac", ACCUMULATORS.size * LIVE_FLIGHTS),
 ])
-B, LB = BUFFERS.at, LIVE_BUFFERS.at
+B, BS, LB = BUFFERS.at, BUFFERS.sizes, LIVE_BUFFERS.at
 N_BUF, N_LIVE_BUF, N_AC = BUFFERS.size, LIVE_BUFFERS.size, ACCUMULATORS.size
 
 
@@ -161,11 +161,12 @@ def flights_block(k0: int, n: int, fp: np.ndarray, ip: np.ndarray, sf: np.ndarra
     bx, by, refs, noise, wind = (borrowed(bx), borrowed(by), borrowed(refs), borrowed(noise),
                                  borrowed(wind))
     ac, hist, rec, buf = borrowed(ac), borrowed(hist), borrowed(rec), borrowed(buf)
-    w = buf[B.w:B.w + N_SCRATCH]
-    bufs = (buf[B.K:B.K + 4], buf[B.u_cmd:B.u_cmd + 4], buf[B.omega:B.omega + 4],
-            buf[B.u:B.u + 4], buf[B.env:B.env + N_PI], buf[B.xr:B.xr + 4],
-            buf[B.gain:B.gain + 4], buf[B.work:B.ws], buf[B.ws:B.att], buf[B.att:B.cwork],
-            buf[B.cwork:N_BUF])
+    w = buf[B.w:B.w + BS.w]
+    bufs = (buf[B.K:B.K + BS.K], buf[B.u_cmd:B.u_cmd + BS.u_cmd],
+            buf[B.omega:B.omega + BS.omega], buf[B.u:B.u + BS.u], buf[B.env:B.env + BS.env],
+            buf[B.xr:B.xr + BS.xr], buf[B.gain:B.gain + BS.gain],
+            buf[B.work:B.work + BS.work], buf[B.ws:B.ws + BS.ws], buf[B.att:B.att + BS.att],
+            buf[B.cwork:B.cwork + BS.cwork])
     for f in range(fp.shape[0]):
         m = ip[f, IP.member]
         _fly(k0, n, fp[f], ip[f], sf[f], si[f], theta[f], P[f], bx[f], by[f], refs[m], noise[m],

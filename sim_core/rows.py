@@ -352,8 +352,10 @@ def stack_flights(configs: list[SimConfig], *, identify: bool | None = None) -> 
     """
     IP = FLIGHT_CODES.at
     made: dict[int, FlightRows] = {}  # a batch repeats its member configs: each made once
-    rows = [made[id(c)] if id(c) in made else made.setdefault(id(c), flight_rows(c))
-            for c in configs]
+    for c in configs:
+        if id(c) not in made:
+            made[id(c)] = flight_rows(c)
+    rows = [made[id(c)] for c in configs]
     ip = np.stack([r.ip for r in rows]) if rows else np.zeros((0, FLIGHT_CODES.size), np.int64)
     ip[:, IP.identify] = ip[:, IP.adaptive] if identify is None else int(identify)
     L = max(1, *(int(r.ip[IP.window]) for r in rows)) if rows else 1
